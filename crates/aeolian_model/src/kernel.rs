@@ -1,0 +1,351 @@
+//! The per-run constants block shared with WGSL (`KernelParams` in `sand_common.wgsl`),
+//! and the f32 flight/impact maths that both backends run.
+//!
+//! Only 4-byte scalars, bound as a read-only storage buffer: the Rust and WGSL layouts are
+//! the same field by field, with no padding rules to get wrong.
+
+use crate::params::{DragLaw, SandParams};
+use crate::physics;
+use bytemuck::{Pod, Zeroable};
+
+/// Constants of one run, as f32/u32, identical on CPU and GPU.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct KernelParams {
+    pub width: u32,
+    pub height: u32,
+    pub cell_count: u32,
+    pub capacity: u32,
+    pub group_count: u32,
+    pub seed: u32,
+    pub integrator: u32,
+    pub drag_law: u32,
+    pub cell_size: f32,
+    pub inv_cell_size: f32,
+    pub domain_x: f32,
+    pub domain_y: f32,
+    pub quantum_m: f32,
+    pub dt: f32,
+    pub gravity: f32,
+    pub u_star_over_kappa: f32,
+    pub z0: f32,
+    pub wind_dir_x: f32,
+    pub wind_dir_y: f32,
+    /// 0.75 ρa / (ρs d): quadratic drag acceleration = k C_D |ΔV| ΔV.
+    pub drag_k: f32,
+    /// d / ν, so Re = |ΔV| × this.
+    pub re_per_speed: f32,
+    /// 1/σ for the linear drag law.
+    pub inv_response_time: f32,
+    /// Expected launches per cell per step (0 when u* ≤ u*t).
+    pub launch_prob: f32,
+    pub launch_speed: f32,
+    pub angle_min: f32,
+    pub angle_span: f32,
+    pub lateral_spread: f32,
+    pub normal_restitution: f32,
+    pub tangential_restitution: f32,
+    pub rest_speed: f32,
+    pub max_launches_per_cell: u32,
+    pub allowed_axis_q: i32,
+    pub allowed_diag_q: i32,
+    /// ln(1 − frac(launch_prob)), for geometric skipping over cells (computed in f64).
+    pub skip_log: f32,
+    /// Rebound probability P = max × (1 − exp(−rate × v_impact)).
+    pub rebound_max: f32,
+    pub rebound_rate: f32,
+    pub _pad0: u32,
+    pub _pad1: u32,
+}
+
+/// Sand quanta per cell beyond which the integer collapse maths could overflow.
+pub const MAX_COLUMN_QUANTA: i64 = 1 << 30;
+
+/// Collapse flux weights: per-edge move = floor(excess × W / DEN), distance-weighted like
+/// paper eq. 5 (1 for N4, 1/√2 for diagonals) and normalised by twice the total weight
+/// (4 + 2√2), so the eight edges together can never overshoot (no oscillation).
+pub const COLLAPSE_W_AXIS: i32 = 10_000;
+pub const COLLAPSE_W_DIAG: i32 = 7_071;
+pub const COLLAPSE_DEN: i32 = 2 * (4 * COLLAPSE_W_AXIS + 4 * COLLAPSE_W_DIAG);
+
+impl KernelParams {
+    /// Builds the kernel constants; `launch_prob` comes from the flux-law calibration.
+    pub fn new(p: &SandParams, launch_prob: f64) -> Self {
+        let a = &p.advanced;
+        let m = &a.materials;
+        let d = p.grain_diameter_m;
+        let dir = p.wind_direction_deg.to_radians();
+        let (ax, dg) = p.allowed_step_quanta();
+        let tau = a.linear_response_time_s.unwrap_or_else(|| physics::default_response_time(d, m));
+        Self {
+            width: p.width,
+            height: p.height,
+            cell_count: p.cell_count() as u32,
+            capacity: p.max_particles,
+            group_count: p.group_count(),
+            seed: crate::rng::fold_seed(p.seed),
+            integrator: a.integrator.code(),
+            drag_law: match a.drag_law {
+                DragLaw::Quadratic => 0,
+                DragLaw::Linear => 1,
+            },
+            cell_size: p.cell_size_m as f32,
+            inv_cell_size: (1.0 / p.cell_size_m) as f32,
+            domain_x: (p.width as f64 * p.cell_size_m) as f32,
+            domain_y: (p.height as f64 * p.cell_size_m) as f32,
+            quantum_m: a.sand_quantum_m as f32,
+            dt: p.dt_s as f32,
+            gravity: physics::GRAVITY as f32,
+            u_star_over_kappa: (p.friction_velocity_m_s / physics::KARMAN) as f32,
+            z0: p.z0() as f32,
+            wind_dir_x: dir.cos() as f32,
+            wind_dir_y: dir.sin() as f32,
+            drag_k: (0.75 * m.air_density_kg_m3 / (m.grain_density_kg_m3 * d)) as f32,
+            re_per_speed: (d / m.air_kinematic_viscosity_m2_s) as f32,
+            inv_response_time: (1.0 / tau) as f32,
+            launch_prob: launch_prob as f32,
+            launch_speed: p.launch_speed() as f32,
+            angle_min: a.launch_angle_min_deg.to_radians() as f32,
+            angle_span: (a.launch_angle_max_deg - a.launch_angle_min_deg).to_radians() as f32,
+            lateral_spread: a.lateral_spread_deg.to_radians() as f32,
+            normal_restitution: a.normal_restitution as f32,
+            tangential_restitution: a.tangential_restitution as f32,
+            rest_speed: a.rest_speed_m_s as f32,
+            max_launches_per_cell: a.max_launches_per_cell_step,
+            allowed_axis_q: ax,
+            allowed_diag_q: dg,
+            skip_log: {
+                let frac = launch_prob - launch_prob.floor();
+                if frac > 0.0 { (-frac).ln_1p() as f32 } else { 0.0 }
+            },
+            rebound_max: a.rebound_probability_max as f32,
+            rebound_rate: a.rebound_probability_rate_s_m as f32,
+            _pad0: 0,
+            _pad1: 0,
+        }
+    }
+}
+
+/// A 3-vector of f32 with the few operations the kernels need (mirrors WGSL `vec3<f32>`).
+pub type V3 = [f32; 3];
+
+#[inline]
+pub fn add(a: V3, b: V3) -> V3 {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+#[inline]
+pub fn sub(a: V3, b: V3) -> V3 {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+#[inline]
+pub fn scale(a: V3, s: f32) -> V3 {
+    [a[0] * s, a[1] * s, a[2] * s]
+}
+#[inline]
+pub fn dot(a: V3, b: V3) -> f32 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+#[inline]
+pub fn length(a: V3) -> f32 {
+    dot(a, a).sqrt()
+}
+
+/// Log-profile wind speed at height `z` above the bed; zero at and below z0.
+#[inline]
+pub fn wind_speed(k: &KernelParams, z: f32) -> f32 {
+    if z > k.z0 {
+        k.u_star_over_kappa * (z / k.z0).ln()
+    } else {
+        0.0
+    }
+}
+
+/// Wind vector at height `z` (horizontal, along the wind direction).
+#[inline]
+pub fn wind_at(k: &KernelParams, z: f32) -> V3 {
+    let u = wind_speed(k, z);
+    [u * k.wind_dir_x, u * k.wind_dir_y, 0.0]
+}
+
+/// Cheng (2009) sphere drag coefficient in f32.
+#[inline]
+pub fn cheng_cd(re: f32) -> f32 {
+    let re = re.max(1e-6);
+    // powf written as exp/ln: the same maths as WGSL's pow, and faster than libm's powf.
+    let a = (0.43 * (1.0 + 0.27 * re).ln()).exp();
+    let b = (0.38 * re.ln()).exp();
+    24.0 / re * a + 0.47 * (1.0 - (-0.04 * b).exp())
+}
+
+/// Drag relaxation rate 1/τ (s⁻¹) at relative speed `s`.
+#[inline]
+pub fn drag_rate(k: &KernelParams, s: f32) -> f32 {
+    if k.drag_law == 1 {
+        k.inv_response_time
+    } else {
+        k.drag_k * cheng_cd(s * k.re_per_speed) * s
+    }
+}
+
+/// Acceleration of a grain with velocity `v` in wind `u`.
+#[inline]
+pub fn accel(k: &KernelParams, v: V3, u: V3) -> V3 {
+    let rel = sub(u, v);
+    let r = drag_rate(k, length(rel));
+    let mut a = scale(rel, r);
+    a[2] -= k.gravity;
+    a
+}
+
+/// φ(x) = (1 − e^{−x})/x and ψ(x) = (x − 1 + e^{−x})/x², with series for small x.
+#[inline]
+pub fn phi_psi(x: f32) -> (f32, f32) {
+    if x < 1e-2 {
+        let phi = 1.0 - x * (0.5 - x * (1.0 / 6.0 - x / 24.0));
+        let psi = 0.5 - x * (1.0 / 6.0 - x * (1.0 / 24.0 - x / 120.0));
+        (phi, psi)
+    } else {
+        let e = (-x).exp();
+        ((1.0 - e) / x, (x - 1.0 + e) / (x * x))
+    }
+}
+
+/// Advances one grain by `dt`. `z_bed` is the bed height under it (the wind is measured from
+/// there). Returns the new position and velocity.
+pub fn flight_step(k: &KernelParams, p: V3, v: V3, z_bed: f32, dt: f32) -> (V3, V3) {
+    match k.integrator {
+        0 => {
+            // Paper eq. 3a/3b.
+            let a = accel(k, v, wind_at(k, p[2] - z_bed));
+            let v1 = add(v, scale(a, dt));
+            (add(p, scale(v1, dt)), v1)
+        }
+        2 => {
+            let f = |pp: V3, vv: V3| accel(k, vv, wind_at(k, pp[2] - z_bed));
+            let a1 = f(p, v);
+            let (p2, v2) = (add(p, scale(v, 0.5 * dt)), add(v, scale(a1, 0.5 * dt)));
+            let a2 = f(p2, v2);
+            let (p3, v3) = (add(p, scale(v2, 0.5 * dt)), add(v, scale(a2, 0.5 * dt)));
+            let a3 = f(p3, v3);
+            let (p4, v4) = (add(p, scale(v3, dt)), add(v, scale(a3, dt)));
+            let a4 = f(p4, v4);
+            let dp = add(add(v, scale(add(v2, v3), 2.0)), v4);
+            let dv = add(add(a1, scale(add(a2, a3), 2.0)), a4);
+            (add(p, scale(dp, dt / 6.0)), add(v, scale(dv, dt / 6.0)))
+        }
+        _ => {
+            // Exponential step: wind frozen at the predicted mid-step height, drag rate frozen
+            // at the current relative speed; exact solution of dv/dt = (U − v)/τ + g.
+            let z_mid = p[2] - z_bed + 0.5 * v[2] * dt;
+            let u = wind_at(k, z_mid);
+            let rate = drag_rate(k, length(sub(u, v)));
+            let x = rate * dt;
+            let (phi, psi) = phi_psi(x);
+            let e = 1.0 - x * phi; // e^{−x} without a second exp
+            let g = [0.0, 0.0, -k.gravity];
+            let v1 = add(add(scale(v, e), scale(u, 1.0 - e)), scale(g, dt * phi));
+            let p1 = add(add(add(p, scale(u, dt)), scale(sub(v, u), dt * phi)), scale(g, dt * dt * psi));
+            (p1, v1)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::params::Integrator;
+
+    fn params(d: f64, u_star: f64, integ: Integrator) -> KernelParams {
+        let mut p = SandParams { grain_diameter_m: d, friction_velocity_m_s: u_star, ..Default::default() };
+        p.advanced.integrator = integ;
+        KernelParams::new(&p, 0.0)
+    }
+
+    /// Flies the REFERENCE item 3 setup: start at z = d, v0 at 40°, until back at z = d.
+    /// Returns (hop length, peak height, flight time, impact speed).
+    fn reference_hop(k: &KernelParams, d: f32, v0: f32, dt: f32) -> (f32, f32, f32, f32) {
+        let a = 40f32.to_radians();
+        let (mut p, mut v) = ([0.0, 0.0, d], [v0 * a.cos(), 0.0, v0 * a.sin()]);
+        let (mut t, mut peak) = (0.0f32, d);
+        loop {
+            let (p1, v1) = flight_step(k, p, v, 0.0, dt);
+            t += dt;
+            if p1[2] <= d && v1[2] < 0.0 {
+                // Linear interpolation to the crossing of z = d.
+                let f = (p[2] - d) / (p[2] - p1[2]);
+                let x = p[0] + f * (p1[0] - p[0]);
+                let vi = add(v, scale(sub(v1, v), f));
+                return (x, peak, t - dt * (1.0 - f), length(vi));
+            }
+            p = p1;
+            v = v1;
+            peak = peak.max(p[2]);
+            assert!(t < 10.0);
+        }
+    }
+
+    #[test]
+    fn settling_speed_after_one_second_matches_cheng() {
+        for (d, ws) in [(0.15e-3, 1.00f32), (0.25e-3, 1.84)] {
+            for integ in [Integrator::Exponential, Integrator::Rk4, Integrator::ExplicitEuler] {
+                let k = params(d, 0.0, integ);
+                let (mut p, mut v) = ([0.0f32, 0.0, 100.0], [0.0f32; 3]);
+                for _ in 0..1000 {
+                    (p, v) = flight_step(&k, p, v, 0.0, 1e-3);
+                }
+                let s = length(v);
+                assert!((s - ws).abs() / ws < 0.02, "{integ:?} d={d}: {s} vs {ws}");
+            }
+        }
+    }
+
+    #[test]
+    fn reference_trajectories_within_3_percent() {
+        // REFERENCE item 3 table: (d mm, u*, v0, L m, H cm, T s, impact speed).
+        let table = [
+            (0.15, 0.3, 1.0, 0.312, 1.28, 0.101, 4.26),
+            (0.15, 0.4, 0.5, 0.137, 0.40, 0.056, 3.79),
+            (0.15, 0.4, 1.0, 0.406, 1.22, 0.098, 5.73),
+            (0.15, 0.4, 2.0, 1.001, 3.49, 0.167, 7.43),
+            (0.15, 0.5, 1.0, 0.502, 1.17, 0.096, 7.23),
+            (0.25, 0.3, 1.0, 0.251, 1.63, 0.114, 3.20),
+            (0.25, 0.4, 0.5, 0.092, 0.47, 0.060, 2.44),
+            (0.25, 0.4, 1.0, 0.329, 1.58, 0.112, 4.35),
+            (0.25, 0.4, 2.0, 0.966, 4.99, 0.200, 6.50),
+            (0.25, 0.5, 1.0, 0.410, 1.53, 0.110, 5.55),
+        ];
+        for integ in [Integrator::Rk4, Integrator::Exponential] {
+            for &(dmm, us, v0, l, h, t, vi) in &table {
+                let d = dmm * 1e-3;
+                let k = params(d, us, integ);
+                let (gl, gh, gt, gv) = reference_hop(&k, d as f32, v0 as f32, 1e-4);
+                let ok = |a: f32, b: f64| ((a as f64 - b) / b).abs() < 0.03;
+                assert!(ok(gl, l) && ok(gh * 100.0, h) && ok(gv, vi) && ok(gt, t),
+                    "{integ:?} d={dmm} u*={us} v0={v0}: L {gl} vs {l}, H {} vs {h}, T {gt} vs {t}, v {gv} vs {vi}", gh * 100.0);
+            }
+        }
+    }
+
+    #[test]
+    fn exponential_step_is_finite_for_any_dt() {
+        let k = params(0.15e-3, 3.0, Integrator::Exponential);
+        for dt in [1e-5f32, 1e-3, 0.1, 1.0, 10.0] {
+            let (mut p, mut v) = ([0.0f32, 0.0, 0.01], [50.0f32, 0.0, 20.0]);
+            for _ in 0..100 {
+                (p, v) = flight_step(&k, p, v, 0.0, dt);
+                assert!(p.iter().chain(v.iter()).all(|x| x.is_finite()), "dt={dt}");
+                // Never faster than the wind plus free fall over the step allows.
+                assert!(length(v) < 1e4);
+            }
+        }
+    }
+
+    #[test]
+    fn halving_dt_converges() {
+        // REFERENCE: d = 0.2 mm, u* = 0.4, v0 = 1: L changes < 1 % when halving dt below 1 ms.
+        let k = params(0.2e-3, 0.4, Integrator::Exponential);
+        let l1 = reference_hop(&k, 0.2e-3, 1.0, 1e-3).0;
+        let l2 = reference_hop(&k, 0.2e-3, 1.0, 5e-4).0;
+        assert!(((l1 - l2) / l2).abs() < 0.01, "{l1} {l2}");
+    }
+}

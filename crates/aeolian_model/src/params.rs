@@ -1,0 +1,285 @@
+//! Simulation parameters (with units in the names), their validation, and the derived
+//! per-run constants both backends use.
+
+use crate::physics::{self, FluxLaw, Materials, ThresholdLaw};
+use serde::{Deserialize, Serialize};
+use std::fmt;
+
+/// Drag law for grains in flight.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub enum DragLaw {
+    /// Paper eq. 1b, F = B |ΔV| ΔV, with C_D(Re) from Cheng (2009) instead of a constant B.
+    #[default]
+    Quadratic,
+    /// Paper eq. 2 (Herrmann), a = ΔV/σ, σ = `linear_response_time_s` (default w_s/g).
+    Linear,
+}
+
+/// Time integrator for grain flight.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub enum Integrator {
+    /// Paper eq. 3: v += a(v) dt, then p += v dt. Unstable for dt ≳ 2 τ; kept as the baseline.
+    ExplicitEuler,
+    /// Exponential (drag-relaxation) step: exact for the drag frozen over the step, stable and
+    /// finite for any dt. The wind is taken at the step's predicted mid height.
+    #[default]
+    Exponential,
+    /// Classical 4th-order Runge–Kutta with the wind re-evaluated at each stage: the accuracy
+    /// reference (needs small dt).
+    Rk4,
+}
+
+impl Integrator {
+    /// Code passed to the kernels.
+    pub fn code(self) -> u32 {
+        match self {
+            Integrator::ExplicitEuler => 0,
+            Integrator::Exponential => 1,
+            Integrator::Rk4 => 2,
+        }
+    }
+}
+
+/// The knobs that a scene may leave at their defaults.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AdvancedParams {
+    pub materials: Materials,
+    pub threshold_law: ThresholdLaw,
+    pub flux_law: FluxLaw,
+    pub drag_law: DragLaw,
+    /// σ for [`DragLaw::Linear`]; `None` = w_s/g.
+    pub linear_response_time_s: Option<f64>,
+    pub integrator: Integrator,
+    /// Height of one sand quantum (one particle) spread over a cell, m.
+    pub sand_quantum_m: f64,
+    /// Height z_ref whose wind sets the launch speed, m.
+    pub reference_height_m: f64,
+    /// Launch speed = factor × U(z_ref).
+    pub launch_speed_factor: f64,
+    pub launch_angle_min_deg: f64,
+    pub launch_angle_max_deg: f64,
+    /// Half-width of the uniform spread of launch azimuths about the wind, degrees.
+    pub lateral_spread_deg: f64,
+    /// Fraction of the normal velocity kept on impact (paper 2.1.3 "momentum attenuation").
+    pub normal_restitution: f64,
+    /// Fraction of the tangential velocity kept on impact (paper 2.1.3 "friction").
+    pub tangential_restitution: f64,
+    /// Velocity components below this after an impact are snapped to zero, m s⁻¹.
+    pub rest_speed_m_s: f64,
+    /// An energetic impact rebounds with probability max × (1 − exp(−rate × v)) (Anderson &
+    /// Haff 1991: 0.95 and 2 s m⁻¹); otherwise it splashes one bed grain.
+    pub rebound_probability_max: f64,
+    pub rebound_probability_rate_s_m: f64,
+    /// Run the collapse every this many steps (1 = every step).
+    pub collapse_interval_steps: u32,
+    /// Collapse iterations each time it runs.
+    pub collapse_iterations: u32,
+    /// Number of entrainment threads; cells and pool slots are dealt out to them round-robin.
+    pub entrain_groups: u32,
+    /// Cap on launches from one cell in one step (matters only for huge dt or u*).
+    pub max_launches_per_cell_step: u32,
+    /// Monte-Carlo chains used to calibrate the launch rate against the flux law.
+    pub calibration_chains: u32,
+}
+
+impl Default for AdvancedParams {
+    fn default() -> Self {
+        Self {
+            materials: Materials::default(),
+            threshold_law: ThresholdLaw::Bagnold,
+            flux_law: FluxLaw::Bagnold,
+            drag_law: DragLaw::Quadratic,
+            linear_response_time_s: None,
+            integrator: Integrator::Exponential,
+            sand_quantum_m: 1.0e-6,
+            reference_height_m: 0.01,
+            launch_speed_factor: 0.25,
+            launch_angle_min_deg: 30.0,
+            launch_angle_max_deg: 60.0,
+            lateral_spread_deg: 10.0,
+            normal_restitution: 0.6,
+            tangential_restitution: 0.8,
+            rest_speed_m_s: 0.05,
+            rebound_probability_max: 0.95,
+            rebound_probability_rate_s_m: 2.0,
+            collapse_interval_steps: 10,
+            collapse_iterations: 1,
+            entrain_groups: 4096,
+            max_launches_per_cell_step: 16,
+            calibration_chains: 256,
+        }
+    }
+}
+
+/// Everything a sand field needs except its initial terrain.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SandParams {
+    pub width: u32,
+    pub height: u32,
+    pub cell_size_m: f64,
+    pub grain_diameter_m: f64,
+    pub friction_velocity_m_s: f64,
+    pub wind_direction_deg: f64,
+    /// `None` = bare sand, d/30.
+    pub roughness_length_m: Option<f64>,
+    pub repose_angle_deg: f64,
+    pub dt_s: f64,
+    pub max_particles: u32,
+    pub seed: u64,
+    pub advanced: AdvancedParams,
+}
+
+impl Default for SandParams {
+    fn default() -> Self {
+        Self {
+            width: 128,
+            height: 128,
+            cell_size_m: 0.01,
+            grain_diameter_m: 0.15e-3,
+            friction_velocity_m_s: 0.3,
+            wind_direction_deg: 0.0,
+            roughness_length_m: None,
+            repose_angle_deg: 33.5,
+            dt_s: 0.004,
+            max_particles: 65536,
+            seed: 1,
+            advanced: AdvancedParams::default(),
+        }
+    }
+}
+
+/// An invalid parameter: which field and why.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ParamError {
+    pub field: String,
+    pub message: String,
+}
+
+impl fmt::Display for ParamError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "invalid `{}`: {}", self.field, self.message)
+    }
+}
+
+impl std::error::Error for ParamError {}
+
+fn err(field: &str, message: impl Into<String>) -> ParamError {
+    ParamError { field: field.to_string(), message: message.into() }
+}
+
+/// Checks `v` is finite and inside `[lo, hi]` (`lo_open` excludes `lo`).
+fn check_range(field: &str, v: f64, lo: f64, lo_open: bool, hi: f64) -> Result<(), ParamError> {
+    if !v.is_finite() {
+        return Err(err(field, format!("must be a finite number, got {v}")));
+    }
+    let below = if lo_open { v <= lo } else { v < lo };
+    if below || v > hi {
+        let open = if lo_open { "(" } else { "[" };
+        return Err(err(field, format!("must be in {open}{lo}, {hi}], got {v}")));
+    }
+    Ok(())
+}
+
+/// Largest number of cells a grid may have (buffers stay under lavapipe's 128 MiB range).
+pub const MAX_CELLS: u64 = 16_777_216;
+/// Largest particle pool (32 bytes each: 128 MiB).
+pub const MAX_PARTICLES: u32 = 4_194_304;
+
+impl SandParams {
+    /// Validates every field; the error names the first bad one.
+    pub fn validate(&self) -> Result<(), ParamError> {
+        if self.width == 0 || self.height == 0 {
+            return Err(err("grid", format!("width and height must be ≥ 1, got ({}, {})", self.width, self.height)));
+        }
+        if self.width as u64 * self.height as u64 > MAX_CELLS {
+            return Err(err("grid", format!("at most {MAX_CELLS} cells")));
+        }
+        check_range("cell_size_m", self.cell_size_m, 0.0, true, 1.0e3)?;
+        check_range("grain_diameter_m", self.grain_diameter_m, 0.0, true, 0.01)?;
+        check_range("friction_velocity_m_s", self.friction_velocity_m_s, 0.0, false, 10.0)?;
+        check_range("wind_direction_deg", self.wind_direction_deg, -1.0e6, false, 1.0e6)?;
+        if let Some(z0) = self.roughness_length_m {
+            check_range("roughness_length_m", z0, 0.0, true, 10.0)?;
+        }
+        check_range("repose_angle_deg", self.repose_angle_deg, 0.0, true, 89.0)?;
+        check_range("dt_s", self.dt_s, 0.0, true, 10.0)?;
+        if self.max_particles > MAX_PARTICLES {
+            return Err(err("max_particles", format!("at most {MAX_PARTICLES}, got {}", self.max_particles)));
+        }
+        let a = &self.advanced;
+        let m = &a.materials;
+        check_range("advanced.materials.grain_density_kg_m3", m.grain_density_kg_m3, 0.0, true, 1.0e5)?;
+        check_range("advanced.materials.air_density_kg_m3", m.air_density_kg_m3, 0.0, true, 1.0e3)?;
+        check_range("advanced.materials.air_kinematic_viscosity_m2_s", m.air_kinematic_viscosity_m2_s, 0.0, true, 1.0)?;
+        check_range("advanced.materials.bed_porosity", m.bed_porosity, 0.0, false, 0.99)?;
+        if let Some(s) = a.linear_response_time_s {
+            check_range("advanced.linear_response_time_s", s, 0.0, true, 1.0e3)?;
+        }
+        check_range("advanced.sand_quantum_m", a.sand_quantum_m, 0.0, true, 1.0)?;
+        check_range("advanced.reference_height_m", a.reference_height_m, 0.0, false, 100.0)?;
+        check_range("advanced.launch_speed_factor", a.launch_speed_factor, 0.0, false, 10.0)?;
+        check_range("advanced.launch_angle_min_deg", a.launch_angle_min_deg, 0.0, false, 90.0)?;
+        check_range("advanced.launch_angle_max_deg", a.launch_angle_max_deg, a.launch_angle_min_deg, false, 90.0)?;
+        check_range("advanced.lateral_spread_deg", a.lateral_spread_deg, 0.0, false, 180.0)?;
+        check_range("advanced.normal_restitution", a.normal_restitution, 0.0, false, 1.0)?;
+        check_range("advanced.tangential_restitution", a.tangential_restitution, 0.0, false, 1.0)?;
+        check_range("advanced.rest_speed_m_s", a.rest_speed_m_s, 0.0, true, 100.0)?;
+        check_range("advanced.rebound_probability_max", a.rebound_probability_max, 0.0, false, 1.0)?;
+        check_range("advanced.rebound_probability_rate_s_m", a.rebound_probability_rate_s_m, 0.0, false, 1.0e3)?;
+        if a.collapse_interval_steps == 0 {
+            return Err(err("advanced.collapse_interval_steps", "must be ≥ 1"));
+        }
+        if a.entrain_groups == 0 {
+            return Err(err("advanced.entrain_groups", "must be ≥ 1"));
+        }
+        if a.max_launches_per_cell_step == 0 {
+            return Err(err("advanced.max_launches_per_cell_step", "must be ≥ 1"));
+        }
+        Ok(())
+    }
+
+    pub fn cell_count(&self) -> usize {
+        self.width as usize * self.height as usize
+    }
+
+    /// The roughness length actually used: the given one or d/30.
+    pub fn z0(&self) -> f64 {
+        self.roughness_length_m.unwrap_or_else(|| physics::bare_sand_roughness(self.grain_diameter_m))
+    }
+
+    /// Fluid threshold u*t of the selected law.
+    pub fn threshold(&self) -> f64 {
+        physics::threshold_friction_velocity(self.advanced.threshold_law, self.grain_diameter_m, &self.advanced.materials)
+    }
+
+    /// Whether any cell can entrain (u* > u*t). With no plants the wind is uniform.
+    pub fn above_threshold(&self) -> bool {
+        self.friction_velocity_m_s > self.threshold()
+    }
+
+    /// Mass of one sand quantum, kg.
+    pub fn quantum_mass_kg(&self) -> f64 {
+        self.advanced.materials.bulk_density() * self.cell_size_m * self.cell_size_m * self.advanced.sand_quantum_m
+    }
+
+    /// Launch speed v0 = factor × U(z_ref), m s⁻¹.
+    pub fn launch_speed(&self) -> f64 {
+        self.advanced.launch_speed_factor
+            * physics::log_wind(self.friction_velocity_m_s, self.z0(), self.advanced.reference_height_m)
+    }
+
+    /// Largest height difference (in quanta) allowed between axis and diagonal neighbours.
+    pub fn allowed_step_quanta(&self) -> (i32, i32) {
+        let t = self.repose_angle_deg.to_radians().tan();
+        let q = self.advanced.sand_quantum_m;
+        let clamp = |v: f64| v.floor().clamp(0.0, (1u32 << 30) as f64) as i32;
+        (clamp(t * self.cell_size_m / q), clamp(t * std::f64::consts::SQRT_2 * self.cell_size_m / q))
+    }
+
+    /// Effective number of entrainment groups: never more than cells or pool slots.
+    pub fn group_count(&self) -> u32 {
+        let n = self.cell_count() as u64;
+        (self.advanced.entrain_groups as u64).min(n).min(self.max_particles.max(1) as u64).max(1) as u32
+    }
+}

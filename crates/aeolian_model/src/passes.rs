@@ -1,0 +1,413 @@
+//! CPU twins of the GPU passes (`crates/bevy_aeolian/src/shaders/sand.wgsl`): entrain,
+//! advance (flight + landing + rebound/splash), deposit, collapse. Each function does what
+//! the WGSL entry point of the same name does, in the same order, with the same f32 maths
+//! and the same counter-based random numbers.
+
+use crate::bed::SandBed;
+use crate::kernel::{self, KernelParams, V3, COLLAPSE_DEN, COLLAPSE_W_AXIS, COLLAPSE_W_DIAG};
+use crate::rng::{hash4, unit_open0};
+use bytemuck::{Pod, Zeroable};
+use rayon::prelude::*;
+
+/// Slot is free.
+pub const FREE: u32 = 0;
+/// Grain in flight.
+pub const AIRBORNE: u32 = 1;
+/// Grain at rest, waiting for the deposit pass to turn it into a quantum.
+pub const RESTING: u32 = 2;
+
+/// Random-stream tags (top bits of the 4th hash word).
+pub const TAG_SKIP: u32 = 0x4000_0000;
+pub const TAG_BIRTH: u32 = 0x8000_0000;
+
+/// One pool slot: 32 bytes, the layout of WGSL `Particle`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct Particle {
+    pub pos: [f32; 3],
+    pub flags: u32,
+    pub vel: [f32; 3],
+    /// Birth key: seeds every random draw of this grain, so slot order never matters.
+    pub key: u32,
+}
+
+/// Event counters (64-bit; the GPU keeps them as lo/hi word pairs in this order).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Counters {
+    pub launches: u64,
+    /// Landings that ended a hop (rest, rebound or splash); sliding contacts are not counted.
+    pub impacts: u64,
+    pub rebounds: u64,
+    pub splashes: u64,
+    pub deposits: u64,
+    pub throttled: u64,
+    pub particle_steps: u64,
+    pub nonfinite: u64,
+    /// Sum of downwind displacements of airborne grains, µm (positive and negative parts).
+    pub flux_pos_um: u64,
+    pub flux_neg_um: u64,
+    /// Sum over cells and collapse iterations of |net collapse change|, quanta (each moved
+    /// quantum counts twice: once leaving, once arriving).
+    pub collapse_moved: u64,
+    /// Collapse iterations that actually ran (not skipped as clean).
+    pub collapse_iterations: u64,
+}
+
+/// Number of 64-bit counters, and their u32 word count in the GPU stats buffer.
+pub const COUNTER_COUNT: usize = 12;
+
+impl Counters {
+    pub fn to_array(&self) -> [u64; COUNTER_COUNT] {
+        [
+            self.launches, self.impacts, self.rebounds, self.splashes, self.deposits, self.throttled,
+            self.particle_steps, self.nonfinite, self.flux_pos_um, self.flux_neg_um, self.collapse_moved,
+            self.collapse_iterations,
+        ]
+    }
+
+    pub fn from_array(a: [u64; COUNTER_COUNT]) -> Self {
+        Self {
+            launches: a[0], impacts: a[1], rebounds: a[2], splashes: a[3], deposits: a[4], throttled: a[5],
+            particle_steps: a[6], nonfinite: a[7], flux_pos_um: a[8], flux_neg_um: a[9], collapse_moved: a[10],
+            collapse_iterations: a[11],
+        }
+    }
+
+    /// Reads the GPU's lo/hi word pairs.
+    pub fn from_gpu_words(words: &[u32]) -> Self {
+        let mut a = [0u64; COUNTER_COUNT];
+        for (i, v) in a.iter_mut().enumerate() {
+            *v = words[2 * i] as u64 | ((words[2 * i + 1] as u64) << 32);
+        }
+        Self::from_array(a)
+    }
+
+    /// Grains in the air: every launch ends in exactly one deposit.
+    pub fn airborne(&self) -> u64 {
+        self.launches - self.deposits
+    }
+
+    fn add(&mut self, o: &Counters) {
+        let (a, b) = (self.to_array(), o.to_array());
+        let mut s = [0u64; COUNTER_COUNT];
+        for i in 0..COUNTER_COUNT {
+            s[i] = a[i] + b[i];
+        }
+        *self = Self::from_array(s);
+    }
+}
+
+/// Cell index of a horizontal position (clamped into the grid).
+#[inline]
+pub fn cell_of(k: &KernelParams, p: V3) -> usize {
+    let cx = ((p[0] * k.inv_cell_size).floor().max(0.0) as u32).min(k.width - 1);
+    let cy = ((p[1] * k.inv_cell_size).floor().max(0.0) as u32).min(k.height - 1);
+    (cy * k.width + cx) as usize
+}
+
+#[inline]
+fn surface_m(k: &KernelParams, bed: &SandBed, i: usize) -> f32 {
+    bed.surface_q(i) as f32 * k.quantum_m
+}
+
+/// Periodic wrap of a coordinate into [0, len).
+#[inline]
+pub fn wrap(x: f32, len: f32) -> f32 {
+    let w = x - (x / len).floor() * len;
+    if w >= len || w < 0.0 {
+        0.0
+    } else {
+        w
+    }
+}
+
+/// Upward unit normal of the bed at cell `i` from central differences.
+fn bed_normal(k: &KernelParams, bed: &SandBed, i: usize) -> V3 {
+    let (w, h) = (k.width as usize, k.height as usize);
+    let (x, y) = (i % w, i / w);
+    let e = y * w + (x + 1) % w;
+    let wst = y * w + (x + w - 1) % w;
+    let n = ((y + 1) % h) * w + x;
+    let s = ((y + h - 1) % h) * w + x;
+    let inv2dx = 0.5 * k.inv_cell_size;
+    let gx = (surface_m(k, bed, e) - surface_m(k, bed, wst)) * inv2dx;
+    let gy = (surface_m(k, bed, n) - surface_m(k, bed, s)) * inv2dx;
+    let v = [-gx, -gy, 1.0];
+    kernel::scale(v, 1.0 / kernel::length(v))
+}
+
+/// Launch velocity from four uniform draws.
+#[inline]
+pub fn launch_velocity(k: &KernelParams, speed: f32, r_angle: f32, r_azimuth: f32) -> V3 {
+    let alpha = k.angle_min + r_angle * k.angle_span;
+    let delta = (2.0 * r_azimuth - 1.0) * k.lateral_spread;
+    let (sd, cd) = delta.sin_cos();
+    let hx = k.wind_dir_x * cd - k.wind_dir_y * sd;
+    let hy = k.wind_dir_x * sd + k.wind_dir_y * cd;
+    let (sa, ca) = alpha.sin_cos();
+    [speed * ca * hx, speed * ca * hy, speed * sa]
+}
+
+/// Uniform draw number `r` of the grain with birth key `key` at `step`.
+#[inline]
+pub fn grain_draw(key: u32, step: u32, r: u32) -> f32 {
+    unit_open0(hash4(key, step, r, 0x68e3_1da4))
+}
+
+/// What an impact does to a grain.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Impact {
+    Rest,
+    /// Too slow to leave the bed: the grain keeps only its damped tangential velocity.
+    Slide(V3),
+    Rebound(V3),
+    Splash(V3),
+}
+
+/// Paper 2.1.3: split the velocity against the bed normal, damp both parts, snap small ones
+/// to zero. A grain whose normal part is snapped slides (or rests when nothing is left); an
+/// energetic one rebounds, or (if the cell has sand) splashes one bed grain that leaves with
+/// the rebound speed at a launch angle while the incident grain stops.
+pub fn impact_response(k: &KernelParams, v: V3, n: V3, key: u32, step: u32, sand_available: bool) -> Impact {
+    let vn = kernel::dot(v, n);
+    let vt = kernel::sub(v, kernel::scale(n, vn));
+    let mut vn1 = -vn * k.normal_restitution;
+    let mut vt1 = kernel::scale(vt, k.tangential_restitution);
+    if vn1 < k.rest_speed {
+        vn1 = 0.0;
+    }
+    if kernel::length(vt1) < k.rest_speed {
+        vt1 = [0.0; 3];
+    }
+    if vn1 == 0.0 {
+        // Cannot leave the bed: slide on with the damped tangential velocity (creep), or rest.
+        return if vt1 == [0.0; 3] { Impact::Rest } else { Impact::Slide(vt1) };
+    }
+    let vr = kernel::add(vt1, kernel::scale(n, vn1));
+    let p_reb = k.rebound_max * (1.0 - (-k.rebound_rate * kernel::length(v)).exp());
+    if grain_draw(key, step, 1) <= p_reb || !sand_available {
+        return Impact::Rebound(vr);
+    }
+    let s = kernel::length(vr);
+    let hl = (vt1[0] * vt1[0] + vt1[1] * vt1[1]).sqrt();
+    let (hx, hy) = if hl > 0.0 { (vt1[0] / hl, vt1[1] / hl) } else { (k.wind_dir_x, k.wind_dir_y) };
+    let alpha = k.angle_min + grain_draw(key, step, 2) * k.angle_span;
+    let (sa, ca) = alpha.sin_cos();
+    Impact::Splash([s * ca * hx, s * ca * hy, s * sa])
+}
+
+/// Entrainment: group `g` owns cells g, g+G, … and pool slots g, g+G, …, so launches and slot
+/// allocation need no atomics and are deterministic. Returns true if any grain launched.
+pub fn entrain(k: &KernelParams, step: u32, bed: &mut SandBed, parts: &mut [Particle], c: &mut Counters) -> bool {
+    if !(k.launch_prob > 0.0) || !(k.launch_speed >= k.rest_speed) {
+        return false;
+    }
+    let n_full = k.launch_prob.floor() as u32;
+    let frac = k.launch_prob - n_full as f32;
+    let gc = k.group_count;
+    let mut any = false;
+    for g in 0..gc {
+        let ncells = (k.cell_count - g).div_ceil(gc);
+        let nslots = if k.capacity > g { (k.capacity - g).div_ceil(gc) } else { 0 };
+        let mut st = GroupState { slot: 0, attempts: 0 };
+        if n_full > 0 {
+            for i in 0..ncells {
+                let cell = (g + i * gc) as usize;
+                let n = n_full.min(k.max_launches_per_cell);
+                c.throttled += (n_full - n) as u64;
+                for _ in 0..n {
+                    any |= launch_one(k, step, g, cell, nslots, &mut st, bed, parts, c);
+                }
+            }
+        }
+        if frac > 0.0 && k.skip_log < 0.0 {
+            let mut i: f32 = -1.0;
+            let mut e = 0u32;
+            loop {
+                let u = unit_open0(hash4(k.seed, step, g, TAG_SKIP | e));
+                e += 1;
+                i += 1.0 + (u.ln() / k.skip_log).floor();
+                if !(i < ncells as f32) {
+                    break;
+                }
+                let cell = (g + i as u32 * gc) as usize;
+                any |= launch_one(k, step, g, cell, nslots, &mut st, bed, parts, c);
+            }
+        }
+    }
+    any
+}
+
+struct GroupState {
+    slot: u32,
+    attempts: u32,
+}
+
+#[allow(clippy::too_many_arguments)]
+fn launch_one(
+    k: &KernelParams, step: u32, g: u32, cell: usize, nslots: u32, st: &mut GroupState, bed: &mut SandBed,
+    parts: &mut [Particle], c: &mut Counters,
+) -> bool {
+    let attempt = st.attempts;
+    st.attempts += 1;
+    if bed.sand_q[cell] <= 0 {
+        return false; // bare bedrock: no grain to lift
+    }
+    while st.slot < nslots && parts[(g + st.slot * k.group_count) as usize].flags != FREE {
+        st.slot += 1;
+    }
+    if st.slot >= nslots {
+        c.throttled += 1;
+        return false;
+    }
+    let s = (g + st.slot * k.group_count) as usize;
+    st.slot += 1;
+    bed.sand_q[cell] -= 1;
+    let key = hash4(k.seed, step, g, TAG_BIRTH | attempt);
+    let r = |i: u32| unit_open0(hash4(key, i, 0, 0));
+    let (cx, cy) = ((cell as u32 % k.width) as f32, (cell as u32 / k.width) as f32);
+    let x = (cx + 0.5 + (r(0) - 0.5) * 0.998) * k.cell_size;
+    let y = (cy + 0.5 + (r(1) - 0.5) * 0.998) * k.cell_size;
+    let z = surface_m(k, bed, cell);
+    parts[s] = Particle { pos: [x, y, z], flags: AIRBORNE, vel: launch_velocity(k, k.launch_speed, r(2), r(3)), key };
+    c.launches += 1;
+    true
+}
+
+/// Flight, landing, rebound/splash for every airborne grain (parallel over slots; reads the
+/// bed only). Resting grains are left for [`deposit`].
+pub fn advance(k: &KernelParams, step: u32, bed: &SandBed, parts: &mut [Particle]) -> Counters {
+    parts
+        .par_chunks_mut(4096)
+        .map(|chunk| {
+            let mut c = Counters::default();
+            for p in chunk.iter_mut() {
+                if p.flags == AIRBORNE {
+                    advance_one(k, step, bed, p, &mut c);
+                }
+            }
+            c
+        })
+        .reduce(Counters::default, |mut a, b| {
+            a.add(&b);
+            a
+        })
+}
+
+/// One grain, one step (the body of the WGSL `advance` entry point).
+pub fn advance_one(k: &KernelParams, step: u32, bed: &SandBed, p: &mut Particle, c: &mut Counters) {
+    c.particle_steps += 1;
+    let c0 = cell_of(k, p.pos);
+    let (mut p1, mut v1) = kernel::flight_step(k, p.pos, p.vel, surface_m(k, bed, c0), k.dt);
+    if !p1.iter().chain(v1.iter()).all(|x| x.is_finite()) {
+        // Keep the sand: rest where the grain last was.
+        c.nonfinite += 1;
+        p.flags = RESTING;
+        return;
+    }
+    let along = (p1[0] - p.pos[0]) * k.wind_dir_x + (p1[1] - p.pos[1]) * k.wind_dir_y;
+    let um = (along * 1.0e6).round().clamp(-4_194_304.0, 4_194_304.0) as i32;
+    if um >= 0 {
+        c.flux_pos_um += um as u64;
+    } else {
+        c.flux_neg_um += (-um) as u64;
+    }
+    p1[0] = wrap(p1[0], k.domain_x);
+    p1[1] = wrap(p1[1], k.domain_y);
+    let c1 = cell_of(k, p1);
+    let zb = surface_m(k, bed, c1);
+    if p1[2] <= zb {
+        let n = bed_normal(k, bed, c1);
+        if kernel::dot(v1, n) >= 0.0 {
+            p1[2] = zb;
+        } else {
+            p1[2] = zb;
+            match impact_response(k, v1, n, p.key, step, bed.sand_q[c1] > 0) {
+                Impact::Slide(v) => v1 = v,
+                Impact::Rest => {
+                    c.impacts += 1;
+                    v1 = [0.0; 3];
+                    p.flags = RESTING;
+                }
+                Impact::Rebound(v) => {
+                    c.impacts += 1;
+                    c.rebounds += 1;
+                    v1 = v;
+                }
+                Impact::Splash(v) => {
+                    c.impacts += 1;
+                    c.splashes += 1;
+                    v1 = v;
+                }
+            }
+        }
+    }
+    p.pos = p1;
+    p.vel = v1;
+}
+
+/// Resting grains become quanta in their cell; their slots are freed. Returns true if any.
+pub fn deposit(k: &KernelParams, bed: &mut SandBed, parts: &mut [Particle], c: &mut Counters) -> bool {
+    let mut any = false;
+    for p in parts.iter_mut() {
+        if p.flags == RESTING {
+            bed.sand_q[cell_of(k, p.pos)] += 1;
+            p.flags = FREE;
+            c.deposits += 1;
+            any = true;
+        }
+    }
+    any
+}
+
+/// Sand (quanta) that edge (from → to) carries in one collapse iteration: the excess over the
+/// repose step, distance-weighted, floor-divided (exact integer maths, identical on both
+/// sides of the edge), and at most an eighth of the giver's sand so no cell goes negative.
+#[inline]
+pub fn edge_flux(h_from: i32, h_to: i32, s_from: i32, allowed: i32, w: i32) -> i32 {
+    let ex = h_from - h_to - allowed;
+    if ex <= 0 {
+        return 0;
+    }
+    let f = (ex / COLLAPSE_DEN) * w + ((ex % COLLAPSE_DEN) * w) / COLLAPSE_DEN;
+    f.min(s_from / 8)
+}
+
+/// The eight neighbour offsets: N4 first, then diagonals.
+pub const N8: [(i32, i32); 8] = [(1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (-1, 1), (1, -1), (-1, -1)];
+
+/// Net collapse change of cell i (the WGSL `collapse_flux` body).
+#[inline]
+pub fn collapse_delta(k: &KernelParams, bed: &SandBed, i: usize) -> i32 {
+    let (w, h) = (k.width as i32, k.height as i32);
+    let (x, y) = (i as i32 % w, i as i32 / w);
+    let hi = bed.surface_q(i);
+    let si = bed.sand_q[i];
+    let mut net = 0;
+    for (n, (dx, dy)) in N8.iter().enumerate() {
+        let j = ((y + dy).rem_euclid(h) * w + (x + dx).rem_euclid(w)) as usize;
+        let (allowed, wt) = if n < 4 { (k.allowed_axis_q, COLLAPSE_W_AXIS) } else { (k.allowed_diag_q, COLLAPSE_W_DIAG) };
+        let hj = bed.surface_q(j);
+        net += edge_flux(hj, hi, bed.sand_q[j], allowed, wt) - edge_flux(hi, hj, si, allowed, wt);
+    }
+    net
+}
+
+/// One conservative collapse iteration over the whole bed; returns Σ |net change| (quanta).
+pub fn collapse(k: &KernelParams, bed: &mut SandBed, delta: &mut Vec<i32>) -> u64 {
+    delta.resize(bed.cell_count(), 0);
+    {
+        let b: &SandBed = bed;
+        delta.par_chunks_mut(4096).enumerate().for_each(|(ci, chunk)| {
+            for (o, d) in chunk.iter_mut().enumerate() {
+                *d = collapse_delta(k, b, ci * 4096 + o);
+            }
+        });
+    }
+    let mut moved = 0u64;
+    for (s, d) in bed.sand_q.iter_mut().zip(delta.iter()) {
+        *s += *d;
+        moved += d.unsigned_abs() as u64;
+    }
+    moved
+}

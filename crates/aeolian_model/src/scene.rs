@@ -1,0 +1,268 @@
+//! Scene files (RON, `assets/scenes/*.ron`), initial terrain, 16-bit PNG heightmaps, and the
+//! `metrics.json` record of a run. Field names are a stable interface: extend, don't rename.
+
+use crate::bed::SandBed;
+use crate::params::{AdvancedParams, ParamError, SandParams};
+use crate::rng::{hash4, unit_open0};
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+/// Initial terrain of a scene. Bedrock is the plane z = 0; the surface's lowest point sits
+/// `bedrock_depth_m` above it, so that is the thinnest sand cover at the start.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub enum Terrain {
+    /// Flat sand with a uniform random perturbation in [0, perturbation_m].
+    Flat { perturbation_m: f64 },
+    /// A 16-bit grayscale PNG of exactly grid size: 0 → lowest, 65535 → `height_range_m` higher.
+    /// `path` is relative to the scene file.
+    Heightmap { path: String, height_range_m: f64 },
+    /// A plane rising along +x at `slope_deg` (for avalanche tests), plus a perturbation.
+    Ramp { slope_deg: f64, perturbation_m: f64 },
+}
+
+/// A scene file. See `docs/scenes.md` for every field.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scene {
+    #[serde(default)]
+    pub name: String,
+    pub grid: (u32, u32),
+    pub cell_size_m: f64,
+    pub grain_diameter_m: f64,
+    pub friction_velocity_m_s: f64,
+    pub wind_direction_deg: f64,
+    #[serde(default)]
+    pub roughness_length_m: Option<f64>,
+    pub repose_angle_deg: f64,
+    pub dt_s: f64,
+    pub duration_s: f64,
+    pub max_particles: u32,
+    pub seed: u64,
+    pub terrain: Terrain,
+    pub bedrock_depth_m: f64,
+    #[serde(default)]
+    pub advanced: AdvancedParams,
+}
+
+/// Why a scene could not be used.
+#[derive(Debug)]
+pub enum SceneError {
+    Io { path: PathBuf, error: std::io::Error },
+    Parse { path: PathBuf, message: String },
+    Invalid(ParamError),
+}
+
+impl fmt::Display for SceneError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            SceneError::Io { path, error } => write!(f, "cannot read {}: {error}", path.display()),
+            SceneError::Parse { path, message } => write!(f, "cannot parse {}: {message}", path.display()),
+            SceneError::Invalid(e) => write!(f, "{e}"),
+        }
+    }
+}
+
+impl std::error::Error for SceneError {}
+
+impl From<ParamError> for SceneError {
+    fn from(e: ParamError) -> Self {
+        SceneError::Invalid(e)
+    }
+}
+
+fn invalid(field: &str, message: impl Into<String>) -> SceneError {
+    SceneError::Invalid(ParamError { field: field.into(), message: message.into() })
+}
+
+fn ron_options() -> ron::Options {
+    ron::Options::default().with_default_extension(ron::extensions::Extensions::IMPLICIT_SOME)
+}
+
+impl Scene {
+    /// Parses RON text (`Option` fields may be written without `Some(..)`).
+    pub fn from_ron(text: &str, origin: &Path) -> Result<Self, SceneError> {
+        ron_options().from_str(text).map_err(|e| SceneError::Parse { path: origin.to_path_buf(), message: e.to_string() })
+    }
+
+    /// Reads and parses a scene file.
+    pub fn load(path: &Path) -> Result<Self, SceneError> {
+        let text = std::fs::read_to_string(path).map_err(|error| SceneError::Io { path: path.to_path_buf(), error })?;
+        Self::from_ron(&text, path)
+    }
+
+    /// Writes the scene as pretty RON.
+    pub fn to_ron(&self) -> String {
+        ron_options().to_string_pretty(self, ron::ser::PrettyConfig::default()).expect("scene serialises")
+    }
+
+    /// The simulation parameters of this scene.
+    pub fn params(&self) -> SandParams {
+        SandParams {
+            width: self.grid.0,
+            height: self.grid.1,
+            cell_size_m: self.cell_size_m,
+            grain_diameter_m: self.grain_diameter_m,
+            friction_velocity_m_s: self.friction_velocity_m_s,
+            wind_direction_deg: self.wind_direction_deg,
+            roughness_length_m: self.roughness_length_m,
+            repose_angle_deg: self.repose_angle_deg,
+            dt_s: self.dt_s,
+            max_particles: self.max_particles,
+            seed: self.seed,
+            advanced: self.advanced.clone(),
+        }
+    }
+
+    /// Validates the scene-only fields, then the parameters.
+    pub fn validate(&self) -> Result<(), SceneError> {
+        if !self.duration_s.is_finite() || self.duration_s < 0.0 {
+            return Err(invalid("duration_s", format!("must be a finite number ≥ 0, got {}", self.duration_s)));
+        }
+        if !self.bedrock_depth_m.is_finite() || self.bedrock_depth_m < 0.0 {
+            return Err(invalid("bedrock_depth_m", format!("must be a finite number ≥ 0, got {}", self.bedrock_depth_m)));
+        }
+        match &self.terrain {
+            Terrain::Flat { perturbation_m } | Terrain::Ramp { perturbation_m, .. } if !(perturbation_m.is_finite() && *perturbation_m >= 0.0) => {
+                return Err(invalid("terrain.perturbation_m", format!("must be a finite number ≥ 0, got {perturbation_m}")));
+            }
+            Terrain::Ramp { slope_deg, .. } if !(slope_deg.is_finite() && slope_deg.abs() < 89.0) => {
+                return Err(invalid("terrain.slope_deg", format!("must be finite and in (-89, 89), got {slope_deg}")));
+            }
+            Terrain::Heightmap { height_range_m, .. } if !(height_range_m.is_finite() && *height_range_m >= 0.0) => {
+                return Err(invalid("terrain.height_range_m", format!("must be a finite number ≥ 0, got {height_range_m}")));
+            }
+            _ => {}
+        }
+        self.params().validate()?;
+        Ok(())
+    }
+
+    /// Builds the initial bed. `base_dir` resolves a heightmap's relative path.
+    pub fn build_bed(&self, base_dir: &Path) -> Result<SandBed, SceneError> {
+        self.validate()?;
+        let (w, h) = self.grid;
+        let q = self.advanced.sand_quantum_m;
+        let seed = crate::rng::fold_seed(self.seed);
+        let noise = |i: u32| unit_open0(hash4(seed, 0x7e44_a1u32, i, 0)) as f64;
+        let mut surface: Vec<f64> = match &self.terrain {
+            Terrain::Flat { perturbation_m } => (0..w * h).map(|i| noise(i) * perturbation_m).collect(),
+            Terrain::Ramp { slope_deg, perturbation_m } => {
+                let t = slope_deg.to_radians().tan();
+                (0..w * h).map(|i| ((i % w) as f64 + 0.5) * self.cell_size_m * t + noise(i) * perturbation_m).collect()
+            }
+            Terrain::Heightmap { path, height_range_m } => {
+                let full = base_dir.join(path);
+                let (pw, ph, data) = read_png16(&full).map_err(|m| invalid("terrain.path", m))?;
+                if (pw, ph) != (w, h) {
+                    return Err(invalid("terrain.path", format!("{} is {pw}×{ph} but grid is {w}×{h}", full.display())));
+                }
+                data.iter().map(|&v| v as f64 / 65535.0 * height_range_m).collect()
+            }
+        };
+        let lowest = surface.iter().cloned().fold(f64::INFINITY, f64::min);
+        for s in surface.iter_mut() {
+            *s = *s - lowest + self.bedrock_depth_m;
+        }
+        let max_q = surface.iter().cloned().fold(0.0, f64::max) / q;
+        if max_q > crate::kernel::MAX_COLUMN_QUANTA as f64 {
+            return Err(invalid("advanced.sand_quantum_m", format!("terrain needs {max_q:.3e} quanta per column; at most {} fit — use a larger quantum", crate::kernel::MAX_COLUMN_QUANTA)));
+        }
+        let sand_q = surface.iter().map(|s| (s / q).round() as i32).collect();
+        Ok(SandBed { width: w, height: h, bedrock_q: vec![0; (w * h) as usize], sand_q })
+    }
+}
+
+/// Reads a 16-bit (or 8-bit, scaled) grayscale PNG: (width, height, row-major values).
+pub fn read_png16(path: &Path) -> Result<(u32, u32, Vec<u16>), String> {
+    let file = std::fs::File::open(path).map_err(|e| format!("cannot open {}: {e}", path.display()))?;
+    let mut dec = png::Decoder::new(std::io::BufReader::new(file));
+    dec.set_transformations(png::Transformations::IDENTITY);
+    let mut reader = dec.read_info().map_err(|e| format!("{}: not a PNG: {e}", path.display()))?;
+    let mut buf = vec![0; reader.output_buffer_size().ok_or("PNG too large")?];
+    let info = reader.next_frame(&mut buf).map_err(|e| format!("{}: {e}", path.display()))?;
+    if info.color_type != png::ColorType::Grayscale {
+        return Err(format!("{}: must be grayscale, is {:?}", path.display(), info.color_type));
+    }
+    let data = match info.bit_depth {
+        png::BitDepth::Sixteen => buf[..info.buffer_size()].chunks_exact(2).map(|c| u16::from_be_bytes([c[0], c[1]])).collect(),
+        png::BitDepth::Eight => buf[..info.buffer_size()].iter().map(|&v| v as u16 * 257).collect(),
+        d => return Err(format!("{}: bit depth {d:?} not supported (use 8 or 16)", path.display())),
+    };
+    Ok((info.width, info.height, data))
+}
+
+/// Writes a 16-bit grayscale PNG.
+pub fn write_png16(path: &Path, width: u32, height: u32, data: &[u16]) -> Result<(), String> {
+    let file = std::fs::File::create(path).map_err(|e| format!("cannot create {}: {e}", path.display()))?;
+    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), width, height);
+    enc.set_color(png::ColorType::Grayscale);
+    enc.set_depth(png::BitDepth::Sixteen);
+    let mut w = enc.write_header().map_err(|e| e.to_string())?;
+    let bytes: Vec<u8> = data.iter().flat_map(|v| v.to_be_bytes()).collect();
+    w.write_image_data(&bytes).map_err(|e| e.to_string())
+}
+
+/// Writes bed surface heights as a 16-bit PNG stretched over [min, max]; returns (min, max) m.
+pub fn write_height_png(path: &Path, bed: &SandBed, quantum_m: f64) -> Result<(f64, f64), String> {
+    let s: Vec<i32> = (0..bed.cell_count()).map(|i| bed.surface_q(i)).collect();
+    let (lo, hi) = (*s.iter().min().unwrap_or(&0), *s.iter().max().unwrap_or(&0));
+    let span = (hi - lo).max(1) as f64;
+    let data: Vec<u16> = s.iter().map(|&v| (((v - lo) as f64 / span) * 65535.0).round() as u16).collect();
+    write_png16(path, bed.width, bed.height, &data)?;
+    Ok((lo as f64 * quantum_m, hi as f64 * quantum_m))
+}
+
+/// The `metrics.json` of a headless run. Field names are an interface (extend only).
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct Metrics {
+    pub backend: String,
+    pub adapter: String,
+    pub grid: [u32; 2],
+    pub cell_size_m: f64,
+    pub sim_seconds: f64,
+    pub steps: u64,
+    pub wall_seconds: f64,
+    pub particle_steps: u64,
+    pub sand_quanta_initial: u64,
+    pub sand_quanta_final: u64,
+    pub airborne_final: u64,
+    pub nonfinite: u64,
+    pub max_slope_deg: f64,
+    pub mean_flux_kg_m_s: f64,
+    pub launches: u64,
+    pub throttled_launches: u64,
+    pub seed: u64,
+    // Extensions beyond the required fields.
+    pub scene: String,
+    pub impacts: u64,
+    pub rebounds: u64,
+    pub splashes: u64,
+    pub deposits: u64,
+    pub mean_hop_length_m: f64,
+    pub target_flux_kg_m_s: f64,
+    pub threshold_friction_velocity_m_s: f64,
+    pub transport_length_m: f64,
+    pub collapse_iterations: u64,
+    pub height_min_m: f64,
+    pub height_max_m: f64,
+    pub particle_steps_per_second: f64,
+    pub cell_updates_per_second: f64,
+}
+
+impl Metrics {
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).expect("metrics serialise")
+    }
+}
+
+/// Mean flux q = m_quantum × Σ(downwind displacement) / (area × time), kg m⁻¹ s⁻¹.
+pub fn mean_flux(p: &SandParams, flux_pos_um: u64, flux_neg_um: u64, sim_seconds: f64) -> f64 {
+    if sim_seconds <= 0.0 {
+        return 0.0;
+    }
+    let disp_m = (flux_pos_um as f64 - flux_neg_um as f64) * 1e-6;
+    let area = p.cell_count() as f64 * p.cell_size_m * p.cell_size_m;
+    p.quantum_mass_kg() * disp_m / (area * sim_seconds)
+}

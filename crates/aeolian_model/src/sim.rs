@@ -1,0 +1,197 @@
+//! Run setup shared by both backends (validation, flux-law calibration, kernel constants)
+//! and the CPU backend that steps the CPU twins.
+
+use crate::bed::SandBed;
+use crate::kernel::{self, KernelParams};
+use crate::params::{ParamError, SandParams};
+use crate::passes::{self, Counters, Impact, Particle};
+use crate::physics;
+use crate::rng::{hash4, unit_open0};
+
+/// Result of calibrating the launch rate against the flux law.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Calibration {
+    /// Fluid threshold u*t, m s⁻¹.
+    pub threshold_m_s: f64,
+    /// Target saturated flux q(u*) of the scene's law, kg m⁻¹ s⁻¹.
+    pub target_flux_kg_m_s: f64,
+    /// Mean downwind distance one launched quantum travels until it rests (all its hops and
+    /// the chain of splashes it starts), over a flat bed in the undisturbed wind, m.
+    pub transport_length_m: f64,
+    /// Launches per square metre per second that give the target flux.
+    pub launch_rate_m2_s: f64,
+    /// Expected launches per cell per step.
+    pub launch_prob: f64,
+}
+
+/// Everything both backends need before the first step.
+#[derive(Clone, Debug)]
+pub struct RunSetup {
+    pub params: SandParams,
+    pub kernel: KernelParams,
+    pub calibration: Calibration,
+}
+
+impl RunSetup {
+    /// Validates `params` and `bed`, calibrates the launch rate, builds the kernel constants.
+    pub fn new(params: &SandParams, bed: &SandBed) -> Result<Self, ParamError> {
+        params.validate()?;
+        bed.validate(params.width, params.height)?;
+        let calibration = calibrate(params);
+        let kernel = KernelParams::new(params, calibration.launch_prob);
+        Ok(Self { params: params.clone(), kernel, calibration })
+    }
+}
+
+/// Mean transport length per launch by Monte Carlo over `advanced.calibration_chains` chains
+/// (deterministic for the seed), then launch rate = q / (m_quantum × L).
+pub fn calibrate(p: &SandParams) -> Calibration {
+    let m = &p.advanced.materials;
+    let ut = p.threshold();
+    let q = if p.above_threshold() {
+        physics::saturated_flux(p.advanced.flux_law, p.friction_velocity_m_s, ut, p.grain_diameter_m, m)
+    } else {
+        0.0
+    };
+    let k = KernelParams::new(p, 0.0);
+    let l = if q > 0.0 && k.launch_speed >= k.rest_speed { transport_length(&k, p.advanced.calibration_chains) } else { 0.0 };
+    let rate = if l > 1e-9 && l.is_finite() { q / (p.quantum_mass_kg() * l) } else { 0.0 };
+    let prob = rate * p.cell_size_m * p.cell_size_m * p.dt_s;
+    Calibration {
+        threshold_m_s: ut,
+        target_flux_kg_m_s: q,
+        transport_length_m: l,
+        launch_rate_m2_s: rate,
+        launch_prob: if prob.is_finite() { prob.min(1.0e6) } else { 0.0 },
+    }
+}
+
+/// Flies `chains` launch chains over a flat, sand-covered bed at z = 0 with the run's own
+/// integrator, dt and impact rules; returns the mean downwind distance per chain.
+pub fn transport_length(k: &KernelParams, chains: u32) -> f64 {
+    let flat = [0.0f32, 0.0, 1.0];
+    let max_steps = ((60.0 / k.dt) as u64).clamp(1, 2_000_000);
+    let mut total = 0.0f64;
+    for ch in 0..chains.max(1) {
+        let key = hash4(k.seed, 0xCA11_B8A7, ch, 0);
+        let r = |i: u32| unit_open0(hash4(key, i, 0, 0));
+        let (mut p, mut v) = ([0.0f32; 3], passes::launch_velocity(k, k.launch_speed, r(2), r(3)));
+        let mut step = 0u32;
+        loop {
+            let (p1, mut v1) = kernel::flight_step(k, p, v, 0.0, k.dt);
+            if !p1.iter().chain(v1.iter()).all(|x| x.is_finite()) {
+                break;
+            }
+            let mut p1 = p1;
+            if p1[2] <= 0.0 {
+                p1[2] = 0.0;
+                if v1[2] < 0.0 {
+                    match passes::impact_response(k, v1, flat, key, step, true) {
+                        Impact::Rest => {
+                            total += ((p1[0] * k.wind_dir_x + p1[1] * k.wind_dir_y) as f64).max(0.0);
+                            break;
+                        }
+                        Impact::Rebound(n) | Impact::Splash(n) | Impact::Slide(n) => v1 = n,
+                    }
+                }
+            }
+            p = p1;
+            v = v1;
+            step += 1;
+            if step as u64 >= max_steps {
+                total += ((p[0] * k.wind_dir_x + p[1] * k.wind_dir_y) as f64).max(0.0);
+                break;
+            }
+        }
+    }
+    total / chains.max(1) as f64
+}
+
+/// The CPU backend: the same passes as the GPU, on both cores where it pays.
+pub struct CpuSimulation {
+    pub setup: RunSetup,
+    pub bed: SandBed,
+    pub particles: Vec<Particle>,
+    pub counters: Counters,
+    /// Steps done so far (the `step` word of every random draw).
+    pub step: u32,
+    collapse_dirty: bool,
+    delta: Vec<i32>,
+}
+
+impl CpuSimulation {
+    pub fn new(params: &SandParams, bed: SandBed) -> Result<Self, ParamError> {
+        let setup = RunSetup::new(params, &bed)?;
+        let cap = params.max_particles as usize;
+        Ok(Self { setup, bed, particles: vec![Particle::default(); cap], counters: Counters::default(), step: 0, collapse_dirty: true, delta: Vec::new() })
+    }
+
+    pub fn kernel(&self) -> &KernelParams {
+        &self.setup.kernel
+    }
+
+    /// Bed sand plus airborne grains, quanta: constant for the whole run.
+    pub fn total_sand(&self) -> u64 {
+        self.bed.total_sand() + self.counters.airborne()
+    }
+
+    /// Runs `n` steps: entrain → advance → deposit → (every `collapse_interval_steps`) collapse.
+    pub fn run_steps(&mut self, n: u32) {
+        let k = self.setup.kernel;
+        let interval = self.setup.params.advanced.collapse_interval_steps;
+        let iters = self.setup.params.advanced.collapse_iterations;
+        for _ in 0..n {
+            let s = self.step;
+            if passes::entrain(&k, s, &mut self.bed, &mut self.particles, &mut self.counters) {
+                self.collapse_dirty = true;
+            }
+            if self.counters.airborne() > 0 {
+                let c = passes::advance(&k, s, &self.bed, &mut self.particles);
+                self.counters = Counters::from_array({
+                    let (a, b) = (self.counters.to_array(), c.to_array());
+                    std::array::from_fn(|i| a[i] + b[i])
+                });
+                if passes::deposit(&k, &mut self.bed, &mut self.particles, &mut self.counters) {
+                    self.collapse_dirty = true;
+                }
+            }
+            if (s + 1) % interval == 0 {
+                for _ in 0..iters {
+                    if !self.collapse_dirty {
+                        break;
+                    }
+                    let moved = passes::collapse(&k, &mut self.bed, &mut self.delta);
+                    self.counters.collapse_iterations += 1;
+                    self.counters.collapse_moved += moved;
+                    self.collapse_dirty = moved > 0;
+                }
+            }
+            self.step = self.step.wrapping_add(1);
+        }
+    }
+
+    /// Runs collapse iterations until nothing moves or `max_iters` is reached; returns the
+    /// number of iterations that moved sand.
+    pub fn relax(&mut self, max_iters: u32) -> u32 {
+        let k = self.setup.kernel;
+        for i in 0..max_iters {
+            let moved = passes::collapse(&k, &mut self.bed, &mut self.delta);
+            self.counters.collapse_iterations += 1;
+            self.counters.collapse_moved += moved;
+            if moved == 0 {
+                self.collapse_dirty = false;
+                return i;
+            }
+        }
+        max_iters
+    }
+
+    /// Number of non-finite values among airborne particles and bed heights right now.
+    pub fn nonfinite_now(&self) -> u64 {
+        self.particles
+            .iter()
+            .filter(|p| p.flags != passes::FREE)
+            .map(|p| p.pos.iter().chain(p.vel.iter()).filter(|x| !x.is_finite()).count() as u64)
+            .sum()
+    }
+}

@@ -1,0 +1,294 @@
+//! Model tests: conservation, determinism, avalanche physics, hard inputs, bad inputs.
+//! Everything here runs on the CPU backend in seconds.
+
+use aeolian_model::passes::{self, Particle};
+use aeolian_model::*;
+use std::path::{Path, PathBuf};
+
+fn small(w: u32, h: u32, u_star: f64) -> SandParams {
+    SandParams { width: w, height: h, friction_velocity_m_s: u_star, max_particles: 4096, ..Default::default() }
+}
+
+fn flat_bed(w: u32, h: u32, depth_q: i32, seed: u32) -> SandBed {
+    let mut b = SandBed::uniform(w, h, depth_q);
+    for (i, s) in b.sand_q.iter_mut().enumerate() {
+        *s += (rng::hash4(seed, i as u32, 0, 0) % 200) as i32;
+    }
+    b
+}
+
+fn scenes_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/scenes")
+}
+
+fn run_and_check(p: &SandParams, bed: SandBed, steps: u32) -> CpuSimulation {
+    let mut sim = CpuSimulation::new(p, bed).expect("valid");
+    let total = sim.total_sand();
+    for _ in 0..steps.div_ceil(100) {
+        sim.run_steps(100);
+        assert_eq!(sim.total_sand(), total, "sand not conserved at step {}", sim.step);
+    }
+    assert_eq!(sim.nonfinite_now(), 0);
+    assert!(sim.bed.sand_q.iter().all(|&s| s >= 0), "negative sand");
+    sim
+}
+
+#[test]
+fn sand_is_conserved_exactly_over_1000_steps_with_and_without_collapse() {
+    for (interval, iters) in [(1, 1), (1, 0), (10, 3)] {
+        let mut p = small(64, 48, 0.35);
+        p.advanced.collapse_interval_steps = interval;
+        p.advanced.collapse_iterations = iters;
+        let sim = run_and_check(&p, flat_bed(64, 48, 20_000, 3), 1000);
+        assert!(sim.counters.launches > 1000, "the scene must actually move sand: {:?}", sim.counters);
+        assert!(sim.counters.deposits > 500);
+    }
+}
+
+#[test]
+fn same_seed_is_bit_identical_and_other_seed_differs() {
+    let p = small(40, 40, 0.4);
+    let a = run_and_check(&p, flat_bed(40, 40, 20_000, 1), 400);
+    let b = run_and_check(&p, flat_bed(40, 40, 20_000, 1), 400);
+    assert_eq!(a.bed, b.bed);
+    assert_eq!(a.particles, b.particles);
+    assert_eq!(a.counters, b.counters);
+    let mut p2 = p.clone();
+    p2.seed = 2;
+    let c = run_and_check(&p2, flat_bed(40, 40, 20_000, 1), 400);
+    assert_ne!(a.bed.sand_q, c.bed.sand_q);
+}
+
+#[test]
+fn no_wind_means_nothing_moves() {
+    let p = small(32, 32, 0.0);
+    let bed = flat_bed(32, 32, 10_000, 5);
+    let sim = run_and_check(&p, bed.clone(), 1000);
+    assert_eq!(sim.bed, bed, "heights changed with u* = 0");
+    assert_eq!(sim.counters.launches, 0);
+    assert_eq!(sim.counters.particle_steps, 0);
+    // Below threshold too (Bagnold u*t = 0.178 for 0.15 mm).
+    let sim = run_and_check(&small(32, 32, 0.17), bed.clone(), 500);
+    assert_eq!(sim.bed, bed);
+}
+
+/// A planar ramp steeper than the angle of repose must relax to it (REFERENCE item 8a).
+#[test]
+fn over_steep_planar_ramp_relaxes_to_repose_angle() {
+    let mut p = small(48, 6, 0.0);
+    p.repose_angle_deg = 33.5;
+    let dx = p.cell_size_m;
+    let q = p.advanced.sand_quantum_m;
+    let mut bed = SandBed::uniform(48, 6, 0);
+    for i in 0..bed.cell_count() {
+        let x = (i % 48) as f64;
+        bed.sand_q[i] = (10_000.0 + x * dx / q) as i32; // 45°
+    }
+    let mut sim = CpuSimulation::new(&p, bed).unwrap();
+    let total = sim.total_sand();
+    assert!(sim.bed.max_slope_deg(dx, q) > 44.0);
+    let mut prev_energy = f64::MAX;
+    let mut iterations = 0;
+    while iterations < 200_000 {
+        let moved = sim.relax(200);
+        iterations += 200;
+        // Potential energy Σ h² never rises: relaxation without oscillation.
+        let e: f64 = sim.bed.sand_q.iter().map(|&s| (s as f64).powi(2)).sum();
+        assert!(e <= prev_energy, "energy rose");
+        prev_energy = e;
+        assert!(sim.bed.sand_q.iter().all(|&s| s >= 0));
+        assert_eq!(sim.total_sand(), total);
+        if moved < 200 {
+            break;
+        }
+    }
+    let slope = sim.bed.max_slope_deg(dx, q);
+    // Tolerance: edges stop moving once their excess is under DEN/W quanta (14 axis, 20 diagonal),
+    // i.e. 20 µm over 1.41 cm = 0.08°.
+    assert!(slope <= 33.5 + 0.1, "max slope {slope}° after {iterations} iterations");
+    assert!(slope > 30.0, "ramp flattened too far: {slope}°");
+}
+
+#[test]
+fn collapse_is_conservative_and_nonnegative_on_random_terrain() {
+    let p = small(37, 23, 0.0);
+    let mut bed = SandBed::uniform(37, 23, 0);
+    for i in 0..bed.cell_count() {
+        bed.sand_q[i] = (rng::hash4(9, i as u32, 1, 2) % 40_000) as i32;
+        bed.bedrock_q[i] = (rng::hash4(9, i as u32, 3, 4) % 20_000) as i32;
+    }
+    let mut sim = CpuSimulation::new(&p, bed).unwrap();
+    let total = sim.total_sand();
+    sim.relax(5000);
+    assert_eq!(sim.total_sand(), total);
+    assert!(sim.bed.sand_q.iter().all(|&s| s >= 0));
+}
+
+#[test]
+fn hard_inputs_stay_finite_and_exact() {
+    // dt from 1e-4 to 1 s, all integrators.
+    for dt in [1e-4, 1e-2, 1.0] {
+        for integ in [Integrator::Exponential, Integrator::ExplicitEuler, Integrator::Rk4] {
+            let mut p = small(16, 16, 0.4);
+            p.dt_s = dt;
+            p.advanced.integrator = integ;
+            run_and_check(&p, flat_bed(16, 16, 5000, 2), if dt < 1e-3 { 1000 } else { 200 });
+        }
+    }
+    // u* = 3 m/s.
+    let s = run_and_check(&small(24, 24, 3.0), flat_bed(24, 24, 5000, 2), 300);
+    assert!(s.counters.launches > 0);
+    // Reference height at or below z0: no launch speed, nothing can leave the bed.
+    let mut p = small(16, 16, 0.4);
+    p.advanced.reference_height_m = p.z0() * 0.5;
+    let s = run_and_check(&p, flat_bed(16, 16, 5000, 2), 200);
+    assert_eq!(s.counters.launches, 0);
+    // One column 1000× taller than its neighbours.
+    let mut bed = SandBed::uniform(21, 21, 1000);
+    bed.sand_q[10 * 21 + 10] = 1_000_000;
+    let s = run_and_check(&small(21, 21, 0.4), bed, 500);
+    assert!(s.bed.sand_q[10 * 21 + 10] < 1_000_000, "the column must avalanche");
+    // Sand depleted down to bedrock: half the grid bare.
+    let mut bed = SandBed::uniform(32, 16, 0);
+    for i in 0..bed.cell_count() {
+        if i % 32 < 16 {
+            bed.sand_q[i] = 3;
+        }
+        bed.bedrock_q[i] = 50_000;
+    }
+    let s = run_and_check(&small(32, 16, 0.5), bed, 1000);
+    assert!(s.bed.sand_q.iter().all(|&v| v >= 0));
+    // Pool exhausted every step, and pools of 0 and 1.
+    for cap in [0u32, 1, 8] {
+        let mut p = small(32, 32, 0.6);
+        p.max_particles = cap;
+        let s = run_and_check(&p, flat_bed(32, 32, 5000, 2), 300);
+        assert!(s.counters.throttled > 0, "pool {cap} should throttle");
+        assert!(s.counters.airborne() <= cap as u64);
+    }
+    // 1×N, N×1, 1×1, 3×5 grids.
+    for (w, h) in [(1, 64), (64, 1), (1, 1), (3, 5)] {
+        run_and_check(&small(w, h, 0.5), flat_bed(w, h, 5000, 2), 500);
+    }
+}
+
+#[test]
+fn invalid_settings_name_the_field() {
+    let cases: Vec<(Box<dyn Fn(&mut SandParams)>, &str)> = vec![
+        (Box::new(|p| p.grain_diameter_m = f64::NAN), "grain_diameter_m"),
+        (Box::new(|p| p.grain_diameter_m = -1e-4), "grain_diameter_m"),
+        (Box::new(|p| p.cell_size_m = 0.0), "cell_size_m"),
+        (Box::new(|p| p.width = 0), "grid"),
+        (Box::new(|p| p.friction_velocity_m_s = f64::INFINITY), "friction_velocity_m_s"),
+        (Box::new(|p| p.dt_s = -1.0), "dt_s"),
+        (Box::new(|p| p.advanced.materials.bed_porosity = 1.5), "advanced.materials.bed_porosity"),
+        (Box::new(|p| p.roughness_length_m = Some(0.0)), "roughness_length_m"),
+    ];
+    for (f, field) in cases {
+        let mut p = SandParams::default();
+        f(&mut p);
+        let e = p.validate().expect_err(field);
+        assert_eq!(e.field, field, "{e}");
+        assert!(CpuSimulation::new(&p, SandBed::uniform(p.width.max(1), p.height, 10)).is_err());
+    }
+    // Wrong bed size.
+    let p = SandParams::default();
+    let e = CpuSimulation::new(&p, SandBed::uniform(3, 3, 1)).err().unwrap();
+    assert_eq!(e.field, "terrain");
+}
+
+#[test]
+fn shipped_scenes_parse_and_build() {
+    let mut n = 0;
+    for entry in std::fs::read_dir(scenes_dir()).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "ron") {
+            let scene = Scene::load(&path).unwrap_or_else(|e| panic!("{e}"));
+            let bed = scene.build_bed(path.parent().unwrap()).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            RunSetup::new(&scene.params(), &bed).unwrap();
+            n += 1;
+        }
+    }
+    assert!(n >= 2);
+}
+
+#[test]
+fn bad_scenes_say_what_is_wrong() {
+    let good = std::fs::read_to_string(scenes_dir().join("demo1_ripples.ron")).unwrap();
+    let o = Path::new("x.ron");
+    let typo = good.replace("cell_size_m", "cell_size");
+    let e = Scene::from_ron(&typo, o).unwrap_err().to_string();
+    assert!(e.contains("cell_size"), "{e}");
+    let nan = good.replace("dt_s: 0.004", "dt_s: NaN");
+    let e = Scene::from_ron(&nan, o).unwrap().validate().unwrap_err().to_string();
+    assert!(e.contains("dt_s"), "{e}");
+    let inf = good.replace("bedrock_depth_m: 0.02", "bedrock_depth_m: inf");
+    let e = Scene::from_ron(&inf, o).unwrap().validate().unwrap_err().to_string();
+    assert!(e.contains("bedrock_depth_m"), "{e}");
+    // Heightmap of the wrong size.
+    let dir = std::env::temp_dir().join(format!("aeolian-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    scene::write_png16(&dir.join("hm.png"), 10, 10, &[1000; 100]).unwrap();
+    let hm = good.replace("Flat(perturbation_m: 0.0002)", "Heightmap(path: \"hm.png\", height_range_m: 0.01)");
+    let e = Scene::from_ron(&hm, o).unwrap().build_bed(&dir).unwrap_err().to_string();
+    assert!(e.contains("terrain.path") && e.contains("10×10"), "{e}");
+    // The right size round-trips through the heightmap.
+    let small_scene = hm.replace("grid: (256, 256)", "grid: (10, 10)");
+    let bed = Scene::from_ron(&small_scene, o).unwrap().build_bed(&dir).unwrap();
+    assert!(bed.sand_q.iter().all(|&s| s == 20_000), "uniform PNG → flat bed at bedrock depth");
+}
+
+#[test]
+fn scene_round_trips_through_ron() {
+    let scene = Scene::load(&scenes_dir().join("demo2_strong_wind.ron")).unwrap();
+    let again = Scene::from_ron(&scene.to_ron(), Path::new("x")).unwrap();
+    assert_eq!(scene, again);
+}
+
+/// On a flat bed the calibrated launch rate must reproduce the flux law it targets.
+#[test]
+fn steady_flux_matches_the_flux_law() {
+    for law in [FluxLaw::Bagnold, FluxLaw::Kok2012] {
+        let mut p = small(96, 32, 0.35);
+        p.max_particles = 65536;
+        p.advanced.flux_law = law;
+        let mut sim = CpuSimulation::new(&p, flat_bed(96, 32, 50_000, 4)).unwrap();
+        sim.run_steps(750); // 3 s spin-up
+        let c0 = sim.counters;
+        sim.run_steps(1250); // 5 s average
+        let q = scene::mean_flux(&p, sim.counters.flux_pos_um - c0.flux_pos_um, sim.counters.flux_neg_um - c0.flux_neg_um, 5.0);
+        let target = sim.setup.calibration.target_flux_kg_m_s;
+        // 15 %: Monte-Carlo noise of the 256-chain calibration plus the bed's own roughness.
+        assert!((q / target - 1.0).abs() < 0.15, "{law:?}: flux {q} vs law {target}");
+    }
+}
+
+#[test]
+fn splash_rebound_and_rest_follow_the_impact_rules() {
+    let p = small(8, 8, 0.4);
+    let sim = CpuSimulation::new(&p, SandBed::uniform(8, 8, 100)).unwrap();
+    let k = *sim.kernel();
+    let n = [0.0, 0.0, 1.0];
+    // Slow impact: rests.
+    assert_eq!(passes::impact_response(&k, [0.01, 0.0, -0.02], n, 1, 0, true), passes::Impact::Rest);
+    // Fast impact: rebound or splash, never faster than it came in, and leaves upward.
+    let mut splashes = 0;
+    for key in 0..2000 {
+        let v = [3.0f32, 0.0, -0.5];
+        match passes::impact_response(&k, v, n, key, 7, true) {
+            passes::Impact::Rebound(o) | passes::Impact::Splash(o) => {
+                assert!(kernel::length(o) <= kernel::length(v));
+                assert!(o[2] > 0.0);
+                if matches!(passes::impact_response(&k, v, n, key, 7, true), passes::Impact::Splash(_)) {
+                    splashes += 1;
+                }
+            }
+            other => panic!("{other:?}"),
+        }
+        // No sand in the cell: never a splash.
+        assert!(!matches!(passes::impact_response(&k, v, n, key, 7, false), passes::Impact::Splash(_)));
+    }
+    // P(rebound) = 0.95 (1 − e^{−2·3.04}) = 0.948, so about 5 % splash.
+    assert!((60..150).contains(&splashes), "{splashes}");
+    let _ = Particle::default();
+}
