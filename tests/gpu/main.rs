@@ -1,1 +1,237 @@
-fn main(){}
+//! GPU integration tests: the Bevy plugin's compute passes on a real Vulkan device (lavapipe
+//! on CPU-only machines) against their CPU twins in `aeolian_model`.
+//!
+//! One binary, `harness = false`: GPU apps run one at a time on the main thread. A missing
+//! Vulkan driver is a failure with install instructions, never a silent skip.
+
+use aeolian_model::passes::Counters;
+use aeolian_model::*;
+use bevy_aeolian::headless::{self, HeadlessOptions};
+use bevy_aeolian::plugin::{SandField, SandStatus};
+use std::time::Instant;
+
+struct GpuRun {
+    sand_q: Vec<i32>,
+    counters: Counters,
+    adapter: String,
+}
+
+fn gpu_run(p: &SandParams, bed: &SandBed, steps: u64, substeps: u32) -> GpuRun {
+    let mut app = headless::build_app(&HeadlessOptions { substeps_per_frame: substeps, log: false }).unwrap_or_else(|e| panic!("{e}"));
+    let status = headless::start(&mut app, SandField { params: p.clone(), initial_bed: bed.clone() });
+    assert!(matches!(status, SandStatus::Running { .. }), "{status:?}");
+    headless::run_steps(&mut app, steps, |_| {}).unwrap();
+    let sand_q = headless::read_heights(&mut app).unwrap();
+    let st = headless::stats(&app);
+    GpuRun { sand_q, counters: st.stats.counters, adapter: st.adapter }
+}
+
+fn cpu_run(p: &SandParams, bed: &SandBed, steps: u32) -> CpuSimulation {
+    let mut sim = CpuSimulation::new(p, bed.clone()).unwrap();
+    sim.run_steps(steps);
+    sim
+}
+
+fn small(w: u32, h: u32, u_star: f64) -> SandParams {
+    SandParams { width: w, height: h, friction_velocity_m_s: u_star, max_particles: 4096, ..Default::default() }
+}
+
+fn rough_bed(w: u32, h: u32, depth: i32, amp: u32, seed: u32) -> SandBed {
+    let mut b = SandBed::uniform(w, h, depth);
+    for (i, s) in b.sand_q.iter_mut().enumerate() {
+        *s += (rng::hash4(seed, i as u32, 0, 0) % amp.max(1)) as i32;
+    }
+    b
+}
+
+fn total(sand: &[i32], c: &Counters) -> u64 {
+    sand.iter().map(|&v| v as i64).sum::<i64>() as u64 + c.airborne()
+}
+
+fn assert_conserved(name: &str, bed: &SandBed, r: &GpuRun) {
+    assert_eq!(total(&r.sand_q, &r.counters), bed.total_sand(), "{name}: sand not conserved");
+    assert!(r.sand_q.iter().all(|&s| s >= 0), "{name}: negative sand");
+    assert_eq!(r.counters.nonfinite, 0, "{name}: non-finite grains");
+}
+
+fn collapse_matches_cpu_bit_for_bit() {
+    let mut p = small(45, 31, 0.0);
+    p.advanced.collapse_interval_steps = 1;
+    p.advanced.collapse_iterations = 4;
+    let mut bed = SandBed::uniform(45, 31, 0);
+    for i in 0..bed.cell_count() {
+        bed.sand_q[i] = (rng::hash4(11, i as u32, 1, 2) % 60_000) as i32;
+        bed.bedrock_q[i] = (rng::hash4(11, i as u32, 3, 4) % 30_000) as i32;
+    }
+    let gpu = gpu_run(&p, &bed, 60, 16);
+    let cpu = cpu_run(&p, &bed, 60);
+    assert!(cpu.counters.collapse_moved > 0, "terrain must avalanche");
+    assert_eq!(gpu.sand_q, cpu.bed.sand_q, "GPU collapse differs from CPU");
+    assert_eq!(gpu.counters.collapse_moved, cpu.counters.collapse_moved);
+    assert_eq!(gpu.counters.collapse_iterations, cpu.counters.collapse_iterations);
+    println!("    adapter: {}; moved {} quanta in {} iterations", gpu.adapter, cpu.counters.collapse_moved, cpu.counters.collapse_iterations);
+}
+
+fn planar_ramp_relaxes_on_gpu() {
+    let mut p = small(48, 6, 0.0);
+    p.advanced.collapse_interval_steps = 1;
+    p.advanced.collapse_iterations = 64;
+    let (dx, q) = (p.cell_size_m, p.advanced.sand_quantum_m);
+    let mut bed = SandBed::uniform(48, 6, 0);
+    for i in 0..bed.cell_count() {
+        bed.sand_q[i] = (10_000.0 + (i % 48) as f64 * dx / q) as i32;
+    }
+    let gpu = gpu_run(&p, &bed, 600, 50);
+    let relaxed = SandBed { sand_q: gpu.sand_q.clone(), ..bed.clone() };
+    let slope = relaxed.max_slope_deg(dx, q);
+    assert!(slope <= p.repose_angle_deg + 0.1, "max slope {slope}°");
+    assert_eq!(relaxed.total_sand(), bed.total_sand());
+    let cpu = cpu_run(&p, &bed, 600);
+    assert_eq!(gpu.sand_q, cpu.bed.sand_q);
+    println!("    45° ramp → {slope:.2}° after {} iterations", gpu.counters.collapse_iterations);
+}
+
+fn sand_conserved_over_1000_steps_with_and_without_collapse() {
+    for iters in [0u32, 1, 3] {
+        let mut p = small(48, 40, 0.4);
+        p.advanced.collapse_interval_steps = 1;
+        p.advanced.collapse_iterations = iters;
+        let bed = rough_bed(48, 40, 20_000, 400, 3);
+        let r = gpu_run(&p, &bed, 1000, 100);
+        assert_conserved("1000 steps", &bed, &r);
+        assert!(r.counters.launches > 1000 && r.counters.deposits > 500, "{:?}", r.counters);
+        assert_eq!(r.counters.deposits + r.counters.airborne(), r.counters.launches);
+    }
+}
+
+fn same_seed_same_heights_other_seed_differs() {
+    let p = small(40, 40, 0.4);
+    let bed = rough_bed(40, 40, 20_000, 400, 1);
+    let a = gpu_run(&p, &bed, 400, 50);
+    let b = gpu_run(&p, &bed, 400, 100);
+    assert_eq!(a.sand_q, b.sand_q, "same seed (different substeps per frame) must be bit-identical");
+    assert_eq!(a.counters, b.counters);
+    let mut p2 = p.clone();
+    p2.seed = 99;
+    let c = gpu_run(&p2, &bed, 400, 50);
+    assert_ne!(a.sand_q, c.sand_q);
+}
+
+/// The GPU and CPU run the same model but not the same bits (f32 transcendentals differ by
+/// ulps, and each grain's path is chaotic), so their statistics must agree: 5 % covers the
+/// Monte-Carlo noise of ~10⁵ launches (≈ 0.3 %) with room for the bed's feedback.
+fn saltation_statistics_match_cpu() {
+    let mut p = small(64, 64, 0.35);
+    p.max_particles = 16384;
+    let bed = rough_bed(64, 64, 40_000, 200, 5);
+    let steps = 1500;
+    let g = gpu_run(&p, &bed, steps, 100);
+    let c = cpu_run(&p, &bed, steps as u32).counters;
+    assert_conserved("statistics", &bed, &g);
+    let hop = |c: &Counters| (c.flux_pos_um as f64 - c.flux_neg_um as f64) / c.impacts as f64;
+    let flux = |c: &Counters| c.flux_pos_um as f64 - c.flux_neg_um as f64;
+    let rel = |a: f64, b: f64| (a - b).abs() / b;
+    println!("    launches gpu {} cpu {}; hop {:.4} vs {:.4} m; flux ratio {:.4}",
+        g.counters.launches, c.launches, hop(&g.counters) * 1e-6, hop(&c) * 1e-6, flux(&g.counters) / flux(&c));
+    assert!(rel(g.counters.launches as f64, c.launches as f64) < 0.05);
+    assert!(rel(hop(&g.counters), hop(&c)) < 0.05);
+    assert!(rel(flux(&g.counters), flux(&c)) < 0.05);
+    assert!(rel(g.counters.splashes as f64, c.splashes as f64) < 0.10);
+}
+
+fn hard_inputs_on_gpu() {
+    // u* = 0: nothing moves, heights unchanged bit for bit, saltation never dispatched.
+    let bed = rough_bed(32, 32, 10_000, 300, 2);
+    let r = gpu_run(&small(32, 32, 0.0), &bed, 300, 100);
+    assert_eq!(r.sand_q, bed.sand_q);
+    assert_eq!(r.counters.particle_steps, 0);
+    for (name, p, bed, steps) in [
+        ("dt 1e-4", SandParams { dt_s: 1e-4, ..small(16, 16, 0.4) }, rough_bed(16, 16, 5000, 10, 1), 1000u64),
+        ("dt 1 s", SandParams { dt_s: 1.0, ..small(16, 16, 0.4) }, rough_bed(16, 16, 5000, 10, 1), 100),
+        ("u* 3", small(24, 24, 3.0), rough_bed(24, 24, 5000, 10, 1), 300),
+        ("1xN", small(1, 64, 0.5), rough_bed(1, 64, 5000, 10, 1), 300),
+        ("3x5", small(3, 5, 0.5), rough_bed(3, 5, 5000, 10, 1), 300),
+        ("pool 0", SandParams { max_particles: 0, ..small(16, 16, 0.6) }, rough_bed(16, 16, 5000, 10, 1), 200),
+        ("pool 1", SandParams { max_particles: 1, ..small(16, 16, 0.6) }, rough_bed(16, 16, 5000, 10, 1), 200),
+    ] {
+        let r = gpu_run(&p, &bed, steps, 50);
+        assert_conserved(name, &bed, &r);
+        if p.max_particles <= 1 {
+            assert!(r.counters.throttled > 0 && r.counters.airborne() <= p.max_particles as u64, "{name}");
+        }
+    }
+    // Reference height at or below z0: no launches.
+    let mut p = small(16, 16, 0.4);
+    p.advanced.reference_height_m = p.z0();
+    let bed = rough_bed(16, 16, 5000, 10, 1);
+    let r = gpu_run(&p, &bed, 100, 50);
+    assert_eq!(r.counters.launches, 0);
+    assert_eq!(r.sand_q, bed.sand_q);
+    // A column 1000× taller than its neighbours avalanches without losing a quantum.
+    let mut bed = SandBed::uniform(21, 21, 1000);
+    bed.sand_q[220] = 1_000_000;
+    let r = gpu_run(&small(21, 21, 0.4), &bed, 500, 100);
+    assert_conserved("column", &bed, &r);
+    assert!(r.sand_q[220] < 1_000_000);
+    // Sand stripped to bedrock over half the grid.
+    let mut bed = SandBed::uniform(32, 16, 0);
+    for i in 0..bed.cell_count() {
+        bed.bedrock_q[i] = 50_000;
+        bed.sand_q[i] = if i % 32 < 16 { 3 } else { 0 };
+    }
+    let r = gpu_run(&small(32, 16, 0.5), &bed, 500, 100);
+    assert_conserved("stripped", &bed, &r);
+}
+
+fn invalid_settings_are_refused_without_panic() {
+    let mut app = headless::build_app(&HeadlessOptions::default()).unwrap_or_else(|e| panic!("{e}"));
+    let mut p = small(8, 8, 0.3);
+    p.grain_diameter_m = f64::NAN;
+    match headless::start(&mut app, SandField { params: p, initial_bed: SandBed::uniform(8, 8, 10) }) {
+        SandStatus::Invalid(e) => assert_eq!(e.field, "grain_diameter_m"),
+        s => panic!("expected Invalid, got {s:?}"),
+    }
+    // Wrong grid size for the bed.
+    match headless::start(&mut app, SandField { params: small(8, 8, 0.3), initial_bed: SandBed::uniform(4, 4, 10) }) {
+        SandStatus::Invalid(e) => assert_eq!(e.field, "terrain"),
+        s => panic!("expected Invalid, got {s:?}"),
+    }
+    // The app keeps running, and a valid field then starts.
+    headless::frame(&mut app);
+    assert!(matches!(headless::start(&mut app, SandField { params: small(8, 8, 0.3), initial_bed: SandBed::uniform(8, 8, 10) }), SandStatus::Running { .. }));
+}
+
+fn main() {
+    let tests: [(&str, fn()); 7] = [
+        ("collapse_matches_cpu_bit_for_bit", collapse_matches_cpu_bit_for_bit),
+        ("planar_ramp_relaxes_on_gpu", planar_ramp_relaxes_on_gpu),
+        ("sand_conserved_over_1000_steps_with_and_without_collapse", sand_conserved_over_1000_steps_with_and_without_collapse),
+        ("same_seed_same_heights_other_seed_differs", same_seed_same_heights_other_seed_differs),
+        ("saltation_statistics_match_cpu", saltation_statistics_match_cpu),
+        ("hard_inputs_on_gpu", hard_inputs_on_gpu),
+        ("invalid_settings_are_refused_without_panic", invalid_settings_are_refused_without_panic),
+    ];
+    let filter: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with('-')).collect();
+    let (mut passed, mut failed) = (0, 0);
+    for (name, f) in tests {
+        if !filter.is_empty() && !filter.iter().any(|x| name.contains(x.as_str())) {
+            continue;
+        }
+        let t = Instant::now();
+        println!("test {name} ...");
+        match std::panic::catch_unwind(f) {
+            Ok(()) => {
+                passed += 1;
+                println!("test {name} ... ok ({:.1} s)", t.elapsed().as_secs_f64());
+            }
+            Err(_) => {
+                failed += 1;
+                println!("test {name} ... FAILED");
+            }
+        }
+    }
+    println!("\ngpu: {passed} passed, {failed} failed");
+    if failed > 0 {
+        std::process::exit(1);
+    }
+}

@@ -100,8 +100,9 @@ impl Counters {
 /// Cell index of a horizontal position (clamped into the grid).
 #[inline]
 pub fn cell_of(k: &KernelParams, p: V3) -> usize {
-    let cx = ((p[0] * k.inv_cell_size).floor().max(0.0) as u32).min(k.width - 1);
-    let cy = ((p[1] * k.inv_cell_size).floor().max(0.0) as u32).min(k.height - 1);
+    // Clamped as floats before the cast, exactly as the WGSL twin does.
+    let cx = (p[0] * k.inv_cell_size).floor().clamp(0.0, (k.width - 1) as f32) as u32;
+    let cy = (p[1] * k.inv_cell_size).floor().clamp(0.0, (k.height - 1) as f32) as u32;
     (cy * k.width + cx) as usize
 }
 
@@ -306,7 +307,7 @@ pub fn advance_one(k: &KernelParams, step: u32, bed: &SandBed, p: &mut Particle,
         return;
     }
     let along = (p1[0] - p.pos[0]) * k.wind_dir_x + (p1[1] - p.pos[1]) * k.wind_dir_y;
-    let um = (along * 1.0e6).round().clamp(-4_194_304.0, 4_194_304.0) as i32;
+    let um = (along * 1.0e6 + 0.5).floor().clamp(-4_194_304.0, 4_194_304.0) as i32;
     if um >= 0 {
         c.flux_pos_um += um as u64;
     } else {

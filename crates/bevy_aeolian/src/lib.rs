@@ -1,1 +1,27 @@
-pub fn _y(){}
+//! # bevy_aeolian
+//!
+//! Wind-blown sand on the GPU for Bevy 0.19: saltation, deposition/splash and conservative
+//! avalanching as compute passes in the `RenderGraph` schedule, with exact integer sand
+//! conservation. The CPU twin of every pass lives in the `aeolian_model` crate.
+//!
+//! ```no_run
+//! use bevy::prelude::*;
+//! use bevy_aeolian::prelude::*;
+//! # fn demo(scene: aeolian_model::Scene) {
+//! App::new()
+//!     .add_plugins((DefaultPlugins, AeolianPlugin))
+//!     .insert_resource(SandField::from_scene(&scene, std::path::Path::new("assets/scenes")).unwrap())
+//!     .run();
+//! # }
+//! ```
+
+pub mod gpu;
+pub mod headless;
+pub mod plugin;
+
+pub use aeolian_model;
+
+pub mod prelude {
+    pub use crate::plugin::{AeolianPlugin, SandClock, SandField, SandHeights, SandReadbackRequest, SandStats, SandStatus};
+    pub use aeolian_model::{SandBed, SandParams, Scene};
+}

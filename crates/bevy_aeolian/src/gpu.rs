@@ -1,0 +1,322 @@
+//! The GPU engine: buffers, pipelines and dispatch order of the passes in
+//! `shaders/sand.wgsl` (each the twin of a CPU function in `aeolian_model::passes`).
+//!
+//! The engine only records commands into an encoder it is given; the plugin hands it the
+//! `RenderContext` encoder from a `RenderGraph` system, so the simulation is ordinary render
+//! work, submitted with the frame.
+
+use aeolian_model::passes::{Counters, Particle, COUNTER_COUNT};
+use aeolian_model::{RunSetup, SandBed};
+use bevy::render::render_resource::*;
+use bevy::render::renderer::RenderDevice;
+use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::Arc;
+
+/// WGSL source, compiled straight into a `wgpu::ShaderModule` (no asset round trip, so the
+/// passes are ready on the first frame).
+pub const SAND_WGSL: &str = include_str!("shaders/sand.wgsl");
+
+/// Workgroup size of every 1-D pass (`WG` in the shader).
+const WG: u32 = 64;
+/// u32 words in the stats buffer: 12 lo/hi counters, then step and dirty flag.
+pub const STATS_WORDS: usize = 2 * COUNTER_COUNT + 4;
+const S_STEP: usize = 24;
+const S_DIRTY: usize = 25;
+
+/// Workgroup counts for `threads` threads of a 1-D pass, folded into 2-D past 65535.
+pub fn dispatch_size(threads: u32) -> (u32, u32) {
+    let groups = threads.div_ceil(WG).max(1);
+    (groups.min(65535), groups.div_ceil(65535))
+}
+
+/// State of a staging buffer used for readback.
+const IDLE: u8 = 0;
+const COPIED: u8 = 1;
+const MAPPING: u8 = 2;
+const MAPPED: u8 = 3;
+
+/// A MAP_READ buffer with a tiny state machine: copy recorded → map requested → mapped.
+pub struct Staging {
+    pub buffer: Buffer,
+    state: Arc<AtomicU8>,
+    size: u64,
+    /// Simulation step the copy was taken at.
+    pub step: u64,
+}
+
+impl Staging {
+    fn new(device: &RenderDevice, label: &'static str, size: u64) -> Self {
+        let buffer = device.create_buffer(&BufferDescriptor {
+            label: Some(label),
+            size,
+            usage: BufferUsages::MAP_READ | BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        Self { buffer, state: Arc::new(AtomicU8::new(IDLE)), size, step: 0 }
+    }
+
+    pub fn is_idle(&self) -> bool {
+        self.state.load(Ordering::Acquire) == IDLE
+    }
+
+    /// Requests the map; call after the copy was submitted.
+    pub fn request_map(&self) {
+        if self.state.compare_exchange(COPIED, MAPPING, Ordering::AcqRel, Ordering::Acquire).is_ok() {
+            let state = self.state.clone();
+            self.buffer.slice(..).map_async(MapMode::Read, move |r| {
+                // On error the data is lost: go back to idle and let the next frame try again.
+                state.store(if r.is_ok() { MAPPED } else { IDLE }, Ordering::Release);
+            });
+        }
+    }
+
+    /// Returns the bytes if the map completed, and frees the buffer for the next copy.
+    pub fn take(&self) -> Option<Vec<u8>> {
+        if self.state.load(Ordering::Acquire) != MAPPED {
+            return None;
+        }
+        let bytes = self.buffer.slice(..).get_mapped_range().to_vec();
+        self.buffer.unmap();
+        self.state.store(IDLE, Ordering::Release);
+        Some(bytes)
+    }
+}
+
+struct Pipelines {
+    entrain: ComputePipeline,
+    advance: ComputePipeline,
+    deposit: ComputePipeline,
+    collapse_gate: ComputePipeline,
+    collapse_flux: ComputePipeline,
+    collapse_apply: ComputePipeline,
+    end_step: ComputePipeline,
+    write_heights: ComputePipeline,
+}
+
+/// All GPU state of one sand field.
+pub struct GpuSandEngine {
+    pub setup: RunSetup,
+    pub sand: Buffer,
+    pub bedrock: Buffer,
+    pub particles: Buffer,
+    pub stats: Buffer,
+    collapse_args: Buffer,
+    main_group: BindGroup,
+    args_group: BindGroup,
+    pipelines: Pipelines,
+    /// Surface heights in metres (R32Float), written once per frame for rendering.
+    pub height_texture: Texture,
+    pub height_view: TextureView,
+    pub stats_staging: Staging,
+    pub sand_staging: Staging,
+    /// Steps recorded so far (the CPU mirror of the GPU step word).
+    pub steps_recorded: u64,
+}
+
+fn storage_entry(binding: u32, read_only: bool) -> BindGroupLayoutEntry {
+    BindGroupLayoutEntry {
+        binding,
+        visibility: ShaderStages::COMPUTE,
+        ty: BindingType::Buffer { ty: BufferBindingType::Storage { read_only }, has_dynamic_offset: false, min_binding_size: None },
+        count: None,
+    }
+}
+
+impl GpuSandEngine {
+    /// Creates buffers and pipelines and uploads the initial bed. `setup` must come from
+    /// [`RunSetup::new`] on the same `bed` (so the settings are already validated).
+    pub fn new(device: &RenderDevice, setup: RunSetup, bed: &SandBed) -> Self {
+        let k = setup.kernel;
+        let n = bed.cell_count() as u64;
+        let cap = (k.capacity as u64).max(1);
+        let storage = BufferUsages::STORAGE | BufferUsages::COPY_SRC | BufferUsages::COPY_DST;
+        let init = |label: &'static str, contents: &[u8], usage: BufferUsages| {
+            device.create_buffer_with_data(&BufferInitDescriptor { label: Some(label), contents, usage })
+        };
+        let kernel_buf = init("aeolian kernel params", bytemuck::bytes_of(&k), BufferUsages::STORAGE);
+        let bedrock = init("aeolian bedrock", bytemuck::cast_slice(&bed.bedrock_q), storage);
+        let sand = init("aeolian sand", bytemuck::cast_slice(&bed.sand_q), storage);
+        let particles = init("aeolian particles", bytemuck::cast_slice(&vec![Particle::default(); cap as usize]), storage);
+        let mut stats_init = vec![0u32; STATS_WORDS];
+        stats_init[S_DIRTY] = 1;
+        let stats = init("aeolian stats", bytemuck::cast_slice(&stats_init), storage);
+        let delta = device.create_buffer(&BufferDescriptor { label: Some("aeolian collapse delta"), size: n * 4, usage: BufferUsages::STORAGE, mapped_at_creation: false });
+        let collapse_args = init("aeolian collapse args", bytemuck::cast_slice(&[0u32, 1, 1]), BufferUsages::STORAGE | BufferUsages::INDIRECT);
+
+        let height_texture = device.create_texture(&TextureDescriptor {
+            label: Some("aeolian heights"),
+            size: Extent3d { width: k.width, height: k.height, depth_or_array_layers: 1 },
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: TextureDimension::D2,
+            format: TextureFormat::R32Float,
+            usage: TextureUsages::STORAGE_BINDING | TextureUsages::TEXTURE_BINDING | TextureUsages::COPY_SRC,
+            view_formats: &[],
+        });
+        let height_view = height_texture.create_view(&TextureViewDescriptor::default());
+
+        let main_layout = device.create_bind_group_layout(
+            "aeolian main layout",
+            &[
+                storage_entry(0, true),
+                storage_entry(1, true),
+                storage_entry(2, false),
+                storage_entry(3, false),
+                storage_entry(4, false),
+                storage_entry(5, false),
+                BindGroupLayoutEntry {
+                    binding: 6,
+                    visibility: ShaderStages::COMPUTE,
+                    ty: BindingType::StorageTexture { access: StorageTextureAccess::WriteOnly, format: TextureFormat::R32Float, view_dimension: TextureViewDimension::D2 },
+                    count: None,
+                },
+            ],
+        );
+        let args_layout = device.create_bind_group_layout("aeolian args layout", &[storage_entry(0, false)]);
+        let main_group = device.create_bind_group(
+            "aeolian main group",
+            &main_layout,
+            &[
+                BindGroupEntry { binding: 0, resource: kernel_buf.as_entire_binding() },
+                BindGroupEntry { binding: 1, resource: bedrock.as_entire_binding() },
+                BindGroupEntry { binding: 2, resource: sand.as_entire_binding() },
+                BindGroupEntry { binding: 3, resource: particles.as_entire_binding() },
+                BindGroupEntry { binding: 4, resource: stats.as_entire_binding() },
+                BindGroupEntry { binding: 5, resource: delta.as_entire_binding() },
+                BindGroupEntry { binding: 6, resource: BindingResource::TextureView(&height_view) },
+            ],
+        );
+        let args_group = device.create_bind_group("aeolian args group", &args_layout, &[BindGroupEntry { binding: 0, resource: collapse_args.as_entire_binding() }]);
+
+        let module = device.create_and_validate_shader_module(ShaderModuleDescriptor { label: Some("aeolian sand.wgsl"), source: ShaderSource::Wgsl(SAND_WGSL.into()) });
+        let main_pl = device.create_pipeline_layout(&PipelineLayoutDescriptor { label: Some("aeolian main"), bind_group_layouts: &[Some(&main_layout)], immediate_size: 0 });
+        let gate_pl = device.create_pipeline_layout(&PipelineLayoutDescriptor { label: Some("aeolian gate"), bind_group_layouts: &[Some(&main_layout), Some(&args_layout)], immediate_size: 0 });
+        let make = |entry: &'static str, layout: &PipelineLayout| {
+            device.create_compute_pipeline(&RawComputePipelineDescriptor {
+                label: Some(entry),
+                layout: Some(layout),
+                module: &module,
+                entry_point: Some(entry),
+                compilation_options: PipelineCompilationOptions::default(),
+                cache: None,
+            })
+        };
+        let pipelines = Pipelines {
+            entrain: make("entrain", &main_pl),
+            advance: make("advance", &main_pl),
+            deposit: make("deposit", &main_pl),
+            collapse_gate: make("collapse_gate", &gate_pl),
+            collapse_flux: make("collapse_flux", &main_pl),
+            collapse_apply: make("collapse_apply", &main_pl),
+            end_step: make("end_step", &main_pl),
+            write_heights: make("write_heights", &main_pl),
+        };
+        Self {
+            stats_staging: Staging::new(device, "aeolian stats staging", (STATS_WORDS * 4) as u64),
+            sand_staging: Staging::new(device, "aeolian sand staging", n * 4),
+            setup,
+            sand,
+            bedrock,
+            particles,
+            stats,
+            collapse_args,
+            main_group,
+            args_group,
+            pipelines,
+            height_texture,
+            height_view,
+            steps_recorded: 0,
+        }
+    }
+
+    /// Records `n` simulation steps. `saltation` false skips entrain/advance/deposit (the
+    /// caller knows no cell can entrain and nothing is airborne).
+    pub fn record_steps(&mut self, encoder: &mut CommandEncoder, n: u32, saltation: bool) {
+        if n == 0 {
+            return;
+        }
+        let k = self.setup.kernel;
+        let adv = &self.setup.params.advanced;
+        let (interval, iters) = (adv.collapse_interval_steps as u64, adv.collapse_iterations);
+        let entrain_on = saltation && k.launch_prob > 0.0 && k.launch_speed >= k.rest_speed;
+        let mut pass = encoder.begin_compute_pass(&ComputePassDescriptor { label: Some("aeolian steps"), timestamp_writes: None });
+        pass.set_bind_group(0, &self.main_group, &[]);
+        let particles = dispatch_size(k.capacity.max(1));
+        for _ in 0..n {
+            if entrain_on {
+                pass.set_pipeline(&self.pipelines.entrain);
+                let (x, y) = dispatch_size(k.group_count);
+                pass.dispatch_workgroups(x, y, 1);
+            }
+            if saltation && k.capacity > 0 {
+                pass.set_pipeline(&self.pipelines.advance);
+                pass.dispatch_workgroups(particles.0, particles.1, 1);
+                pass.set_pipeline(&self.pipelines.deposit);
+                pass.dispatch_workgroups(particles.0, particles.1, 1);
+            }
+            if (self.steps_recorded + 1) % interval == 0 {
+                for _ in 0..iters {
+                    pass.set_pipeline(&self.pipelines.collapse_gate);
+                    pass.set_bind_group(1, &self.args_group, &[]);
+                    pass.dispatch_workgroups(1, 1, 1);
+                    pass.set_pipeline(&self.pipelines.collapse_flux);
+                    pass.dispatch_workgroups_indirect(&self.collapse_args, 0);
+                    pass.set_pipeline(&self.pipelines.collapse_apply);
+                    pass.dispatch_workgroups_indirect(&self.collapse_args, 0);
+                }
+            }
+            pass.set_pipeline(&self.pipelines.end_step);
+            pass.dispatch_workgroups(1, 1, 1);
+            self.steps_recorded += 1;
+        }
+    }
+
+    /// Writes surface heights (m) into [`Self::height_texture`].
+    pub fn record_write_heights(&self, encoder: &mut CommandEncoder) {
+        let mut pass = encoder.begin_compute_pass(&ComputePassDescriptor { label: Some("aeolian heights"), timestamp_writes: None });
+        pass.set_bind_group(0, &self.main_group, &[]);
+        pass.set_pipeline(&self.pipelines.write_heights);
+        let (x, y) = dispatch_size(self.setup.kernel.cell_count);
+        pass.dispatch_workgroups(x, y, 1);
+    }
+
+    /// Copies the stats (and, with `heights`, the sand buffer) into staging buffers that are
+    /// idle. Returns which copies were recorded.
+    pub fn record_readback(&mut self, encoder: &mut CommandEncoder, heights: bool) -> (bool, bool) {
+        let mut out = (false, false);
+        if self.stats_staging.is_idle() {
+            encoder.copy_buffer_to_buffer(&self.stats, 0, &self.stats_staging.buffer, 0, self.stats_staging.size);
+            self.stats_staging.state.store(COPIED, Ordering::Release);
+            self.stats_staging.step = self.steps_recorded;
+            out.0 = true;
+        }
+        if heights && self.sand_staging.is_idle() {
+            encoder.copy_buffer_to_buffer(&self.sand, 0, &self.sand_staging.buffer, 0, self.sand_staging.size);
+            self.sand_staging.state.store(COPIED, Ordering::Release);
+            self.sand_staging.step = self.steps_recorded;
+            out.1 = true;
+        }
+        out
+    }
+
+    /// Asks for the maps of copies submitted this frame (call after submission).
+    pub fn request_maps(&self) {
+        self.stats_staging.request_map();
+        self.sand_staging.request_map();
+    }
+}
+
+/// Decoded stats buffer.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct GpuStats {
+    pub counters: Counters,
+    /// The GPU's own step word (wraps at 2³²).
+    pub gpu_step: u32,
+    /// Step count at which the copy was taken.
+    pub step: u64,
+}
+
+pub fn decode_stats(bytes: &[u8], step: u64) -> GpuStats {
+    let words: &[u32] = bytemuck::cast_slice(bytes);
+    GpuStats { counters: Counters::from_gpu_words(words), gpu_step: words[S_STEP], step }
+}

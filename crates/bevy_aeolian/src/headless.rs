@@ -1,0 +1,146 @@
+//! Driving the plugin without a window: the headless runner, tests and tools build an app
+//! here, pump `update()` themselves and wait on the device after each frame.
+
+use crate::plugin::{AeolianPlugin, SandClock, SandField, SandHeights, SandReadbackRequest, SandStats, SandStatus};
+use bevy::app::PluginsState;
+use bevy::prelude::*;
+use bevy::render::render_resource::PollType;
+use bevy::render::renderer::RenderDevice;
+use bevy::render::settings::{Backends, RenderCreation, WgpuSettings};
+use bevy::render::RenderPlugin;
+use bevy::window::ExitCondition;
+use std::path::Path;
+
+/// How to install a software Vulkan driver, for error messages.
+pub const INSTALL_HINT: &str = "no Vulkan adapter: install Mesa's lavapipe software driver with \
+`apt-get install -y mesa-vulkan-drivers libvulkan1` (Debian/Ubuntu), or run on a machine with a GPU driver";
+
+/// Fails with [`INSTALL_HINT`] when no Vulkan loader or driver manifest can be found, before
+/// Bevy's renderer would panic with a less helpful message.
+pub fn check_vulkan_available() -> Result<(), String> {
+    let loader = ["/usr/lib/x86_64-linux-gnu/libvulkan.so.1", "/usr/lib/aarch64-linux-gnu/libvulkan.so.1", "/usr/lib/libvulkan.so.1", "/usr/lib64/libvulkan.so.1", "/usr/local/lib/libvulkan.so.1"]
+        .iter()
+        .any(|p| Path::new(p).exists());
+    let env_icd = ["VK_ICD_FILENAMES", "VK_DRIVER_FILES"].iter().any(|v| std::env::var_os(v).is_some_and(|s| !s.is_empty()));
+    let icd = env_icd
+        || ["/usr/share/vulkan/icd.d", "/etc/vulkan/icd.d", "/usr/local/share/vulkan/icd.d"]
+            .iter()
+            .any(|d| std::fs::read_dir(d).map(|mut r| r.next().is_some()).unwrap_or(false));
+    if loader && icd {
+        Ok(())
+    } else {
+        Err(format!("{INSTALL_HINT} (Vulkan loader found: {loader}, driver manifest found: {icd})"))
+    }
+}
+
+/// Options of a headless app.
+#[derive(Clone, Debug)]
+pub struct HeadlessOptions {
+    /// Steps recorded per `update()`.
+    pub substeps_per_frame: u32,
+    /// Install Bevy's `LogPlugin` (only once per process).
+    pub log: bool,
+}
+
+impl Default for HeadlessOptions {
+    fn default() -> Self {
+        Self { substeps_per_frame: 64, log: false }
+    }
+}
+
+/// A windowless Bevy app with the sand plugin, rendering on Vulkan (lavapipe on CPU-only
+/// machines), pipelined rendering off so each `update()` is one whole frame.
+pub fn build_app(opts: &HeadlessOptions) -> Result<App, String> {
+    check_vulkan_available()?;
+    let mut app = App::new();
+    let plugins = DefaultPlugins
+        .set(WindowPlugin { primary_window: None, exit_condition: ExitCondition::DontExit, ..default() })
+        .set(RenderPlugin {
+            render_creation: RenderCreation::Automatic(Box::new(WgpuSettings { backends: Some(Backends::VULKAN), ..default() })),
+            synchronous_pipeline_compilation: true,
+            ..default()
+        })
+        .disable::<bevy::winit::WinitPlugin>()
+        .disable::<bevy::render::pipelined_rendering::PipelinedRenderingPlugin>();
+    if opts.log {
+        app.add_plugins(plugins);
+    } else {
+        app.add_plugins(plugins.disable::<bevy::log::LogPlugin>());
+    }
+    app.add_plugins(AeolianPlugin);
+    let mut clock = SandClock::default();
+    clock.substeps_per_frame = opts.substeps_per_frame;
+    clock.remaining_steps = Some(0);
+    app.insert_resource(clock);
+    while app.plugins_state() == PluginsState::Adding {
+        bevy::tasks::tick_global_task_pools_on_main_thread();
+    }
+    app.finish();
+    app.cleanup();
+    if app.world().get_resource::<RenderDevice>().is_none() {
+        return Err(INSTALL_HINT.to_string());
+    }
+    Ok(app)
+}
+
+/// One frame plus a blocking wait for the GPU, so readbacks land on the next frame.
+pub fn frame(app: &mut App) {
+    app.update();
+    let _ = app.world().resource::<RenderDevice>().poll(PollType::wait_indefinitely());
+}
+
+/// Starts `field` and runs frames until the render world has built its engine (or the field
+/// was refused). Returns the status.
+pub fn start(app: &mut App, field: SandField) -> SandStatus {
+    app.insert_resource(field);
+    for _ in 0..3 {
+        frame(app);
+    }
+    app.world().resource::<SandStatus>().clone()
+}
+
+/// Runs exactly `n` more steps and waits until their stats have been read back.
+/// `progress` is called once per frame with the steps done so far.
+pub fn run_steps(app: &mut App, n: u64, mut progress: impl FnMut(u64)) -> Result<(), String> {
+    let target = app.world().resource::<SandStats>().stats.step + n + pending(app);
+    app.world_mut().resource_mut::<SandClock>().remaining_steps = Some(n);
+    let mut idle_frames = 0;
+    loop {
+        frame(app);
+        let done = app.world().resource::<SandStats>().stats.step;
+        progress(done);
+        if done >= target {
+            return Ok(());
+        }
+        idle_frames += 1;
+        if idle_frames > 1_000_000 {
+            return Err("GPU simulation made no progress".into());
+        }
+        if !matches!(*app.world().resource::<SandStatus>(), SandStatus::Running { .. }) {
+            return Err(format!("simulation not running: {:?}", app.world().resource::<SandStatus>()));
+        }
+    }
+}
+
+fn pending(app: &App) -> u64 {
+    app.world().resource::<SandClock>().remaining_steps.unwrap_or(0)
+}
+
+/// Reads the bed back (sand quanta per cell) at the current step.
+pub fn read_heights(app: &mut App) -> Result<Vec<i32>, String> {
+    let step = app.world().resource::<SandStats>().stats.step;
+    app.world_mut().resource_mut::<SandReadbackRequest>().heights = true;
+    for _ in 0..64 {
+        frame(app);
+        let h = app.world().resource::<SandHeights>();
+        if !app.world().resource::<SandReadbackRequest>().heights && h.step >= step {
+            return Ok(h.sand_q.clone());
+        }
+    }
+    Err("height readback did not arrive".into())
+}
+
+/// Latest stats.
+pub fn stats(app: &App) -> SandStats {
+    app.world().resource::<SandStats>().clone()
+}

@@ -1,0 +1,262 @@
+//! The Bevy plugin: main-world resources (field, clock, status, results), extraction, and the
+//! render-world systems that own the [`GpuSandEngine`].
+//!
+//! Data flow per frame:
+//! 1. main world: [`SandField`] changes are validated (errors logged, field named, nothing
+//!    starts); the [`SandClock`] turns time into a whole number of steps → [`SandControl`];
+//! 2. extract: [`SandControl`] is copied into the render world (always, so a paused clock
+//!    really runs zero steps);
+//! 3. render world `PrepareResources`: (re)build the engine when the field changed; collect
+//!    finished readbacks and send them to the main world;
+//! 4. `RenderGraph`, before `camera_driver`: record the steps, the height texture, and the
+//!    readback copies into the frame's command encoder;
+//! 5. `Cleanup`: request the maps of the copies just submitted.
+
+use crate::gpu::{decode_stats, GpuSandEngine, GpuStats};
+use aeolian_model::{ParamError, RunSetup, SandBed, SandParams, Scene, SceneError};
+use bevy::core_pipeline::schedule::camera_driver;
+use bevy::prelude::*;
+use bevy::render::renderer::{RenderAdapterInfo, RenderContext, RenderDevice, RenderGraph, RenderGraphSystems};
+use bevy::render::render_resource::PollType;
+use bevy::render::{Extract, ExtractSchedule, Render, RenderApp, RenderSystems};
+use std::path::Path;
+use std::sync::mpsc::{channel, Receiver, Sender};
+use std::sync::{Arc, Mutex};
+
+/// Adds the GPU sand simulation. Insert a [`SandField`] to start one.
+pub struct AeolianPlugin;
+
+/// A sand field to simulate: parameters plus its initial bed. Inserting or changing it
+/// (re)starts the simulation from that bed.
+#[derive(Resource, Clone, Debug)]
+pub struct SandField {
+    pub params: SandParams,
+    pub initial_bed: SandBed,
+}
+
+impl SandField {
+    /// Builds a field from a scene file's contents (`base_dir` resolves heightmap paths).
+    pub fn from_scene(scene: &Scene, base_dir: &Path) -> Result<Self, SceneError> {
+        Ok(Self { params: scene.params(), initial_bed: scene.build_bed(base_dir)? })
+    }
+}
+
+/// The simulation clock: how many fixed `dt_s` steps run per rendered frame.
+#[derive(Resource, Clone, Debug)]
+pub struct SandClock {
+    pub paused: bool,
+    /// Steps per frame at `time_scale` 1.
+    pub substeps_per_frame: u32,
+    /// Multiplies the steps per frame (fractions accumulate across frames).
+    pub time_scale: f64,
+    /// When set, stop after this many more steps (headless runs and tests).
+    pub remaining_steps: Option<u64>,
+    single_steps: u32,
+    accumulator: f64,
+}
+
+impl Default for SandClock {
+    fn default() -> Self {
+        Self { paused: false, substeps_per_frame: 8, time_scale: 1.0, remaining_steps: None, single_steps: 0, accumulator: 0.0 }
+    }
+}
+
+impl SandClock {
+    /// Runs exactly one step on the next frame, paused or not.
+    pub fn single_step(&mut self) {
+        self.single_steps += 1;
+    }
+
+    fn take_steps(&mut self) -> u32 {
+        let mut n = self.single_steps;
+        self.single_steps = 0;
+        if !self.paused && self.time_scale.is_finite() && self.time_scale > 0.0 {
+            self.accumulator += self.substeps_per_frame as f64 * self.time_scale;
+            let whole = self.accumulator.floor().min(1.0e6);
+            self.accumulator -= whole;
+            n = n.saturating_add(whole as u32);
+        }
+        if let Some(rem) = self.remaining_steps.as_mut() {
+            let take = (n as u64).min(*rem);
+            *rem -= take;
+            n = take as u32;
+        }
+        n
+    }
+}
+
+/// Whether the simulation runs, and why not if it does not.
+#[derive(Resource, Clone, Debug, Default, PartialEq)]
+pub enum SandStatus {
+    /// No [`SandField`] yet.
+    #[default]
+    Idle,
+    /// The field was refused; nothing runs until it is fixed.
+    Invalid(ParamError),
+    Running { generation: u32 },
+}
+
+/// Latest GPU counters (a frame or two behind the GPU).
+#[derive(Resource, Clone, Debug, Default)]
+pub struct SandStats {
+    pub generation: u32,
+    pub stats: GpuStats,
+    /// Name of the GPU adapter running the passes.
+    pub adapter: String,
+    /// Sand in the initial bed, quanta: `bed + airborne` must always equal this.
+    pub initial_sand: u64,
+    /// The setup (calibration, kernel constants) of the running field.
+    pub setup: Option<RunSetup>,
+}
+
+/// Latest sand heights read back from the GPU, on request ([`SandReadbackRequest`]).
+#[derive(Resource, Clone, Debug, Default)]
+pub struct SandHeights {
+    pub generation: u32,
+    /// Steps done when the copy was taken.
+    pub step: u64,
+    /// Sand quanta per cell (bedrock is constant and known from the field).
+    pub sand_q: Vec<i32>,
+}
+
+/// Set `heights = true` to read the bed back; it is cleared when [`SandHeights`] arrives.
+#[derive(Resource, Clone, Debug, Default)]
+pub struct SandReadbackRequest {
+    pub heights: bool,
+}
+
+/// What the render world should do this frame (copied over every frame by extraction).
+#[derive(Resource, Clone, Debug, Default)]
+pub struct SandControl {
+    pub generation: u32,
+    pub start: Option<Arc<(RunSetup, SandBed)>>,
+    pub steps_this_frame: u32,
+    pub want_heights: bool,
+}
+
+enum SandMessage {
+    Stats { generation: u32, stats: GpuStats, adapter: String },
+    Heights { generation: u32, step: u64, sand_q: Vec<i32> },
+}
+
+#[derive(Resource)]
+struct SandInbox(Mutex<Receiver<SandMessage>>);
+
+/// Render-world state: the engine of the current field.
+#[derive(Resource)]
+pub struct RenderSandState {
+    pub engine: Option<GpuSandEngine>,
+    pub generation: u32,
+    sender: Sender<SandMessage>,
+}
+
+impl Plugin for AeolianPlugin {
+    fn build(&self, app: &mut App) {
+        let (tx, rx) = channel();
+        app.init_resource::<SandClock>()
+            .init_resource::<SandStatus>()
+            .init_resource::<SandStats>()
+            .init_resource::<SandHeights>()
+            .init_resource::<SandReadbackRequest>()
+            .init_resource::<SandControl>()
+            .insert_resource(SandInbox(Mutex::new(rx)))
+            .add_systems(PreUpdate, receive_results)
+            .add_systems(PostUpdate, (start_field, drive_clock).chain());
+        let Some(render_app) = app.get_sub_app_mut(RenderApp) else {
+            warn!("bevy_aeolian: no RenderApp (rendering disabled); the GPU simulation will not run");
+            return;
+        };
+        render_app
+            .insert_resource(RenderSandState { engine: None, generation: 0, sender: tx })
+            .init_resource::<SandControl>()
+            .add_systems(ExtractSchedule, extract_control)
+            .add_systems(Render, prepare_engine.in_set(RenderSystems::PrepareResources))
+            .add_systems(Render, request_maps.in_set(RenderSystems::Cleanup))
+            .add_systems(RenderGraph, run_sand_passes.in_set(RenderGraphSystems::Render).before(camera_driver));
+    }
+}
+
+/// Validates a new or changed [`SandField`] and hands it to the render world.
+fn start_field(field: Option<Res<SandField>>, mut status: ResMut<SandStatus>, mut control: ResMut<SandControl>, mut stats: ResMut<SandStats>) {
+    let Some(field) = field else { return };
+    if !field.is_changed() {
+        return;
+    }
+    match RunSetup::new(&field.params, &field.initial_bed) {
+        Err(e) => {
+            error!("bevy_aeolian: sand field refused, {e}");
+            *status = SandStatus::Invalid(e);
+            control.start = None;
+            control.generation += 1;
+        }
+        Ok(setup) => {
+            control.generation += 1;
+            *stats = SandStats { generation: control.generation, initial_sand: field.initial_bed.total_sand(), setup: Some(setup.clone()), ..default() };
+            control.start = Some(Arc::new((setup, field.initial_bed.clone())));
+            *status = SandStatus::Running { generation: control.generation };
+        }
+    }
+}
+
+fn drive_clock(mut clock: ResMut<SandClock>, mut control: ResMut<SandControl>, status: Res<SandStatus>, req: Res<SandReadbackRequest>) {
+    control.steps_this_frame = if matches!(*status, SandStatus::Running { .. }) { clock.take_steps() } else { 0 };
+    control.want_heights = req.heights;
+}
+
+fn receive_results(inbox: Res<SandInbox>, mut stats: ResMut<SandStats>, mut heights: ResMut<SandHeights>, mut req: ResMut<SandReadbackRequest>, control: Res<SandControl>) {
+    let rx = inbox.0.lock().unwrap_or_else(|p| p.into_inner());
+    while let Ok(msg) = rx.try_recv() {
+        match msg {
+            SandMessage::Stats { generation, stats: s, adapter } if generation == control.generation => {
+                stats.stats = s;
+                stats.adapter = adapter;
+            }
+            SandMessage::Heights { generation, step, sand_q } if generation == control.generation => {
+                *heights = SandHeights { generation, step, sand_q };
+                req.heights = false;
+            }
+            _ => {}
+        }
+    }
+}
+
+fn extract_control(mut commands: Commands, control: Extract<Res<SandControl>>) {
+    commands.insert_resource(control.clone());
+}
+
+fn prepare_engine(mut state: ResMut<RenderSandState>, control: Res<SandControl>, device: Res<RenderDevice>, adapter: Res<RenderAdapterInfo>) {
+    if control.generation != state.generation {
+        state.generation = control.generation;
+        state.engine = control.start.as_ref().map(|s| GpuSandEngine::new(&device, s.0.clone(), &s.1));
+    }
+    let _ = device.poll(PollType::Poll);
+    let generation = state.generation;
+    if let Some(engine) = state.engine.as_ref() {
+        if let Some(bytes) = engine.stats_staging.take() {
+            let stats = decode_stats(&bytes, engine.stats_staging.step);
+            let _ = state.sender.send(SandMessage::Stats { generation, stats, adapter: adapter.0.name.clone() });
+        }
+        if let Some(bytes) = engine.sand_staging.take() {
+            let sand_q = bytemuck::cast_slice(&bytes).to_vec();
+            let _ = state.sender.send(SandMessage::Heights { generation, step: engine.sand_staging.step, sand_q });
+        }
+    }
+}
+
+/// The compute passes, recorded into the frame's encoder before any camera renders.
+fn run_sand_passes(mut ctx: RenderContext, mut state: ResMut<RenderSandState>, control: Res<SandControl>) {
+    let Some(engine) = state.engine.as_mut() else { return };
+    let encoder = ctx.command_encoder();
+    // Grains can only be airborne if some cell can entrain: the settings of a running field
+    // are fixed, so below threshold the saltation passes are never dispatched.
+    let saltation = engine.setup.kernel.launch_prob > 0.0;
+    engine.record_steps(encoder, control.steps_this_frame, saltation);
+    engine.record_write_heights(encoder);
+    engine.record_readback(encoder, control.want_heights);
+}
+
+fn request_maps(state: Res<RenderSandState>) {
+    if let Some(engine) = state.engine.as_ref() {
+        engine.request_maps();
+    }
+}

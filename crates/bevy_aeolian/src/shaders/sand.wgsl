@@ -1,0 +1,485 @@
+// GPU passes of the sand simulation. Each entry point is the twin of a function in
+// crates/aeolian_model/src/passes.rs (same order of operations, same f32 maths, same
+// counter-based random numbers) and is dispatched by crates/bevy_aeolian/src/gpu.rs.
+//
+// Per step: entrain -> advance -> deposit, then every collapse interval
+// (collapse_gate -> collapse_flux -> collapse_apply) x iterations, then end_step.
+// Heights are integer quanta updated with integer atomics, so sums are order-independent.
+
+struct KernelParams {
+    width: u32, height: u32, cell_count: u32, capacity: u32,
+    group_count: u32, seed: u32, integrator: u32, drag_law: u32,
+    cell_size: f32, inv_cell_size: f32, domain_x: f32, domain_y: f32,
+    quantum_m: f32, dt: f32, gravity: f32, u_star_over_kappa: f32,
+    z0: f32, wind_dir_x: f32, wind_dir_y: f32, drag_k: f32,
+    re_per_speed: f32, inv_response_time: f32, launch_prob: f32, launch_speed: f32,
+    angle_min: f32, angle_span: f32, lateral_spread: f32, normal_restitution: f32,
+    tangential_restitution: f32, rest_speed: f32, max_launches_per_cell: u32, allowed_axis_q: i32,
+    allowed_diag_q: i32, skip_log: f32, rebound_max: f32, rebound_rate: f32,
+    _pad0: u32, _pad1: u32,
+}
+
+struct Particle { pos: vec3<f32>, flags: u32, vel: vec3<f32>, key: u32 }
+
+const FREE: u32 = 0u;
+const AIRBORNE: u32 = 1u;
+const RESTING: u32 = 2u;
+const TAG_SKIP: u32 = 0x40000000u;
+const TAG_BIRTH: u32 = 0x80000000u;
+
+// Counter indices (64-bit, lo/hi words) — same order as `Counters` in passes.rs.
+const C_LAUNCHES: u32 = 0u;
+const C_IMPACTS: u32 = 1u;
+const C_REBOUNDS: u32 = 2u;
+const C_SPLASHES: u32 = 3u;
+const C_DEPOSITS: u32 = 4u;
+const C_THROTTLED: u32 = 5u;
+const C_PARTICLE_STEPS: u32 = 6u;
+const C_NONFINITE: u32 = 7u;
+const C_FLUX_POS: u32 = 8u;
+const C_FLUX_NEG: u32 = 9u;
+const C_COLLAPSE_MOVED: u32 = 10u;
+const C_COLLAPSE_ITERS: u32 = 11u;
+const N_COUNTERS: u32 = 12u;
+// State words after the counters.
+const S_STEP: u32 = 24u;
+const S_DIRTY: u32 = 25u;
+
+const COLLAPSE_W_AXIS: i32 = 10000;
+const COLLAPSE_W_DIAG: i32 = 7071;
+const COLLAPSE_DEN: i32 = 136568;
+const WG: u32 = 64u;
+
+@group(0) @binding(0) var<storage, read> k: KernelParams;
+@group(0) @binding(1) var<storage, read> bedrock: array<i32>;
+@group(0) @binding(2) var<storage, read_write> sand: array<atomic<i32>>;
+@group(0) @binding(3) var<storage, read_write> particles: array<Particle>;
+@group(0) @binding(4) var<storage, read_write> stats: array<atomic<u32>>;
+@group(0) @binding(5) var<storage, read_write> delta: array<i32>;
+@group(0) @binding(6) var height_tex: texture_storage_2d<r32float, write>;
+
+var<workgroup> wg_count: array<atomic<u32>, 12>;
+
+// ---------- shared helpers (twins of rng.rs / kernel.rs / passes.rs) ----------
+
+fn lowbias32(x0: u32) -> u32 {
+    var x = x0;
+    x ^= x >> 16u;
+    x *= 0x7feb352du;
+    x ^= x >> 15u;
+    x *= 0x846ca68bu;
+    x ^= x >> 16u;
+    return x;
+}
+
+fn hash4(a: u32, b: u32, c: u32, d: u32) -> u32 {
+    return lowbias32(lowbias32(lowbias32(lowbias32(a) ^ b) ^ c) ^ d);
+}
+
+fn unit_open0(h: u32) -> f32 {
+    return f32((h >> 8u) + 1u) * (1.0 / 16777216.0);
+}
+
+fn grain_draw(key: u32, step: u32, r: u32) -> f32 {
+    return unit_open0(hash4(key, step, r, 0x68e31da4u));
+}
+
+fn add64(i: u32, x: u32) {
+    if (x == 0u) { return; }
+    let old = atomicAdd(&stats[2u * i], x);
+    if (old > 0xffffffffu - x) {
+        atomicAdd(&stats[2u * i + 1u], 1u);
+    }
+}
+
+// Linear thread index of a 1-D dispatch that may have been folded into 2-D.
+fn thread_index(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
+    return gid.x + gid.y * nwg.x * WG;
+}
+
+fn surface_q(i: u32) -> i32 {
+    return bedrock[i] + atomicLoad(&sand[i]);
+}
+
+fn surface_m(i: u32) -> f32 {
+    return f32(surface_q(i)) * k.quantum_m;
+}
+
+fn cell_of(p: vec3<f32>) -> u32 {
+    let cx = u32(clamp(floor(p.x * k.inv_cell_size), 0.0, f32(k.width - 1u)));
+    let cy = u32(clamp(floor(p.y * k.inv_cell_size), 0.0, f32(k.height - 1u)));
+    return cy * k.width + cx;
+}
+
+fn wrap(x: f32, len: f32) -> f32 {
+    let w = x - floor(x / len) * len;
+    if (w >= len || w < 0.0) { return 0.0; }
+    return w;
+}
+
+fn wind_speed(z: f32) -> f32 {
+    if (z > k.z0) { return k.u_star_over_kappa * log(z / k.z0); }
+    return 0.0;
+}
+
+fn wind_at(z: f32) -> vec3<f32> {
+    let u = wind_speed(z);
+    return vec3<f32>(u * k.wind_dir_x, u * k.wind_dir_y, 0.0);
+}
+
+fn cheng_cd(re0: f32) -> f32 {
+    let re = max(re0, 1e-6);
+    let a = exp(0.43 * log(1.0 + 0.27 * re));
+    let b = exp(0.38 * log(re));
+    return 24.0 / re * a + 0.47 * (1.0 - exp(-0.04 * b));
+}
+
+fn drag_rate(s: f32) -> f32 {
+    if (k.drag_law == 1u) { return k.inv_response_time; }
+    return k.drag_k * cheng_cd(s * k.re_per_speed) * s;
+}
+
+fn accel(v: vec3<f32>, u: vec3<f32>) -> vec3<f32> {
+    let rel = u - v;
+    var a = rel * drag_rate(length(rel));
+    a.z -= k.gravity;
+    return a;
+}
+
+struct State { p: vec3<f32>, v: vec3<f32> }
+
+fn flight_step(p: vec3<f32>, v: vec3<f32>, z_bed: f32, dt: f32) -> State {
+    if (k.integrator == 0u) {
+        let a = accel(v, wind_at(p.z - z_bed));
+        let v1 = v + a * dt;
+        return State(p + v1 * dt, v1);
+    }
+    if (k.integrator == 2u) {
+        let a1 = accel(v, wind_at(p.z - z_bed));
+        let p2 = p + v * (0.5 * dt);
+        let v2 = v + a1 * (0.5 * dt);
+        let a2 = accel(v2, wind_at(p2.z - z_bed));
+        let p3 = p + v2 * (0.5 * dt);
+        let v3 = v + a2 * (0.5 * dt);
+        let a3 = accel(v3, wind_at(p3.z - z_bed));
+        let p4 = p + v3 * dt;
+        let v4 = v + a3 * dt;
+        let a4 = accel(v4, wind_at(p4.z - z_bed));
+        let dp = v + (v2 + v3) * 2.0 + v4;
+        let dv = a1 + (a2 + a3) * 2.0 + a4;
+        return State(p + dp * (dt / 6.0), v + dv * (dt / 6.0));
+    }
+    let z_mid = p.z - z_bed + 0.5 * v.z * dt;
+    let u = wind_at(z_mid);
+    let x = drag_rate(length(u - v)) * dt;
+    var phi: f32;
+    var psi: f32;
+    if (x < 1e-2) {
+        phi = 1.0 - x * (0.5 - x * (1.0 / 6.0 - x / 24.0));
+        psi = 0.5 - x * (1.0 / 6.0 - x * (1.0 / 24.0 - x / 120.0));
+    } else {
+        let e = exp(-x);
+        phi = (1.0 - e) / x;
+        psi = (x - 1.0 + e) / (x * x);
+    }
+    let e = 1.0 - x * phi;
+    let g = vec3<f32>(0.0, 0.0, -k.gravity);
+    let v1 = v * e + u * (1.0 - e) + g * (dt * phi);
+    let p1 = p + u * dt + (v - u) * (dt * phi) + g * (dt * dt * psi);
+    return State(p1, v1);
+}
+
+fn bed_normal(i: u32) -> vec3<f32> {
+    let w = k.width;
+    let h = k.height;
+    let x = i % w;
+    let y = i / w;
+    let e = y * w + (x + 1u) % w;
+    let wst = y * w + (x + w - 1u) % w;
+    let n = ((y + 1u) % h) * w + x;
+    let s = ((y + h - 1u) % h) * w + x;
+    let inv2dx = 0.5 * k.inv_cell_size;
+    let gx = (surface_m(e) - surface_m(wst)) * inv2dx;
+    let gy = (surface_m(n) - surface_m(s)) * inv2dx;
+    let v = vec3<f32>(-gx, -gy, 1.0);
+    return v * (1.0 / length(v));
+}
+
+fn launch_velocity(speed: f32, r_angle: f32, r_azimuth: f32) -> vec3<f32> {
+    let alpha = k.angle_min + r_angle * k.angle_span;
+    let delta_az = (2.0 * r_azimuth - 1.0) * k.lateral_spread;
+    let sd = sin(delta_az);
+    let cd = cos(delta_az);
+    let hx = k.wind_dir_x * cd - k.wind_dir_y * sd;
+    let hy = k.wind_dir_x * sd + k.wind_dir_y * cd;
+    let sa = sin(alpha);
+    let ca = cos(alpha);
+    return vec3<f32>(speed * ca * hx, speed * ca * hy, speed * sa);
+}
+
+// ---------- entrain: one thread per group (owns cells g, g+G, ... and slots g, g+G, ...) ----
+
+var<private> g_slot: u32;
+var<private> g_attempts: u32;
+
+fn launch_one(step: u32, g: u32, cell: u32, nslots: u32) {
+    let attempt = g_attempts;
+    g_attempts += 1u;
+    if (atomicLoad(&sand[cell]) <= 0) { return; }
+    loop {
+        if (g_slot >= nslots) { break; }
+        if (particles[g + g_slot * k.group_count].flags == FREE) { break; }
+        g_slot += 1u;
+    }
+    if (g_slot >= nslots) {
+        add64(C_THROTTLED, 1u);
+        return;
+    }
+    let s = g + g_slot * k.group_count;
+    g_slot += 1u;
+    atomicSub(&sand[cell], 1);
+    let key = hash4(k.seed, step, g, TAG_BIRTH | attempt);
+    let cx = f32(cell % k.width);
+    let cy = f32(cell / k.width);
+    let x = (cx + 0.5 + (unit_open0(hash4(key, 0u, 0u, 0u)) - 0.5) * 0.998) * k.cell_size;
+    let y = (cy + 0.5 + (unit_open0(hash4(key, 1u, 0u, 0u)) - 0.5) * 0.998) * k.cell_size;
+    let z = surface_m(cell);
+    let v = launch_velocity(k.launch_speed, unit_open0(hash4(key, 2u, 0u, 0u)), unit_open0(hash4(key, 3u, 0u, 0u)));
+    particles[s] = Particle(vec3<f32>(x, y, z), AIRBORNE, v, key);
+    add64(C_LAUNCHES, 1u);
+    atomicStore(&stats[S_DIRTY], 1u);
+}
+
+@compute @workgroup_size(64)
+fn entrain(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let g = thread_index(gid, nwg);
+    if (g >= k.group_count) { return; }
+    if (!(k.launch_prob > 0.0) || !(k.launch_speed >= k.rest_speed)) { return; }
+    let step = atomicLoad(&stats[S_STEP]);
+    let gc = k.group_count;
+    let ncells = (k.cell_count - g + gc - 1u) / gc;
+    var nslots = 0u;
+    if (k.capacity > g) { nslots = (k.capacity - g + gc - 1u) / gc; }
+    g_slot = 0u;
+    g_attempts = 0u;
+    let n_full = u32(floor(k.launch_prob));
+    let frac = k.launch_prob - f32(n_full);
+    if (n_full > 0u) {
+        let n = min(n_full, k.max_launches_per_cell);
+        for (var i = 0u; i < ncells; i += 1u) {
+            let cell = g + i * gc;
+            add64(C_THROTTLED, n_full - n);
+            for (var j = 0u; j < n; j += 1u) {
+                launch_one(step, g, cell, nslots);
+            }
+        }
+    }
+    if (frac > 0.0 && k.skip_log < 0.0) {
+        var i: f32 = -1.0;
+        var e = 0u;
+        loop {
+            let u = unit_open0(hash4(k.seed, step, g, TAG_SKIP | e));
+            e += 1u;
+            i += 1.0 + floor(log(u) / k.skip_log);
+            if (!(i < f32(ncells))) { break; }
+            launch_one(step, g, g + u32(i) * gc, nslots);
+        }
+    }
+}
+
+// ---------- advance: flight, landing, rebound/splash (reads the bed, never writes it) ----------
+
+fn is_finite3(v: vec3<f32>) -> bool {
+    // NaN fails every comparison; |inf| fails the bound.
+    return all(abs(v) <= vec3<f32>(3.4e38));
+}
+
+@compute @workgroup_size(64)
+fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+           @builtin(local_invocation_index) lid: u32) {
+    let s = thread_index(gid, nwg);
+    let step = atomicLoad(&stats[S_STEP]);
+    if (s < k.capacity && particles[s].flags == AIRBORNE) {
+        var part = particles[s];
+        atomicAdd(&wg_count[C_PARTICLE_STEPS], 1u);
+        let c0 = cell_of(part.pos);
+        let st = flight_step(part.pos, part.vel, surface_m(c0), k.dt);
+        var p1 = st.p;
+        var v1 = st.v;
+        if (!(is_finite3(p1) && is_finite3(v1))) {
+            atomicAdd(&wg_count[C_NONFINITE], 1u);
+            particles[s].flags = RESTING;
+        } else {
+            let along = (p1.x - part.pos.x) * k.wind_dir_x + (p1.y - part.pos.y) * k.wind_dir_y;
+            let um = i32(clamp(floor(along * 1.0e6 + 0.5), -4194304.0, 4194304.0));
+            if (um >= 0) {
+                atomicAdd(&wg_count[C_FLUX_POS], u32(um));
+            } else {
+                atomicAdd(&wg_count[C_FLUX_NEG], u32(-um));
+            }
+            p1.x = wrap(p1.x, k.domain_x);
+            p1.y = wrap(p1.y, k.domain_y);
+            let c1 = cell_of(p1);
+            let zb = surface_m(c1);
+            var flags = AIRBORNE;
+            if (p1.z <= zb) {
+                let n = bed_normal(c1);
+                p1.z = zb;
+                if (dot(v1, n) < 0.0) {
+                    // impact_response()
+                    let vn = dot(v1, n);
+                    let vt = v1 - n * vn;
+                    var vn1 = -vn * k.normal_restitution;
+                    var vt1 = vt * k.tangential_restitution;
+                    if (vn1 < k.rest_speed) { vn1 = 0.0; }
+                    if (length(vt1) < k.rest_speed) { vt1 = vec3<f32>(0.0); }
+                    if (vn1 == 0.0) {
+                        if (all(vt1 == vec3<f32>(0.0))) {
+                            atomicAdd(&wg_count[C_IMPACTS], 1u);
+                            flags = RESTING;
+                            v1 = vec3<f32>(0.0);
+                        } else {
+                            v1 = vt1;
+                        }
+                    } else {
+                        atomicAdd(&wg_count[C_IMPACTS], 1u);
+                        let vr = vt1 + n * vn1;
+                        let p_reb = k.rebound_max * (1.0 - exp(-k.rebound_rate * length(v1)));
+                        if (grain_draw(part.key, step, 1u) <= p_reb || atomicLoad(&sand[c1]) <= 0) {
+                            atomicAdd(&wg_count[C_REBOUNDS], 1u);
+                            v1 = vr;
+                        } else {
+                            atomicAdd(&wg_count[C_SPLASHES], 1u);
+                            let sp = length(vr);
+                            let hl = sqrt(vt1.x * vt1.x + vt1.y * vt1.y);
+                            var hx = k.wind_dir_x;
+                            var hy = k.wind_dir_y;
+                            if (hl > 0.0) { hx = vt1.x / hl; hy = vt1.y / hl; }
+                            let alpha = k.angle_min + grain_draw(part.key, step, 2u) * k.angle_span;
+                            let sa = sin(alpha);
+                            let ca = cos(alpha);
+                            v1 = vec3<f32>(sp * ca * hx, sp * ca * hy, sp * sa);
+                        }
+                    }
+                }
+            }
+            part.pos = p1;
+            part.vel = v1;
+            part.flags = flags;
+            particles[s] = part;
+        }
+    }
+    workgroupBarrier();
+    if (lid < N_COUNTERS) {
+        add64(lid, atomicLoad(&wg_count[lid]));
+    }
+}
+
+// ---------- deposit: resting grains become quanta ----------
+
+@compute @workgroup_size(64)
+fn deposit(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+           @builtin(local_invocation_index) lid: u32) {
+    let s = thread_index(gid, nwg);
+    if (s < k.capacity && particles[s].flags == RESTING) {
+        atomicAdd(&sand[cell_of(particles[s].pos)], 1);
+        particles[s].flags = FREE;
+        atomicAdd(&wg_count[C_DEPOSITS], 1u);
+    }
+    workgroupBarrier();
+    if (lid == 0u) {
+        let n = atomicLoad(&wg_count[C_DEPOSITS]);
+        add64(C_DEPOSITS, n);
+        if (n > 0u) { atomicStore(&stats[S_DIRTY], 1u); }
+    }
+}
+
+// ---------- collapse: conservative integer edge fluxes ----------
+
+fn edge_flux(h_from: i32, h_to: i32, s_from: i32, allowed: i32, w: i32) -> i32 {
+    let ex = h_from - h_to - allowed;
+    if (ex <= 0) { return 0; }
+    let f = (ex / COLLAPSE_DEN) * w + ((ex % COLLAPSE_DEN) * w) / COLLAPSE_DEN;
+    return min(f, s_from / 8);
+}
+
+@compute @workgroup_size(64)
+fn collapse_flux(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = thread_index(gid, nwg);
+    if (i >= k.cell_count) { return; }
+    let w = i32(k.width);
+    let h = i32(k.height);
+    let x = i32(i) % w;
+    let y = i32(i) / w;
+    let hi = surface_q(i);
+    let si = atomicLoad(&sand[i]);
+    var offs = array<vec2<i32>, 8>(
+        vec2<i32>(1, 0), vec2<i32>(-1, 0), vec2<i32>(0, 1), vec2<i32>(0, -1),
+        vec2<i32>(1, 1), vec2<i32>(-1, 1), vec2<i32>(1, -1), vec2<i32>(-1, -1));
+    var net = 0;
+    for (var n = 0; n < 8; n += 1) {
+        let o = offs[n];
+        let jx = (x + o.x + w) % w;
+        let jy = (y + o.y + h) % h;
+        let j = u32(jy * w + jx);
+        var allowed = k.allowed_diag_q;
+        var wt = COLLAPSE_W_DIAG;
+        if (n < 4) { allowed = k.allowed_axis_q; wt = COLLAPSE_W_AXIS; }
+        let hj = surface_q(j);
+        net += edge_flux(hj, hi, atomicLoad(&sand[j]), allowed, wt) - edge_flux(hi, hj, si, allowed, wt);
+    }
+    delta[i] = net;
+}
+
+@compute @workgroup_size(64)
+fn collapse_apply(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                  @builtin(local_invocation_index) lid: u32) {
+    let i = thread_index(gid, nwg);
+    if (i < k.cell_count) {
+        let d = delta[i];
+        if (d != 0) {
+            atomicAdd(&sand[i], d);
+            atomicAdd(&wg_count[C_COLLAPSE_MOVED], u32(abs(d)));
+        }
+    }
+    workgroupBarrier();
+    if (lid == 0u) {
+        let m = atomicLoad(&wg_count[C_COLLAPSE_MOVED]);
+        add64(C_COLLAPSE_MOVED, m);
+        if (m > 0u) { atomicStore(&stats[S_DIRTY], 1u); }
+        if (gid.x == 0u && gid.y == 0u) { add64(C_COLLAPSE_ITERS, 1u); }
+    }
+}
+
+// ---------- bookkeeping ----------
+
+@group(1) @binding(0) var<storage, read_write> collapse_args: array<u32, 3>;
+
+// Sizes the next collapse iteration's indirect dispatch: zero workgroups when nothing changed
+// since the last iteration (a clean bed is a fixed point), so a quiet bed costs ~nothing.
+@compute @workgroup_size(1)
+fn collapse_gate() {
+    let dirty = atomicExchange(&stats[S_DIRTY], 0u);
+    let groups = (k.cell_count + WG - 1u) / WG;
+    if (dirty != 0u) {
+        collapse_args[0] = min(groups, 65535u);
+        collapse_args[1] = (groups + 65534u) / 65535u;
+    } else {
+        collapse_args[0] = 0u;
+        collapse_args[1] = 1u;
+    }
+    collapse_args[2] = 1u;
+}
+
+@compute @workgroup_size(1)
+fn end_step() {
+    atomicAdd(&stats[S_STEP], 1u);
+}
+
+// Surface heights in metres for rendering.
+@compute @workgroup_size(64)
+fn write_heights(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = thread_index(gid, nwg);
+    if (i >= k.cell_count) { return; }
+    textureStore(height_tex, vec2<u32>(i % k.width, i / k.width), vec4<f32>(surface_m(i), 0.0, 0.0, 1.0));
+}
