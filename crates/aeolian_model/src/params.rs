@@ -51,6 +51,8 @@ pub struct AdvancedParams {
     /// σ for [`DragLaw::Linear`]; `None` = w_s/g.
     pub linear_response_time_s: Option<f64>,
     pub integrator: Integrator,
+    /// Quadratic drag from a C_D·Re lookup table (true) or Cheng's formula every step (false).
+    pub drag_table: bool,
     /// Height of one sand quantum (one particle) spread over a cell, m.
     pub sand_quantum_m: f64,
     /// Height z_ref whose wind sets the launch speed, m.
@@ -92,6 +94,7 @@ impl Default for AdvancedParams {
             drag_law: DragLaw::Quadratic,
             linear_response_time_s: None,
             integrator: Integrator::Exponential,
+            drag_table: true,
             sand_quantum_m: 1.0e-6,
             reference_height_m: 0.01,
             launch_speed_factor: 0.25,

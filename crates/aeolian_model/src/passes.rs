@@ -87,7 +87,7 @@ impl Counters {
         self.launches - self.deposits
     }
 
-    fn add(&mut self, o: &Counters) {
+    pub fn add(&mut self, o: &Counters) {
         let (a, b) = (self.to_array(), o.to_array());
         let mut s = [0u64; COUNTER_COUNT];
         for i in 0..COUNTER_COUNT {
@@ -276,37 +276,60 @@ fn launch_one(
 }
 
 /// Flight, landing, rebound/splash for every airborne grain (parallel over slots; reads the
-/// bed only). Resting grains are left for [`deposit`].
-pub fn advance(k: &KernelParams, step: u32, bed: &SandBed, parts: &mut [Particle]) -> Counters {
+/// bed only). Returns the counters and the slots that came to rest, for [`deposit`].
+pub fn advance(k: &KernelParams, step: u32, bed: &SandBed, parts: &mut [Particle]) -> (Counters, Vec<u32>) {
+    const CHUNK: usize = 4096;
     parts
-        .par_chunks_mut(4096)
-        .map(|chunk| {
+        .par_chunks_mut(CHUNK)
+        .enumerate()
+        .map(|(ci, chunk)| {
             let mut c = Counters::default();
-            for p in chunk.iter_mut() {
+            let mut resting = Vec::new();
+            for (o, p) in chunk.iter_mut().enumerate() {
                 if p.flags == AIRBORNE {
                     advance_one(k, step, bed, p, &mut c);
+                    if p.flags == RESTING {
+                        resting.push((ci * CHUNK + o) as u32);
+                    }
                 }
             }
-            c
+            (c, resting)
         })
-        .reduce(Counters::default, |mut a, b| {
-            a.add(&b);
-            a
-        })
+        .reduce(
+            || (Counters::default(), Vec::new()),
+            |(mut a, mut ra), (b, rb)| {
+                a.add(&b);
+                ra.extend(rb);
+                (a, ra)
+            },
+        )
 }
 
 /// One grain, one step (the body of the WGSL `advance` entry point).
+///
+/// A step that ends below the bed is cut at the crossing (linear interpolation within the
+/// step), so where a grain lands does not depend on dt to first order.
 pub fn advance_one(k: &KernelParams, step: u32, bed: &SandBed, p: &mut Particle, c: &mut Counters) {
     c.particle_steps += 1;
-    let c0 = cell_of(k, p.pos);
-    let (mut p1, mut v1) = kernel::flight_step(k, p.pos, p.vel, surface_m(k, bed, c0), k.dt);
+    let (p0, v0) = (p.pos, p.vel);
+    let (mut p1, mut v1) = kernel::flight_step(k, p0, v0, surface_m(k, bed, cell_of(k, p0)), k.dt);
     if !p1.iter().chain(v1.iter()).all(|x| x.is_finite()) {
         // Keep the sand: rest where the grain last was.
         c.nonfinite += 1;
         p.flags = RESTING;
         return;
     }
-    let along = (p1[0] - p.pos[0]) * k.wind_dir_x + (p1[1] - p.pos[1]) * k.wind_dir_y;
+    let zb1 = surface_m(k, bed, cell_of(k, [wrap(p1[0], k.domain_x), wrap(p1[1], k.domain_y), p1[2]]));
+    let landed = p1[2] <= zb1;
+    if landed {
+        let (h0, h1) = (p0[2] - zb1, p1[2] - zb1);
+        if h0 > 0.0 {
+            let f = h0 / (h0 - h1);
+            p1 = kernel::add(p0, kernel::scale(kernel::sub(p1, p0), f));
+            v1 = kernel::add(v0, kernel::scale(kernel::sub(v1, v0), f));
+        }
+    }
+    let along = (p1[0] - p0[0]) * k.wind_dir_x + (p1[1] - p0[1]) * k.wind_dir_y;
     let um = (along * 1.0e6 + 0.5).floor().clamp(-4_194_304.0, 4_194_304.0) as i32;
     if um >= 0 {
         c.flux_pos_um += um as u64;
@@ -315,15 +338,12 @@ pub fn advance_one(k: &KernelParams, step: u32, bed: &SandBed, p: &mut Particle,
     }
     p1[0] = wrap(p1[0], k.domain_x);
     p1[1] = wrap(p1[1], k.domain_y);
-    let c1 = cell_of(k, p1);
-    let zb = surface_m(k, bed, c1);
-    if p1[2] <= zb {
-        let n = bed_normal(k, bed, c1);
-        if kernel::dot(v1, n) >= 0.0 {
-            p1[2] = zb;
-        } else {
-            p1[2] = zb;
-            match impact_response(k, v1, n, p.key, step, bed.sand_q[c1] > 0) {
+    if landed {
+        let cl = cell_of(k, p1);
+        p1[2] = surface_m(k, bed, cl);
+        let n = bed_normal(k, bed, cl);
+        if kernel::dot(v1, n) < 0.0 {
+            match impact_response(k, v1, n, p.key, step, bed.sand_q[cl] > 0) {
                 Impact::Slide(v) => v1 = v,
                 Impact::Rest => {
                     c.impacts += 1;
@@ -348,17 +368,16 @@ pub fn advance_one(k: &KernelParams, step: u32, bed: &SandBed, p: &mut Particle,
 }
 
 /// Resting grains become quanta in their cell; their slots are freed. Returns true if any.
-pub fn deposit(k: &KernelParams, bed: &mut SandBed, parts: &mut [Particle], c: &mut Counters) -> bool {
-    let mut any = false;
-    for p in parts.iter_mut() {
-        if p.flags == RESTING {
-            bed.sand_q[cell_of(k, p.pos)] += 1;
-            p.flags = FREE;
-            c.deposits += 1;
-            any = true;
-        }
+/// The GPU twin scans every slot; the CPU already knows which slots came to rest.
+pub fn deposit(k: &KernelParams, bed: &mut SandBed, parts: &mut [Particle], resting: &[u32], c: &mut Counters) -> bool {
+    for &s in resting {
+        let p = &mut parts[s as usize];
+        debug_assert_eq!(p.flags, RESTING);
+        bed.sand_q[cell_of(k, p.pos)] += 1;
+        p.flags = FREE;
     }
-    any
+    c.deposits += resting.len() as u64;
+    !resting.is_empty()
 }
 
 /// Sand (quanta) that edge (from → to) carries in one collapse iteration: the excess over the

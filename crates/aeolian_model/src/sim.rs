@@ -78,12 +78,17 @@ pub fn transport_length(k: &KernelParams, chains: u32) -> f64 {
         let (mut p, mut v) = ([0.0f32; 3], passes::launch_velocity(k, k.launch_speed, r(2), r(3)));
         let mut step = 0u32;
         loop {
-            let (p1, mut v1) = kernel::flight_step(k, p, v, 0.0, k.dt);
+            let (mut p1, mut v1) = kernel::flight_step(k, p, v, 0.0, k.dt);
             if !p1.iter().chain(v1.iter()).all(|x| x.is_finite()) {
                 break;
             }
-            let mut p1 = p1;
             if p1[2] <= 0.0 {
+                // Cut the step at the crossing, as `passes::advance_one` does.
+                if p[2] > 0.0 {
+                    let f = p[2] / (p[2] - p1[2]);
+                    p1 = kernel::add(p, kernel::scale(kernel::sub(p1, p), f));
+                    v1 = kernel::add(v, kernel::scale(kernel::sub(v1, v), f));
+                }
                 p1[2] = 0.0;
                 if v1[2] < 0.0 {
                     match passes::impact_response(k, v1, flat, key, step, true) {
@@ -146,12 +151,9 @@ impl CpuSimulation {
                 self.collapse_dirty = true;
             }
             if self.counters.airborne() > 0 {
-                let c = passes::advance(&k, s, &self.bed, &mut self.particles);
-                self.counters = Counters::from_array({
-                    let (a, b) = (self.counters.to_array(), c.to_array());
-                    std::array::from_fn(|i| a[i] + b[i])
-                });
-                if passes::deposit(&k, &mut self.bed, &mut self.particles, &mut self.counters) {
+                let (c, resting) = passes::advance(&k, s, &self.bed, &mut self.particles);
+                self.counters.add(&c);
+                if passes::deposit(&k, &mut self.bed, &mut self.particles, &resting, &mut self.counters) {
                     self.collapse_dirty = true;
                 }
             }

@@ -219,7 +219,8 @@ fn bad_scenes_say_what_is_wrong() {
     let typo = good.replace("cell_size_m", "cell_size");
     let e = Scene::from_ron(&typo, o).unwrap_err().to_string();
     assert!(e.contains("cell_size"), "{e}");
-    let nan = good.replace("dt_s: 0.004", "dt_s: NaN");
+    let nan = good.replace("dt_s: 0.005", "dt_s: NaN");
+    assert_ne!(nan, good);
     let e = Scene::from_ron(&nan, o).unwrap().validate().unwrap_err().to_string();
     assert!(e.contains("dt_s"), "{e}");
     let inf = good.replace("bedrock_depth_m: 0.02", "bedrock_depth_m: inf");

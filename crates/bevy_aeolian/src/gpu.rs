@@ -134,6 +134,7 @@ impl GpuSandEngine {
             device.create_buffer_with_data(&BufferInitDescriptor { label: Some(label), contents, usage })
         };
         let kernel_buf = init("aeolian kernel params", bytemuck::bytes_of(&k), BufferUsages::STORAGE);
+        let drag_table = init("aeolian drag table", bytemuck::cast_slice(aeolian_model::kernel::drag_table()), BufferUsages::STORAGE);
         let bedrock = init("aeolian bedrock", bytemuck::cast_slice(&bed.bedrock_q), storage);
         let sand = init("aeolian sand", bytemuck::cast_slice(&bed.sand_q), storage);
         let particles = init("aeolian particles", bytemuck::cast_slice(&vec![Particle::default(); cap as usize]), storage);
@@ -170,6 +171,7 @@ impl GpuSandEngine {
                     ty: BindingType::StorageTexture { access: StorageTextureAccess::WriteOnly, format: TextureFormat::R32Float, view_dimension: TextureViewDimension::D2 },
                     count: None,
                 },
+                storage_entry(7, true),
             ],
         );
         let args_layout = device.create_bind_group_layout("aeolian args layout", &[storage_entry(0, false)]);
@@ -184,6 +186,7 @@ impl GpuSandEngine {
                 BindGroupEntry { binding: 4, resource: stats.as_entire_binding() },
                 BindGroupEntry { binding: 5, resource: delta.as_entire_binding() },
                 BindGroupEntry { binding: 6, resource: BindingResource::TextureView(&height_view) },
+                BindGroupEntry { binding: 7, resource: drag_table.as_entire_binding() },
             ],
         );
         let args_group = device.create_bind_group("aeolian args group", &args_layout, &[BindGroupEntry { binding: 0, resource: collapse_args.as_entire_binding() }]);

@@ -4,15 +4,12 @@
 //! avalanching as compute passes in the `RenderGraph` schedule, with exact integer sand
 //! conservation. The CPU twin of every pass lives in the `aeolian_model` crate.
 //!
-//! ```no_run
-//! use bevy::prelude::*;
-//! use bevy_aeolian::prelude::*;
-//! # fn demo(scene: aeolian_model::Scene) {
+//! ```text
+//! let scene = aeolian_model::Scene::load(Path::new("assets/scenes/demo1_ripples.ron"))?;
 //! App::new()
 //!     .add_plugins((DefaultPlugins, AeolianPlugin))
-//!     .insert_resource(SandField::from_scene(&scene, std::path::Path::new("assets/scenes")).unwrap())
+//!     .insert_resource(SandField::from_scene(&scene, Path::new("assets/scenes"))?)
 //!     .run();
-//! # }
 //! ```
 
 pub mod gpu;

@@ -16,7 +16,7 @@ struct KernelParams {
     angle_min: f32, angle_span: f32, lateral_spread: f32, normal_restitution: f32,
     tangential_restitution: f32, rest_speed: f32, max_launches_per_cell: u32, allowed_axis_q: i32,
     allowed_diag_q: i32, skip_log: f32, rebound_max: f32, rebound_rate: f32,
-    _pad0: u32, _pad1: u32,
+    drag_k_over_re: f32, use_drag_table: u32,
 }
 
 struct Particle { pos: vec3<f32>, flags: u32, vel: vec3<f32>, key: u32 }
@@ -57,6 +57,11 @@ const WG: u32 = 64u;
 @group(0) @binding(4) var<storage, read_write> stats: array<atomic<u32>>;
 @group(0) @binding(5) var<storage, read_write> delta: array<i32>;
 @group(0) @binding(6) var height_tex: texture_storage_2d<r32float, write>;
+// f(Re) = C_D(Re)·Re at Re = i·DRAG_TABLE_DRE (kernel::drag_table()).
+@group(0) @binding(7) var<storage, read> drag_table: array<f32>;
+
+const DRAG_TABLE_LEN: u32 = 4096u;
+const DRAG_TABLE_DRE: f32 = 0.25;
 
 var<workgroup> wg_count: array<atomic<u32>, 12>;
 
@@ -136,7 +141,15 @@ fn cheng_cd(re0: f32) -> f32 {
 
 fn drag_rate(s: f32) -> f32 {
     if (k.drag_law == 1u) { return k.inv_response_time; }
-    return k.drag_k * cheng_cd(s * k.re_per_speed) * s;
+    let re = s * k.re_per_speed;
+    let x = re * (1.0 / DRAG_TABLE_DRE);
+    if (k.use_drag_table == 1u && x < f32(DRAG_TABLE_LEN - 1u)) {
+        let i = floor(x);
+        let j = u32(i);
+        let f = drag_table[j] + (x - i) * (drag_table[j + 1u] - drag_table[j]);
+        return k.drag_k_over_re * f;
+    }
+    return k.drag_k * cheng_cd(re) * s;
 }
 
 fn accel(v: vec3<f32>, u: vec3<f32>) -> vec3<f32> {
@@ -302,15 +315,27 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     if (s < k.capacity && particles[s].flags == AIRBORNE) {
         var part = particles[s];
         atomicAdd(&wg_count[C_PARTICLE_STEPS], 1u);
-        let c0 = cell_of(part.pos);
-        let st = flight_step(part.pos, part.vel, surface_m(c0), k.dt);
+        let p0 = part.pos;
+        let v0 = part.vel;
+        let st = flight_step(p0, v0, surface_m(cell_of(p0)), k.dt);
         var p1 = st.p;
         var v1 = st.v;
         if (!(is_finite3(p1) && is_finite3(v1))) {
             atomicAdd(&wg_count[C_NONFINITE], 1u);
             particles[s].flags = RESTING;
         } else {
-            let along = (p1.x - part.pos.x) * k.wind_dir_x + (p1.y - part.pos.y) * k.wind_dir_y;
+            let zb1 = surface_m(cell_of(vec3<f32>(wrap(p1.x, k.domain_x), wrap(p1.y, k.domain_y), p1.z)));
+            let landed = p1.z <= zb1;
+            if (landed) {
+                let h0 = p0.z - zb1;
+                let h1 = p1.z - zb1;
+                if (h0 > 0.0) {
+                    let f = h0 / (h0 - h1);
+                    p1 = p0 + (p1 - p0) * f;
+                    v1 = v0 + (v1 - v0) * f;
+                }
+            }
+            let along = (p1.x - p0.x) * k.wind_dir_x + (p1.y - p0.y) * k.wind_dir_y;
             let um = i32(clamp(floor(along * 1.0e6 + 0.5), -4194304.0, 4194304.0));
             if (um >= 0) {
                 atomicAdd(&wg_count[C_FLUX_POS], u32(um));
@@ -319,12 +344,11 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
             }
             p1.x = wrap(p1.x, k.domain_x);
             p1.y = wrap(p1.y, k.domain_y);
-            let c1 = cell_of(p1);
-            let zb = surface_m(c1);
             var flags = AIRBORNE;
-            if (p1.z <= zb) {
+            if (landed) {
+                let c1 = cell_of(p1);
+                p1.z = surface_m(c1);
                 let n = bed_normal(c1);
-                p1.z = zb;
                 if (dot(v1, n) < 0.0) {
                     // impact_response()
                     let vn = dot(v1, n);
