@@ -198,42 +198,75 @@ pub fn impact_response(k: &KernelParams, v: V3, n: V3, key: u32, step: u32, sand
 }
 
 /// Entrainment: group `g` owns cells g, g+G, … and pool slots g, g+G, …, so launches and slot
-/// allocation need no atomics and are deterministic. Returns true if any grain launched.
+/// allocation need no atomics and are deterministic. Groups run in parallel (they touch
+/// disjoint cells and slots). Returns true if any grain launched.
 pub fn entrain(k: &KernelParams, step: u32, bed: &mut SandBed, parts: &mut [Particle], c: &mut Counters) -> bool {
     if !(k.launch_prob > 0.0) || !(k.launch_speed >= k.rest_speed) {
         return false;
     }
+    assert!(bed.sand_q.len() >= k.cell_count as usize && parts.len() >= k.capacity as usize);
+    let view = GroupView { sand: bed.sand_q.as_mut_ptr(), bedrock: bed.bedrock_q.as_ptr(), parts: parts.as_mut_ptr() };
+    let (counts, any) = (0..k.group_count)
+        .into_par_iter()
+        .with_min_len(256)
+        .fold(
+            || (Counters::default(), false),
+            |(mut c, any), g| {
+                let a = entrain_group(k, step, g, &view, &mut c);
+                (c, any | a)
+            },
+        )
+        .reduce(|| (Counters::default(), false), |(mut a, x), (b, y)| {
+            a.add(&b);
+            (a, x | y)
+        });
+    c.add(&counts);
+    any
+}
+
+/// Raw views of the bed and pool for [`entrain`]'s parallel groups.
+struct GroupView {
+    sand: *mut i32,
+    bedrock: *const i32,
+    parts: *mut Particle,
+}
+
+// SAFETY: group g only reads and writes cells ≡ g and slots ≡ g (mod group_count), so no two
+// groups ever touch the same element; the views outlive the parallel loop that uses them.
+unsafe impl Sync for GroupView {}
+unsafe impl Send for GroupView {}
+
+/// The body of the WGSL `entrain` entry point for one group.
+fn entrain_group(k: &KernelParams, step: u32, g: u32, view: &GroupView, c: &mut Counters) -> bool {
     let n_full = k.launch_prob.floor() as u32;
     let frac = k.launch_prob - n_full as f32;
     let gc = k.group_count;
+    let ncells = (k.cell_count - g).div_ceil(gc);
+    let nslots = if k.capacity > g { (k.capacity - g).div_ceil(gc) } else { 0 };
+    let mut st = GroupState { slot: 0, attempts: 0 };
     let mut any = false;
-    for g in 0..gc {
-        let ncells = (k.cell_count - g).div_ceil(gc);
-        let nslots = if k.capacity > g { (k.capacity - g).div_ceil(gc) } else { 0 };
-        let mut st = GroupState { slot: 0, attempts: 0 };
-        if n_full > 0 {
-            for i in 0..ncells {
-                let cell = (g + i * gc) as usize;
-                let n = n_full.min(k.max_launches_per_cell);
-                c.throttled += (n_full - n) as u64;
-                for _ in 0..n {
-                    any |= launch_one(k, step, g, cell, nslots, &mut st, bed, parts, c);
-                }
+    if n_full > 0 {
+        for i in 0..ncells {
+            let cell = (g + i * gc) as usize;
+            let n = n_full.min(k.max_launches_per_cell);
+            c.throttled += (n_full - n) as u64;
+            for _ in 0..n {
+                any |= launch_one(k, step, g, cell, nslots, &mut st, view, c);
             }
         }
-        if frac > 0.0 && k.skip_log < 0.0 {
-            let mut i: f32 = -1.0;
-            let mut e = 0u32;
-            loop {
-                let u = unit_open0(hash4(k.seed, step, g, TAG_SKIP | e));
-                e += 1;
-                i += 1.0 + (u.ln() / k.skip_log).floor();
-                if !(i < ncells as f32) {
-                    break;
-                }
-                let cell = (g + i as u32 * gc) as usize;
-                any |= launch_one(k, step, g, cell, nslots, &mut st, bed, parts, c);
+    }
+    if frac > 0.0 && k.skip_log < 0.0 {
+        let mut i: f32 = -1.0;
+        let mut e = 0u32;
+        loop {
+            let u = unit_open0(hash4(k.seed, step, g, TAG_SKIP | e));
+            e += 1;
+            i += 1.0 + (u.ln() / k.skip_log).floor();
+            if !(i < ncells as f32) {
+                break;
             }
+            let cell = (g + i as u32 * gc) as usize;
+            any |= launch_one(k, step, g, cell, nslots, &mut st, view, c);
         }
     }
     any
@@ -245,32 +278,33 @@ struct GroupState {
 }
 
 #[allow(clippy::too_many_arguments)]
-fn launch_one(
-    k: &KernelParams, step: u32, g: u32, cell: usize, nslots: u32, st: &mut GroupState, bed: &mut SandBed,
-    parts: &mut [Particle], c: &mut Counters,
-) -> bool {
+fn launch_one(k: &KernelParams, step: u32, g: u32, cell: usize, nslots: u32, st: &mut GroupState, view: &GroupView, c: &mut Counters) -> bool {
     let attempt = st.attempts;
     st.attempts += 1;
-    if bed.sand_q[cell] <= 0 {
+    // SAFETY (all raw accesses below): `cell` ≡ g and every slot index ≡ g (mod group_count),
+    // both in bounds (checked in `entrain`); see `GroupView`.
+    let sand = unsafe { &mut *view.sand.add(cell) };
+    if *sand <= 0 {
         return false; // bare bedrock: no grain to lift
     }
-    while st.slot < nslots && parts[(g + st.slot * k.group_count) as usize].flags != FREE {
+    let slot = |j: u32| unsafe { &mut *view.parts.add((g + j * k.group_count) as usize) };
+    while st.slot < nslots && slot(st.slot).flags != FREE {
         st.slot += 1;
     }
     if st.slot >= nslots {
         c.throttled += 1;
         return false;
     }
-    let s = (g + st.slot * k.group_count) as usize;
+    let p = slot(st.slot);
     st.slot += 1;
-    bed.sand_q[cell] -= 1;
+    *sand -= 1;
     let key = hash4(k.seed, step, g, TAG_BIRTH | attempt);
     let r = |i: u32| unit_open0(hash4(key, i, 0, 0));
     let (cx, cy) = ((cell as u32 % k.width) as f32, (cell as u32 / k.width) as f32);
     let x = (cx + 0.5 + (r(0) - 0.5) * 0.998) * k.cell_size;
     let y = (cy + 0.5 + (r(1) - 0.5) * 0.998) * k.cell_size;
-    let z = surface_m(k, bed, cell);
-    parts[s] = Particle { pos: [x, y, z], flags: AIRBORNE, vel: launch_velocity(k, k.launch_speed, r(2), r(3)), key };
+    let z = (unsafe { *view.bedrock.add(cell) } + *sand) as f32 * k.quantum_m;
+    *p = Particle { pos: [x, y, z], flags: AIRBORNE, vel: launch_velocity(k, k.launch_speed, r(2), r(3)), key };
     c.launches += 1;
     true
 }
@@ -319,7 +353,8 @@ pub fn advance_one(k: &KernelParams, step: u32, bed: &SandBed, p: &mut Particle,
         p.flags = RESTING;
         return;
     }
-    let zb1 = surface_m(k, bed, cell_of(k, [wrap(p1[0], k.domain_x), wrap(p1[1], k.domain_y), p1[2]]));
+    let mut w1 = [wrap(p1[0], k.domain_x), wrap(p1[1], k.domain_y), p1[2]];
+    let zb1 = surface_m(k, bed, cell_of(k, w1));
     let landed = p1[2] <= zb1;
     if landed {
         let (h0, h1) = (p0[2] - zb1, p1[2] - zb1);
@@ -327,6 +362,7 @@ pub fn advance_one(k: &KernelParams, step: u32, bed: &SandBed, p: &mut Particle,
             let f = h0 / (h0 - h1);
             p1 = kernel::add(p0, kernel::scale(kernel::sub(p1, p0), f));
             v1 = kernel::add(v0, kernel::scale(kernel::sub(v1, v0), f));
+            w1 = [wrap(p1[0], k.domain_x), wrap(p1[1], k.domain_y), p1[2]];
         }
     }
     let along = (p1[0] - p0[0]) * k.wind_dir_x + (p1[1] - p0[1]) * k.wind_dir_y;
@@ -336,8 +372,7 @@ pub fn advance_one(k: &KernelParams, step: u32, bed: &SandBed, p: &mut Particle,
     } else {
         c.flux_neg_um += (-um) as u64;
     }
-    p1[0] = wrap(p1[0], k.domain_x);
-    p1[1] = wrap(p1[1], k.domain_y);
+    let mut p1 = w1;
     if landed {
         let cl = cell_of(k, p1);
         p1[2] = surface_m(k, bed, cl);

@@ -324,7 +324,8 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
             atomicAdd(&wg_count[C_NONFINITE], 1u);
             particles[s].flags = RESTING;
         } else {
-            let zb1 = surface_m(cell_of(vec3<f32>(wrap(p1.x, k.domain_x), wrap(p1.y, k.domain_y), p1.z)));
+            var w1 = vec3<f32>(wrap(p1.x, k.domain_x), wrap(p1.y, k.domain_y), p1.z);
+            let zb1 = surface_m(cell_of(w1));
             let landed = p1.z <= zb1;
             if (landed) {
                 let h0 = p0.z - zb1;
@@ -333,6 +334,7 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
                     let f = h0 / (h0 - h1);
                     p1 = p0 + (p1 - p0) * f;
                     v1 = v0 + (v1 - v0) * f;
+                    w1 = vec3<f32>(wrap(p1.x, k.domain_x), wrap(p1.y, k.domain_y), p1.z);
                 }
             }
             let along = (p1.x - p0.x) * k.wind_dir_x + (p1.y - p0.y) * k.wind_dir_y;
@@ -342,8 +344,7 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
             } else {
                 atomicAdd(&wg_count[C_FLUX_NEG], u32(-um));
             }
-            p1.x = wrap(p1.x, k.domain_x);
-            p1.y = wrap(p1.y, k.domain_y);
+            p1 = w1;
             var flags = AIRBORNE;
             if (landed) {
                 let c1 = cell_of(p1);
