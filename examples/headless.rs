@@ -91,6 +91,7 @@ fn run() -> Result<(), String> {
 
     let (final_bed, counters, adapter, setup, nonfinite_now, wall) = if args.backend == "cpu" {
         let mut sim = CpuSimulation::new(&params, bed).map_err(|e| e.to_string())?;
+        sim.set_plants(&sc.plants).map_err(|e| e.to_string())?;
         let start = Instant::now();
         let chunk = 250u64;
         let mut done = 0;
@@ -106,6 +107,7 @@ fn run() -> Result<(), String> {
         (sim.bed, sim.counters, format!("CPU ({threads} threads)"), sim.setup, nf, wall)
     } else {
         let mut app = headless::build_app(&HeadlessOptions { substeps_per_frame: 100, log: false })?;
+        headless::spawn_plants(&mut app, &sc.plants);
         let field = SandField { params: params.clone(), initial_bed: bed.clone() };
         if let SandStatus::Invalid(e) = headless::start(&mut app, field) {
             return Err(e.to_string());
@@ -153,6 +155,9 @@ fn run() -> Result<(), String> {
         threshold_friction_velocity_m_s: setup.calibration.threshold_m_s,
         transport_length_m: setup.calibration.transport_length_m,
         collapse_iterations: counters.collapse_iterations,
+        plants: sc.plants.len() as u64,
+        plant_collisions: counters.plant_collisions,
+        plant_traps: counters.plant_traps,
         height_min_m: hmin,
         height_max_m: hmax,
         particle_steps_per_second: counters.particle_steps as f64 / wall.max(1e-9),

@@ -17,7 +17,12 @@ struct GpuRun {
 }
 
 fn gpu_run(p: &SandParams, bed: &SandBed, steps: u64, substeps: u32) -> GpuRun {
+    gpu_run_with_plants(p, bed, &[], steps, substeps)
+}
+
+fn gpu_run_with_plants(p: &SandParams, bed: &SandBed, plants: &[PlantSpec], steps: u64, substeps: u32) -> GpuRun {
     let mut app = headless::build_app(&HeadlessOptions { substeps_per_frame: substeps, log: false }).unwrap_or_else(|e| panic!("{e}"));
+    headless::spawn_plants(&mut app, plants);
     let status = headless::start(&mut app, SandField { params: p.clone(), initial_bed: bed.clone() });
     assert!(matches!(status, SandStatus::Running { .. }), "{status:?}");
     headless::run_steps(&mut app, steps, |_| {}).unwrap();
@@ -201,8 +206,56 @@ fn invalid_settings_are_refused_without_panic() {
     assert!(matches!(headless::start(&mut app, SandField { params: small(8, 8, 0.3), initial_bed: SandBed::uniform(8, 8, 10) }), SandStatus::Running { .. }));
 }
 
+fn plant(kind: PlantKind, x: f64, y: f64, h: f64, b: f64, porosity: f64) -> PlantSpec {
+    PlantSpec { kind, position_m: (x, y), height_m: h, breadth_m: b, porosity, drag_coefficient: None }
+}
+
+/// Plants on the GPU: exact conservation (also for plants straddling the periodic corner and
+/// overlapping), trunk cells never erode, and the plant interactions agree with the CPU twin
+/// statistically (same tolerance argument as for bare saltation; the plant events number a few
+/// hundred, so their Poisson noise alone is 5–10 %: 20 %).
+fn vegetation_matches_cpu_and_conserves() {
+    let mut p = SandParams { width: 96, height: 48, cell_size_m: 0.02, friction_velocity_m_s: 0.4, max_particles: 32768, ..Default::default() };
+    p.advanced.collapse_interval_steps = 5;
+    let plants = vec![
+        plant(PlantKind::Porous, 0.5, 0.48, 0.2, 0.2, 0.5),
+        plant(PlantKind::Trunk, 1.3, 0.48, 0.4, 0.2, 0.0),
+        plant(PlantKind::Porous, 0.0, 0.0, 0.15, 0.15, 0.3),
+        plant(PlantKind::Trunk, 1.31, 0.5, 0.4, 0.1, 0.0),
+    ];
+    let bed = rough_bed(96, 48, 40_000, 200, 6);
+    let steps = 1500;
+    let g = gpu_run_with_plants(&p, &bed, &plants, steps, 100);
+    let mut cpu = CpuSimulation::new(&p, bed.clone()).unwrap();
+    cpu.set_plants(&plants).unwrap();
+    cpu.run_steps(steps as u32);
+    let c = cpu.counters;
+    assert_conserved("vegetation", &bed, &g);
+    let field = cpu.vegetation.as_ref().unwrap();
+    for i in 0..bed.cell_count() {
+        if field.cells[i][3].to_bits() & 1 != 0 {
+            assert!(g.sand_q[i] >= bed.sand_q[i], "trunk cell {i} eroded on the GPU");
+        }
+    }
+    let rel = |a: u64, b: u64| (a as f64 - b as f64).abs() / b as f64;
+    println!("    launches gpu {} cpu {}; trunk hits {} vs {}; canopy traps {} vs {}",
+        g.counters.launches, c.launches, g.counters.plant_collisions, c.plant_collisions, g.counters.plant_traps, c.plant_traps);
+    assert!(c.plant_collisions > 100 && c.plant_traps > 100, "{c:?}");
+    assert!(rel(g.counters.launches, c.launches) < 0.05);
+    assert!(rel(g.counters.plant_collisions, c.plant_collisions) < 0.20);
+    assert!(rel(g.counters.plant_traps, c.plant_traps) < 0.20);
+    // An inert plant (zero height) changes nothing, bit for bit.
+    let q = small(32, 32, 0.4);
+    let bed = rough_bed(32, 32, 10_000, 100, 2);
+    let a = gpu_run(&q, &bed, 200, 50);
+    let b = gpu_run_with_plants(&q, &bed, &[plant(PlantKind::Porous, 0.1, 0.1, 0.0, 0.2, 0.5)], 200, 50);
+    assert_eq!(a.sand_q, b.sand_q);
+    assert_eq!(a.counters, b.counters);
+}
+
 fn main() {
-    let tests: [(&str, fn()); 7] = [
+    let tests: [(&str, fn()); 8] = [
+        ("vegetation_matches_cpu_and_conserves", vegetation_matches_cpu_and_conserves),
         ("collapse_matches_cpu_bit_for_bit", collapse_matches_cpu_bit_for_bit),
         ("planar_ramp_relaxes_on_gpu", planar_ramp_relaxes_on_gpu),
         ("sand_conserved_over_1000_steps_with_and_without_collapse", sand_conserved_over_1000_steps_with_and_without_collapse),

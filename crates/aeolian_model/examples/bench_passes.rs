@@ -20,7 +20,7 @@ fn main() {
     let n = 5_000_000;
     let t = Instant::now();
     for _ in 0..n {
-        (p, v) = kernel::flight_step(&k, p, v, 0.0, k.dt);
+        (p, v) = kernel::flight_step(&k, p, v, &kernel::WindEnv::bare(&k, 0.0), k.dt);
         if p[2] < 0.0 {
             p[2] = 0.01;
             v = [2.0, 0.0, 0.5];
@@ -35,7 +35,7 @@ fn main() {
     let mut c = Counters::default();
     for i in 0..reps {
         let mut q = parts.clone();
-        let (r, _) = passes::advance(&k, sim.step + i, &sim.bed, &mut q);
+        let (r, _) = passes::advance(&k, sim.step + i, &sim.bed, None, &mut q);
         c.particle_steps += r.particle_steps;
         if i == reps - 1 {
             parts = q;
@@ -48,7 +48,7 @@ fn main() {
     let mut bed = sim.bed.clone();
     let mut pool = sim.particles.clone();
     for i in 0..reps {
-        passes::entrain(&k, sim.step + i, &mut bed, &mut pool, &mut c);
+        passes::entrain(&k, sim.step + i, &mut bed, &mut pool, None, &mut c);
     }
     let s = t.elapsed().as_secs_f64();
     println!("entrain:                  {:7.1} µs per step ({:.0} M cells/s)", s / reps as f64 * 1e6, k.cell_count as f64 * reps as f64 / s / 1e6);
@@ -57,7 +57,7 @@ fn main() {
     let mut delta = Vec::new();
     let t = Instant::now();
     for _ in 0..reps {
-        passes::collapse(&k, &mut bed, &mut delta);
+        passes::collapse(&k, &mut bed, None, &mut delta);
     }
     let s = t.elapsed().as_secs_f64();
     println!("collapse:                 {:7.1} M cell-updates/s", k.cell_count as f64 * reps as f64 / s / 1e6);

@@ -58,6 +58,11 @@ pub struct KernelParams {
     pub drag_k_over_re: f32,
     /// 1: quadratic drag from the C_D·Re table (see [`drag_table`]); 0: Cheng's formula.
     pub use_drag_table: u32,
+    /// 1 when a baked wind field (plants) is bound; 0: uniform wind, nothing else is read.
+    pub vegetation: u32,
+    pub plant_count: u32,
+    pub reference_height: f32,
+    pub launch_speed_factor: f32,
 }
 
 /// Entries and spacing of the drag table f(Re) = C_D(Re)·Re (Cheng), Re in [0, 1023.75].
@@ -143,6 +148,10 @@ impl KernelParams {
             rebound_rate: a.rebound_probability_rate_s_m as f32,
             drag_k_over_re: (0.75 * m.air_density_kg_m3 / (m.grain_density_kg_m3 * d) * m.air_kinematic_viscosity_m2_s / d) as f32,
             use_drag_table: u32::from(a.drag_table),
+            vegetation: 0,
+            plant_count: 0,
+            reference_height: a.reference_height_m as f32,
+            launch_speed_factor: a.launch_speed_factor as f32,
         }
     }
 }
@@ -171,20 +180,36 @@ pub fn length(a: V3) -> f32 {
     dot(a, a).sqrt()
 }
 
+/// The air a grain flies in: the bed height under it, and the local wind-speed factor and
+/// roughness length (1 and the scene's z0 without plants).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct WindEnv {
+    pub z_bed: f32,
+    pub factor: f32,
+    pub z0: f32,
+}
+
+impl WindEnv {
+    /// Uniform wind over a bed at `z_bed`.
+    pub fn bare(k: &KernelParams, z_bed: f32) -> Self {
+        Self { z_bed, factor: 1.0, z0: k.z0 }
+    }
+}
+
 /// Log-profile wind speed at height `z` above the bed; zero at and below z0.
 #[inline]
-pub fn wind_speed(k: &KernelParams, z: f32) -> f32 {
-    if z > k.z0 {
-        k.u_star_over_kappa * (z / k.z0).ln()
+pub fn wind_speed(k: &KernelParams, env: &WindEnv, z: f32) -> f32 {
+    if z > env.z0 {
+        env.factor * k.u_star_over_kappa * (z / env.z0).ln()
     } else {
         0.0
     }
 }
 
-/// Wind vector at height `z` (horizontal, along the wind direction).
+/// Wind vector at height `z` above the bed (horizontal, along the wind direction).
 #[inline]
-pub fn wind_at(k: &KernelParams, z: f32) -> V3 {
-    let u = wind_speed(k, z);
+pub fn wind_at(k: &KernelParams, env: &WindEnv, z: f32) -> V3 {
+    let u = wind_speed(k, env, z);
     [u * k.wind_dir_x, u * k.wind_dir_y, 0.0]
 }
 
@@ -239,18 +264,19 @@ pub fn phi_psi(x: f32) -> (f32, f32) {
     }
 }
 
-/// Advances one grain by `dt`. `z_bed` is the bed height under it (the wind is measured from
-/// there). Returns the new position and velocity.
-pub fn flight_step(k: &KernelParams, p: V3, v: V3, z_bed: f32, dt: f32) -> (V3, V3) {
+/// Advances one grain by `dt` in the air `env` (the wind is measured from `env.z_bed`).
+/// Returns the new position and velocity.
+pub fn flight_step(k: &KernelParams, p: V3, v: V3, env: &WindEnv, dt: f32) -> (V3, V3) {
+    let z_bed = env.z_bed;
     match k.integrator {
         0 => {
             // Paper eq. 3a/3b.
-            let a = accel(k, v, wind_at(k, p[2] - z_bed));
+            let a = accel(k, v, wind_at(k, env, p[2] - z_bed));
             let v1 = add(v, scale(a, dt));
             (add(p, scale(v1, dt)), v1)
         }
         2 => {
-            let f = |pp: V3, vv: V3| accel(k, vv, wind_at(k, pp[2] - z_bed));
+            let f = |pp: V3, vv: V3| accel(k, vv, wind_at(k, env, pp[2] - z_bed));
             let a1 = f(p, v);
             let (p2, v2) = (add(p, scale(v, 0.5 * dt)), add(v, scale(a1, 0.5 * dt)));
             let a2 = f(p2, v2);
@@ -266,7 +292,7 @@ pub fn flight_step(k: &KernelParams, p: V3, v: V3, z_bed: f32, dt: f32) -> (V3, 
             // Exponential step: wind frozen at the predicted mid-step height, drag rate frozen
             // at the current relative speed; exact solution of dv/dt = (U − v)/τ + g.
             let z_mid = p[2] - z_bed + 0.5 * v[2] * dt;
-            let u = wind_at(k, z_mid);
+            let u = wind_at(k, env, z_mid);
             let rate = drag_rate(k, length(sub(u, v)));
             let x = rate * dt;
             let (phi, psi) = phi_psi(x);
@@ -297,7 +323,7 @@ mod tests {
         let (mut p, mut v) = ([0.0, 0.0, d], [v0 * a.cos(), 0.0, v0 * a.sin()]);
         let (mut t, mut peak) = (0.0f32, d);
         loop {
-            let (p1, v1) = flight_step(k, p, v, 0.0, dt);
+            let (p1, v1) = flight_step(k, p, v, &WindEnv::bare(k, 0.0), dt);
             t += dt;
             if p1[2] <= d && v1[2] < 0.0 {
                 // Linear interpolation to the crossing of z = d.
@@ -320,7 +346,7 @@ mod tests {
                 let k = params(d, 0.0, integ);
                 let (mut p, mut v) = ([0.0f32, 0.0, 100.0], [0.0f32; 3]);
                 for _ in 0..1000 {
-                    (p, v) = flight_step(&k, p, v, 0.0, 1e-3);
+                    (p, v) = flight_step(&k, p, v, &WindEnv::bare(&k, 0.0), 1e-3);
                 }
                 let s = length(v);
                 assert!((s - ws).abs() / ws < 0.02, "{integ:?} d={d}: {s} vs {ws}");
@@ -361,7 +387,7 @@ mod tests {
         for dt in [1e-5f32, 1e-3, 0.1, 1.0, 10.0] {
             let (mut p, mut v) = ([0.0f32, 0.0, 0.01], [50.0f32, 0.0, 20.0]);
             for _ in 0..100 {
-                (p, v) = flight_step(&k, p, v, 0.0, dt);
+                (p, v) = flight_step(&k, p, v, &WindEnv::bare(&k, 0.0), dt);
                 assert!(p.iter().chain(v.iter()).all(|x| x.is_finite()), "dt={dt}");
                 // Never faster than the wind plus free fall over the step allows.
                 assert!(length(v) < 1e4);

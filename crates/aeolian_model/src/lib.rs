@@ -16,6 +16,7 @@ pub mod physics;
 pub mod rng;
 pub mod scene;
 pub mod sim;
+pub mod vegetation;
 
 pub use bed::SandBed;
 pub use kernel::KernelParams;
@@ -24,3 +25,4 @@ pub use passes::{Counters, Particle};
 pub use physics::{FluxLaw, Materials, ThresholdLaw};
 pub use scene::{Metrics, Scene, SceneError, Terrain};
 pub use sim::{Calibration, CpuSimulation, RunSetup};
+pub use vegetation::{PlantKind, PlantSpec, WindField};

@@ -4,7 +4,8 @@
 //! and the same counter-based random numbers.
 
 use crate::bed::SandBed;
-use crate::kernel::{self, KernelParams, V3, COLLAPSE_DEN, COLLAPSE_W_AXIS, COLLAPSE_W_DIAG};
+use crate::kernel::{self, KernelParams, WindEnv, V3, COLLAPSE_DEN, COLLAPSE_W_AXIS, COLLAPSE_W_DIAG};
+use crate::vegetation::{WindField, CELL_TRUNK};
 use crate::rng::{hash4, unit_open0};
 use bytemuck::{Pod, Zeroable};
 use rayon::prelude::*;
@@ -51,17 +52,21 @@ pub struct Counters {
     pub collapse_moved: u64,
     /// Collapse iterations that actually ran (not skipped as clean).
     pub collapse_iterations: u64,
+    /// Grains that hit a trunk and bounced off it.
+    pub plant_collisions: u64,
+    /// Grains trapped inside a porous canopy.
+    pub plant_traps: u64,
 }
 
 /// Number of 64-bit counters, and their u32 word count in the GPU stats buffer.
-pub const COUNTER_COUNT: usize = 12;
+pub const COUNTER_COUNT: usize = 14;
 
 impl Counters {
     pub fn to_array(&self) -> [u64; COUNTER_COUNT] {
         [
             self.launches, self.impacts, self.rebounds, self.splashes, self.deposits, self.throttled,
             self.particle_steps, self.nonfinite, self.flux_pos_um, self.flux_neg_um, self.collapse_moved,
-            self.collapse_iterations,
+            self.collapse_iterations, self.plant_collisions, self.plant_traps,
         ]
     }
 
@@ -69,7 +74,7 @@ impl Counters {
         Self {
             launches: a[0], impacts: a[1], rebounds: a[2], splashes: a[3], deposits: a[4], throttled: a[5],
             particle_steps: a[6], nonfinite: a[7], flux_pos_um: a[8], flux_neg_um: a[9], collapse_moved: a[10],
-            collapse_iterations: a[11],
+            collapse_iterations: a[11], plant_collisions: a[12], plant_traps: a[13],
         }
     }
 
@@ -109,6 +114,26 @@ pub fn cell_of(k: &KernelParams, p: V3) -> usize {
 #[inline]
 fn surface_m(k: &KernelParams, bed: &SandBed, i: usize) -> f32 {
     bed.surface_q(i) as f32 * k.quantum_m
+}
+
+/// The air over cell `i`: bed height, and the baked wind factor and z0 if plants exist.
+#[inline]
+pub fn env_of(k: &KernelParams, bed: &SandBed, veg: Option<&WindField>, i: usize) -> WindEnv {
+    match veg {
+        Some(f) if k.vegetation == 1 => WindEnv { z_bed: surface_m(k, bed, i), factor: f.cells[i][0], z0: f.cells[i][1] },
+        _ => WindEnv::bare(k, surface_m(k, bed, i)),
+    }
+}
+
+/// Minimal-image offset on a periodic axis (WGSL twin: same floor form).
+#[inline]
+pub fn min_image(d: f32, len: f32) -> f32 {
+    d - (d / len + 0.5).floor() * len
+}
+
+#[inline]
+fn is_trunk(veg: Option<&WindField>, i: usize) -> bool {
+    veg.is_some_and(|f| f.cells[i][3].to_bits() & CELL_TRUNK != 0)
 }
 
 /// Periodic wrap of a coordinate into [0, len).
@@ -198,46 +223,31 @@ pub fn impact_response(k: &KernelParams, v: V3, n: V3, key: u32, step: u32, sand
 }
 
 /// Entrainment: group `g` owns cells g, g+G, … and pool slots g, g+G, …, so launches and slot
-/// allocation need no atomics and are deterministic. Groups run in parallel (they touch
+/// allocation need no atomics and are deterministic (and could run in parallel: they touch
 /// disjoint cells and slots). Returns true if any grain launched.
-pub fn entrain(k: &KernelParams, step: u32, bed: &mut SandBed, parts: &mut [Particle], c: &mut Counters) -> bool {
+pub fn entrain(k: &KernelParams, step: u32, bed: &mut SandBed, parts: &mut [Particle], veg: Option<&WindField>, c: &mut Counters) -> bool {
     if !(k.launch_prob > 0.0) || !(k.launch_speed >= k.rest_speed) {
         return false;
     }
-    assert!(bed.sand_q.len() >= k.cell_count as usize && parts.len() >= k.capacity as usize);
-    let view = GroupView { sand: bed.sand_q.as_mut_ptr(), bedrock: bed.bedrock_q.as_ptr(), parts: parts.as_mut_ptr() };
-    let (counts, any) = (0..k.group_count)
-        .into_par_iter()
-        .with_min_len(256)
-        .fold(
-            || (Counters::default(), false),
-            |(mut c, any), g| {
-                let a = entrain_group(k, step, g, &view, &mut c);
-                (c, any | a)
-            },
-        )
-        .reduce(|| (Counters::default(), false), |(mut a, x), (b, y)| {
-            a.add(&b);
-            (a, x | y)
-        });
-    c.add(&counts);
+    let mut view = GroupView { bed, parts, veg: veg.filter(|_| k.vegetation == 1) };
+    // Sequential: measured faster than a rayon split (96 vs 164 µs per Demo-1 step), since a
+    // group's work is one or two hashes.
+    let mut any = false;
+    for g in 0..k.group_count {
+        any |= entrain_group(k, step, g, &mut view, c);
+    }
     any
 }
 
-/// Raw views of the bed and pool for [`entrain`]'s parallel groups.
-struct GroupView {
-    sand: *mut i32,
-    bedrock: *const i32,
-    parts: *mut Particle,
+/// What [`entrain`]'s groups work on.
+struct GroupView<'a> {
+    bed: &'a mut SandBed,
+    parts: &'a mut [Particle],
+    veg: Option<&'a WindField>,
 }
 
-// SAFETY: group g only reads and writes cells ≡ g and slots ≡ g (mod group_count), so no two
-// groups ever touch the same element; the views outlive the parallel loop that uses them.
-unsafe impl Sync for GroupView {}
-unsafe impl Send for GroupView {}
-
 /// The body of the WGSL `entrain` entry point for one group.
-fn entrain_group(k: &KernelParams, step: u32, g: u32, view: &GroupView, c: &mut Counters) -> bool {
+fn entrain_group(k: &KernelParams, step: u32, g: u32, view: &mut GroupView, c: &mut Counters) -> bool {
     let n_full = k.launch_prob.floor() as u32;
     let frac = k.launch_prob - n_full as f32;
     let gc = k.group_count;
@@ -278,40 +288,50 @@ struct GroupState {
 }
 
 #[allow(clippy::too_many_arguments)]
-fn launch_one(k: &KernelParams, step: u32, g: u32, cell: usize, nslots: u32, st: &mut GroupState, view: &GroupView, c: &mut Counters) -> bool {
+fn launch_one(k: &KernelParams, step: u32, g: u32, cell: usize, nslots: u32, st: &mut GroupState, view: &mut GroupView, c: &mut Counters) -> bool {
     let attempt = st.attempts;
     st.attempts += 1;
-    // SAFETY (all raw accesses below): `cell` ≡ g and every slot index ≡ g (mod group_count),
-    // both in bounds (checked in `entrain`); see `GroupView`.
-    let sand = unsafe { &mut *view.sand.add(cell) };
-    if *sand <= 0 {
+    if view.bed.sand_q[cell] <= 0 {
         return false; // bare bedrock: no grain to lift
     }
-    let slot = |j: u32| unsafe { &mut *view.parts.add((g + j * k.group_count) as usize) };
-    while st.slot < nslots && slot(st.slot).flags != FREE {
+    let key = hash4(k.seed, step, g, TAG_BIRTH | attempt);
+    let r = |i: u32| unit_open0(hash4(key, i, 0, 0));
+    let mut speed = k.launch_speed;
+    if let Some(f) = view.veg {
+        // Thinning: the local flux law's share of the uniform launch rate (0 in trunks).
+        let [factor, z0, ratio, _] = f.cells[cell];
+        if r(4) > ratio {
+            return false;
+        }
+        speed = k.launch_speed_factor * kernel::wind_speed(k, &WindEnv { z_bed: 0.0, factor, z0 }, k.reference_height);
+        if !(speed >= k.rest_speed) {
+            return false;
+        }
+    }
+    let slot = |j: u32| (g + j * k.group_count) as usize;
+    while st.slot < nslots && view.parts[slot(st.slot)].flags != FREE {
         st.slot += 1;
     }
     if st.slot >= nslots {
         c.throttled += 1;
         return false;
     }
-    let p = slot(st.slot);
+    let s = slot(st.slot);
     st.slot += 1;
-    *sand -= 1;
-    let key = hash4(k.seed, step, g, TAG_BIRTH | attempt);
-    let r = |i: u32| unit_open0(hash4(key, i, 0, 0));
+    view.bed.sand_q[cell] -= 1;
     let (cx, cy) = ((cell as u32 % k.width) as f32, (cell as u32 / k.width) as f32);
     let x = (cx + 0.5 + (r(0) - 0.5) * 0.998) * k.cell_size;
     let y = (cy + 0.5 + (r(1) - 0.5) * 0.998) * k.cell_size;
-    let z = (unsafe { *view.bedrock.add(cell) } + *sand) as f32 * k.quantum_m;
-    *p = Particle { pos: [x, y, z], flags: AIRBORNE, vel: launch_velocity(k, k.launch_speed, r(2), r(3)), key };
+    let z = surface_m(k, view.bed, cell);
+    view.parts[s] = Particle { pos: [x, y, z], flags: AIRBORNE, vel: launch_velocity(k, speed, r(2), r(3)), key };
     c.launches += 1;
     true
 }
 
 /// Flight, landing, rebound/splash for every airborne grain (parallel over slots; reads the
 /// bed only). Returns the counters and the slots that came to rest, for [`deposit`].
-pub fn advance(k: &KernelParams, step: u32, bed: &SandBed, parts: &mut [Particle]) -> (Counters, Vec<u32>) {
+pub fn advance(k: &KernelParams, step: u32, bed: &SandBed, veg: Option<&WindField>, parts: &mut [Particle]) -> (Counters, Vec<u32>) {
+    let veg = veg.filter(|_| k.vegetation == 1);
     const CHUNK: usize = 4096;
     parts
         .par_chunks_mut(CHUNK)
@@ -321,7 +341,7 @@ pub fn advance(k: &KernelParams, step: u32, bed: &SandBed, parts: &mut [Particle
             let mut resting = Vec::new();
             for (o, p) in chunk.iter_mut().enumerate() {
                 if p.flags == AIRBORNE {
-                    advance_one(k, step, bed, p, &mut c);
+                    advance_one(k, step, bed, veg, p, &mut c);
                     if p.flags == RESTING {
                         resting.push((ci * CHUNK + o) as u32);
                     }
@@ -343,10 +363,10 @@ pub fn advance(k: &KernelParams, step: u32, bed: &SandBed, parts: &mut [Particle
 ///
 /// A step that ends below the bed is cut at the crossing (linear interpolation within the
 /// step), so where a grain lands does not depend on dt to first order.
-pub fn advance_one(k: &KernelParams, step: u32, bed: &SandBed, p: &mut Particle, c: &mut Counters) {
+pub fn advance_one(k: &KernelParams, step: u32, bed: &SandBed, veg: Option<&WindField>, p: &mut Particle, c: &mut Counters) {
     c.particle_steps += 1;
     let (p0, v0) = (p.pos, p.vel);
-    let (mut p1, mut v1) = kernel::flight_step(k, p0, v0, surface_m(k, bed, cell_of(k, p0)), k.dt);
+    let (mut p1, mut v1) = kernel::flight_step(k, p0, v0, &env_of(k, bed, veg, cell_of(k, p0)), k.dt);
     if !p1.iter().chain(v1.iter()).all(|x| x.is_finite()) {
         // Keep the sand: rest where the grain last was.
         c.nonfinite += 1;
@@ -354,6 +374,45 @@ pub fn advance_one(k: &KernelParams, step: u32, bed: &SandBed, p: &mut Particle,
         return;
     }
     let mut w1 = [wrap(p1[0], k.domain_x), wrap(p1[1], k.domain_y), p1[2]];
+    if let Some(f) = veg {
+        let cw = cell_of(k, w1);
+        let pid = f.plant_of_cell[cw];
+        if pid >= 0 {
+            let pl = f.plants[pid as usize];
+            let ox = min_image(w1[0] - pl.x, k.domain_x);
+            let oy = min_image(w1[1] - pl.y, k.domain_y);
+            let dist = (ox * ox + oy * oy).sqrt();
+            if dist < pl.radius && p1[2] < surface_m(k, bed, cw) + pl.height {
+                if pl.kind == 0 {
+                    // Trunk: push the grain out to the cylinder and bounce its horizontal velocity
+                    // off the surface normal, damped like a bed impact.
+                    let (nx, ny) = if dist > 1e-6 { (ox / dist, oy / dist) } else { (-k.wind_dir_x, -k.wind_dir_y) };
+                    let push = pl.radius * 1.001 - dist;
+                    p1[0] += nx * push;
+                    p1[1] += ny * push;
+                    let vn = v1[0] * nx + v1[1] * ny;
+                    if vn < 0.0 {
+                        let (tx, ty) = (v1[0] - vn * nx, v1[1] - vn * ny);
+                        v1[0] = tx * k.tangential_restitution - vn * k.normal_restitution * nx;
+                        v1[1] = ty * k.tangential_restitution - vn * k.normal_restitution * ny;
+                    }
+                    c.plant_collisions += 1;
+                    w1 = [wrap(p1[0], k.domain_x), wrap(p1[1], k.domain_y), p1[2]];
+                } else {
+                    // Porous canopy: trapped with probability 1 − exp(−(1 − β) s / breadth).
+                    let s = kernel::length(kernel::sub(p1, p0));
+                    if grain_draw(p.key, step, 3) <= 1.0 - (-pl.trap_per_m * s).exp() {
+                        c.plant_traps += 1;
+                        add_flux(k, p0, p1, c);
+                        p.pos = [w1[0], w1[1], w1[2].max(surface_m(k, bed, cw))];
+                        p.vel = [0.0; 3];
+                        p.flags = RESTING;
+                        return;
+                    }
+                }
+            }
+        }
+    }
     let zb1 = surface_m(k, bed, cell_of(k, w1));
     let landed = p1[2] <= zb1;
     if landed {
@@ -365,13 +424,7 @@ pub fn advance_one(k: &KernelParams, step: u32, bed: &SandBed, p: &mut Particle,
             w1 = [wrap(p1[0], k.domain_x), wrap(p1[1], k.domain_y), p1[2]];
         }
     }
-    let along = (p1[0] - p0[0]) * k.wind_dir_x + (p1[1] - p0[1]) * k.wind_dir_y;
-    let um = (along * 1.0e6 + 0.5).floor().clamp(-4_194_304.0, 4_194_304.0) as i32;
-    if um >= 0 {
-        c.flux_pos_um += um as u64;
-    } else {
-        c.flux_neg_um += (-um) as u64;
-    }
+    add_flux(k, p0, p1, c);
     let mut p1 = w1;
     if landed {
         let cl = cell_of(k, p1);
@@ -400,6 +453,18 @@ pub fn advance_one(k: &KernelParams, step: u32, bed: &SandBed, p: &mut Particle,
     }
     p.pos = p1;
     p.vel = v1;
+}
+
+/// Adds the downwind displacement of one step to the flux counters (µm, rounded).
+#[inline]
+fn add_flux(k: &KernelParams, p0: V3, p1: V3, c: &mut Counters) {
+    let along = (p1[0] - p0[0]) * k.wind_dir_x + (p1[1] - p0[1]) * k.wind_dir_y;
+    let um = (along * 1.0e6 + 0.5).floor().clamp(-4_194_304.0, 4_194_304.0) as i32;
+    if um >= 0 {
+        c.flux_pos_um += um as u64;
+    } else {
+        c.flux_neg_um += (-um) as u64;
+    }
 }
 
 /// Resting grains become quanta in their cell; their slots are freed. Returns true if any.
@@ -433,7 +498,10 @@ pub const N8: [(i32, i32); 8] = [(1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (-1, 
 
 /// Net collapse change of cell i (the WGSL `collapse_flux` body).
 #[inline]
-pub fn collapse_delta(k: &KernelParams, bed: &SandBed, i: usize) -> i32 {
+pub fn collapse_delta(k: &KernelParams, bed: &SandBed, veg: Option<&WindField>, i: usize) -> i32 {
+    if is_trunk(veg, i) {
+        return 0; // paper 2.2.2: no sand moves into or out of a trunk
+    }
     let (w, h) = (k.width as i32, k.height as i32);
     let (x, y) = (i as i32 % w, i as i32 / w);
     let hi = bed.surface_q(i);
@@ -441,6 +509,9 @@ pub fn collapse_delta(k: &KernelParams, bed: &SandBed, i: usize) -> i32 {
     let mut net = 0;
     for (n, (dx, dy)) in N8.iter().enumerate() {
         let j = ((y + dy).rem_euclid(h) * w + (x + dx).rem_euclid(w)) as usize;
+        if is_trunk(veg, j) {
+            continue;
+        }
         let (allowed, wt) = if n < 4 { (k.allowed_axis_q, COLLAPSE_W_AXIS) } else { (k.allowed_diag_q, COLLAPSE_W_DIAG) };
         let hj = bed.surface_q(j);
         net += edge_flux(hj, hi, bed.sand_q[j], allowed, wt) - edge_flux(hi, hj, si, allowed, wt);
@@ -449,13 +520,14 @@ pub fn collapse_delta(k: &KernelParams, bed: &SandBed, i: usize) -> i32 {
 }
 
 /// One conservative collapse iteration over the whole bed; returns Σ |net change| (quanta).
-pub fn collapse(k: &KernelParams, bed: &mut SandBed, delta: &mut Vec<i32>) -> u64 {
+pub fn collapse(k: &KernelParams, bed: &mut SandBed, veg: Option<&WindField>, delta: &mut Vec<i32>) -> u64 {
+    let veg = veg.filter(|_| k.vegetation == 1);
     delta.resize(bed.cell_count(), 0);
     {
         let b: &SandBed = bed;
         delta.par_chunks_mut(4096).enumerate().for_each(|(ci, chunk)| {
             for (o, d) in chunk.iter_mut().enumerate() {
-                *d = collapse_delta(k, b, ci * 4096 + o);
+                *d = collapse_delta(k, b, veg, ci * 4096 + o);
             }
         });
     }

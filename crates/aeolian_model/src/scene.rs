@@ -44,6 +44,9 @@ pub struct Scene {
     pub bedrock_depth_m: f64,
     #[serde(default)]
     pub advanced: AdvancedParams,
+    /// Plants (trunks and porous tussocks/shrubs), see `docs/scenes.md`.
+    #[serde(default)]
+    pub plants: Vec<crate::vegetation::PlantSpec>,
 }
 
 /// Why a scene could not be used.
@@ -136,6 +139,9 @@ impl Scene {
             _ => {}
         }
         self.params().validate()?;
+        for (i, p) in self.plants.iter().enumerate() {
+            p.validate(i)?;
+        }
         Ok(())
     }
 
@@ -245,6 +251,9 @@ pub struct Metrics {
     pub threshold_friction_velocity_m_s: f64,
     pub transport_length_m: f64,
     pub collapse_iterations: u64,
+    pub plants: u64,
+    pub plant_collisions: u64,
+    pub plant_traps: u64,
     pub height_min_m: f64,
     pub height_max_m: f64,
     pub particle_steps_per_second: f64,

@@ -7,6 +7,13 @@ use crate::params::{ParamError, SandParams};
 use crate::passes::{self, Counters, Impact, Particle};
 use crate::physics;
 use crate::rng::{hash4, unit_open0};
+use crate::vegetation::{self, PlantSpec, WindField};
+
+/// Sets the kernel's vegetation flag and plant count for `field`.
+pub fn apply_vegetation(k: &mut KernelParams, field: Option<&WindField>) {
+    k.vegetation = u32::from(field.is_some());
+    k.plant_count = field.map_or(0, |f| f.plants.len() as u32);
+}
 
 /// Result of calibrating the launch rate against the flux law.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -78,7 +85,7 @@ pub fn transport_length(k: &KernelParams, chains: u32) -> f64 {
         let (mut p, mut v) = ([0.0f32; 3], passes::launch_velocity(k, k.launch_speed, r(2), r(3)));
         let mut step = 0u32;
         loop {
-            let (mut p1, mut v1) = kernel::flight_step(k, p, v, 0.0, k.dt);
+            let (mut p1, mut v1) = kernel::flight_step(k, p, v, &kernel::WindEnv::bare(k, 0.0), k.dt);
             if !p1.iter().chain(v1.iter()).all(|x| x.is_finite()) {
                 break;
             }
@@ -120,6 +127,8 @@ pub struct CpuSimulation {
     pub counters: Counters,
     /// Steps done so far (the `step` word of every random draw).
     pub step: u32,
+    /// Baked plants (None without plants; see [`CpuSimulation::set_plants`]).
+    pub vegetation: Option<WindField>,
     collapse_dirty: bool,
     delta: Vec<i32>,
 }
@@ -128,7 +137,18 @@ impl CpuSimulation {
     pub fn new(params: &SandParams, bed: SandBed) -> Result<Self, ParamError> {
         let setup = RunSetup::new(params, &bed)?;
         let cap = params.max_particles as usize;
-        Ok(Self { setup, bed, particles: vec![Particle::default(); cap], counters: Counters::default(), step: 0, collapse_dirty: true, delta: Vec::new() })
+        Ok(Self { setup, bed, particles: vec![Particle::default(); cap], counters: Counters::default(), step: 0, vegetation: None, collapse_dirty: true, delta: Vec::new() })
+    }
+
+    /// Validates and bakes `plants` into the wind field; an empty or inert list removes it.
+    pub fn set_plants(&mut self, plants: &[PlantSpec]) -> Result<(), ParamError> {
+        for (i, p) in plants.iter().enumerate() {
+            p.validate(i)?;
+        }
+        self.vegetation = vegetation::bake(&self.setup.params, plants);
+        apply_vegetation(&mut self.setup.kernel, self.vegetation.as_ref());
+        self.collapse_dirty = true;
+        Ok(())
     }
 
     pub fn kernel(&self) -> &KernelParams {
@@ -147,11 +167,11 @@ impl CpuSimulation {
         let iters = self.setup.params.advanced.collapse_iterations;
         for _ in 0..n {
             let s = self.step;
-            if passes::entrain(&k, s, &mut self.bed, &mut self.particles, &mut self.counters) {
+            if passes::entrain(&k, s, &mut self.bed, &mut self.particles, self.vegetation.as_ref(), &mut self.counters) {
                 self.collapse_dirty = true;
             }
             if self.counters.airborne() > 0 {
-                let (c, resting) = passes::advance(&k, s, &self.bed, &mut self.particles);
+                let (c, resting) = passes::advance(&k, s, &self.bed, self.vegetation.as_ref(), &mut self.particles);
                 self.counters.add(&c);
                 if passes::deposit(&k, &mut self.bed, &mut self.particles, &resting, &mut self.counters) {
                     self.collapse_dirty = true;
@@ -162,7 +182,7 @@ impl CpuSimulation {
                     if !self.collapse_dirty {
                         break;
                     }
-                    let moved = passes::collapse(&k, &mut self.bed, &mut self.delta);
+                    let moved = passes::collapse(&k, &mut self.bed, self.vegetation.as_ref(), &mut self.delta);
                     self.counters.collapse_iterations += 1;
                     self.counters.collapse_moved += moved;
                     self.collapse_dirty = moved > 0;
@@ -177,7 +197,7 @@ impl CpuSimulation {
     pub fn relax(&mut self, max_iters: u32) -> u32 {
         let k = self.setup.kernel;
         for i in 0..max_iters {
-            let moved = passes::collapse(&k, &mut self.bed, &mut self.delta);
+            let moved = passes::collapse(&k, &mut self.bed, self.vegetation.as_ref(), &mut self.delta);
             self.counters.collapse_iterations += 1;
             self.counters.collapse_moved += moved;
             if moved == 0 {

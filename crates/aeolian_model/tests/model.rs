@@ -293,3 +293,109 @@ fn splash_rebound_and_rest_follow_the_impact_rules() {
     assert!((60..150).contains(&splashes), "{splashes}");
     let _ = Particle::default();
 }
+
+fn plant(kind: PlantKind, x: f64, y: f64, h: f64, b: f64, porosity: f64) -> PlantSpec {
+    PlantSpec { kind, position_m: (x, y), height_m: h, breadth_m: b, porosity, drag_coefficient: None }
+}
+
+fn veg_params() -> SandParams {
+    let mut p = SandParams { width: 128, height: 64, cell_size_m: 0.02, friction_velocity_m_s: 0.4, max_particles: 65536, ..Default::default() };
+    p.advanced.collapse_interval_steps = 5;
+    p
+}
+
+/// Mean sand change (quanta) over cells whose centres satisfy `sel`.
+fn mean_change(p: &SandParams, before: &SandBed, after: &SandBed, sel: impl Fn(f64, f64) -> bool) -> f64 {
+    let (mut sum, mut n) = (0.0, 0);
+    for i in 0..before.cell_count() {
+        let x = ((i % p.width as usize) as f64 + 0.5) * p.cell_size_m;
+        let y = ((i / p.width as usize) as f64 + 0.5) * p.cell_size_m;
+        if sel(x, y) {
+            sum += (after.sand_q[i] - before.sand_q[i]) as f64;
+            n += 1;
+        }
+    }
+    assert!(n > 0);
+    sum / n as f64
+}
+
+#[test]
+fn no_plants_is_bit_identical_to_no_vegetation() {
+    let p = small(40, 40, 0.4);
+    let a = run_and_check(&p, flat_bed(40, 40, 20_000, 1), 300);
+    let mut b = CpuSimulation::new(&p, flat_bed(40, 40, 20_000, 1)).unwrap();
+    b.set_plants(&[]).unwrap();
+    b.set_plants(&[plant(PlantKind::Porous, 0.1, 0.1, 0.0, 0.2, 0.5)]).unwrap(); // zero height: inert
+    assert!(b.vegetation.is_none());
+    b.run_steps(300);
+    assert_eq!(a.bed, b.bed);
+    assert_eq!(a.counters, b.counters);
+}
+
+#[test]
+fn tussock_casts_a_sand_shadow_in_its_lee() {
+    let p = veg_params();
+    let bed = flat_bed(128, 64, 50_000, 7);
+    let mut sim = CpuSimulation::new(&p, bed.clone()).unwrap();
+    sim.set_plants(&[plant(PlantKind::Porous, 0.6, 0.64, 0.2, 0.2, 0.5)]).unwrap();
+    let total = sim.total_sand();
+    sim.run_steps(2000);
+    assert_eq!(sim.total_sand(), total);
+    let lee = mean_change(&p, &bed, &sim.bed, |x, y| (0.75..1.5).contains(&x) && (y - 0.64).abs() < 0.08);
+    let open = mean_change(&p, &bed, &sim.bed, |x, y| (0.75..1.5).contains(&x) && (y - 0.64).abs() > 0.4);
+    let f = sim.vegetation.as_ref().unwrap();
+    let i_lee = (32 * 128) + (0.9f64 / 0.02) as usize;
+    println!("lee {lee:.1} quanta, open {open:.1} quanta, traps {}, lee cell {:?}, launches {}", sim.counters.plant_traps, f.cells[i_lee], sim.counters.launches);
+    assert!(lee > open + 5.0, "no sand shadow: lee {lee:.1}, open {open:.1}");
+    assert!(sim.counters.plant_traps > 0);
+    // The flux is lower in the lee: fewer launches there (wind factor < 1).
+    assert!(f.cells[i_lee][0] < 0.95 && f.cells[i_lee][2] < 0.9, "{:?}", f.cells[i_lee]);
+}
+
+#[test]
+fn trunk_cells_never_erode_or_collapse_and_grains_bounce_off_without_a_windward_ramp() {
+    let p = veg_params();
+    let bed = flat_bed(128, 64, 50_000, 8);
+    let mut sim = CpuSimulation::new(&p, bed.clone()).unwrap();
+    sim.set_plants(&[plant(PlantKind::Trunk, 1.0, 0.64, 0.5, 0.12, 0.0)]).unwrap();
+    let trunk: Vec<usize> = (0..bed.cell_count()).filter(|&i| sim.vegetation.as_ref().unwrap().cells[i][3].to_bits() & 1 != 0).collect();
+    assert!(!trunk.is_empty());
+    sim.run_steps(2000);
+    assert!(sim.counters.plant_collisions > 0);
+    for &i in &trunk {
+        assert!(sim.bed.sand_q[i] >= bed.sand_q[i], "trunk cell {i} eroded");
+    }
+    let windward = mean_change(&p, &bed, &sim.bed, |x, y| (0.88..0.94).contains(&x) && (y - 0.64).abs() < 0.05);
+    let open = mean_change(&p, &bed, &sim.bed, |x, y| (0.88..0.94).contains(&x) && (y - 0.64).abs() > 0.4);
+    println!("windward {windward:.1}, open {open:.1}, collisions {}", sim.counters.plant_collisions);
+    // REFERENCE item 10: beside a rigid trunk the bed must not rise above the far field (grains
+    // bounce off the stem; a windward ramp would be an artefact of grains stopping on contact).
+    assert!(windward <= open + 2.0, "bed rose beside the trunk: {windward:.1} vs {open:.1}");
+}
+
+#[test]
+fn plants_on_the_boundary_and_overlapping_conserve_sand() {
+    let p = veg_params();
+    let mut plants = vec![
+        plant(PlantKind::Trunk, 0.0, 0.0, 0.3, 0.1, 0.0),
+        plant(PlantKind::Porous, 2.56, 1.28, 0.3, 0.4, 0.3),
+        plant(PlantKind::Porous, -0.05, 0.6, 0.2, 0.3, 1.0),
+        plant(PlantKind::Porous, 1.2, 0.6, 0.2, 5.0, 0.0), // breadth larger than the grid
+    ];
+    for i in 0..500 {
+        plants.push(plant(if i % 2 == 0 { PlantKind::Trunk } else { PlantKind::Porous }, 1.0 + (i % 5) as f64 * 0.01, 0.3, 0.2, 0.1, 0.4));
+    }
+    let bed = flat_bed(128, 64, 20_000, 9);
+    let mut sim = CpuSimulation::new(&p, bed).unwrap();
+    sim.set_plants(&plants).unwrap();
+    let total = sim.total_sand();
+    for _ in 0..10 {
+        sim.run_steps(100);
+        assert_eq!(sim.total_sand(), total);
+    }
+    assert_eq!(sim.nonfinite_now(), 0);
+    assert!(sim.bed.sand_q.iter().all(|&s| s >= 0));
+    // Invalid plants are refused with their field.
+    let e = sim.set_plants(&[plant(PlantKind::Porous, 0.5, 0.5, 0.2, 0.2, -0.1)]).unwrap_err();
+    assert_eq!(e.field, "plants[0].porosity");
+}

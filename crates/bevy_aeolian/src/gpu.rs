@@ -6,7 +6,9 @@
 //! work, submitted with the frame.
 
 use aeolian_model::passes::{Counters, Particle, COUNTER_COUNT};
-use aeolian_model::{RunSetup, SandBed};
+use aeolian_model::vegetation::{GpuPlant, WindField};
+use aeolian_model::{KernelParams, RunSetup, SandBed};
+use bevy::render::renderer::RenderQueue;
 use bevy::render::render_resource::*;
 use bevy::render::renderer::RenderDevice;
 use std::sync::atomic::{AtomicU8, Ordering};
@@ -18,10 +20,10 @@ pub const SAND_WGSL: &str = include_str!("shaders/sand.wgsl");
 
 /// Workgroup size of every 1-D pass (`WG` in the shader).
 const WG: u32 = 64;
-/// u32 words in the stats buffer: 12 lo/hi counters, then step and dirty flag.
+/// u32 words in the stats buffer: the lo/hi counters, then step and dirty flag.
 pub const STATS_WORDS: usize = 2 * COUNTER_COUNT + 4;
-const S_STEP: usize = 24;
-const S_DIRTY: usize = 25;
+const S_STEP: usize = 2 * COUNTER_COUNT;
+const S_DIRTY: usize = 2 * COUNTER_COUNT + 1;
 
 /// Workgroup counts for `threads` threads of a 1-D pass, folded into 2-D past 65535.
 pub fn dispatch_size(threads: u32) -> (u32, u32) {
@@ -101,6 +103,14 @@ pub struct GpuSandEngine {
     pub particles: Buffer,
     pub stats: Buffer,
     collapse_args: Buffer,
+    kernel_buf: Buffer,
+    drag_table: Buffer,
+    delta: Buffer,
+    wind_cells: Buffer,
+    plant_of_cell: Buffer,
+    plants: Buffer,
+    plant_capacity: usize,
+    main_layout: BindGroupLayout,
     main_group: BindGroup,
     args_group: BindGroup,
     pipelines: Pipelines,
@@ -133,7 +143,12 @@ impl GpuSandEngine {
         let init = |label: &'static str, contents: &[u8], usage: BufferUsages| {
             device.create_buffer_with_data(&BufferInitDescriptor { label: Some(label), contents, usage })
         };
-        let kernel_buf = init("aeolian kernel params", bytemuck::bytes_of(&k), BufferUsages::STORAGE);
+        let kernel_buf = init("aeolian kernel params", bytemuck::bytes_of(&k), BufferUsages::STORAGE | BufferUsages::COPY_DST);
+        let veg_usage = BufferUsages::STORAGE | BufferUsages::COPY_DST;
+        let wind_cells = device.create_buffer(&BufferDescriptor { label: Some("aeolian wind cells"), size: n * 16, usage: veg_usage, mapped_at_creation: false });
+        let plant_of_cell = device.create_buffer(&BufferDescriptor { label: Some("aeolian plant of cell"), size: n * 4, usage: veg_usage, mapped_at_creation: false });
+        let plant_capacity = 1;
+        let plants = Self::plants_buffer(device, plant_capacity);
         let drag_table = init("aeolian drag table", bytemuck::cast_slice(aeolian_model::kernel::drag_table()), BufferUsages::STORAGE);
         let bedrock = init("aeolian bedrock", bytemuck::cast_slice(&bed.bedrock_q), storage);
         let sand = init("aeolian sand", bytemuck::cast_slice(&bed.sand_q), storage);
@@ -172,23 +187,13 @@ impl GpuSandEngine {
                     count: None,
                 },
                 storage_entry(7, true),
+                storage_entry(8, true),
+                storage_entry(9, true),
+                storage_entry(10, true),
             ],
         );
         let args_layout = device.create_bind_group_layout("aeolian args layout", &[storage_entry(0, false)]);
-        let main_group = device.create_bind_group(
-            "aeolian main group",
-            &main_layout,
-            &[
-                BindGroupEntry { binding: 0, resource: kernel_buf.as_entire_binding() },
-                BindGroupEntry { binding: 1, resource: bedrock.as_entire_binding() },
-                BindGroupEntry { binding: 2, resource: sand.as_entire_binding() },
-                BindGroupEntry { binding: 3, resource: particles.as_entire_binding() },
-                BindGroupEntry { binding: 4, resource: stats.as_entire_binding() },
-                BindGroupEntry { binding: 5, resource: delta.as_entire_binding() },
-                BindGroupEntry { binding: 6, resource: BindingResource::TextureView(&height_view) },
-                BindGroupEntry { binding: 7, resource: drag_table.as_entire_binding() },
-            ],
-        );
+        let main_group = Self::make_main_group(device, &main_layout, [&kernel_buf, &bedrock, &sand, &particles, &stats, &delta], &height_view, [&drag_table, &wind_cells, &plant_of_cell, &plants]);
         let args_group = device.create_bind_group("aeolian args group", &args_layout, &[BindGroupEntry { binding: 0, resource: collapse_args.as_entire_binding() }]);
 
         let module = device.create_and_validate_shader_module(ShaderModuleDescriptor { label: Some("aeolian sand.wgsl"), source: ShaderSource::Wgsl(SAND_WGSL.into()) });
@@ -223,6 +228,14 @@ impl GpuSandEngine {
             particles,
             stats,
             collapse_args,
+            kernel_buf,
+            drag_table,
+            delta,
+            wind_cells,
+            plant_of_cell,
+            plants,
+            plant_capacity,
+            main_layout,
             main_group,
             args_group,
             pipelines,
@@ -230,6 +243,60 @@ impl GpuSandEngine {
             height_view,
             steps_recorded: 0,
         }
+    }
+
+    fn plants_buffer(device: &RenderDevice, capacity: usize) -> Buffer {
+        device.create_buffer(&BufferDescriptor {
+            label: Some("aeolian plants"),
+            size: (capacity.max(1) * std::mem::size_of::<GpuPlant>()) as u64,
+            usage: BufferUsages::STORAGE | BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        })
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn make_main_group(device: &RenderDevice, layout: &BindGroupLayout, b: [&Buffer; 6], heights: &TextureView, v: [&Buffer; 4]) -> BindGroup {
+        device.create_bind_group(
+            "aeolian main group",
+            layout,
+            &[
+                BindGroupEntry { binding: 0, resource: b[0].as_entire_binding() },
+                BindGroupEntry { binding: 1, resource: b[1].as_entire_binding() },
+                BindGroupEntry { binding: 2, resource: b[2].as_entire_binding() },
+                BindGroupEntry { binding: 3, resource: b[3].as_entire_binding() },
+                BindGroupEntry { binding: 4, resource: b[4].as_entire_binding() },
+                BindGroupEntry { binding: 5, resource: b[5].as_entire_binding() },
+                BindGroupEntry { binding: 6, resource: BindingResource::TextureView(heights) },
+                BindGroupEntry { binding: 7, resource: v[0].as_entire_binding() },
+                BindGroupEntry { binding: 8, resource: v[1].as_entire_binding() },
+                BindGroupEntry { binding: 9, resource: v[2].as_entire_binding() },
+                BindGroupEntry { binding: 10, resource: v[3].as_entire_binding() },
+            ],
+        )
+    }
+
+    /// Installs a baked wind field (or removes it with `None`): uploads the per-cell data and
+    /// plants and flips the kernel's vegetation flag. Takes effect with the next recorded step.
+    pub fn set_vegetation(&mut self, device: &RenderDevice, queue: &RenderQueue, field: Option<&WindField>) {
+        let k: &mut KernelParams = &mut self.setup.kernel;
+        aeolian_model::sim::apply_vegetation(k, field);
+        if let Some(f) = field {
+            if f.plants.len() > self.plant_capacity {
+                self.plant_capacity = f.plants.len().next_power_of_two();
+                self.plants = Self::plants_buffer(device, self.plant_capacity);
+                self.main_group = Self::make_main_group(
+                    device,
+                    &self.main_layout,
+                    [&self.kernel_buf, &self.bedrock, &self.sand, &self.particles, &self.stats, &self.delta],
+                    &self.height_view,
+                    [&self.drag_table, &self.wind_cells, &self.plant_of_cell, &self.plants],
+                );
+            }
+            queue.write_buffer(&self.wind_cells, 0, bytemuck::cast_slice(&f.cells));
+            queue.write_buffer(&self.plant_of_cell, 0, bytemuck::cast_slice(&f.plant_of_cell));
+            queue.write_buffer(&self.plants, 0, bytemuck::cast_slice(&f.plants));
+        }
+        queue.write_buffer(&self.kernel_buf, 0, bytemuck::bytes_of(&self.setup.kernel));
     }
 
     /// Records `n` simulation steps. `saltation` false skips entrain/advance/deposit (the

@@ -1,7 +1,8 @@
 //! Driving the plugin without a window: the headless runner, tests and tools build an app
 //! here, pump `update()` themselves and wait on the device after each frame.
 
-use crate::plugin::{AeolianPlugin, SandClock, SandField, SandHeights, SandReadbackRequest, SandStats, SandStatus};
+use crate::plugin::{AeolianPlugin, Plant, SandClock, SandField, SandHeights, SandReadbackRequest, SandStats, SandStatus};
+use aeolian_model::PlantSpec;
 use bevy::app::PluginsState;
 use bevy::prelude::*;
 use bevy::render::render_resource::PollType;
@@ -97,6 +98,13 @@ pub fn start(app: &mut App, field: SandField) -> SandStatus {
         frame(app);
     }
     app.world().resource::<SandStatus>().clone()
+}
+
+/// Spawns one plant entity per spec.
+pub fn spawn_plants(app: &mut App, plants: &[PlantSpec]) {
+    for s in plants {
+        app.world_mut().spawn(Plant::from_spec(s));
+    }
 }
 
 /// Runs exactly `n` more steps and waits until their stats have been read back.

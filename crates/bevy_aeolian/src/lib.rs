@@ -19,6 +19,7 @@ pub mod plugin;
 pub use aeolian_model;
 
 pub mod prelude {
-    pub use crate::plugin::{AeolianPlugin, SandClock, SandField, SandHeights, SandReadbackRequest, SandStats, SandStatus};
+    pub use crate::plugin::{AeolianPlugin, Plant, SandClock, SandField, SandHeights, SandReadbackRequest, SandStats, SandStatus, SandVegetation};
+    pub use aeolian_model::{PlantKind, PlantSpec};
     pub use aeolian_model::{SandBed, SandParams, Scene};
 }

@@ -13,10 +13,12 @@
 //! 5. `Cleanup`: request the maps of the copies just submitted.
 
 use crate::gpu::{decode_stats, GpuSandEngine, GpuStats};
+use aeolian_model::vegetation::{self, PlantKind, PlantSpec, WindField};
 use aeolian_model::{ParamError, RunSetup, SandBed, SandParams, Scene, SceneError};
+use bevy::transform::TransformSystems;
 use bevy::core_pipeline::schedule::camera_driver;
 use bevy::prelude::*;
-use bevy::render::renderer::{RenderAdapterInfo, RenderContext, RenderDevice, RenderGraph, RenderGraphSystems};
+use bevy::render::renderer::{RenderAdapterInfo, RenderContext, RenderDevice, RenderGraph, RenderGraphSystems, RenderQueue};
 use bevy::render::render_resource::PollType;
 use bevy::render::{Extract, ExtractSchedule, Render, RenderApp, RenderSystems};
 use std::path::Path;
@@ -39,6 +41,57 @@ impl SandField {
     pub fn from_scene(scene: &Scene, base_dir: &Path) -> Result<Self, SceneError> {
         Ok(Self { params: scene.params(), initial_bed: scene.build_bed(base_dir)? })
     }
+}
+
+/// A plant on the sand field, positioned by the entity's `GlobalTransform`: world X and Z
+/// are the field's x and y (metres from the corner of cell (0, 0)); Y is up. Adding,
+/// moving, editing or removing one re-bakes the wind field for the next frame; nothing is
+/// re-baked while no plant changes. An invalid plant (porosity outside [0, 1], negative or
+/// non-finite sizes) is logged with its field and left out; it never stops the simulation.
+#[derive(Component, Clone, Debug, PartialEq)]
+#[require(Transform)]
+pub struct Plant {
+    pub kind: PlantKind,
+    pub height_m: f64,
+    pub breadth_m: f64,
+    /// Optical porosity β in [0, 1].
+    pub porosity: f64,
+    /// `None`: Guan et al. (2003), 1.08 (1 − β^1.8).
+    pub drag_coefficient: Option<f64>,
+}
+
+impl Plant {
+    /// The plant's spec at world position `at`.
+    pub fn spec(&self, at: Vec3) -> PlantSpec {
+        PlantSpec {
+            kind: self.kind,
+            position_m: (at.x as f64, at.z as f64),
+            height_m: self.height_m,
+            breadth_m: self.breadth_m,
+            porosity: self.porosity,
+            drag_coefficient: self.drag_coefficient,
+        }
+    }
+
+    /// The component and transform that stand for `spec`.
+    pub fn from_spec(spec: &PlantSpec) -> (Plant, Transform) {
+        (
+            Plant { kind: spec.kind, height_m: spec.height_m, breadth_m: spec.breadth_m, porosity: spec.porosity, drag_coefficient: spec.drag_coefficient },
+            Transform::from_xyz(spec.position_m.0 as f32, 0.0, spec.position_m.1 as f32),
+        )
+    }
+}
+
+/// The baked wind field of the current plants (main world copy, for tools and overlays).
+#[derive(Resource, Clone, Debug, Default)]
+pub struct SandVegetation {
+    pub generation: u32,
+    pub field: Option<Arc<WindField>>,
+    pub plants: Vec<PlantSpec>,
+    /// Plants left out, with the reason.
+    pub rejected: Vec<ParamError>,
+    /// Wall time of the last bake, seconds.
+    pub bake_seconds: f64,
 }
 
 /// The simulation clock: how many fixed `dt_s` steps run per rendered frame.
@@ -132,6 +185,8 @@ pub struct SandControl {
     pub start: Option<Arc<(RunSetup, SandBed)>>,
     pub steps_this_frame: u32,
     pub want_heights: bool,
+    pub vegetation_generation: u32,
+    pub vegetation: Option<Arc<WindField>>,
 }
 
 enum SandMessage {
@@ -147,6 +202,7 @@ struct SandInbox(Mutex<Receiver<SandMessage>>);
 pub struct RenderSandState {
     pub engine: Option<GpuSandEngine>,
     pub generation: u32,
+    vegetation_generation: u32,
     sender: Sender<SandMessage>,
 }
 
@@ -159,15 +215,16 @@ impl Plugin for AeolianPlugin {
             .init_resource::<SandHeights>()
             .init_resource::<SandReadbackRequest>()
             .init_resource::<SandControl>()
+            .init_resource::<SandVegetation>()
             .insert_resource(SandInbox(Mutex::new(rx)))
             .add_systems(PreUpdate, receive_results)
-            .add_systems(PostUpdate, (start_field, drive_clock).chain());
+            .add_systems(PostUpdate, (start_field, bake_plants, drive_clock).chain().after(TransformSystems::Propagate));
         let Some(render_app) = app.get_sub_app_mut(RenderApp) else {
             warn!("bevy_aeolian: no RenderApp (rendering disabled); the GPU simulation will not run");
             return;
         };
         render_app
-            .insert_resource(RenderSandState { engine: None, generation: 0, sender: tx })
+            .insert_resource(RenderSandState { engine: None, generation: 0, vegetation_generation: 0, sender: tx })
             .init_resource::<SandControl>()
             .add_systems(ExtractSchedule, extract_control)
             .add_systems(Render, prepare_engine.in_set(RenderSystems::PrepareResources))
@@ -198,6 +255,46 @@ fn start_field(field: Option<Res<SandField>>, mut status: ResMut<SandStatus>, mu
     }
 }
 
+/// Re-bakes the wind field when a plant was added, changed, moved or removed, or the field
+/// restarted.
+fn bake_plants(
+    field: Option<Res<SandField>>,
+    status: Res<SandStatus>,
+    changed: Query<(), (With<Plant>, Or<(Changed<Plant>, Changed<GlobalTransform>)>)>,
+    mut removed: RemovedComponents<Plant>,
+    plants: Query<(&Plant, &GlobalTransform)>,
+    mut veg: ResMut<SandVegetation>,
+    mut control: ResMut<SandControl>,
+) {
+    let any_removed = removed.read().count() > 0;
+    let Some(field) = field else { return };
+    let restarted = field.is_changed();
+    if !(restarted || any_removed || !changed.is_empty()) || !matches!(*status, SandStatus::Running { .. }) {
+        return;
+    }
+    let t = std::time::Instant::now();
+    let mut specs = Vec::new();
+    let mut rejected = Vec::new();
+    for (i, (plant, at)) in plants.iter().enumerate() {
+        let spec = plant.spec(at.translation());
+        match spec.validate(i) {
+            Ok(()) => specs.push(spec),
+            Err(e) => {
+                error!("bevy_aeolian: plant left out, {e}");
+                rejected.push(e);
+            }
+        }
+    }
+    let baked = vegetation::bake(&field.params, &specs).map(Arc::new);
+    veg.generation += 1;
+    veg.field = baked.clone();
+    veg.plants = specs;
+    veg.rejected = rejected;
+    veg.bake_seconds = t.elapsed().as_secs_f64();
+    control.vegetation_generation = veg.generation;
+    control.vegetation = baked;
+}
+
 fn drive_clock(mut clock: ResMut<SandClock>, mut control: ResMut<SandControl>, status: Res<SandStatus>, req: Res<SandReadbackRequest>) {
     control.steps_this_frame = if matches!(*status, SandStatus::Running { .. }) { clock.take_steps() } else { 0 };
     control.want_heights = req.heights;
@@ -224,10 +321,17 @@ fn extract_control(mut commands: Commands, control: Extract<Res<SandControl>>) {
     commands.insert_resource(control.clone());
 }
 
-fn prepare_engine(mut state: ResMut<RenderSandState>, control: Res<SandControl>, device: Res<RenderDevice>, adapter: Res<RenderAdapterInfo>) {
+fn prepare_engine(mut state: ResMut<RenderSandState>, control: Res<SandControl>, device: Res<RenderDevice>, queue: Res<RenderQueue>, adapter: Res<RenderAdapterInfo>) {
     if control.generation != state.generation {
         state.generation = control.generation;
         state.engine = control.start.as_ref().map(|s| GpuSandEngine::new(&device, s.0.clone(), &s.1));
+        state.vegetation_generation = 0;
+    }
+    if control.vegetation_generation != state.vegetation_generation {
+        state.vegetation_generation = control.vegetation_generation;
+        if let Some(engine) = state.engine.as_mut() {
+            engine.set_vegetation(&device, &queue, control.vegetation.as_deref());
+        }
     }
     let _ = device.poll(PollType::Poll);
     let generation = state.generation;

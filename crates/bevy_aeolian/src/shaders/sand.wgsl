@@ -16,8 +16,12 @@ struct KernelParams {
     angle_min: f32, angle_span: f32, lateral_spread: f32, normal_restitution: f32,
     tangential_restitution: f32, rest_speed: f32, max_launches_per_cell: u32, allowed_axis_q: i32,
     allowed_diag_q: i32, skip_log: f32, rebound_max: f32, rebound_rate: f32,
-    drag_k_over_re: f32, use_drag_table: u32,
+    drag_k_over_re: f32, use_drag_table: u32, vegetation: u32, plant_count: u32,
+    reference_height: f32, launch_speed_factor: f32,
 }
+
+// A plant (vegetation::GpuPlant). kind 0 = trunk, 1 = porous.
+struct Plant { x: f32, y: f32, radius: f32, height: f32, trap_per_m: f32, kind: u32, _p0: u32, _p1: u32 }
 
 struct Particle { pos: vec3<f32>, flags: u32, vel: vec3<f32>, key: u32 }
 
@@ -40,10 +44,13 @@ const C_FLUX_POS: u32 = 8u;
 const C_FLUX_NEG: u32 = 9u;
 const C_COLLAPSE_MOVED: u32 = 10u;
 const C_COLLAPSE_ITERS: u32 = 11u;
-const N_COUNTERS: u32 = 12u;
+const C_PLANT_COLLISIONS: u32 = 12u;
+const C_PLANT_TRAPS: u32 = 13u;
+const N_COUNTERS: u32 = 14u;
 // State words after the counters.
-const S_STEP: u32 = 24u;
-const S_DIRTY: u32 = 25u;
+const S_STEP: u32 = 28u;
+const S_DIRTY: u32 = 29u;
+const CELL_TRUNK: u32 = 1u;
 
 const COLLAPSE_W_AXIS: i32 = 10000;
 const COLLAPSE_W_DIAG: i32 = 7071;
@@ -60,10 +67,16 @@ const WG: u32 = 64u;
 // f(Re) = C_D(Re)·Re at Re = i·DRAG_TABLE_DRE (kernel::drag_table()).
 @group(0) @binding(7) var<storage, read> drag_table: array<f32>;
 
+// The baked wind field (vegetation::WindField), read only when k.vegetation == 1:
+// per cell (wind factor, z0, launch-rate ratio, flags as bits), cell → plant, plants.
+@group(0) @binding(8) var<storage, read> wind_cells: array<vec4<f32>>;
+@group(0) @binding(9) var<storage, read> plant_of_cell: array<i32>;
+@group(0) @binding(10) var<storage, read> plants: array<Plant>;
+
 const DRAG_TABLE_LEN: u32 = 4096u;
 const DRAG_TABLE_DRE: f32 = 0.25;
 
-var<workgroup> wg_count: array<atomic<u32>, 12>;
+var<workgroup> wg_count: array<atomic<u32>, 14>;
 
 // ---------- shared helpers (twins of rng.rs / kernel.rs / passes.rs) ----------
 
@@ -122,13 +135,32 @@ fn wrap(x: f32, len: f32) -> f32 {
     return w;
 }
 
-fn wind_speed(z: f32) -> f32 {
-    if (z > k.z0) { return k.u_star_over_kappa * log(z / k.z0); }
+// kernel::WindEnv
+struct WindEnv { z_bed: f32, factor: f32, z0: f32 }
+
+fn env_of(i: u32) -> WindEnv {
+    if (k.vegetation == 1u) {
+        let c = wind_cells[i];
+        return WindEnv(surface_m(i), c.x, c.y);
+    }
+    return WindEnv(surface_m(i), 1.0, k.z0);
+}
+
+fn min_image(d: f32, len: f32) -> f32 {
+    return d - floor(d / len + 0.5) * len;
+}
+
+fn is_trunk(i: u32) -> bool {
+    return k.vegetation == 1u && (bitcast<u32>(wind_cells[i].w) & CELL_TRUNK) != 0u;
+}
+
+fn wind_speed(env: WindEnv, z: f32) -> f32 {
+    if (z > env.z0) { return env.factor * k.u_star_over_kappa * log(z / env.z0); }
     return 0.0;
 }
 
-fn wind_at(z: f32) -> vec3<f32> {
-    let u = wind_speed(z);
+fn wind_at(env: WindEnv, z: f32) -> vec3<f32> {
+    let u = wind_speed(env, z);
     return vec3<f32>(u * k.wind_dir_x, u * k.wind_dir_y, 0.0);
 }
 
@@ -161,29 +193,30 @@ fn accel(v: vec3<f32>, u: vec3<f32>) -> vec3<f32> {
 
 struct State { p: vec3<f32>, v: vec3<f32> }
 
-fn flight_step(p: vec3<f32>, v: vec3<f32>, z_bed: f32, dt: f32) -> State {
+fn flight_step(p: vec3<f32>, v: vec3<f32>, env: WindEnv, dt: f32) -> State {
+    let z_bed = env.z_bed;
     if (k.integrator == 0u) {
-        let a = accel(v, wind_at(p.z - z_bed));
+        let a = accel(v, wind_at(env, p.z - z_bed));
         let v1 = v + a * dt;
         return State(p + v1 * dt, v1);
     }
     if (k.integrator == 2u) {
-        let a1 = accel(v, wind_at(p.z - z_bed));
+        let a1 = accel(v, wind_at(env, p.z - z_bed));
         let p2 = p + v * (0.5 * dt);
         let v2 = v + a1 * (0.5 * dt);
-        let a2 = accel(v2, wind_at(p2.z - z_bed));
+        let a2 = accel(v2, wind_at(env, p2.z - z_bed));
         let p3 = p + v2 * (0.5 * dt);
         let v3 = v + a2 * (0.5 * dt);
-        let a3 = accel(v3, wind_at(p3.z - z_bed));
+        let a3 = accel(v3, wind_at(env, p3.z - z_bed));
         let p4 = p + v3 * dt;
         let v4 = v + a3 * dt;
-        let a4 = accel(v4, wind_at(p4.z - z_bed));
+        let a4 = accel(v4, wind_at(env, p4.z - z_bed));
         let dp = v + (v2 + v3) * 2.0 + v4;
         let dv = a1 + (a2 + a3) * 2.0 + a4;
         return State(p + dp * (dt / 6.0), v + dv * (dt / 6.0));
     }
     let z_mid = p.z - z_bed + 0.5 * v.z * dt;
-    let u = wind_at(z_mid);
+    let u = wind_at(env, z_mid);
     let x = drag_rate(length(u - v)) * dt;
     var phi: f32;
     var psi: f32;
@@ -239,6 +272,14 @@ fn launch_one(step: u32, g: u32, cell: u32, nslots: u32) {
     let attempt = g_attempts;
     g_attempts += 1u;
     if (atomicLoad(&sand[cell]) <= 0) { return; }
+    let key = hash4(k.seed, step, g, TAG_BIRTH | attempt);
+    var speed = k.launch_speed;
+    if (k.vegetation == 1u) {
+        let c = wind_cells[cell];
+        if (unit_open0(hash4(key, 4u, 0u, 0u)) > c.z) { return; }
+        speed = k.launch_speed_factor * wind_speed(WindEnv(0.0, c.x, c.y), k.reference_height);
+        if (!(speed >= k.rest_speed)) { return; }
+    }
     loop {
         if (g_slot >= nslots) { break; }
         if (particles[g + g_slot * k.group_count].flags == FREE) { break; }
@@ -251,13 +292,12 @@ fn launch_one(step: u32, g: u32, cell: u32, nslots: u32) {
     let s = g + g_slot * k.group_count;
     g_slot += 1u;
     atomicSub(&sand[cell], 1);
-    let key = hash4(k.seed, step, g, TAG_BIRTH | attempt);
     let cx = f32(cell % k.width);
     let cy = f32(cell / k.width);
     let x = (cx + 0.5 + (unit_open0(hash4(key, 0u, 0u, 0u)) - 0.5) * 0.998) * k.cell_size;
     let y = (cy + 0.5 + (unit_open0(hash4(key, 1u, 0u, 0u)) - 0.5) * 0.998) * k.cell_size;
     let z = surface_m(cell);
-    let v = launch_velocity(k.launch_speed, unit_open0(hash4(key, 2u, 0u, 0u)), unit_open0(hash4(key, 3u, 0u, 0u)));
+    let v = launch_velocity(speed, unit_open0(hash4(key, 2u, 0u, 0u)), unit_open0(hash4(key, 3u, 0u, 0u)));
     particles[s] = Particle(vec3<f32>(x, y, z), AIRBORNE, v, key);
     add64(C_LAUNCHES, 1u);
     atomicStore(&stats[S_DIRTY], 1u);
@@ -300,6 +340,16 @@ fn entrain(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     }
 }
 
+fn add_flux(p0: vec3<f32>, p1: vec3<f32>) {
+    let along = (p1.x - p0.x) * k.wind_dir_x + (p1.y - p0.y) * k.wind_dir_y;
+    let um = i32(clamp(floor(along * 1.0e6 + 0.5), -4194304.0, 4194304.0));
+    if (um >= 0) {
+        atomicAdd(&wg_count[C_FLUX_POS], u32(um));
+    } else {
+        atomicAdd(&wg_count[C_FLUX_NEG], u32(-um));
+    }
+}
+
 // ---------- advance: flight, landing, rebound/splash (reads the bed, never writes it) ----------
 
 fn is_finite3(v: vec3<f32>) -> bool {
@@ -317,7 +367,7 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
         atomicAdd(&wg_count[C_PARTICLE_STEPS], 1u);
         let p0 = part.pos;
         let v0 = part.vel;
-        let st = flight_step(p0, v0, surface_m(cell_of(p0)), k.dt);
+        let st = flight_step(p0, v0, env_of(cell_of(p0)), k.dt);
         var p1 = st.p;
         var v1 = st.v;
         if (!(is_finite3(p1) && is_finite3(v1))) {
@@ -325,6 +375,47 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
             particles[s].flags = RESTING;
         } else {
             var w1 = vec3<f32>(wrap(p1.x, k.domain_x), wrap(p1.y, k.domain_y), p1.z);
+            var trapped = false;
+            if (k.vegetation == 1u) {
+                let cw = cell_of(w1);
+                let pid = plant_of_cell[cw];
+                if (pid >= 0) {
+                    let pl = plants[u32(pid)];
+                    let ox = min_image(w1.x - pl.x, k.domain_x);
+                    let oy = min_image(w1.y - pl.y, k.domain_y);
+                    let dist = sqrt(ox * ox + oy * oy);
+                    if (dist < pl.radius && p1.z < surface_m(cw) + pl.height) {
+                        if (pl.kind == 0u) {
+                            var nx = -k.wind_dir_x;
+                            var ny = -k.wind_dir_y;
+                            if (dist > 1e-6) { nx = ox / dist; ny = oy / dist; }
+                            let push = pl.radius * 1.001 - dist;
+                            p1.x += nx * push;
+                            p1.y += ny * push;
+                            let vn = v1.x * nx + v1.y * ny;
+                            if (vn < 0.0) {
+                                let tx = v1.x - vn * nx;
+                                let ty = v1.y - vn * ny;
+                                v1.x = tx * k.tangential_restitution - vn * k.normal_restitution * nx;
+                                v1.y = ty * k.tangential_restitution - vn * k.normal_restitution * ny;
+                            }
+                            atomicAdd(&wg_count[C_PLANT_COLLISIONS], 1u);
+                            w1 = vec3<f32>(wrap(p1.x, k.domain_x), wrap(p1.y, k.domain_y), p1.z);
+                        } else {
+                            let s_len = length(p1 - p0);
+                            if (grain_draw(part.key, step, 3u) <= 1.0 - exp(-pl.trap_per_m * s_len)) {
+                                atomicAdd(&wg_count[C_PLANT_TRAPS], 1u);
+                                add_flux(p0, p1);
+                                particles[s].pos = vec3<f32>(w1.x, w1.y, max(w1.z, surface_m(cw)));
+                                particles[s].vel = vec3<f32>(0.0);
+                                particles[s].flags = RESTING;
+                                trapped = true;
+                            }
+                        }
+                    }
+                }
+            }
+          if (!trapped) {
             let zb1 = surface_m(cell_of(w1));
             let landed = p1.z <= zb1;
             if (landed) {
@@ -337,13 +428,7 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
                     w1 = vec3<f32>(wrap(p1.x, k.domain_x), wrap(p1.y, k.domain_y), p1.z);
                 }
             }
-            let along = (p1.x - p0.x) * k.wind_dir_x + (p1.y - p0.y) * k.wind_dir_y;
-            let um = i32(clamp(floor(along * 1.0e6 + 0.5), -4194304.0, 4194304.0));
-            if (um >= 0) {
-                atomicAdd(&wg_count[C_FLUX_POS], u32(um));
-            } else {
-                atomicAdd(&wg_count[C_FLUX_NEG], u32(-um));
-            }
+            add_flux(p0, p1);
             p1 = w1;
             var flags = AIRBORNE;
             if (landed) {
@@ -392,6 +477,7 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
             part.vel = v1;
             part.flags = flags;
             particles[s] = part;
+          }
         }
     }
     workgroupBarrier();
@@ -432,6 +518,7 @@ fn edge_flux(h_from: i32, h_to: i32, s_from: i32, allowed: i32, w: i32) -> i32 {
 fn collapse_flux(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let i = thread_index(gid, nwg);
     if (i >= k.cell_count) { return; }
+    if (is_trunk(i)) { delta[i] = 0; return; }
     let w = i32(k.width);
     let h = i32(k.height);
     let x = i32(i) % w;
@@ -447,6 +534,7 @@ fn collapse_flux(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wor
         let jx = (x + o.x + w) % w;
         let jy = (y + o.y + h) % h;
         let j = u32(jy * w + jx);
+        if (is_trunk(j)) { continue; }
         var allowed = k.allowed_diag_q;
         var wt = COLLAPSE_W_DIAG;
         if (n < 4) { allowed = k.allowed_axis_q; wt = COLLAPSE_W_AXIS; }

@@ -1,0 +1,348 @@
+//! Plants and the wind field they make (paper 2.2–2.3, corrected per REFERENCE items 5–7).
+//!
+//! The field is baked on the CPU whenever plants or wind change, into per-cell values both
+//! backends read: a wind-speed factor (Schlichting far wakes, combined multiplicatively so the
+//! wind never reverses), the local roughness length (Lettau), the launch-rate ratio of the local
+//! flux law (with Raupach's drag partition raising the threshold), trunk cells, and a
+//! cell → plant map for grain–plant collisions. Baking on the CPU: the bake is O(plants × wake
+//! cells), runs only on change, and its result must be identical on both backends; see
+//! `docs/benchmarks.md` for its cost.
+
+use crate::params::{ParamError, SandParams};
+use crate::physics;
+use bytemuck::{Pod, Zeroable};
+use serde::{Deserialize, Serialize};
+
+/// What a plant does to grains.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub enum PlantKind {
+    /// A solid cylinder (bole, cactus): grains bounce off it; its cells never erode or fill.
+    Trunk,
+    /// A porous canopy (grass tussock, shrub): grains inside may be trapped.
+    #[default]
+    Porous,
+}
+
+/// One plant, in field coordinates (x, y in metres from the corner of cell (0, 0)).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantSpec {
+    pub kind: PlantKind,
+    pub position_m: (f64, f64),
+    pub height_m: f64,
+    /// Diameter of the cylinder that stands for the plant.
+    pub breadth_m: f64,
+    /// Optical porosity β in [0, 1].
+    pub porosity: f64,
+    /// Drag coefficient; `None` = Guan et al. (2003), 1.08 (1 − β^1.8).
+    #[serde(default)]
+    pub drag_coefficient: Option<f64>,
+}
+
+/// Guan, Zhang & Zhu (2003): C_d = 1.08 (1 − β^1.8).
+pub fn guan_drag_coefficient(porosity: f64) -> f64 {
+    1.08 * (1.0 - porosity.clamp(0.0, 1.0).powf(1.8))
+}
+
+/// Schlichting's mixing-length constant β (REFERENCE item 7).
+pub const WAKE_BETA: f64 = 0.18;
+/// The wake deficit is capped smoothly at this fraction of U∞ (tanh), so one plant never
+/// stops the wind and the near wake, where the far-wake formula diverges, stays finite.
+pub const WAKE_MAX_DEFICIT: f64 = 0.9;
+/// Wakes fade out (smoothstep) between 0.8 and 1.0 of this many plant heights downwind.
+pub const WAKE_LENGTH_HEIGHTS: f64 = 30.0;
+/// Radius (in mean plant heights) of the window for the local frontal-area index λ.
+pub const ROUGHNESS_WINDOW_HEIGHTS: f64 = 10.0;
+/// Below this λ the cover is a few isolated plants, which act through their wakes: Lettau's
+/// cover roughness is not applied (otherwise a lone tussock would raise z0 over a 10 h disc and
+/// double-count its own wake).
+pub const LETTAU_LAMBDA_MIN: f64 = 0.005;
+/// Lettau's z0 = 0.5 h λ is valid only for sparse cover: λ is capped here (REFERENCE item 5).
+pub const LETTAU_LAMBDA_MAX: f64 = 0.1;
+
+impl PlantSpec {
+    /// Checks the plant; the field is named `plants[index].field`.
+    pub fn validate(&self, index: usize) -> Result<(), ParamError> {
+        let e = |f: &str, m: String| Err(ParamError { field: format!("plants[{index}].{f}"), message: m });
+        let (x, y) = self.position_m;
+        if !(x.is_finite() && y.is_finite()) {
+            return e("position_m", format!("must be finite, got ({x}, {y})"));
+        }
+        if !(self.height_m.is_finite() && self.height_m >= 0.0) {
+            return e("height_m", format!("must be a finite number ≥ 0, got {}", self.height_m));
+        }
+        if !(self.breadth_m.is_finite() && self.breadth_m >= 0.0) {
+            return e("breadth_m", format!("must be a finite number ≥ 0, got {}", self.breadth_m));
+        }
+        if !(self.porosity.is_finite() && (0.0..=1.0).contains(&self.porosity)) {
+            return e("porosity", format!("must be in [0, 1], got {}", self.porosity));
+        }
+        if let Some(cd) = self.drag_coefficient {
+            if !(cd.is_finite() && (0.0..=5.0).contains(&cd)) {
+                return e("drag_coefficient", format!("must be in [0, 5], got {cd}"));
+            }
+        }
+        Ok(())
+    }
+
+    pub fn drag(&self) -> f64 {
+        self.drag_coefficient.unwrap_or_else(|| guan_drag_coefficient(self.porosity))
+    }
+
+    /// A plant of zero height or breadth has no effect (documented, not an error).
+    pub fn is_inert(&self) -> bool {
+        self.height_m <= 0.0 || self.breadth_m <= 0.0
+    }
+}
+
+/// Velocity deficit (U∞ − U)/U∞ of Schlichting's plane far wake at `x` downwind and `y`
+/// across, for drag coefficient `cd` and diameter `d`: (√10/(18β)) √(cd d/x) [1 − (|y|/b)^{3/2}]²,
+/// b = √10 β √(x cd d); zero upwind and outside |y| < b. Uncapped.
+pub fn schlichting_deficit(cd: f64, d: f64, x: f64, y: f64) -> f64 {
+    if !(x > 0.0) || cd <= 0.0 || d <= 0.0 {
+        return 0.0;
+    }
+    let b = 10f64.sqrt() * WAKE_BETA * (x * cd * d).sqrt();
+    let eta = y.abs() / b;
+    if eta >= 1.0 {
+        return 0.0;
+    }
+    10f64.sqrt() / (18.0 * WAKE_BETA) * (cd * d / x).sqrt() * (1.0 - eta.powf(1.5)).powi(2)
+}
+
+/// The deficit the field uses: Schlichting's, smoothly capped at [`WAKE_MAX_DEFICIT`] and faded
+/// out at the wake's end (`length` m downwind).
+pub fn wake_deficit(cd: f64, d: f64, x: f64, y: f64, length: f64) -> f64 {
+    let raw = schlichting_deficit(cd, d, x, y);
+    if raw == 0.0 || x >= length {
+        return 0.0;
+    }
+    let t = ((x / length - 0.8) / 0.2).clamp(0.0, 1.0);
+    let fade = 1.0 - t * t * (3.0 - 2.0 * t);
+    WAKE_MAX_DEFICIT * (raw / WAKE_MAX_DEFICIT).tanh() * fade
+}
+
+/// Cell flags.
+pub const CELL_TRUNK: u32 = 1;
+
+/// A plant as the kernels see it (32 bytes; WGSL `Plant`).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct GpuPlant {
+    pub x: f32,
+    pub y: f32,
+    pub radius: f32,
+    pub height: f32,
+    /// Trapping rate inside a porous canopy per metre of path: (1 − β)/breadth.
+    pub trap_per_m: f32,
+    /// 0 trunk, 1 porous.
+    pub kind: u32,
+    pub _pad: [u32; 2],
+}
+
+/// The baked field. With no (effective) plants it is `None` in the simulation: the kernels
+/// then read none of it and a run is bit-identical to one without vegetation.
+#[derive(Clone, Debug, PartialEq)]
+pub struct WindField {
+    /// Per cell: [wind-speed factor U/U∞, roughness length z0 (m), launch-rate ratio, flags].
+    pub cells: Vec<[f32; 4]>,
+    /// Per cell: index into `plants` of the plant whose footprint covers it, or −1.
+    pub plant_of_cell: Vec<i32>,
+    pub plants: Vec<GpuPlant>,
+}
+
+/// Minimal-image offset on a periodic axis of length `len`.
+fn min_image(d: f64, len: f64) -> f64 {
+    d - (d / len).round() * len
+}
+
+/// Drag-partition threshold multiplier 1/R_t = [(1 − mσλ)(1 + mβλ)]^{1/2} (Raupach, Gillette &
+/// Leys 1993; m = 0.5, σ = 1, β = 90).
+pub fn threshold_multiplier(lambda: f64) -> f64 {
+    let (m, sigma, beta) = (0.5, 1.0, 90.0);
+    ((1.0 - m * sigma * lambda).max(1e-3) * (1.0 + m * beta * lambda)).sqrt()
+}
+
+/// Bakes the field for `plants` over the grid of `p`. Plants must be valid
+/// ([`PlantSpec::validate`]); inert plants are skipped. Returns `None` if no plant is left.
+pub fn bake(p: &SandParams, plants: &[PlantSpec]) -> Option<WindField> {
+    let live: Vec<&PlantSpec> = plants.iter().filter(|s| !s.is_inert()).collect();
+    if live.is_empty() {
+        return None;
+    }
+    let (w, h, dx) = (p.width as usize, p.height as usize, p.cell_size_m);
+    let (lx, ly) = (w as f64 * dx, h as f64 * dx);
+    let dir = p.wind_direction_deg.to_radians();
+    let (wx, wy) = (dir.cos(), dir.sin());
+    let n = w * h;
+    let mut factor = vec![1.0f64; n];
+    let mut frontal = vec![0.0f64; n]; // Σ b h of plants in the window
+    let mut frontal_h = vec![0.0f64; n]; // Σ b h² (for the frontal-weighted mean height)
+    let mut flags = vec![0u32; n];
+    let mut plant_of_cell = vec![-1i32; n];
+    let mut gpu = Vec::with_capacity(live.len());
+    let mean_h = live.iter().map(|s| s.height_m).sum::<f64>() / live.len() as f64;
+    let window = (ROUGHNESS_WINDOW_HEIGHTS * mean_h).max(dx);
+    let window_area = std::f64::consts::PI * window * window;
+    for (pi, s) in live.iter().enumerate() {
+        let (px, py) = (s.position_m.0.rem_euclid(lx), s.position_m.1.rem_euclid(ly));
+        let r = 0.5 * s.breadth_m;
+        let cd = s.drag();
+        let length = (WAKE_LENGTH_HEIGHTS * s.height_m).min(0.5 * lx.max(ly));
+        gpu.push(GpuPlant {
+            x: px as f32,
+            y: py as f32,
+            radius: r as f32,
+            height: s.height_m as f32,
+            trap_per_m: ((1.0 - s.porosity) / s.breadth_m) as f32,
+            kind: if s.kind == PlantKind::Trunk { 0 } else { 1 },
+            _pad: [0; 2],
+        });
+        // Visit the cells within reach of this plant's wake, footprint and roughness window.
+        let reach = length.max(window).max(r + dx);
+        let (rx, ry) = ((reach / dx).ceil() as i64 + 1, (reach / dx).ceil() as i64 + 1);
+        let (cx, cy) = ((px / dx).floor() as i64, (py / dx).floor() as i64);
+        let span_x = (2 * rx + 1).min(w as i64);
+        let span_y = (2 * ry + 1).min(h as i64);
+        for oy in 0..span_y {
+            let gy = (cy - span_y / 2 + oy).rem_euclid(h as i64) as usize;
+            for ox in 0..span_x {
+                let gx = (cx - span_x / 2 + ox).rem_euclid(w as i64) as usize;
+                let i = gy * w + gx;
+                let ddx = min_image((gx as f64 + 0.5) * dx - px, lx);
+                let ddy = min_image((gy as f64 + 0.5) * dx - py, ly);
+                let dist = (ddx * ddx + ddy * ddy).sqrt();
+                let along = ddx * wx + ddy * wy;
+                let across = -ddx * wy + ddy * wx;
+                if dist <= r {
+                    if s.kind == PlantKind::Trunk {
+                        factor[i] = 0.0;
+                        flags[i] |= CELL_TRUNK;
+                    } else {
+                        // Inside a porous canopy the wind keeps its aerodynamic porosity α = β^0.4.
+                        factor[i] *= s.porosity.powf(0.4);
+                    }
+                } else {
+                    factor[i] *= 1.0 - wake_deficit(cd, s.breadth_m, along, across, length);
+                }
+                if dist <= r + 0.75 * dx && plant_of_cell[i] < 0 {
+                    plant_of_cell[i] = pi as i32;
+                }
+                if dist <= window {
+                    frontal[i] += s.breadth_m * s.height_m;
+                    frontal_h[i] += s.breadth_m * s.height_m * s.height_m;
+                }
+            }
+        }
+    }
+    let z0_bare = p.z0();
+    let m = &p.advanced.materials;
+    let ut = p.threshold();
+    let q_ref = physics::saturated_flux(p.advanced.flux_law, p.friction_velocity_m_s, ut, p.grain_diameter_m, m);
+    let cells = (0..n)
+        .map(|i| {
+            let lambda = frontal[i] / window_area;
+            let z0 = if frontal[i] > 0.0 && lambda >= LETTAU_LAMBDA_MIN {
+                let hbar = frontal_h[i] / frontal[i];
+                z0_bare.max(0.5 * hbar * lambda.min(LETTAU_LAMBDA_MAX))
+            } else {
+                z0_bare
+            };
+            let u_loc = p.friction_velocity_m_s * factor[i];
+            let ut_loc = ut * threshold_multiplier(lambda.min(LETTAU_LAMBDA_MAX));
+            let ratio = if flags[i] & CELL_TRUNK != 0 || u_loc <= ut_loc || q_ref <= 0.0 {
+                0.0
+            } else {
+                (physics::saturated_flux(p.advanced.flux_law, u_loc, ut_loc, p.grain_diameter_m, m) / q_ref).clamp(0.0, 1.0)
+            };
+            [factor[i] as f32, z0 as f32, ratio as f32, f32::from_bits(flags[i])]
+        })
+        .collect();
+    Some(WindField { cells, plant_of_cell, plants: gpu })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn guan_table() {
+        for (b, cd) in [(0.0, 1.08), (0.2, 1.02), (0.3, 0.96), (0.5, 0.77), (0.61, 0.64), (0.8, 0.36)] {
+            let g = guan_drag_coefficient(b);
+            assert!((g - cd).abs() / cd < 0.01, "β={b}: {g} vs {cd}");
+        }
+    }
+
+    /// REFERENCE item 7: ∫(U∞ − U)dy / (U∞ C_D d) = 0.5, centre-line 0.976 √(C_D d/x), zero at |y| ≥ b.
+    #[test]
+    fn wake_momentum_deficit_is_half_cd_d() {
+        let (cd, d) = (0.77f64, 0.3f64);
+        for xm in [50.0f64, 200.0, 1000.0] {
+            let x = xm * cd * d;
+            let b = 10f64.sqrt() * WAKE_BETA * (x * cd * d).sqrt();
+            let n = 20_000;
+            let (mut raw, mut used) = (0.0, 0.0);
+            for i in 0..n {
+                let y = -1.2 * b + 2.4 * b * (i as f64 + 0.5) / n as f64;
+                raw += schlichting_deficit(cd, d, x, y) * 2.4 * b / n as f64;
+                used += wake_deficit(cd, d, x, y, 1e9) * 2.4 * b / n as f64;
+            }
+            assert!((raw / (cd * d) - 0.5).abs() < 0.005, "x={xm} CdD: {}", raw / (cd * d));
+            assert!((used / (cd * d) - 0.5).abs() < 0.05, "capped x={xm} CdD: {}", used / (cd * d));
+            let centre = schlichting_deficit(cd, d, x, 0.0);
+            assert!((centre / (cd * d / x).sqrt() - 0.976).abs() < 0.01);
+            assert_eq!(schlichting_deficit(cd, d, x, b), 0.0);
+            assert_eq!(schlichting_deficit(cd, d, -x, 0.0), 0.0);
+        }
+    }
+
+    #[test]
+    fn wakes_never_reverse_the_wind_and_wrap() {
+        let p = SandParams { width: 64, height: 32, cell_size_m: 0.05, ..Default::default() };
+        // Thousands of overlapping plants, some straddling the corner.
+        let plants: Vec<PlantSpec> = (0..2000)
+            .map(|i| PlantSpec {
+                kind: if i % 3 == 0 { PlantKind::Trunk } else { PlantKind::Porous },
+                position_m: ((i % 7) as f64 * 0.01 - 0.02, (i % 5) as f64 * 0.01 - 0.02),
+                height_m: 0.3,
+                breadth_m: 0.2,
+                porosity: 0.5,
+                drag_coefficient: None,
+            })
+            .collect();
+        let f = bake(&p, &plants).unwrap();
+        assert!(f.cells.iter().all(|c| c[0] >= 0.0 && c[0] <= 1.0 && c[1] > 0.0 && (0.0..=1.0).contains(&c[2])));
+        // The plant sits at the corner: its footprint shows up on all four corners of the grid.
+        for i in [0usize, 63, 31 * 64, 31 * 64 + 63] {
+            assert!(f.plant_of_cell[i] >= 0, "corner cell {i}");
+        }
+    }
+
+    #[test]
+    fn no_plants_or_inert_plants_bake_nothing() {
+        let p = SandParams::default();
+        assert!(bake(&p, &[]).is_none());
+        let inert = PlantSpec { kind: PlantKind::Porous, position_m: (0.5, 0.5), height_m: 0.0, breadth_m: 0.3, porosity: 0.5, drag_coefficient: None };
+        assert!(bake(&p, &[inert]).is_none());
+    }
+
+    #[test]
+    fn invalid_plants_name_the_field() {
+        let mut s = PlantSpec { kind: PlantKind::Porous, position_m: (0.5, 0.5), height_m: 0.3, breadth_m: 0.3, porosity: 1.5, drag_coefficient: None };
+        assert_eq!(s.validate(3).unwrap_err().field, "plants[3].porosity");
+        s.porosity = 0.5;
+        s.breadth_m = -1.0;
+        assert_eq!(s.validate(0).unwrap_err().field, "plants[0].breadth_m");
+        s.breadth_m = 0.3;
+        s.position_m.0 = f64::NAN;
+        assert_eq!(s.validate(0).unwrap_err().field, "plants[0].position_m");
+    }
+
+    #[test]
+    fn drag_partition_table() {
+        for (l, m) in [(0.01, 1.20), (0.02, 1.37), (0.05, 1.78), (0.10, 2.29)] {
+            let g = threshold_multiplier(l);
+            assert!((g - m).abs() / m < 0.01, "λ={l}: {g} vs {m}");
+        }
+    }
+}
