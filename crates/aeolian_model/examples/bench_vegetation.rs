@@ -1,0 +1,43 @@
+//! Vegetation cost: wind-field bake time and CPU saltation cost with 0, 10, 100, 1000 plants
+//! on Demo 1's 256 × 256 grid at u* = 0.5 m/s (at Demo 1's 0.2 m/s a cover of 100 tussocks on
+//! 6.5 m² raises the threshold above u* and stops transport, so there is nothing to time).
+//! `cargo run --release -p aeolian_model --example bench_vegetation`
+
+use aeolian_model::*;
+use std::time::Instant;
+
+fn main() {
+    let scene = Scene::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../assets/scenes/demo1_ripples.ron"))).unwrap();
+    let mut p = scene.params();
+    p.friction_velocity_m_s = 0.5;
+    p.max_particles = 262_144;
+    println!("| plants | bake (ms) | saltation, 500 steps after a 1000-step spin-up (s) | particle-steps/s |");
+    println!("|---|---|---|---|");
+    for n in [0usize, 10, 100, 1000] {
+        let plants: Vec<PlantSpec> = (0..n)
+            .map(|i| {
+                let h = rng::hash4(11, i as u32, 0, 0);
+                PlantSpec {
+                    kind: if i % 4 == 0 { PlantKind::Trunk } else { PlantKind::Porous },
+                    position_m: ((h % 2560) as f64 * 1e-3, ((h >> 12) % 2560) as f64 * 1e-3),
+                    height_m: 0.1,
+                    breadth_m: 0.08,
+                    porosity: 0.5,
+                    drag_coefficient: None,
+                }
+            })
+            .collect();
+        let t = Instant::now();
+        let field = vegetation::bake(&p, &plants);
+        let bake_ms = t.elapsed().as_secs_f64() * 1e3;
+        drop(field);
+        let mut sim = CpuSimulation::new(&p, scene.build_bed(std::path::Path::new(".")).unwrap()).unwrap();
+        sim.set_plants(&plants).unwrap();
+        sim.run_steps(1000);
+        let c0 = sim.counters.particle_steps;
+        let t = Instant::now();
+        sim.run_steps(500);
+        let s = t.elapsed().as_secs_f64();
+        println!("| {n} | {bake_ms:.1} | {s:.2} | {:.1} M |", (sim.counters.particle_steps - c0) as f64 / s / 1e6);
+    }
+}
