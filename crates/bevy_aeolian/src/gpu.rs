@@ -121,6 +121,8 @@ pub struct GpuSandEngine {
     pub sand_staging: Staging,
     /// Steps recorded so far (the CPU mirror of the GPU step word).
     pub steps_recorded: u64,
+    /// The bed changed since the height texture was last written.
+    heights_dirty: bool,
 }
 
 fn storage_entry(binding: u32, read_only: bool) -> BindGroupLayoutEntry {
@@ -242,6 +244,7 @@ impl GpuSandEngine {
             height_texture,
             height_view,
             steps_recorded: 0,
+            heights_dirty: true,
         }
     }
 
@@ -305,6 +308,7 @@ impl GpuSandEngine {
         if n == 0 {
             return;
         }
+        self.heights_dirty = true;
         let k = self.setup.kernel;
         let adv = &self.setup.params.advanced;
         let (interval, iters) = (adv.collapse_interval_steps as u64, adv.collapse_iterations);
@@ -341,8 +345,13 @@ impl GpuSandEngine {
         }
     }
 
-    /// Writes surface heights (m) into [`Self::height_texture`].
-    pub fn record_write_heights(&self, encoder: &mut CommandEncoder) {
+    /// Writes surface heights (m) into [`Self::height_texture`] if the bed changed since the
+    /// last write (a paused or calm field costs nothing here).
+    pub fn record_write_heights(&mut self, encoder: &mut CommandEncoder) {
+        if !self.heights_dirty {
+            return;
+        }
+        self.heights_dirty = false;
         let mut pass = encoder.begin_compute_pass(&ComputePassDescriptor { label: Some("aeolian heights"), timestamp_writes: None });
         pass.set_bind_group(0, &self.main_group, &[]);
         pass.set_pipeline(&self.pipelines.write_heights);
