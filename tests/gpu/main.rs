@@ -253,8 +253,41 @@ fn vegetation_matches_cpu_and_conserves() {
     assert_eq!(a.counters, b.counters);
 }
 
+/// Live plants: adding, moving and removing a `Plant` entity re-bakes the field for the next
+/// frame, and nothing is re-baked while no plant changes.
+fn plants_update_live_and_only_on_change() {
+    use bevy_aeolian::plugin::{Plant, SandVegetation};
+    let mut app = headless::build_app(&HeadlessOptions { substeps_per_frame: 50, log: false }).unwrap_or_else(|e| panic!("{e}"));
+    let p = SandParams { width: 64, height: 32, cell_size_m: 0.02, friction_velocity_m_s: 0.45, max_particles: 16384, ..Default::default() };
+    assert!(matches!(headless::start(&mut app, SandField { params: p, initial_bed: rough_bed(64, 32, 30_000, 100, 4) }), SandStatus::Running { .. }));
+    let generation = |app: &bevy::app::App| app.world().resource::<SandVegetation>().generation;
+    let g0 = generation(&app);
+    headless::run_steps(&mut app, 200, |_| {}).unwrap();
+    assert_eq!(generation(&app), g0, "re-baked with no plant change");
+    let (plant, at) = Plant::from_spec(&plant(PlantKind::Trunk, 0.6, 0.32, 0.5, 0.2, 0.0));
+    let e = app.world_mut().spawn((plant, at)).id();
+    headless::frame(&mut app);
+    assert_eq!(generation(&app), g0 + 1);
+    assert!(app.world().resource::<SandVegetation>().field.is_some());
+    headless::run_steps(&mut app, 400, |_| {}).unwrap();
+    let hits = headless::stats(&app).stats.counters.plant_collisions;
+    assert!(hits > 0, "the new trunk is never hit");
+    app.world_mut().entity_mut(e).get_mut::<bevy::prelude::Transform>().unwrap().translation.x = 1.0;
+    headless::frame(&mut app);
+    assert_eq!(generation(&app), g0 + 2, "a moved plant must re-bake");
+    app.world_mut().despawn(e);
+    headless::frame(&mut app);
+    assert_eq!(generation(&app), g0 + 3);
+    assert!(app.world().resource::<SandVegetation>().field.is_none());
+    headless::run_steps(&mut app, 5, |_| {}).unwrap();
+    let before = headless::stats(&app).stats.counters.plant_collisions;
+    headless::run_steps(&mut app, 300, |_| {}).unwrap();
+    assert_eq!(headless::stats(&app).stats.counters.plant_collisions, before, "removed trunk still hit");
+}
+
 fn main() {
-    let tests: [(&str, fn()); 8] = [
+    let tests: [(&str, fn()); 9] = [
+        ("plants_update_live_and_only_on_change", plants_update_live_and_only_on_change),
         ("vegetation_matches_cpu_and_conserves", vegetation_matches_cpu_and_conserves),
         ("collapse_matches_cpu_bit_for_bit", collapse_matches_cpu_bit_for_bit),
         ("planar_ramp_relaxes_on_gpu", planar_ramp_relaxes_on_gpu),
