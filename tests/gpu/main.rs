@@ -285,8 +285,28 @@ fn plants_update_live_and_only_on_change() {
     assert_eq!(headless::stats(&app).stats.counters.plant_collisions, before, "removed trunk still hit");
 }
 
+/// The counter-based RNG and the entrainment pass are identical in WGSL and Rust: after one
+/// step (launched grains are still rising, none has landed) the GPU and CPU beds agree cell for
+/// cell, i.e. exactly the same cells launched the same number of grains.
+fn rng_and_entrainment_match_cpu_exactly() {
+    let mut p = small(64, 64, 0.5);
+    p.max_particles = 65536;
+    // Many launches in one step: long dt, small quanta (p per cell ∝ dt / quantum).
+    p.dt_s = 0.02;
+    p.advanced.sand_quantum_m = 1e-8;
+    let bed = rough_bed(64, 64, 10_000, 50, 3);
+    let g = gpu_run(&p, &bed, 1, 1);
+    let c = cpu_run(&p, &bed, 1);
+    assert!(c.counters.launches > 200, "{:?}", c.counters);
+    assert_eq!(g.counters.launches, c.counters.launches);
+    assert_eq!(g.counters.deposits, 0);
+    assert_eq!(g.sand_q, c.bed.sand_q, "GPU and CPU launched from different cells");
+    println!("    {} launches from identical cells", c.counters.launches);
+}
+
 fn main() {
-    let tests: [(&str, fn()); 9] = [
+    let tests: [(&str, fn()); 10] = [
+        ("rng_and_entrainment_match_cpu_exactly", rng_and_entrainment_match_cpu_exactly),
         ("plants_update_live_and_only_on_change", plants_update_live_and_only_on_change),
         ("vegetation_matches_cpu_and_conserves", vegetation_matches_cpu_and_conserves),
         ("collapse_matches_cpu_bit_for_bit", collapse_matches_cpu_bit_for_bit),
