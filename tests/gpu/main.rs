@@ -233,7 +233,7 @@ fn vegetation_matches_cpu_and_conserves() {
     assert_conserved("vegetation", &bed, &g);
     let field = cpu.vegetation.as_ref().unwrap();
     for i in 0..bed.cell_count() {
-        if field.cells[i][3].to_bits() & 1 != 0 {
+        if field.is_trunk(i) {
             assert!(g.sand_q[i] >= bed.sand_q[i], "trunk cell {i} eroded on the GPU");
         }
     }

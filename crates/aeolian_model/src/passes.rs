@@ -5,7 +5,7 @@
 
 use crate::bed::SandBed;
 use crate::kernel::{self, KernelParams, WindEnv, V3, COLLAPSE_DEN, COLLAPSE_W_AXIS, COLLAPSE_W_DIAG};
-use crate::vegetation::{WindField, CELL_TRUNK};
+use crate::vegetation::WindField;
 use crate::rng::{hash4, unit_open0};
 use bytemuck::{Pod, Zeroable};
 use rayon::prelude::*;
@@ -133,7 +133,7 @@ pub fn min_image(d: f32, len: f32) -> f32 {
 
 #[inline]
 fn is_trunk(veg: Option<&WindField>, i: usize) -> bool {
-    veg.is_some_and(|f| f.cells[i][3].to_bits() & CELL_TRUNK != 0)
+    veg.is_some_and(|f| f.is_trunk(i))
 }
 
 /// Periodic wrap of a coordinate into [0, len).

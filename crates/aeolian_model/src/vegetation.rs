@@ -151,6 +151,13 @@ pub struct WindField {
     pub plants: Vec<GpuPlant>,
 }
 
+impl WindField {
+    /// Whether cell `i` lies inside a trunk (no erosion, no collapse in or out).
+    pub fn is_trunk(&self, i: usize) -> bool {
+        self.cells[i][3].to_bits() & CELL_TRUNK != 0
+    }
+}
+
 /// Minimal-image offset on a periodic axis of length `len`.
 fn min_image(d: f64, len: f64) -> f64 {
     d - (d / len).round() * len

@@ -304,6 +304,15 @@ fn veg_params() -> SandParams {
     p
 }
 
+/// A vegetation test field: `veg_params()`, a flat bed from `seed`, and `plants` installed.
+fn plant_sim(seed: u32, plants: &[PlantSpec]) -> (SandParams, SandBed, CpuSimulation) {
+    let p = veg_params();
+    let bed = flat_bed(128, 64, 50_000, seed);
+    let mut sim = CpuSimulation::new(&p, bed.clone()).unwrap();
+    sim.set_plants(plants).unwrap();
+    (p, bed, sim)
+}
+
 /// Mean sand change (quanta) over cells whose centres satisfy `sel`.
 fn mean_change(p: &SandParams, before: &SandBed, after: &SandBed, sel: impl Fn(f64, f64) -> bool) -> f64 {
     let (mut sum, mut n) = (0.0, 0);
@@ -334,10 +343,7 @@ fn no_plants_is_bit_identical_to_no_vegetation() {
 
 #[test]
 fn tussock_casts_a_sand_shadow_in_its_lee() {
-    let p = veg_params();
-    let bed = flat_bed(128, 64, 50_000, 7);
-    let mut sim = CpuSimulation::new(&p, bed.clone()).unwrap();
-    sim.set_plants(&[plant(PlantKind::Porous, 0.6, 0.64, 0.2, 0.2, 0.5)]).unwrap();
+    let (p, bed, mut sim) = plant_sim(7, &[plant(PlantKind::Porous, 0.6, 0.64, 0.2, 0.2, 0.5)]);
     let total = sim.total_sand();
     sim.run_steps(2000);
     assert_eq!(sim.total_sand(), total);
@@ -354,11 +360,8 @@ fn tussock_casts_a_sand_shadow_in_its_lee() {
 
 #[test]
 fn trunk_cells_never_erode_or_collapse_and_grains_bounce_off_without_a_windward_ramp() {
-    let p = veg_params();
-    let bed = flat_bed(128, 64, 50_000, 8);
-    let mut sim = CpuSimulation::new(&p, bed.clone()).unwrap();
-    sim.set_plants(&[plant(PlantKind::Trunk, 1.0, 0.64, 0.5, 0.12, 0.0)]).unwrap();
-    let trunk: Vec<usize> = (0..bed.cell_count()).filter(|&i| sim.vegetation.as_ref().unwrap().cells[i][3].to_bits() & 1 != 0).collect();
+    let (p, bed, mut sim) = plant_sim(8, &[plant(PlantKind::Trunk, 1.0, 0.64, 0.5, 0.12, 0.0)]);
+    let trunk: Vec<usize> = (0..bed.cell_count()).filter(|&i| sim.vegetation.as_ref().unwrap().is_trunk(i)).collect();
     assert!(!trunk.is_empty());
     sim.run_steps(2000);
     assert!(sim.counters.plant_collisions > 0);

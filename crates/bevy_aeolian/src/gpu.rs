@@ -360,22 +360,18 @@ impl GpuSandEngine {
     }
 
     /// Copies the stats (and, with `heights`, the sand buffer) into staging buffers that are
-    /// idle. Returns which copies were recorded.
-    pub fn record_readback(&mut self, encoder: &mut CommandEncoder, heights: bool) -> (bool, bool) {
-        let mut out = (false, false);
+    /// idle; a busy one is simply tried again next frame.
+    pub fn record_readback(&mut self, encoder: &mut CommandEncoder, heights: bool) {
         if self.stats_staging.is_idle() {
             encoder.copy_buffer_to_buffer(&self.stats, 0, &self.stats_staging.buffer, 0, self.stats_staging.size);
             self.stats_staging.state.store(COPIED, Ordering::Release);
             self.stats_staging.step = self.steps_recorded;
-            out.0 = true;
         }
         if heights && self.sand_staging.is_idle() {
             encoder.copy_buffer_to_buffer(&self.sand, 0, &self.sand_staging.buffer, 0, self.sand_staging.size);
             self.sand_staging.state.store(COPIED, Ordering::Release);
             self.sand_staging.step = self.steps_recorded;
-            out.1 = true;
         }
-        out
     }
 
     /// Asks for the maps of copies submitted this frame (call after submission).
