@@ -14,6 +14,7 @@ struct GpuRun {
     sand_q: Vec<i32>,
     counters: Counters,
     adapter: String,
+    bed_shear: f32,
 }
 
 fn gpu_run(p: &SandParams, bed: &SandBed, steps: u64, substeps: u32) -> GpuRun {
@@ -28,7 +29,7 @@ fn gpu_run_with_plants(p: &SandParams, bed: &SandBed, plants: &[PlantSpec], step
     headless::run_steps(&mut app, steps, |_| {}).unwrap();
     let sand_q = headless::read_heights(&mut app).unwrap();
     let st = headless::stats(&app);
-    GpuRun { sand_q, counters: st.stats.counters, adapter: st.adapter }
+    GpuRun { sand_q, counters: st.stats.counters, adapter: st.adapter, bed_shear: st.stats.bed_shear_velocity_m_s }
 }
 
 fn cpu_run(p: &SandParams, bed: &SandBed, steps: u32) -> CpuSimulation {
@@ -144,6 +145,40 @@ fn saltation_statistics_match_cpu() {
     assert!(rel(g.counters.splashes as f64, c.splashes as f64) < 0.10);
 }
 
+/// The literature splash (ejecta launched by the next entrain) and Owen's wind feedback
+/// (drag sums → wind ratios in end_step) against their CPU twins: same statistics, same
+/// feedback-reduced bed shear, exact conservation.
+fn literature_splash_and_feedback_match_cpu() {
+    let mut p = small(96, 32, 0.4);
+    p.max_particles = 65536;
+    p.grain_diameter_m = 0.2e-3;
+    p.cell_size_m = 0.005;
+    p.advanced.splash = params::SplashModel::Literature;
+    p.advanced.wind_feedback = true;
+    let bed = rough_bed(96, 32, 20_000, 100, 8);
+    let steps = 1500; // 6 s: the feedback reaches its steady state in ~2 s
+    let g = gpu_run(&p, &bed, steps, 100);
+    let mut sim = CpuSimulation::new(&p, bed.clone()).unwrap();
+    sim.run_steps(steps as u32);
+    let c = sim.counters;
+    assert_conserved("literature", &bed, &g);
+    let rel = |a: f64, b: f64| (a - b).abs() / b;
+    let per_impact = |c: &Counters| c.ejections as f64 / c.impacts as f64;
+    let flux = |c: &Counters| c.flux_pos_um as f64 - c.flux_neg_um as f64;
+    let cpu_shear = sim.feedback.bed_shear_velocity_m_s;
+    println!("    ejections gpu {} cpu {}; ejecta/impact {:.3} vs {:.3}; flux ratio {:.3}; bed u* {:.3} vs {:.3} m/s",
+        g.counters.ejections, c.ejections, per_impact(&g.counters), per_impact(&c), flux(&g.counters) / flux(&c), g.bed_shear, cpu_shear);
+    assert!(c.ejections > 10_000, "{c:?}");
+    // Every ejectum asked for is launched, dropped, or still pending from the last step.
+    let pending = g.counters.ejecta_requested.checked_sub(g.counters.ejections + g.counters.ejecta_dropped).expect("more ejecta launched than asked for");
+    assert!(pending < 5_000, "{pending} ejecta pending after one step");
+    assert!(rel(per_impact(&g.counters), per_impact(&c)) < 0.05);
+    assert!(rel(flux(&g.counters), flux(&c)) < 0.10);
+    assert!(rel(g.bed_shear as f64, cpu_shear as f64) < 0.05);
+    // The feedback must have weakened the bed shear below u* (Owen), but not to zero.
+    assert!(g.bed_shear < 0.8 * 0.4 && g.bed_shear > 0.05, "{}", g.bed_shear);
+}
+
 fn hard_inputs_on_gpu() {
     // u* = 0: nothing moves, heights unchanged bit for bit, saltation never dispatched.
     let bed = rough_bed(32, 32, 10_000, 300, 2);
@@ -217,6 +252,10 @@ fn plant(kind: PlantKind, x: f64, y: f64, h: f64, b: f64, porosity: f64) -> Plan
 fn vegetation_matches_cpu_and_conserves() {
     let mut p = SandParams { width: 96, height: 48, cell_size_m: 0.02, friction_velocity_m_s: 0.4, max_particles: 32768, ..Default::default() };
     p.advanced.collapse_interval_steps = 5;
+    // Calibrated mode: with the literature splash and feedback this dense cover (frontal
+    // area index λ ≈ 0.1) nearly stops transport, leaving too few plant events to compare.
+    p.advanced.splash = params::SplashModel::Paper;
+    p.advanced.wind_feedback = false;
     let plants = vec![
         plant(PlantKind::Porous, 0.5, 0.48, 0.2, 0.2, 0.5),
         plant(PlantKind::Trunk, 1.3, 0.48, 0.4, 0.2, 0.0),
@@ -305,7 +344,8 @@ fn rng_and_entrainment_match_cpu_exactly() {
 }
 
 fn main() {
-    let tests: [(&str, fn()); 10] = [
+    let tests: [(&str, fn()); 11] = [
+        ("literature_splash_and_feedback_match_cpu", literature_splash_and_feedback_match_cpu),
         ("rng_and_entrainment_match_cpu_exactly", rng_and_entrainment_match_cpu_exactly),
         ("plants_update_live_and_only_on_change", plants_update_live_and_only_on_change),
         ("vegetation_matches_cpu_and_conserves", vegetation_matches_cpu_and_conserves),

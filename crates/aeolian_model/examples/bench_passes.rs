@@ -35,8 +35,8 @@ fn main() {
     let mut c = Counters::default();
     for i in 0..reps {
         let mut q = parts.clone();
-        let (r, _) = passes::advance(&k, sim.step + i, &sim.bed, None, &mut q);
-        c.particle_steps += r.particle_steps;
+        let r = passes::advance(&k, sim.step + i, &sim.bed, None, &mut q);
+        c.particle_steps += r.counters.particle_steps;
         if i == reps - 1 {
             parts = q;
         }
@@ -47,8 +47,9 @@ fn main() {
     let t = Instant::now();
     let mut bed = sim.bed.clone();
     let mut pool = sim.particles.clone();
+    let mut pending = vec![0u32; k.cell_count as usize];
     for i in 0..reps {
-        passes::entrain(&k, sim.step + i, &mut bed, &mut pool, None, &mut c);
+        passes::entrain(&k, sim.step + i, &mut bed, &mut pool, &mut pending, None, &mut c);
     }
     let s = t.elapsed().as_secs_f64();
     println!("entrain:                  {:7.1} µs per step ({:.0} M cells/s)", s / reps as f64 * 1e6, k.cell_count as f64 * reps as f64 / s / 1e6);

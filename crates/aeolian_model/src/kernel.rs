@@ -63,6 +63,67 @@ pub struct KernelParams {
     pub plant_count: u32,
     pub reference_height: f32,
     pub launch_speed_factor: f32,
+    /// 0: paper splash; 1: literature splash with ejecta (see [`crate::params::SplashModel`]).
+    pub splash_model: u32,
+    /// Mean ejecta per impact per m s⁻¹ of impact speed: a / √(g d).
+    pub ejecta_per_speed: f32,
+    pub ejecta_speed_mean: f32,
+    pub ejecta_speed_max: f32,
+    pub ejecta_angle_min: f32,
+    pub ejecta_angle_span: f32,
+    pub ejecta_lateral_spread: f32,
+    /// 1: the wind feels the grains (Owen feedback, see `sim::FeedbackState`); 0: undisturbed.
+    pub feedback: u32,
+    pub u_star: f32,
+    pub air_density: f32,
+    /// Fluid threshold u*t: aerodynamic launches need the bed's fluid shear above it.
+    pub fluid_threshold: f32,
+    /// Pa per unit of the drag sums (1e-6 m s⁻¹ per grain): m_quantum × 1e-6 / (dt × area).
+    pub feedback_tau_scale: f32,
+    /// dt / feedback_relaxation_s (≤ 1).
+    pub feedback_alpha: f32,
+    pub _pad0: u32,
+    pub _pad1: u32,
+    /// Wind-speed ratio U_fed/U_undisturbed at the profile heights z_j = FEEDBACK_Z_MIN_M ×
+    /// FEEDBACK_BIN_RATIO^j (1 everywhere without feedback); updated every step.
+    pub wind_ratio: [f32; FEEDBACK_BINS],
+}
+
+/// Height bins of the wind feedback: geometric from 0.2 mm, ratio 1.3, 32 edges (to 0.9 m).
+pub const FEEDBACK_BINS: usize = 32;
+pub const FEEDBACK_Z_MIN_M: f32 = 2.0e-4;
+pub const FEEDBACK_BIN_RATIO: f32 = 1.3;
+
+/// Per-grain drag sample in fixed point (1e-6 m s⁻¹, clamped to ±20 m s⁻¹ so 64 of them fit
+/// an i32 workgroup sum on the GPU).
+#[inline]
+pub fn drag_units(dv: f32) -> i32 {
+    (dv * 1.0e6 + 0.5).floor().clamp(-2.0e7, 2.0e7) as i32
+}
+
+/// Height bin of a grain `z` above the bed (0 below the first edge, clamped at the top).
+#[inline]
+pub fn feedback_bin(z: f32) -> usize {
+    if z <= FEEDBACK_Z_MIN_M {
+        return 0;
+    }
+    let t = (z / FEEDBACK_Z_MIN_M).ln() * (1.0 / FEEDBACK_BIN_RATIO.ln());
+    (t.floor() as usize).min(FEEDBACK_BINS - 1)
+}
+
+/// The wind-speed ratio at height `z`, interpolated linearly in ln z between the edges.
+#[inline]
+pub fn wind_ratio_at(k: &KernelParams, z: f32) -> f32 {
+    if z <= FEEDBACK_Z_MIN_M {
+        return k.wind_ratio[0];
+    }
+    let t = (z / FEEDBACK_Z_MIN_M).ln() * (1.0 / FEEDBACK_BIN_RATIO.ln());
+    let j = t.floor();
+    if j >= (FEEDBACK_BINS - 1) as f32 {
+        return k.wind_ratio[FEEDBACK_BINS - 1];
+    }
+    let i = j as usize;
+    k.wind_ratio[i] + (t - j) * (k.wind_ratio[i + 1] - k.wind_ratio[i])
 }
 
 /// Entries and spacing of the drag table f(Re) = C_D(Re)·Re (Cheng), Re in [0, 1023.75].
@@ -152,6 +213,26 @@ impl KernelParams {
             plant_count: 0,
             reference_height: a.reference_height_m as f32,
             launch_speed_factor: a.launch_speed_factor as f32,
+            splash_model: match a.splash {
+                crate::params::SplashModel::Paper => 0,
+                crate::params::SplashModel::Literature => 1,
+            },
+            ejecta_per_speed: (a.ejecta_coefficient / (physics::GRAVITY * d).sqrt()) as f32,
+            ejecta_speed_mean: a.ejecta_speed_mean_m_s as f32,
+            ejecta_speed_max: a.ejecta_speed_max_m_s as f32,
+            ejecta_angle_min: a.ejecta_angle_min_deg.to_radians() as f32,
+            ejecta_angle_span: (a.ejecta_angle_max_deg - a.ejecta_angle_min_deg).to_radians() as f32,
+            ejecta_lateral_spread: a.ejecta_lateral_spread_deg.to_radians() as f32,
+            feedback: u32::from(a.wind_feedback),
+            u_star: p.friction_velocity_m_s as f32,
+            air_density: m.air_density_kg_m3 as f32,
+            fluid_threshold: p.threshold() as f32,
+            feedback_tau_scale: (p.quantum_mass_kg() * 1.0e-6
+                / (p.dt_s * p.width as f64 * p.height as f64 * p.cell_size_m * p.cell_size_m)) as f32,
+            feedback_alpha: (p.dt_s / a.feedback_relaxation_s).min(1.0) as f32,
+            _pad0: 0,
+            _pad1: 0,
+            wind_ratio: [1.0; FEEDBACK_BINS],
         }
     }
 }
@@ -200,7 +281,8 @@ impl WindEnv {
 #[inline]
 pub fn wind_speed(k: &KernelParams, env: &WindEnv, z: f32) -> f32 {
     if z > env.z0 {
-        env.factor * k.u_star_over_kappa * (z / env.z0).ln()
+        let u = env.factor * k.u_star_over_kappa * (z / env.z0).ln();
+        if k.feedback == 1 { u * wind_ratio_at(k, z) } else { u }
     } else {
         0.0
     }

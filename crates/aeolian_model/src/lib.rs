@@ -8,6 +8,7 @@
 //! Where the model departs from Wang & Hu's paper (collapse rule, drag law, integrators,
 //! launch-rate calibration) is documented in `ARCHITECTURE.md` ("Physics: where we differ").
 
+pub mod analysis;
 pub mod bed;
 pub mod kernel;
 pub mod params;

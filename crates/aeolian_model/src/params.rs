@@ -40,6 +40,23 @@ impl Integrator {
     }
 }
 
+/// What an energetic impact does to the bed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub enum SplashModel {
+    /// Paper 2.1.3: the impactor rebounds (damped wall bounce) or stops and ejects exactly one
+    /// bed grain that leaves with its momentum. Net bed change zero: no reptation, no ripples.
+    /// With `wind_feedback: false` this is the "calibrated" mode whose flux equals the law.
+    Paper,
+    /// Literature splash (REFERENCE item 4): the impactor rebounds with probability
+    /// 0.95(1 − e^{−2v}) with the granular-bed restitution of Beladjine et al. (2007)
+    /// (e = 0.87 − 0.72 sin θ, e_z = 0.30/sin θ − 0.15, so shallow impacts leave steeper than
+    /// they came), otherwise it rests; either way it ejects N ≈ a v/√(gd) slow grains
+    /// (Kok & Renno 2009), never creating kinetic energy. The ejecta (reptons) are what
+    /// makes impact ripples. The default.
+    #[default]
+    Literature,
+}
+
 /// The knobs that a scene may leave at their defaults.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -73,6 +90,25 @@ pub struct AdvancedParams {
     /// Haff 1991: 0.95 and 2 s m⁻¹); otherwise it splashes one bed grain.
     pub rebound_probability_max: f64,
     pub rebound_probability_rate_s_m: f64,
+    /// Impact rule: the paper's one-grain splash or the literature splash with reptation.
+    pub splash: SplashModel,
+    /// Literature splash: mean ejecta per impact = a × v_impact / √(g d) (Kok & Renno 2009
+    /// give a ≈ 0.02; from memory, see docs/speed-vs-error.md).
+    pub ejecta_coefficient: f64,
+    /// Literature splash: ejection speeds are exponential with this mean, m s⁻¹ ...
+    pub ejecta_speed_mean_m_s: f64,
+    /// ... cut at this maximum (the energy bound per impact uses it), m s⁻¹.
+    pub ejecta_speed_max_m_s: f64,
+    /// Literature splash: ejection elevation angles, uniform in [min, max], degrees.
+    pub ejecta_angle_min_deg: f64,
+    pub ejecta_angle_max_deg: f64,
+    /// Literature splash: half-width of the ejection azimuths about the wind, degrees.
+    pub ejecta_lateral_spread_deg: f64,
+    /// Owen's feedback: the grains' drag takes momentum from the wind in height bins, so the
+    /// near-bed wind weakens as transport grows and saturates it (REFERENCE deviation 5).
+    pub wind_feedback: bool,
+    /// Time constant over which the feedback's grain-borne stress is averaged, s.
+    pub feedback_relaxation_s: f64,
     /// Run the collapse every this many steps (1 = every step).
     pub collapse_interval_steps: u32,
     /// Collapse iterations each time it runs.
@@ -106,6 +142,15 @@ impl Default for AdvancedParams {
             rest_speed_m_s: 0.05,
             rebound_probability_max: 0.95,
             rebound_probability_rate_s_m: 2.0,
+            splash: SplashModel::Literature,
+            ejecta_coefficient: 0.02,
+            ejecta_speed_mean_m_s: 0.25,
+            ejecta_speed_max_m_s: 1.0,
+            ejecta_angle_min_deg: 40.0,
+            ejecta_angle_max_deg: 80.0,
+            ejecta_lateral_spread_deg: 45.0,
+            wind_feedback: true,
+            feedback_relaxation_s: 0.1,
             collapse_interval_steps: 10,
             collapse_iterations: 1,
             entrain_groups: 4096,
@@ -230,6 +275,13 @@ impl SandParams {
         check_range("advanced.rest_speed_m_s", a.rest_speed_m_s, 0.0, true, 100.0)?;
         check_range("advanced.rebound_probability_max", a.rebound_probability_max, 0.0, false, 1.0)?;
         check_range("advanced.rebound_probability_rate_s_m", a.rebound_probability_rate_s_m, 0.0, false, 1.0e3)?;
+        check_range("advanced.ejecta_coefficient", a.ejecta_coefficient, 0.0, false, 1.0)?;
+        check_range("advanced.ejecta_speed_mean_m_s", a.ejecta_speed_mean_m_s, 0.0, true, 100.0)?;
+        check_range("advanced.ejecta_speed_max_m_s", a.ejecta_speed_max_m_s, a.ejecta_speed_mean_m_s, true, 100.0)?;
+        check_range("advanced.ejecta_angle_min_deg", a.ejecta_angle_min_deg, 0.0, false, 90.0)?;
+        check_range("advanced.ejecta_angle_max_deg", a.ejecta_angle_max_deg, a.ejecta_angle_min_deg, false, 90.0)?;
+        check_range("advanced.ejecta_lateral_spread_deg", a.ejecta_lateral_spread_deg, 0.0, false, 180.0)?;
+        check_range("advanced.feedback_relaxation_s", a.feedback_relaxation_s, 0.0, true, 1.0e3)?;
         if a.collapse_interval_steps == 0 {
             return Err(err("advanced.collapse_interval_steps", "must be ≥ 1"));
         }

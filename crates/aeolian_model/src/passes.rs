@@ -56,17 +56,24 @@ pub struct Counters {
     pub plant_collisions: u64,
     /// Grains trapped inside a porous canopy.
     pub plant_traps: u64,
+    /// Literature splash: ejecta asked for by impacts (launched next step by `entrain`).
+    pub ejecta_requested: u64,
+    /// Ejecta launched (a subset of `launches`).
+    pub ejections: u64,
+    /// Ejecta not launched: the cell had no sand left, the per-cell cap or a full pool.
+    pub ejecta_dropped: u64,
 }
 
 /// Number of 64-bit counters, and their u32 word count in the GPU stats buffer.
-pub const COUNTER_COUNT: usize = 14;
+pub const COUNTER_COUNT: usize = 17;
 
 impl Counters {
     pub fn to_array(&self) -> [u64; COUNTER_COUNT] {
         [
             self.launches, self.impacts, self.rebounds, self.splashes, self.deposits, self.throttled,
             self.particle_steps, self.nonfinite, self.flux_pos_um, self.flux_neg_um, self.collapse_moved,
-            self.collapse_iterations, self.plant_collisions, self.plant_traps,
+            self.collapse_iterations, self.plant_collisions, self.plant_traps, self.ejecta_requested,
+            self.ejections, self.ejecta_dropped,
         ]
     }
 
@@ -74,7 +81,8 @@ impl Counters {
         Self {
             launches: a[0], impacts: a[1], rebounds: a[2], splashes: a[3], deposits: a[4], throttled: a[5],
             particle_steps: a[6], nonfinite: a[7], flux_pos_um: a[8], flux_neg_um: a[9], collapse_moved: a[10],
-            collapse_iterations: a[11], plant_collisions: a[12], plant_traps: a[13],
+            collapse_iterations: a[11], plant_collisions: a[12], plant_traps: a[13], ejecta_requested: a[14],
+            ejections: a[15], ejecta_dropped: a[16],
         }
     }
 
@@ -190,11 +198,21 @@ pub enum Impact {
     Splash(V3),
 }
 
+/// What an impact does: the grain's fate, and how many bed grains it ejects (literature
+/// splash only; the entrain pass launches them next step from the impact cell).
+pub fn impact_response(k: &KernelParams, v: V3, n: V3, key: u32, step: u32, sand_available: bool) -> (Impact, u32) {
+    if k.splash_model == 1 {
+        literature_impact(k, v, n, key, step, sand_available)
+    } else {
+        (paper_impact(k, v, n, key, step, sand_available), 0)
+    }
+}
+
 /// Paper 2.1.3: split the velocity against the bed normal, damp both parts, snap small ones
 /// to zero. A grain whose normal part is snapped slides (or rests when nothing is left); an
 /// energetic one rebounds, or (if the cell has sand) splashes one bed grain that leaves with
 /// the rebound speed at a launch angle while the incident grain stops.
-pub fn impact_response(k: &KernelParams, v: V3, n: V3, key: u32, step: u32, sand_available: bool) -> Impact {
+pub fn paper_impact(k: &KernelParams, v: V3, n: V3, key: u32, step: u32, sand_available: bool) -> Impact {
     let vn = kernel::dot(v, n);
     let vt = kernel::sub(v, kernel::scale(n, vn));
     let mut vn1 = -vn * k.normal_restitution;
@@ -222,19 +240,75 @@ pub fn impact_response(k: &KernelParams, v: V3, n: V3, key: u32, step: u32, sand
     Impact::Splash([s * ca * hx, s * ca * hy, s * sa])
 }
 
+/// Literature splash (REFERENCE item 4). Rebound with probability max(1 − e^{−rate v});
+/// speed e v with e = 0.87 − 0.72 sin θ and vertical part e_z |v_n|, e_z = 0.30/sin θ − 0.15
+/// (Beladjine et al. 2007), capped at 85° elevation; otherwise the grain rests. Ejecta:
+/// N = ⌊a v/√(gd)⌋ plus one with the fractional probability, cut so that N × v_max² never
+/// exceeds the kinetic energy the impactor lost (so no impact creates energy).
+pub fn literature_impact(k: &KernelParams, v: V3, n: V3, key: u32, step: u32, sand_available: bool) -> (Impact, u32) {
+    let s = kernel::length(v);
+    let vn = kernel::dot(v, n);
+    let sin_t = (-vn / s.max(1e-12)).clamp(1e-3, 1.0);
+    let vt = kernel::sub(v, kernel::scale(n, vn));
+    let p_reb = k.rebound_max * (1.0 - (-k.rebound_rate * s).exp());
+    let mut out_sq = 0.0f32;
+    let mut fate = Impact::Rest;
+    if grain_draw(key, step, 1) <= p_reb {
+        let e = (0.87 - 0.72 * sin_t).clamp(0.0, 1.0);
+        let vout = e * s;
+        if vout >= k.rest_speed {
+            let ez = 0.30 / sin_t - 0.15;
+            let vz = (ez * -vn).clamp(0.0, vout * 0.996_194_7); // sin 85°
+            let vh = (vout * vout - vz * vz).max(0.0).sqrt();
+            let tl = kernel::length(vt);
+            let th = if tl > 1e-9 { kernel::scale(vt, 1.0 / tl) } else { [k.wind_dir_x, k.wind_dir_y, 0.0] };
+            fate = Impact::Rebound(kernel::add(kernel::scale(th, vh), kernel::scale(n, vz)));
+            out_sq = vout * vout;
+        }
+    }
+    if !sand_available {
+        return (fate, 0);
+    }
+    let nbar = k.ejecta_per_speed * s;
+    let mut ne = nbar.floor();
+    if grain_draw(key, step, 4) <= nbar - ne {
+        ne += 1.0;
+    }
+    let budget = ((s * s - out_sq) / (k.ejecta_speed_max * k.ejecta_speed_max)).floor().max(0.0);
+    (fate, ne.min(budget).min(64.0) as u32)
+}
+
+/// Velocity of an ejected grain from three uniform draws: exponential speed (cut at the
+/// maximum), elevation uniform in the ejecta range, azimuth spread about the wind.
+#[inline]
+pub fn ejecta_velocity(k: &KernelParams, r_speed: f32, r_angle: f32, r_azimuth: f32) -> V3 {
+    let speed = (-k.ejecta_speed_mean * r_speed.ln()).min(k.ejecta_speed_max);
+    let alpha = k.ejecta_angle_min + r_angle * k.ejecta_angle_span;
+    let delta = (2.0 * r_azimuth - 1.0) * k.ejecta_lateral_spread;
+    let (sd, cd) = delta.sin_cos();
+    let hx = k.wind_dir_x * cd - k.wind_dir_y * sd;
+    let hy = k.wind_dir_x * sd + k.wind_dir_y * cd;
+    let (sa, ca) = alpha.sin_cos();
+    [speed * ca * hx, speed * ca * hy, speed * sa]
+}
+
 /// Entrainment: group `g` owns cells g, g+G, … and pool slots g, g+G, …, so launches and slot
 /// allocation need no atomics and are deterministic (and could run in parallel: they touch
-/// disjoint cells and slots). Returns true if any grain launched.
-pub fn entrain(k: &KernelParams, step: u32, bed: &mut SandBed, parts: &mut [Particle], veg: Option<&WindField>, c: &mut Counters) -> bool {
-    if !(k.launch_prob > 0.0) || !(k.launch_speed >= k.rest_speed) {
+/// disjoint cells and slots). Each group first launches the ejecta its cells were asked for
+/// in the last step (`pending`, literature splash; emptied here), then the aerodynamic
+/// launches. Returns true if any grain launched.
+pub fn entrain(k: &KernelParams, step: u32, bed: &mut SandBed, parts: &mut [Particle], pending: &mut [u32], veg: Option<&WindField>, c: &mut Counters) -> bool {
+    let wind = k.launch_prob > 0.0 && k.launch_speed >= k.rest_speed;
+    let eject = k.splash_model == 1 && pending.iter().any(|&n| n > 0);
+    if !wind && !eject {
         return false;
     }
-    let mut view = GroupView { bed, parts, veg: veg.filter(|_| k.vegetation == 1) };
+    let mut view = GroupView { bed, parts, pending, veg: veg.filter(|_| k.vegetation == 1) };
     // Sequential: measured faster than a rayon split (96 vs 164 µs per Demo-1 step), since a
     // group's work is one or two hashes.
     let mut any = false;
     for g in 0..k.group_count {
-        any |= entrain_group(k, step, g, &mut view, c);
+        any |= entrain_group(k, step, g, &mut view, eject, wind, c);
     }
     any
 }
@@ -243,25 +317,73 @@ pub fn entrain(k: &KernelParams, step: u32, bed: &mut SandBed, parts: &mut [Part
 struct GroupView<'a> {
     bed: &'a mut SandBed,
     parts: &'a mut [Particle],
+    pending: &'a mut [u32],
     veg: Option<&'a WindField>,
 }
 
+/// Why a launch did or did not happen.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Launch {
+    Done,
+    NoSand,
+    NoSlot,
+    /// Vegetation thinning or a too-slow local wind.
+    Skipped,
+}
+
 /// The body of the WGSL `entrain` entry point for one group.
-fn entrain_group(k: &KernelParams, step: u32, g: u32, view: &mut GroupView, c: &mut Counters) -> bool {
-    let n_full = k.launch_prob.floor() as u32;
-    let frac = k.launch_prob - n_full as f32;
+fn entrain_group(k: &KernelParams, step: u32, g: u32, view: &mut GroupView, eject: bool, wind: bool, c: &mut Counters) -> bool {
     let gc = k.group_count;
     let ncells = (k.cell_count - g).div_ceil(gc);
     let nslots = if k.capacity > g { (k.capacity - g).div_ceil(gc) } else { 0 };
     let mut st = GroupState { slot: 0, attempts: 0 };
     let mut any = false;
+    if eject {
+        for i in 0..ncells {
+            let cell = (g + i * gc) as usize;
+            let want = view.pending[cell];
+            if want == 0 {
+                continue;
+            }
+            view.pending[cell] = 0;
+            let n = want.min(k.max_launches_per_cell);
+            let mut done = 0u32;
+            for _ in 0..n {
+                match launch_one(k, step, g, cell, nslots, &mut st, view, true) {
+                    Launch::Done => done += 1,
+                    _ => break, // no sand or no slot: the rest cannot launch either
+                }
+            }
+            c.ejections += done as u64;
+            c.launches += done as u64;
+            c.ejecta_dropped += (want - done) as u64;
+            any |= done > 0;
+        }
+    }
+    if !wind {
+        return any;
+    }
+    let n_full = k.launch_prob.floor() as u32;
+    let frac = k.launch_prob - n_full as f32;
+    let count = |r: Launch, c: &mut Counters| match r {
+        Launch::Done => {
+            c.launches += 1;
+            true
+        }
+        Launch::NoSlot => {
+            c.throttled += 1;
+            false
+        }
+        _ => false,
+    };
     if n_full > 0 {
         for i in 0..ncells {
             let cell = (g + i * gc) as usize;
             let n = n_full.min(k.max_launches_per_cell);
             c.throttled += (n_full - n) as u64;
             for _ in 0..n {
-                any |= launch_one(k, step, g, cell, nslots, &mut st, view, c);
+                let r = launch_one(k, step, g, cell, nslots, &mut st, view, false);
+                any |= count(r, c);
             }
         }
     }
@@ -276,7 +398,8 @@ fn entrain_group(k: &KernelParams, step: u32, g: u32, view: &mut GroupView, c: &
                 break;
             }
             let cell = (g + i as u32 * gc) as usize;
-            any |= launch_one(k, step, g, cell, nslots, &mut st, view, c);
+            let r = launch_one(k, step, g, cell, nslots, &mut st, view, false);
+            any |= count(r, c);
         }
     }
     any
@@ -287,25 +410,27 @@ struct GroupState {
     attempts: u32,
 }
 
+/// Launches one grain from `cell` into the group's next free slot: an ejectum (literature
+/// splash) or an aerodynamic launch at the local wind's launch speed.
 #[allow(clippy::too_many_arguments)]
-fn launch_one(k: &KernelParams, step: u32, g: u32, cell: usize, nslots: u32, st: &mut GroupState, view: &mut GroupView, c: &mut Counters) -> bool {
+fn launch_one(k: &KernelParams, step: u32, g: u32, cell: usize, nslots: u32, st: &mut GroupState, view: &mut GroupView, ejectum: bool) -> Launch {
     let attempt = st.attempts;
     st.attempts += 1;
     if view.bed.sand_q[cell] <= 0 {
-        return false; // bare bedrock: no grain to lift
+        return Launch::NoSand; // bare bedrock: no grain to lift
     }
     let key = hash4(k.seed, step, g, TAG_BIRTH | attempt);
     let r = |i: u32| unit_open0(hash4(key, i, 0, 0));
     let mut speed = k.launch_speed;
-    if let Some(f) = view.veg {
+    if let (Some(f), false) = (view.veg, ejectum) {
         // Thinning: the local flux law's share of the uniform launch rate (0 in trunks).
         let [factor, z0, ratio, _] = f.cells[cell];
         if r(4) > ratio {
-            return false;
+            return Launch::Skipped;
         }
         speed = k.launch_speed_factor * kernel::wind_speed(k, &WindEnv { z_bed: 0.0, factor, z0 }, k.reference_height);
         if !(speed >= k.rest_speed) {
-            return false;
+            return Launch::Skipped;
         }
     }
     let slot = |j: u32| (g + j * k.group_count) as usize;
@@ -313,8 +438,7 @@ fn launch_one(k: &KernelParams, step: u32, g: u32, cell: usize, nslots: u32, st:
         st.slot += 1;
     }
     if st.slot >= nslots {
-        c.throttled += 1;
-        return false;
+        return Launch::NoSlot;
     }
     let s = slot(st.slot);
     st.slot += 1;
@@ -323,47 +447,77 @@ fn launch_one(k: &KernelParams, step: u32, g: u32, cell: usize, nslots: u32, st:
     let x = (cx + 0.5 + (r(0) - 0.5) * 0.998) * k.cell_size;
     let y = (cy + 0.5 + (r(1) - 0.5) * 0.998) * k.cell_size;
     let z = surface_m(k, view.bed, cell);
-    view.parts[s] = Particle { pos: [x, y, z], flags: AIRBORNE, vel: launch_velocity(k, speed, r(2), r(3)), key };
-    c.launches += 1;
-    true
+    let vel = if ejectum { ejecta_velocity(k, r(5), r(2), r(3)) } else { launch_velocity(k, speed, r(2), r(3)) };
+    view.parts[s] = Particle { pos: [x, y, z], flags: AIRBORNE, vel, key };
+    Launch::Done
+}
+
+/// What one [`advance`] produced besides the moved grains.
+#[derive(Clone, Debug, Default)]
+pub struct AdvanceOutput {
+    pub counters: Counters,
+    /// Slots that came to rest, for [`deposit`].
+    pub resting: Vec<u32>,
+    /// (cell, ejecta) asked for by impacts (literature splash), for the next [`entrain`].
+    pub ejecta: Vec<(u32, u32)>,
+    /// Σ over grains of the downwind velocity gained in flight this step (drag), in
+    /// [`kernel::drag_units`], by the grain's height bin ([`kernel::feedback_bin`]): the
+    /// momentum the grains took from the wind, per grain mass. Integer, so sums are exact.
+    pub drag_dv: [i64; kernel::FEEDBACK_BINS],
+}
+
+impl AdvanceOutput {
+    /// Adds the ejecta requests into the per-cell pending counts (order-independent sums,
+    /// as the GPU's atomics).
+    pub fn add_ejecta_to(&self, pending: &mut [u32]) {
+        for &(cell, n) in &self.ejecta {
+            pending[cell as usize] += n;
+        }
+    }
 }
 
 /// Flight, landing, rebound/splash for every airborne grain (parallel over slots; reads the
-/// bed only). Returns the counters and the slots that came to rest, for [`deposit`].
-pub fn advance(k: &KernelParams, step: u32, bed: &SandBed, veg: Option<&WindField>, parts: &mut [Particle]) -> (Counters, Vec<u32>) {
+/// bed only).
+pub fn advance(k: &KernelParams, step: u32, bed: &SandBed, veg: Option<&WindField>, parts: &mut [Particle]) -> AdvanceOutput {
     let veg = veg.filter(|_| k.vegetation == 1);
     const CHUNK: usize = 4096;
     parts
         .par_chunks_mut(CHUNK)
         .enumerate()
         .map(|(ci, chunk)| {
-            let mut c = Counters::default();
-            let mut resting = Vec::new();
+            let mut out = AdvanceOutput::default();
             for (o, p) in chunk.iter_mut().enumerate() {
                 if p.flags == AIRBORNE {
-                    advance_one(k, step, bed, veg, p, &mut c);
+                    let (e, dv, bin) = advance_one(k, step, bed, veg, p, &mut out.counters);
+                    if let Some(e) = e {
+                        out.ejecta.push(e);
+                    }
+                    out.drag_dv[bin] += kernel::drag_units(dv) as i64;
                     if p.flags == RESTING {
-                        resting.push((ci * CHUNK + o) as u32);
+                        out.resting.push((ci * CHUNK + o) as u32);
                     }
                 }
             }
-            (c, resting)
+            out
         })
-        .reduce(
-            || (Counters::default(), Vec::new()),
-            |(mut a, mut ra), (b, rb)| {
-                a.add(&b);
-                ra.extend(rb);
-                (a, ra)
-            },
-        )
+        .reduce(AdvanceOutput::default, |mut a, b| {
+            a.counters.add(&b.counters);
+            a.resting.extend(b.resting);
+            a.ejecta.extend(b.ejecta);
+            for (x, y) in a.drag_dv.iter_mut().zip(b.drag_dv) {
+                *x += y;
+            }
+            a
+        })
 }
 
 /// One grain, one step (the body of the WGSL `advance` entry point).
 ///
 /// A step that ends below the bed is cut at the crossing (linear interpolation within the
-/// step), so where a grain lands does not depend on dt to first order.
-pub fn advance_one(k: &KernelParams, step: u32, bed: &SandBed, veg: Option<&WindField>, p: &mut Particle, c: &mut Counters) {
+/// step), so where a grain lands does not depend on dt to first order. Returns the
+/// (cell, count) of ejecta the landing asks for, if any, and the downwind velocity the grain
+/// gained in flight (drag only, before any impact), m s⁻¹, with the height bin it was at.
+pub fn advance_one(k: &KernelParams, step: u32, bed: &SandBed, veg: Option<&WindField>, p: &mut Particle, c: &mut Counters) -> (Option<(u32, u32)>, f32, usize) {
     c.particle_steps += 1;
     let (p0, v0) = (p.pos, p.vel);
     let (mut p1, mut v1) = kernel::flight_step(k, p0, v0, &env_of(k, bed, veg, cell_of(k, p0)), k.dt);
@@ -371,8 +525,10 @@ pub fn advance_one(k: &KernelParams, step: u32, bed: &SandBed, veg: Option<&Wind
         // Keep the sand: rest where the grain last was.
         c.nonfinite += 1;
         p.flags = RESTING;
-        return;
+        return (None, 0.0, 0);
     }
+    let drag_dv = (v1[0] - v0[0]) * k.wind_dir_x + (v1[1] - v0[1]) * k.wind_dir_y;
+    let bin = kernel::feedback_bin(0.5 * (p0[2] + p1[2]) - surface_m(k, bed, cell_of(k, p0)));
     let mut w1 = [wrap(p1[0], k.domain_x), wrap(p1[1], k.domain_y), p1[2]];
     if let Some(f) = veg {
         let cw = cell_of(k, w1);
@@ -407,7 +563,7 @@ pub fn advance_one(k: &KernelParams, step: u32, bed: &SandBed, veg: Option<&Wind
                         p.pos = [w1[0], w1[1], w1[2].max(surface_m(k, bed, cw))];
                         p.vel = [0.0; 3];
                         p.flags = RESTING;
-                        return;
+                        return (None, drag_dv, bin);
                     }
                 }
             }
@@ -426,12 +582,19 @@ pub fn advance_one(k: &KernelParams, step: u32, bed: &SandBed, veg: Option<&Wind
     }
     add_flux(k, p0, p1, c);
     let mut p1 = w1;
+    let mut ejecta = None;
     if landed {
         let cl = cell_of(k, p1);
         p1[2] = surface_m(k, bed, cl);
         let n = bed_normal(k, bed, cl);
         if kernel::dot(v1, n) < 0.0 {
-            match impact_response(k, v1, n, p.key, step, bed.sand_q[cl] > 0) {
+            let (fate, ne) = impact_response(k, v1, n, p.key, step, bed.sand_q[cl] > 0);
+            if ne > 0 {
+                c.splashes += 1;
+                c.ejecta_requested += ne as u64;
+                ejecta = Some((cl as u32, ne));
+            }
+            match fate {
                 Impact::Slide(v) => v1 = v,
                 Impact::Rest => {
                     c.impacts += 1;
@@ -453,6 +616,7 @@ pub fn advance_one(k: &KernelParams, step: u32, bed: &SandBed, veg: Option<&Wind
     }
     p.pos = p1;
     p.vel = v1;
+    (ejecta, drag_dv, bin)
 }
 
 /// Adds the downwind displacement of one step to the flux counters (µm, rounded).

@@ -74,49 +74,114 @@ pub fn calibrate(p: &SandParams) -> Calibration {
 }
 
 /// Flies `chains` launch chains over a flat, sand-covered bed at z = 0 with the run's own
-/// integrator, dt and impact rules; returns the mean downwind distance per chain.
+/// integrator, dt and impact rules; returns the mean downwind distance per chain. With the
+/// literature splash only the launched grain's own hops count (its ejecta are not flown):
+/// there the splash cascade and the wind feedback, not this rate, set the steady flux.
 pub fn transport_length(k: &KernelParams, chains: u32) -> f64 {
     let flat = [0.0f32, 0.0, 1.0];
     let max_steps = ((60.0 / k.dt) as u64).clamp(1, 2_000_000);
+    const MAX_GRAINS: u32 = 4096;
     let mut total = 0.0f64;
     for ch in 0..chains.max(1) {
         let key = hash4(k.seed, 0xCA11_B8A7, ch, 0);
         let r = |i: u32| unit_open0(hash4(key, i, 0, 0));
-        let (mut p, mut v) = ([0.0f32; 3], passes::launch_velocity(k, k.launch_speed, r(2), r(3)));
-        let mut step = 0u32;
-        loop {
-            let (mut p1, mut v1) = kernel::flight_step(k, p, v, &kernel::WindEnv::bare(k, 0.0), k.dt);
-            if !p1.iter().chain(v1.iter()).all(|x| x.is_finite()) {
-                break;
-            }
-            if p1[2] <= 0.0 {
-                // Cut the step at the crossing, as `passes::advance_one` does.
-                if p[2] > 0.0 {
-                    let f = p[2] / (p[2] - p1[2]);
-                    p1 = kernel::add(p, kernel::scale(kernel::sub(p1, p), f));
-                    v1 = kernel::add(v, kernel::scale(kernel::sub(v1, v), f));
+        // (position, velocity, key) of grains still to fly.
+        let mut todo = vec![([0.0f32; 3], passes::launch_velocity(k, k.launch_speed, r(2), r(3)), key)];
+        let mut flown = 0u32;
+        while let Some((p0, v0, gk)) = todo.pop() {
+            flown += 1;
+            let (mut p, mut v) = (p0, v0);
+            let mut step = 0u32;
+            loop {
+                let (mut p1, mut v1) = kernel::flight_step(k, p, v, &kernel::WindEnv::bare(k, 0.0), k.dt);
+                if !p1.iter().chain(v1.iter()).all(|x| x.is_finite()) {
+                    break;
                 }
-                p1[2] = 0.0;
-                if v1[2] < 0.0 {
-                    match passes::impact_response(k, v1, flat, key, step, true) {
-                        Impact::Rest => {
-                            total += ((p1[0] * k.wind_dir_x + p1[1] * k.wind_dir_y) as f64).max(0.0);
-                            break;
+                let mut rest = false;
+                if p1[2] <= 0.0 {
+                    // Cut the step at the crossing, as `passes::advance_one` does.
+                    if p[2] > 0.0 {
+                        let f = p[2] / (p[2] - p1[2]);
+                        p1 = kernel::add(p, kernel::scale(kernel::sub(p1, p), f));
+                        v1 = kernel::add(v, kernel::scale(kernel::sub(v1, v), f));
+                    }
+                    p1[2] = 0.0;
+                    if v1[2] < 0.0 {
+                        let (fate, ne) = passes::impact_response(k, v1, flat, gk, step, true);
+                        for j in 0..ne {
+                            if k.splash_model == 0 && flown + (todo.len() as u32) < MAX_GRAINS {
+                                let ek = hash4(gk, step, j, 0xE1EC_7A00);
+                                let er = |i: u32| unit_open0(hash4(ek, i, 0, 0));
+                                todo.push(([p1[0], p1[1], 0.0], passes::ejecta_velocity(k, er(5), er(2), er(3)), ek));
+                            }
                         }
-                        Impact::Rebound(n) | Impact::Splash(n) | Impact::Slide(n) => v1 = n,
+                        match fate {
+                            Impact::Rest => rest = true,
+                            Impact::Rebound(n) | Impact::Splash(n) | Impact::Slide(n) => v1 = n,
+                        }
                     }
                 }
-            }
-            p = p1;
-            v = v1;
-            step += 1;
-            if step as u64 >= max_steps {
-                total += ((p[0] * k.wind_dir_x + p[1] * k.wind_dir_y) as f64).max(0.0);
-                break;
+                p = p1;
+                v = v1;
+                step += 1;
+                if rest || step as u64 >= max_steps {
+                    // Net downwind distance of this grain (ejecta start where it struck).
+                    let d = (p[0] - p0[0]) * k.wind_dir_x + (p[1] - p0[1]) * k.wind_dir_y;
+                    total += (d as f64).max(0.0);
+                    break;
+                }
             }
         }
     }
     total / chains.max(1) as f64
+}
+
+/// Owen's wind feedback, mean field over the domain (Anderson & Haff 1991; Kok & Renno 2009
+/// resolve it in height the same way): grains in height bin i take momentum from the air at
+/// the rate τ_i (Pa, averaged over `feedback_relaxation_s`); the fluid stress across height
+/// z is τ_f(z) = ρa u*² − Σ_{bins at and above z} τ_i, and the wind is integrated up from the
+/// bed with dU/dz = √(τ_f/ρa)/(κ z). Grains then fly in U_undisturbed(z) × ratio(z).
+/// Aerodynamic entrainment stops while the bed's fluid shear is below the fluid threshold.
+/// f32 maths in the order of the WGSL `end_step` twin.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct FeedbackState {
+    /// Smoothed grain-borne stress per height bin, Pa.
+    pub tau_bins: [f32; kernel::FEEDBACK_BINS],
+    /// Fluid shear velocity at the bed, m s⁻¹ (u* when no grains fly).
+    pub bed_shear_velocity_m_s: f32,
+    /// Aerodynamic launches allowed (bed fluid shear above the fluid threshold).
+    pub open: bool,
+}
+
+impl FeedbackState {
+    /// Folds one step's drag sums into the averages and rewrites the kernel's wind ratios.
+    pub fn step(&mut self, k: &mut KernelParams, drag: &[i64; kernel::FEEDBACK_BINS]) {
+        for (t, &d) in self.tau_bins.iter_mut().zip(drag) {
+            // The GPU reads the sum as (hi, lo) words: f32(i32(hi)) × 2³² + f32(lo).
+            let (hi, lo) = ((d >> 32) as i32, d as u32);
+            let sum = hi as f32 * 4_294_967_296.0 + lo as f32;
+            *t += k.feedback_alpha * (sum * k.feedback_tau_scale - *t);
+        }
+        let tau = k.air_density * k.u_star * k.u_star;
+        let kappa = physics::KARMAN as f32;
+        let mut above = 0.0f32;
+        let mut uf = [0.0f32; kernel::FEEDBACK_BINS];
+        for i in (0..kernel::FEEDBACK_BINS).rev() {
+            above += self.tau_bins[i].max(0.0);
+            uf[i] = ((tau - above).max(1.0e-6 * tau) / k.air_density).sqrt();
+        }
+        self.bed_shear_velocity_m_s = uf[0];
+        let ln_r = kernel::FEEDBACK_BIN_RATIO.ln();
+        let mut z = kernel::FEEDBACK_Z_MIN_M;
+        let mut u = if z > k.z0 { (uf[0] / kappa) * (z / k.z0).ln() } else { 0.0 };
+        for (i, &ufi) in uf.iter().enumerate() {
+            let base = if z > k.z0 { (k.u_star / kappa) * (z / k.z0).ln() } else { 0.0 };
+            k.wind_ratio[i] = if base > 0.0 { u / base } else { ufi / k.u_star.max(1.0e-12) };
+            u += (ufi / kappa) * ln_r;
+            z *= kernel::FEEDBACK_BIN_RATIO;
+        }
+        self.open = uf[0] > k.fluid_threshold;
+    }
 }
 
 /// The CPU backend: the same passes as the GPU, on both cores where it pays.
@@ -129,6 +194,10 @@ pub struct CpuSimulation {
     pub step: u32,
     /// Baked plants (None without plants; see [`CpuSimulation::set_plants`]).
     pub vegetation: Option<WindField>,
+    /// Wind feedback state (grain-borne stress per height bin).
+    pub feedback: FeedbackState,
+    /// Ejecta asked for by the last step's impacts, per cell (literature splash).
+    pub pending_ejecta: Vec<u32>,
     collapse_dirty: bool,
     delta: Vec<i32>,
 }
@@ -137,7 +206,7 @@ impl CpuSimulation {
     pub fn new(params: &SandParams, bed: SandBed) -> Result<Self, ParamError> {
         let setup = RunSetup::new(params, &bed)?;
         let cap = params.max_particles as usize;
-        Ok(Self { setup, bed, particles: vec![Particle::default(); cap], counters: Counters::default(), step: 0, vegetation: None, collapse_dirty: true, delta: Vec::new() })
+        Ok(Self { setup, bed, particles: vec![Particle::default(); cap], counters: Counters::default(), step: 0, vegetation: None, feedback: FeedbackState::default(), pending_ejecta: vec![0; params.cell_count()], collapse_dirty: true, delta: Vec::new() })
     }
 
     /// Validates and bakes `plants` into the wind field; an empty or inert list removes it.
@@ -155,28 +224,35 @@ impl CpuSimulation {
         &self.setup.kernel
     }
 
-    /// Bed sand plus airborne grains, quanta: constant for the whole run.
+    /// Bed sand plus airborne grains, quanta: constant for the whole run. (Pending ejecta are
+    /// still bed sand: they leave the bed only when launched.)
     pub fn total_sand(&self) -> u64 {
         self.bed.total_sand() + self.counters.airborne()
     }
 
     /// Runs `n` steps: entrain → advance → deposit → (every `collapse_interval_steps`) collapse.
     pub fn run_steps(&mut self, n: u32) {
-        let k = self.setup.kernel;
+        let mut k = self.setup.kernel;
         let interval = self.setup.params.advanced.collapse_interval_steps;
         let iters = self.setup.params.advanced.collapse_iterations;
         for _ in 0..n {
             let s = self.step;
-            if passes::entrain(&k, s, &mut self.bed, &mut self.particles, self.vegetation.as_ref(), &mut self.counters) {
+            if passes::entrain(&k, s, &mut self.bed, &mut self.particles, &mut self.pending_ejecta, self.vegetation.as_ref(), &mut self.counters) {
                 self.collapse_dirty = true;
             }
+            let mut drag = [0i64; kernel::FEEDBACK_BINS];
             if self.counters.airborne() > 0 {
-                let (c, resting) = passes::advance(&k, s, &self.bed, self.vegetation.as_ref(), &mut self.particles);
-                self.counters.add(&c);
-                if passes::deposit(&k, &mut self.bed, &mut self.particles, &resting, &mut self.counters) {
+                let out = passes::advance(&k, s, &self.bed, self.vegetation.as_ref(), &mut self.particles);
+                self.counters.add(&out.counters);
+                out.add_ejecta_to(&mut self.pending_ejecta);
+                drag = out.drag_dv;
+                if passes::deposit(&k, &mut self.bed, &mut self.particles, &out.resting, &mut self.counters) {
                     self.collapse_dirty = true;
                 }
             }
+            // After the step's flights, as the GPU's end_step; the next step flies in it.
+            self.feedback(&drag);
+            k = self.setup.kernel;
             if (s + 1) % interval == 0 {
                 for _ in 0..iters {
                     if !self.collapse_dirty {
@@ -190,6 +266,17 @@ impl CpuSimulation {
             }
             self.step = self.step.wrapping_add(1);
         }
+    }
+
+    /// Owen's wind feedback: see [`FeedbackState`].
+    fn feedback(&mut self, drag: &[i64; kernel::FEEDBACK_BINS]) {
+        let k = &mut self.setup.kernel;
+        if k.feedback != 1 {
+            self.feedback.bed_shear_velocity_m_s = k.u_star;
+            return;
+        }
+        self.feedback.step(k, drag);
+        k.launch_prob = if self.feedback.open { self.setup.calibration.launch_prob as f32 } else { 0.0 };
     }
 
     /// Runs collapse iterations until nothing moves or `max_iters` is reached; returns the

@@ -20,10 +20,17 @@ pub const SAND_WGSL: &str = include_str!("shaders/sand.wgsl");
 
 /// Workgroup size of every 1-D pass (`WG` in the shader).
 const WG: u32 = 64;
-/// u32 words in the stats buffer: the lo/hi counters, then step and dirty flag.
-pub const STATS_WORDS: usize = 2 * COUNTER_COUNT + 4;
+/// Layout of the stats buffer (u32 words; `S_*` in the shader): the lo/hi counters, step,
+/// dirty flag, then the wind feedback's launch gate, bed shear velocity (f32 bits), per-bin
+/// drag sums (i64 lo/hi), smoothed stresses and wind ratios (f32 bits).
 const S_STEP: usize = 2 * COUNTER_COUNT;
 const S_DIRTY: usize = 2 * COUNTER_COUNT + 1;
+const S_GATE: usize = 36;
+const S_BED_SHEAR: usize = 37;
+const S_RATIO: usize = 136;
+const FEEDBACK_BINS: usize = aeolian_model::kernel::FEEDBACK_BINS;
+pub const STATS_WORDS: usize = S_RATIO + FEEDBACK_BINS;
+const _: () = assert!(S_DIRTY < S_GATE, "counters overlap the feedback words");
 
 /// Workgroup counts for `threads` threads of a 1-D pass, folded into 2-D past 65535.
 pub fn dispatch_size(threads: u32) -> (u32, u32) {
@@ -106,6 +113,8 @@ pub struct GpuSandEngine {
     kernel_buf: Buffer,
     drag_table: Buffer,
     delta: Buffer,
+    /// Ejecta asked for per cell (literature splash), launched by the next entrain.
+    ejecta: Buffer,
     wind_cells: Buffer,
     plant_of_cell: Buffer,
     plants: Buffer,
@@ -157,7 +166,13 @@ impl GpuSandEngine {
         let particles = init("aeolian particles", bytemuck::cast_slice(&vec![Particle::default(); cap as usize]), storage);
         let mut stats_init = vec![0u32; STATS_WORDS];
         stats_init[S_DIRTY] = 1;
+        stats_init[S_GATE] = 1;
+        stats_init[S_BED_SHEAR] = k.u_star.to_bits();
+        for (i, r) in k.wind_ratio.iter().enumerate() {
+            stats_init[S_RATIO + i] = r.to_bits();
+        }
         let stats = init("aeolian stats", bytemuck::cast_slice(&stats_init), storage);
+        let ejecta = init("aeolian pending ejecta", bytemuck::cast_slice(&vec![0u32; n as usize]), BufferUsages::STORAGE);
         let delta = device.create_buffer(&BufferDescriptor { label: Some("aeolian collapse delta"), size: n * 4, usage: BufferUsages::STORAGE, mapped_at_creation: false });
         let collapse_args = init("aeolian collapse args", bytemuck::cast_slice(&[0u32, 1, 1]), BufferUsages::STORAGE | BufferUsages::INDIRECT);
 
@@ -192,10 +207,11 @@ impl GpuSandEngine {
                 storage_entry(8, true),
                 storage_entry(9, true),
                 storage_entry(10, true),
+                storage_entry(11, false),
             ],
         );
         let args_layout = device.create_bind_group_layout("aeolian args layout", &[storage_entry(0, false)]);
-        let main_group = Self::make_main_group(device, &main_layout, [&kernel_buf, &bedrock, &sand, &particles, &stats, &delta], &height_view, [&drag_table, &wind_cells, &plant_of_cell, &plants]);
+        let main_group = Self::make_main_group(device, &main_layout, [&kernel_buf, &bedrock, &sand, &particles, &stats, &delta], &height_view, [&drag_table, &wind_cells, &plant_of_cell, &plants, &ejecta]);
         let args_group = device.create_bind_group("aeolian args group", &args_layout, &[BindGroupEntry { binding: 0, resource: collapse_args.as_entire_binding() }]);
 
         let module = device.create_and_validate_shader_module(ShaderModuleDescriptor { label: Some("aeolian sand.wgsl"), source: ShaderSource::Wgsl(SAND_WGSL.into()) });
@@ -233,6 +249,7 @@ impl GpuSandEngine {
             kernel_buf,
             drag_table,
             delta,
+            ejecta,
             wind_cells,
             plant_of_cell,
             plants,
@@ -258,7 +275,7 @@ impl GpuSandEngine {
     }
 
     #[allow(clippy::too_many_arguments)]
-    fn make_main_group(device: &RenderDevice, layout: &BindGroupLayout, b: [&Buffer; 6], heights: &TextureView, v: [&Buffer; 4]) -> BindGroup {
+    fn make_main_group(device: &RenderDevice, layout: &BindGroupLayout, b: [&Buffer; 6], heights: &TextureView, v: [&Buffer; 5]) -> BindGroup {
         device.create_bind_group(
             "aeolian main group",
             layout,
@@ -274,6 +291,7 @@ impl GpuSandEngine {
                 BindGroupEntry { binding: 8, resource: v[1].as_entire_binding() },
                 BindGroupEntry { binding: 9, resource: v[2].as_entire_binding() },
                 BindGroupEntry { binding: 10, resource: v[3].as_entire_binding() },
+                BindGroupEntry { binding: 11, resource: v[4].as_entire_binding() },
             ],
         )
     }
@@ -292,7 +310,7 @@ impl GpuSandEngine {
                     &self.main_layout,
                     [&self.kernel_buf, &self.bedrock, &self.sand, &self.particles, &self.stats, &self.delta],
                     &self.height_view,
-                    [&self.drag_table, &self.wind_cells, &self.plant_of_cell, &self.plants],
+                    [&self.drag_table, &self.wind_cells, &self.plant_of_cell, &self.plants, &self.ejecta],
                 );
             }
             queue.write_buffer(&self.wind_cells, 0, bytemuck::cast_slice(&f.cells));
@@ -389,9 +407,11 @@ pub struct GpuStats {
     pub gpu_step: u32,
     /// Step count at which the copy was taken.
     pub step: u64,
+    /// Fluid shear velocity at the bed under the wind feedback (u* without it), m s⁻¹.
+    pub bed_shear_velocity_m_s: f32,
 }
 
 pub fn decode_stats(bytes: &[u8], step: u64) -> GpuStats {
     let words: &[u32] = bytemuck::cast_slice(bytes);
-    GpuStats { counters: Counters::from_gpu_words(words), gpu_step: words[S_STEP], step }
+    GpuStats { counters: Counters::from_gpu_words(words), gpu_step: words[S_STEP], step, bed_shear_velocity_m_s: f32::from_bits(words[S_BED_SHEAR]) }
 }

@@ -18,6 +18,12 @@ struct KernelParams {
     allowed_diag_q: i32, skip_log: f32, rebound_max: f32, rebound_rate: f32,
     drag_k_over_re: f32, use_drag_table: u32, vegetation: u32, plant_count: u32,
     reference_height: f32, launch_speed_factor: f32,
+    splash_model: u32, ejecta_per_speed: f32, ejecta_speed_mean: f32, ejecta_speed_max: f32,
+    ejecta_angle_min: f32, ejecta_angle_span: f32, ejecta_lateral_spread: f32, feedback: u32,
+    u_star: f32, air_density: f32, fluid_threshold: f32, feedback_tau_scale: f32,
+    feedback_alpha: f32, _pad0: u32, _pad1: u32,
+    // Initial wind ratios; the live ones are in the stats buffer (S_RATIO).
+    wind_ratio: array<f32, 32>,
 }
 
 // A plant (vegetation::GpuPlant). kind 0 = trunk, 1 = porous.
@@ -46,10 +52,24 @@ const C_COLLAPSE_MOVED: u32 = 10u;
 const C_COLLAPSE_ITERS: u32 = 11u;
 const C_PLANT_COLLISIONS: u32 = 12u;
 const C_PLANT_TRAPS: u32 = 13u;
-const N_COUNTERS: u32 = 14u;
-// State words after the counters.
-const S_STEP: u32 = 28u;
-const S_DIRTY: u32 = 29u;
+const C_EJECTA_REQUESTED: u32 = 14u;
+const C_EJECTIONS: u32 = 15u;
+const C_EJECTA_DROPPED: u32 = 16u;
+const N_COUNTERS: u32 = 17u;
+// State words after the counters (gpu.rs has the same layout).
+const S_STEP: u32 = 34u;
+const S_DIRTY: u32 = 35u;
+// Wind feedback: aerodynamic launch gate, bed fluid shear velocity (f32 bits), then the
+// per-bin drag sums (i64 as lo/hi words), smoothed stresses and wind ratios (f32 bits).
+const S_GATE: u32 = 36u;
+const S_BED_SHEAR: u32 = 37u;
+const S_DRAG: u32 = 40u;
+const S_TAU: u32 = 104u;
+const S_RATIO: u32 = 136u;
+const FB_BINS: u32 = 32u;
+const FB_Z_MIN: f32 = 2.0e-4;
+const FB_RATIO: f32 = 1.3;
+const KARMAN: f32 = 0.4;
 const CELL_TRUNK: u32 = 1u;
 
 const COLLAPSE_W_AXIS: i32 = 10000;
@@ -72,11 +92,14 @@ const WG: u32 = 64u;
 @group(0) @binding(8) var<storage, read> wind_cells: array<vec4<f32>>;
 @group(0) @binding(9) var<storage, read> plant_of_cell: array<i32>;
 @group(0) @binding(10) var<storage, read> plants: array<Plant>;
+// Ejecta asked for by impacts, per cell (literature splash); launched and cleared by entrain.
+@group(0) @binding(11) var<storage, read_write> ejecta: array<atomic<u32>>;
 
 const DRAG_TABLE_LEN: u32 = 4096u;
 const DRAG_TABLE_DRE: f32 = 0.25;
 
-var<workgroup> wg_count: array<atomic<u32>, 14>;
+var<workgroup> wg_count: array<atomic<u32>, 17>;
+var<workgroup> wg_drag: array<atomic<i32>, 32>;
 
 // ---------- shared helpers (twins of rng.rs / kernel.rs / passes.rs) ----------
 
@@ -108,6 +131,17 @@ fn add64(i: u32, x: u32) {
     if (old > 0xffffffffu - x) {
         atomicAdd(&stats[2u * i + 1u], 1u);
     }
+}
+
+// Adds a signed 32-bit value to a 64-bit two's-complement lo/hi word pair.
+fn add_signed64(w: u32, x: i32) {
+    if (x == 0) { return; }
+    let ux = bitcast<u32>(x);
+    let old = atomicAdd(&stats[w], ux);
+    var hi = 0u;
+    if (old > 0xffffffffu - ux) { hi = 1u; }
+    if (x < 0) { hi += 0xffffffffu; }
+    if (hi != 0u) { atomicAdd(&stats[w + 1u], hi); }
 }
 
 // Linear thread index of a 1-D dispatch that may have been folded into 2-D.
@@ -154,8 +188,33 @@ fn is_trunk(i: u32) -> bool {
     return k.vegetation == 1u && (bitcast<u32>(wind_cells[i].w) & CELL_TRUNK) != 0u;
 }
 
+// kernel::feedback_bin / wind_ratio_at
+fn feedback_bin(z: f32) -> u32 {
+    if (z <= FB_Z_MIN) { return 0u; }
+    let t = log(z / FB_Z_MIN) * (1.0 / log(FB_RATIO));
+    return min(u32(floor(t)), FB_BINS - 1u);
+}
+
+fn ratio_word(i: u32) -> f32 {
+    return bitcast<f32>(atomicLoad(&stats[S_RATIO + i]));
+}
+
+fn wind_ratio_at(z: f32) -> f32 {
+    if (z <= FB_Z_MIN) { return ratio_word(0u); }
+    let t = log(z / FB_Z_MIN) * (1.0 / log(FB_RATIO));
+    let j = floor(t);
+    if (j >= f32(FB_BINS - 1u)) { return ratio_word(FB_BINS - 1u); }
+    let i = u32(j);
+    let a = ratio_word(i);
+    return a + (t - j) * (ratio_word(i + 1u) - a);
+}
+
 fn wind_speed(env: WindEnv, z: f32) -> f32 {
-    if (z > env.z0) { return env.factor * k.u_star_over_kappa * log(z / env.z0); }
+    if (z > env.z0) {
+        let u = env.factor * k.u_star_over_kappa * log(z / env.z0);
+        if (k.feedback == 1u) { return u * wind_ratio_at(z); }
+        return u;
+    }
     return 0.0;
 }
 
@@ -268,17 +327,37 @@ fn launch_velocity(speed: f32, r_angle: f32, r_azimuth: f32) -> vec3<f32> {
 var<private> g_slot: u32;
 var<private> g_attempts: u32;
 
-fn launch_one(step: u32, g: u32, cell: u32, nslots: u32) {
+// passes::ejecta_velocity
+fn ejecta_velocity(r_speed: f32, r_angle: f32, r_azimuth: f32) -> vec3<f32> {
+    let speed = min(-k.ejecta_speed_mean * log(r_speed), k.ejecta_speed_max);
+    let alpha = k.ejecta_angle_min + r_angle * k.ejecta_angle_span;
+    let delta_az = (2.0 * r_azimuth - 1.0) * k.ejecta_lateral_spread;
+    let sd = sin(delta_az);
+    let cd = cos(delta_az);
+    let hx = k.wind_dir_x * cd - k.wind_dir_y * sd;
+    let hy = k.wind_dir_x * sd + k.wind_dir_y * cd;
+    let sa = sin(alpha);
+    let ca = cos(alpha);
+    return vec3<f32>(speed * ca * hx, speed * ca * hy, speed * sa);
+}
+
+const LAUNCH_DONE: u32 = 0u;
+const LAUNCH_NO_SAND: u32 = 1u;
+const LAUNCH_NO_SLOT: u32 = 2u;
+const LAUNCH_SKIPPED: u32 = 3u;
+
+// passes::launch_one: the caller counts launches and throttling.
+fn launch_one(step: u32, g: u32, cell: u32, nslots: u32, ejectum: bool) -> u32 {
     let attempt = g_attempts;
     g_attempts += 1u;
-    if (atomicLoad(&sand[cell]) <= 0) { return; }
+    if (atomicLoad(&sand[cell]) <= 0) { return LAUNCH_NO_SAND; }
     let key = hash4(k.seed, step, g, TAG_BIRTH | attempt);
     var speed = k.launch_speed;
-    if (k.vegetation == 1u) {
+    if (k.vegetation == 1u && !ejectum) {
         let c = wind_cells[cell];
-        if (unit_open0(hash4(key, 4u, 0u, 0u)) > c.z) { return; }
+        if (unit_open0(hash4(key, 4u, 0u, 0u)) > c.z) { return LAUNCH_SKIPPED; }
         speed = k.launch_speed_factor * wind_speed(WindEnv(0.0, c.x, c.y), k.reference_height);
-        if (!(speed >= k.rest_speed)) { return; }
+        if (!(speed >= k.rest_speed)) { return LAUNCH_SKIPPED; }
     }
     loop {
         if (g_slot >= nslots) { break; }
@@ -286,8 +365,7 @@ fn launch_one(step: u32, g: u32, cell: u32, nslots: u32) {
         g_slot += 1u;
     }
     if (g_slot >= nslots) {
-        add64(C_THROTTLED, 1u);
-        return;
+        return LAUNCH_NO_SLOT;
     }
     let s = g + g_slot * k.group_count;
     g_slot += 1u;
@@ -297,17 +375,33 @@ fn launch_one(step: u32, g: u32, cell: u32, nslots: u32) {
     let x = (cx + 0.5 + (unit_open0(hash4(key, 0u, 0u, 0u)) - 0.5) * 0.998) * k.cell_size;
     let y = (cy + 0.5 + (unit_open0(hash4(key, 1u, 0u, 0u)) - 0.5) * 0.998) * k.cell_size;
     let z = surface_m(cell);
-    let v = launch_velocity(speed, unit_open0(hash4(key, 2u, 0u, 0u)), unit_open0(hash4(key, 3u, 0u, 0u)));
+    let r2 = unit_open0(hash4(key, 2u, 0u, 0u));
+    let r3 = unit_open0(hash4(key, 3u, 0u, 0u));
+    var v: vec3<f32>;
+    if (ejectum) {
+        v = ejecta_velocity(unit_open0(hash4(key, 5u, 0u, 0u)), r2, r3);
+    } else {
+        v = launch_velocity(speed, r2, r3);
+    }
     particles[s] = Particle(vec3<f32>(x, y, z), AIRBORNE, v, key);
-    add64(C_LAUNCHES, 1u);
     atomicStore(&stats[S_DIRTY], 1u);
+    return LAUNCH_DONE;
+}
+
+fn count_launch(r: u32) {
+    if (r == LAUNCH_DONE) { add64(C_LAUNCHES, 1u); }
+    if (r == LAUNCH_NO_SLOT) { add64(C_THROTTLED, 1u); }
 }
 
 @compute @workgroup_size(64)
 fn entrain(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let g = thread_index(gid, nwg);
     if (g >= k.group_count) { return; }
-    if (!(k.launch_prob > 0.0) || !(k.launch_speed >= k.rest_speed)) { return; }
+    var launch_prob = k.launch_prob;
+    if (k.feedback == 1u && atomicLoad(&stats[S_GATE]) == 0u) { launch_prob = 0.0; }
+    let wind = launch_prob > 0.0 && k.launch_speed >= k.rest_speed;
+    let eject = k.splash_model == 1u;
+    if (!wind && !eject) { return; }
     let step = atomicLoad(&stats[S_STEP]);
     let gc = k.group_count;
     let ncells = (k.cell_count - g + gc - 1u) / gc;
@@ -315,15 +409,33 @@ fn entrain(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     if (k.capacity > g) { nslots = (k.capacity - g + gc - 1u) / gc; }
     g_slot = 0u;
     g_attempts = 0u;
-    let n_full = u32(floor(k.launch_prob));
-    let frac = k.launch_prob - f32(n_full);
+    if (eject) {
+        for (var i = 0u; i < ncells; i += 1u) {
+            let cell = g + i * gc;
+            let want = atomicLoad(&ejecta[cell]);
+            if (want == 0u) { continue; }
+            atomicStore(&ejecta[cell], 0u);
+            let n = min(want, k.max_launches_per_cell);
+            var done = 0u;
+            for (var j = 0u; j < n; j += 1u) {
+                if (launch_one(step, g, cell, nslots, true) != LAUNCH_DONE) { break; }
+                done += 1u;
+            }
+            add64(C_EJECTIONS, done);
+            add64(C_LAUNCHES, done);
+            add64(C_EJECTA_DROPPED, want - done);
+        }
+    }
+    if (!wind) { return; }
+    let n_full = u32(floor(launch_prob));
+    let frac = launch_prob - f32(n_full);
     if (n_full > 0u) {
         let n = min(n_full, k.max_launches_per_cell);
         for (var i = 0u; i < ncells; i += 1u) {
             let cell = g + i * gc;
             add64(C_THROTTLED, n_full - n);
             for (var j = 0u; j < n; j += 1u) {
-                launch_one(step, g, cell, nslots);
+                count_launch(launch_one(step, g, cell, nslots, false));
             }
         }
     }
@@ -335,7 +447,7 @@ fn entrain(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
             e += 1u;
             i += 1.0 + floor(log(u) / k.skip_log);
             if (!(i < f32(ncells))) { break; }
-            launch_one(step, g, g + u32(i) * gc, nslots);
+            count_launch(launch_one(step, g, g + u32(i) * gc, nslots, false));
         }
     }
 }
@@ -374,6 +486,11 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
             atomicAdd(&wg_count[C_NONFINITE], 1u);
             particles[s].flags = RESTING;
         } else {
+            if (k.feedback == 1u) {
+                let dv = (v1.x - v0.x) * k.wind_dir_x + (v1.y - v0.y) * k.wind_dir_y;
+                let bin = feedback_bin(0.5 * (p0.z + p1.z) - surface_m(cell_of(p0)));
+                atomicAdd(&wg_drag[bin], i32(clamp(floor(dv * 1.0e6 + 0.5), -2.0e7, 2.0e7)));
+            }
             var w1 = vec3<f32>(wrap(p1.x, k.domain_x), wrap(p1.y, k.domain_y), p1.z);
             var trapped = false;
             if (k.vegetation == 1u) {
@@ -435,7 +552,52 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
                 let c1 = cell_of(p1);
                 p1.z = surface_m(c1);
                 let n = bed_normal(c1);
-                if (dot(v1, n) < 0.0) {
+                if (dot(v1, n) < 0.0 && k.splash_model == 1u) {
+                    // passes::literature_impact
+                    let sp = length(v1);
+                    let vn = dot(v1, n);
+                    let sin_t = clamp(-vn / max(sp, 1e-12), 1e-3, 1.0);
+                    let vt = v1 - n * vn;
+                    let p_reb = k.rebound_max * (1.0 - exp(-k.rebound_rate * sp));
+                    var out_sq = 0.0;
+                    var rests = true;
+                    var vr = vec3<f32>(0.0);
+                    if (grain_draw(part.key, step, 1u) <= p_reb) {
+                        let e = clamp(0.87 - 0.72 * sin_t, 0.0, 1.0);
+                        let vout = e * sp;
+                        if (vout >= k.rest_speed) {
+                            let ez = 0.30 / sin_t - 0.15;
+                            let vz = clamp(ez * -vn, 0.0, vout * 0.9961947);
+                            let vh = sqrt(max(vout * vout - vz * vz, 0.0));
+                            let tl = length(vt);
+                            var th = vec3<f32>(k.wind_dir_x, k.wind_dir_y, 0.0);
+                            if (tl > 1e-9) { th = vt * (1.0 / tl); }
+                            vr = th * vh + n * vz;
+                            out_sq = vout * vout;
+                            rests = false;
+                        }
+                    }
+                    atomicAdd(&wg_count[C_IMPACTS], 1u);
+                    if (rests) {
+                        flags = RESTING;
+                        v1 = vec3<f32>(0.0);
+                    } else {
+                        atomicAdd(&wg_count[C_REBOUNDS], 1u);
+                        v1 = vr;
+                    }
+                    if (atomicLoad(&sand[c1]) > 0) {
+                        let nbar = k.ejecta_per_speed * sp;
+                        var ne = floor(nbar);
+                        if (grain_draw(part.key, step, 4u) <= nbar - ne) { ne += 1.0; }
+                        let budget = max(floor((sp * sp - out_sq) / (k.ejecta_speed_max * k.ejecta_speed_max)), 0.0);
+                        let nn = u32(min(min(ne, budget), 64.0));
+                        if (nn > 0u) {
+                            atomicAdd(&wg_count[C_SPLASHES], 1u);
+                            atomicAdd(&wg_count[C_EJECTA_REQUESTED], nn);
+                            atomicAdd(&ejecta[c1], nn);
+                        }
+                    }
+                } else if (dot(v1, n) < 0.0) {
                     // impact_response()
                     let vn = dot(v1, n);
                     let vt = v1 - n * vn;
@@ -483,6 +645,9 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     workgroupBarrier();
     if (lid < N_COUNTERS) {
         add64(lid, atomicLoad(&wg_count[lid]));
+    }
+    if (k.feedback == 1u && lid < FB_BINS) {
+        add_signed64(S_DRAG + 2u * lid, atomicLoad(&wg_drag[lid]));
     }
 }
 
@@ -584,9 +749,47 @@ fn collapse_gate() {
     collapse_args[2] = 1u;
 }
 
+// Ends a step; with the wind feedback on, folds the step's drag sums into the smoothed
+// stresses and rewrites the wind ratios and the launch gate (sim::FeedbackState::step).
 @compute @workgroup_size(1)
 fn end_step() {
     atomicAdd(&stats[S_STEP], 1u);
+    if (k.feedback != 1u) { return; }
+    var tau_b: array<f32, 32>;
+    for (var i = 0u; i < FB_BINS; i += 1u) {
+        let lo = atomicExchange(&stats[S_DRAG + 2u * i], 0u);
+        let hi = atomicExchange(&stats[S_DRAG + 2u * i + 1u], 0u);
+        let sum = f32(bitcast<i32>(hi)) * 4294967296.0 + f32(lo);
+        var t = bitcast<f32>(atomicLoad(&stats[S_TAU + i]));
+        t += k.feedback_alpha * (sum * k.feedback_tau_scale - t);
+        atomicStore(&stats[S_TAU + i], bitcast<u32>(t));
+        tau_b[i] = t;
+    }
+    let tau = k.air_density * k.u_star * k.u_star;
+    var above = 0.0;
+    var uf: array<f32, 32>;
+    for (var j = 0; j < 32; j += 1) {
+        let i = 31 - j;
+        above += max(tau_b[i], 0.0);
+        uf[i] = sqrt(max(tau - above, 1.0e-6 * tau) / k.air_density);
+    }
+    atomicStore(&stats[S_BED_SHEAR], bitcast<u32>(uf[0]));
+    let ln_r = log(FB_RATIO);
+    var z = FB_Z_MIN;
+    var u = 0.0;
+    if (z > k.z0) { u = (uf[0] / KARMAN) * log(z / k.z0); }
+    for (var i = 0u; i < FB_BINS; i += 1u) {
+        var base = 0.0;
+        if (z > k.z0) { base = (k.u_star / KARMAN) * log(z / k.z0); }
+        var r = uf[i] / max(k.u_star, 1.0e-12);
+        if (base > 0.0) { r = u / base; }
+        atomicStore(&stats[S_RATIO + i], bitcast<u32>(r));
+        u += (uf[i] / KARMAN) * ln_r;
+        z *= FB_RATIO;
+    }
+    var open = 0u;
+    if (uf[0] > k.fluid_threshold) { open = 1u; }
+    atomicStore(&stats[S_GATE], open);
 }
 
 // Surface heights in metres for rendering.

@@ -246,13 +246,16 @@ fn scene_round_trips_through_ron() {
     assert_eq!(scene, again);
 }
 
-/// On a flat bed the calibrated launch rate must reproduce the flux law it targets.
+/// On a flat bed the calibrated launch rate must reproduce the flux law it targets (the
+/// calibrated mode: paper splash, no wind feedback).
 #[test]
 fn steady_flux_matches_the_flux_law() {
     for law in [FluxLaw::Bagnold, FluxLaw::Kok2012] {
         let mut p = small(96, 32, 0.35);
         p.max_particles = 65536;
         p.advanced.flux_law = law;
+        p.advanced.splash = params::SplashModel::Paper;
+        p.advanced.wind_feedback = false;
         let mut sim = CpuSimulation::new(&p, flat_bed(96, 32, 50_000, 4)).unwrap();
         sim.run_steps(750); // 3 s spin-up
         let c0 = sim.counters;
@@ -271,23 +274,23 @@ fn splash_rebound_and_rest_follow_the_impact_rules() {
     let k = *sim.kernel();
     let n = [0.0, 0.0, 1.0];
     // Slow impact: rests.
-    assert_eq!(passes::impact_response(&k, [0.01, 0.0, -0.02], n, 1, 0, true), passes::Impact::Rest);
+    assert_eq!(passes::paper_impact(&k, [0.01, 0.0, -0.02], n, 1, 0, true), passes::Impact::Rest);
     // Fast impact: rebound or splash, never faster than it came in, and leaves upward.
     let mut splashes = 0;
     for key in 0..2000 {
         let v = [3.0f32, 0.0, -0.5];
-        match passes::impact_response(&k, v, n, key, 7, true) {
+        match passes::paper_impact(&k, v, n, key, 7, true) {
             passes::Impact::Rebound(o) | passes::Impact::Splash(o) => {
                 assert!(kernel::length(o) <= kernel::length(v));
                 assert!(o[2] > 0.0);
-                if matches!(passes::impact_response(&k, v, n, key, 7, true), passes::Impact::Splash(_)) {
+                if matches!(passes::paper_impact(&k, v, n, key, 7, true), passes::Impact::Splash(_)) {
                     splashes += 1;
                 }
             }
             other => panic!("{other:?}"),
         }
         // No sand in the cell: never a splash.
-        assert!(!matches!(passes::impact_response(&k, v, n, key, 7, false), passes::Impact::Splash(_)));
+        assert!(!matches!(passes::paper_impact(&k, v, n, key, 7, false), passes::Impact::Splash(_)));
     }
     // P(rebound) = 0.95 (1 − e^{−2·3.04}) = 0.948, so about 5 % splash.
     assert!((60..150).contains(&splashes), "{splashes}");
@@ -360,7 +363,18 @@ fn tussock_casts_a_sand_shadow_in_its_lee() {
 
 #[test]
 fn trunk_cells_never_erode_or_collapse_and_grains_bounce_off_without_a_windward_ramp() {
-    let (p, bed, mut sim) = plant_sim(8, &[plant(PlantKind::Trunk, 1.0, 0.64, 0.5, 0.12, 0.0)]);
+    // Calibrated mode (paper splash, no feedback). With the literature splash the grains that
+    // bounce off the stem rest beside it more often (a ~1 µm/s windward deposit relative to the
+    // far field, docs/speed-vs-error.md): the model has no horseshoe vortex to scour it.
+    let p = {
+        let mut p = veg_params();
+        p.advanced.splash = params::SplashModel::Paper;
+        p.advanced.wind_feedback = false;
+        p
+    };
+    let bed = flat_bed(128, 64, 50_000, 8);
+    let mut sim = CpuSimulation::new(&p, bed.clone()).unwrap();
+    sim.set_plants(&[plant(PlantKind::Trunk, 1.0, 0.64, 0.5, 0.12, 0.0)]).unwrap();
     let trunk: Vec<usize> = (0..bed.cell_count()).filter(|&i| sim.vegetation.as_ref().unwrap().is_trunk(i)).collect();
     assert!(!trunk.is_empty());
     sim.run_steps(2000);
