@@ -179,6 +179,33 @@ fn literature_splash_and_feedback_match_cpu() {
     assert!(g.bed_shear < 0.8 * 0.4 && g.bed_shear > 0.05, "{}", g.bed_shear);
 }
 
+/// Property test on the GPU: random valid scenes (grid incl. 1×N and primes, wind, grain, dt,
+/// pool incl. 0 and 1, splash mode, feedback, plants) conserve sand exactly and stay finite.
+fn random_valid_scenes_conserve_on_gpu() {
+    for seed in 0..8u32 {
+        let r = |i: u32| rng::unit_open0(rng::hash4(seed, i, 0x6a7e, 0)) as f64;
+        let (w, h) = ([1u32, 7, 31, 97][(r(0) * 4.0) as usize], [1u32, 5, 23, 61][(r(1) * 4.0) as usize]);
+        let mut p = small(w, h, 0.15 + r(2) * 1.0);
+        p.grain_diameter_m = 0.1e-3 + r(3) * 0.3e-3;
+        p.dt_s = [1e-3, 4e-3, 2e-2][(r(4) * 3.0) as usize];
+        p.wind_direction_deg = r(5) * 360.0;
+        p.max_particles = [0u32, 1, 256, 8192][(r(6) * 4.0) as usize];
+        p.seed = seed as u64;
+        p.advanced.integrator = [Integrator::Exponential, Integrator::Rk4, Integrator::ExplicitEuler][(r(8) * 3.0) as usize];
+        if r(9) < 0.3 {
+            p.advanced.splash = params::SplashModel::Paper;
+            p.advanced.wind_feedback = r(10) < 0.5;
+        }
+        let dom = (w as f64 * p.cell_size_m, h as f64 * p.cell_size_m);
+        let plants: Vec<PlantSpec> = (0..(r(12) * 3.0) as u32)
+            .map(|j| plant(if r(20 + j) < 0.5 { PlantKind::Trunk } else { PlantKind::Porous }, r(30 + j) * dom.0, r(40 + j) * dom.1, r(50 + j) * 0.3, r(60 + j) * 0.2, r(70 + j)))
+            .collect();
+        let bed = rough_bed(w, h, (r(13) * 20_000.0) as i32, 100, seed);
+        let g = gpu_run_with_plants(&p, &bed, &plants, 300, 100);
+        assert_conserved(&format!("random scene {seed} ({w}×{h})"), &bed, &g);
+    }
+}
+
 fn hard_inputs_on_gpu() {
     // u* = 0: nothing moves, heights unchanged bit for bit, saltation never dispatched.
     let bed = rough_bed(32, 32, 10_000, 300, 2);
@@ -344,7 +371,8 @@ fn rng_and_entrainment_match_cpu_exactly() {
 }
 
 fn main() {
-    let tests: [(&str, fn()); 11] = [
+    let tests: [(&str, fn()); 12] = [
+        ("random_valid_scenes_conserve_on_gpu", random_valid_scenes_conserve_on_gpu),
         ("literature_splash_and_feedback_match_cpu", literature_splash_and_feedback_match_cpu),
         ("rng_and_entrainment_match_cpu_exactly", rng_and_entrainment_match_cpu_exactly),
         ("plants_update_live_and_only_on_change", plants_update_live_and_only_on_change),

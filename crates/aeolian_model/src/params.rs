@@ -155,7 +155,7 @@ impl Default for AdvancedParams {
             collapse_iterations: 1,
             entrain_groups: 4096,
             max_launches_per_cell_step: 16,
-            calibration_chains: 256,
+            calibration_chains: 2048,
         }
     }
 }

@@ -155,6 +155,26 @@ pub fn wrap(x: f32, len: f32) -> f32 {
     }
 }
 
+/// Bed surface at a horizontal point, bilinear between cell centres (periodic), m. Landings
+/// test against this continuous surface, not the cell staircase: a staircase lets a raised
+/// cell catch the grains that graze it, which grows a two-cell numerical mode.
+#[inline]
+pub fn surface_bilinear(k: &KernelParams, bed: &SandBed, x: f32, y: f32) -> f32 {
+    let fx = x * k.inv_cell_size - 0.5;
+    let fy = y * k.inv_cell_size - 0.5;
+    let (ix, iy) = (fx.floor(), fy.floor());
+    let (tx, ty) = (fx - ix, fy - iy);
+    let (w, h) = (k.width as i32, k.height as i32);
+    let x0 = (ix as i32).rem_euclid(w);
+    let y0 = (iy as i32).rem_euclid(h);
+    let x1 = (x0 + 1) % w;
+    let y1 = (y0 + 1) % h;
+    let z = |xx: i32, yy: i32| surface_m(k, bed, (yy * w + xx) as usize);
+    let a = z(x0, y0) + tx * (z(x1, y0) - z(x0, y0));
+    let b = z(x0, y1) + tx * (z(x1, y1) - z(x0, y1));
+    a + ty * (b - a)
+}
+
 /// Upward unit normal of the bed at cell `i` from central differences.
 fn bed_normal(k: &KernelParams, bed: &SandBed, i: usize) -> V3 {
     let (w, h) = (k.width as usize, k.height as usize);
@@ -569,7 +589,7 @@ pub fn advance_one(k: &KernelParams, step: u32, bed: &SandBed, veg: Option<&Wind
             }
         }
     }
-    let zb1 = surface_m(k, bed, cell_of(k, w1));
+    let zb1 = surface_bilinear(k, bed, w1[0], w1[1]);
     let landed = p1[2] <= zb1;
     if landed {
         let (h0, h1) = (p0[2] - zb1, p1[2] - zb1);
@@ -585,7 +605,7 @@ pub fn advance_one(k: &KernelParams, step: u32, bed: &SandBed, veg: Option<&Wind
     let mut ejecta = None;
     if landed {
         let cl = cell_of(k, p1);
-        p1[2] = surface_m(k, bed, cl);
+        p1[2] = surface_bilinear(k, bed, p1[0], p1[1]);
         let n = bed_normal(k, bed, cl);
         if kernel::dot(v1, n) < 0.0 {
             let (fate, ne) = impact_response(k, v1, n, p.key, step, bed.sand_q[cl] > 0);

@@ -5,6 +5,9 @@ use aeolian_model::passes::{self, Particle};
 use aeolian_model::*;
 use std::path::{Path, PathBuf};
 
+mod hard_cases;
+mod validation;
+
 fn small(w: u32, h: u32, u_star: f64) -> SandParams {
     SandParams { width: w, height: h, friction_velocity_m_s: u_star, max_particles: 4096, ..Default::default() }
 }

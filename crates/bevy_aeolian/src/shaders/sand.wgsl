@@ -294,6 +294,29 @@ fn flight_step(p: vec3<f32>, v: vec3<f32>, env: WindEnv, dt: f32) -> State {
     return State(p1, v1);
 }
 
+// passes::surface_bilinear
+fn surface_bilinear(x: f32, y: f32) -> f32 {
+    let fx = x * k.inv_cell_size - 0.5;
+    let fy = y * k.inv_cell_size - 0.5;
+    let ix = floor(fx);
+    let iy = floor(fy);
+    let tx = fx - ix;
+    let ty = fy - iy;
+    let w = i32(k.width);
+    let h = i32(k.height);
+    let x0 = ((i32(ix) % w) + w) % w;
+    let y0 = ((i32(iy) % h) + h) % h;
+    let x1 = (x0 + 1) % w;
+    let y1 = (y0 + 1) % h;
+    let z00 = surface_m(u32(y0 * w + x0));
+    let z10 = surface_m(u32(y0 * w + x1));
+    let z01 = surface_m(u32(y1 * w + x0));
+    let z11 = surface_m(u32(y1 * w + x1));
+    let a = z00 + tx * (z10 - z00);
+    let b = z01 + tx * (z11 - z01);
+    return a + ty * (b - a);
+}
+
 fn bed_normal(i: u32) -> vec3<f32> {
     let w = k.width;
     let h = k.height;
@@ -533,7 +556,7 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
                 }
             }
           if (!trapped) {
-            let zb1 = surface_m(cell_of(w1));
+            let zb1 = surface_bilinear(w1.x, w1.y);
             let landed = p1.z <= zb1;
             if (landed) {
                 let h0 = p0.z - zb1;
@@ -550,7 +573,7 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
             var flags = AIRBORNE;
             if (landed) {
                 let c1 = cell_of(p1);
-                p1.z = surface_m(c1);
+                p1.z = surface_bilinear(p1.x, p1.y);
                 let n = bed_normal(c1);
                 if (dot(v1, n) < 0.0 && k.splash_model == 1u) {
                     // passes::literature_impact
