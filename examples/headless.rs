@@ -89,7 +89,7 @@ fn run() -> Result<(), String> {
     let mut progress = Progress { total: steps, dt: sc.dt_s, start: Instant::now(), next_pct: 0 };
     eprintln!("scene {:?}: {}×{} cells, {steps} steps of {} s on the {} backend", sc.name, sc.grid.0, sc.grid.1, sc.dt_s, args.backend);
 
-    let (final_bed, counters, adapter, setup, nonfinite_now, wall) = if args.backend == "cpu" {
+    let (final_bed, counters, adapter, setup, nonfinite_now, wall, bed_shear) = if args.backend == "cpu" {
         let mut sim = CpuSimulation::new(&params, bed).map_err(|e| e.to_string())?;
         sim.set_plants(&sc.plants).map_err(|e| e.to_string())?;
         let start = Instant::now();
@@ -104,7 +104,8 @@ fn run() -> Result<(), String> {
         let wall = start.elapsed().as_secs_f64();
         let nf = sim.nonfinite_now();
         let threads = rayon::current_num_threads();
-        (sim.bed, sim.counters, format!("CPU ({threads} threads)"), sim.setup, nf, wall)
+        let shear = sim.feedback.bed_shear_velocity_m_s as f64;
+        (sim.bed, sim.counters, format!("CPU ({threads} threads)"), sim.setup, nf, wall, shear)
     } else {
         let mut app = headless::build_app(&HeadlessOptions { substeps_per_frame: 100, log: false })?;
         headless::spawn_plants(&mut app, &sc.plants);
@@ -118,7 +119,7 @@ fn run() -> Result<(), String> {
         let wall = start.elapsed().as_secs_f64();
         let st = headless::stats(&app);
         let final_bed = SandBed { sand_q, ..bed };
-        (final_bed, st.stats.counters, st.adapter, st.setup.expect("running"), 0, wall)
+        (final_bed, st.stats.counters, st.adapter, st.setup.expect("running"), 0, wall, st.stats.bed_shear_velocity_m_s as f64)
     };
     progress.tick(steps);
 
@@ -127,6 +128,7 @@ fn run() -> Result<(), String> {
     let sim_seconds = steps as f64 * sc.dt_s;
     let airborne = counters.airborne();
     let cells = params.cell_count() as f64;
+    let ripple = aeolian_model::analysis::ripple_spectrum(&final_bed, params.cell_size_m, q);
     let m = Metrics {
         backend: args.backend.clone(),
         adapter,
@@ -162,6 +164,13 @@ fn run() -> Result<(), String> {
         height_max_m: hmax,
         particle_steps_per_second: counters.particle_steps as f64 / wall.max(1e-9),
         cell_updates_per_second: counters.collapse_iterations as f64 * cells / wall.max(1e-9),
+        splash_model: format!("{:?}", params.advanced.splash),
+        wind_feedback: params.advanced.wind_feedback,
+        ejections: counters.ejections,
+        ejecta_dropped: counters.ejecta_dropped,
+        bed_shear_velocity_m_s: bed_shear,
+        ripple_wavelength_m: ripple.wavelength_m,
+        ripple_height_m: ripple.height_m,
     };
     std::fs::write(args.out.join("metrics.json"), m.to_json()).map_err(|e| format!("cannot write metrics.json: {e}"))?;
     eprintln!("wrote {}/height.png and metrics.json: sand {} → {} quanta, {} launches, flux {:.3e} kg/m/s (law {:.3e}), wall {wall:.1} s",

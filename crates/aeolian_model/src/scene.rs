@@ -258,6 +258,17 @@ pub struct Metrics {
     pub height_max_m: f64,
     pub particle_steps_per_second: f64,
     pub cell_updates_per_second: f64,
+    /// `Literature` (default) or `Paper`.
+    pub splash_model: String,
+    pub wind_feedback: bool,
+    /// Ejecta launched / not launched (no sand, cap or full pool).
+    pub ejections: u64,
+    pub ejecta_dropped: u64,
+    /// Fluid shear velocity at the bed at the end (u* without feedback), m s⁻¹.
+    pub bed_shear_velocity_m_s: f64,
+    /// Dominant along-wind wavelength of the final bed and its relief 2√2·rms (analysis.rs), m.
+    pub ripple_wavelength_m: f64,
+    pub ripple_height_m: f64,
 }
 
 impl Metrics {
