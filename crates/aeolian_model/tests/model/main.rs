@@ -238,8 +238,10 @@ fn bad_scenes_say_what_is_wrong() {
     assert!(e.contains("terrain.path") && e.contains("10×10"), "{e}");
     // The right size round-trips through the heightmap.
     let small_scene = hm.replace("grid: (256, 256)", "grid: (10, 10)");
-    let bed = Scene::from_ron(&small_scene, o).unwrap().build_bed(&dir).unwrap();
-    assert!(bed.sand_q.iter().all(|&s| s == 20_000), "uniform PNG → flat bed at bedrock depth");
+    let sc = Scene::from_ron(&small_scene, o).unwrap();
+    let bed = sc.build_bed(&dir).unwrap();
+    let depth_q = (sc.bedrock_depth_m / sc.advanced.sand_quantum_m).round() as i32;
+    assert!(bed.sand_q.iter().all(|&s| s == depth_q), "uniform PNG → flat bed at bedrock depth ({depth_q} quanta)");
 }
 
 #[test]
