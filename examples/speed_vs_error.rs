@@ -31,19 +31,7 @@ impl Progress {
     }
 }
 
-/// REFERENCE item 3 reference trajectories: (d mm, u*, v0, L m, H cm, T s, impact speed).
-const REF_TRAJ: [(f64, f64, f64, f64, f64, f64, f64); 10] = [
-    (0.15, 0.3, 1.0, 0.312, 1.28, 0.101, 4.26),
-    (0.15, 0.4, 0.5, 0.137, 0.40, 0.056, 3.79),
-    (0.15, 0.4, 1.0, 0.406, 1.22, 0.098, 5.73),
-    (0.15, 0.4, 2.0, 1.001, 3.49, 0.167, 7.43),
-    (0.15, 0.5, 1.0, 0.502, 1.17, 0.096, 7.23),
-    (0.25, 0.3, 1.0, 0.251, 1.63, 0.114, 3.20),
-    (0.25, 0.4, 0.5, 0.092, 0.47, 0.060, 2.44),
-    (0.25, 0.4, 1.0, 0.329, 1.58, 0.112, 4.35),
-    (0.25, 0.4, 2.0, 0.966, 4.99, 0.200, 6.50),
-    (0.25, 0.5, 1.0, 0.410, 1.53, 0.110, 5.55),
-];
+const REF_TRAJ: [(f64, f64, f64, f64, f64, f64, f64); 10] = kernel::REFERENCE_TRAJECTORIES;
 
 fn kernel_for(d: f64, u: f64, integ: Integrator) -> KernelParams {
     let mut p = SandParams { grain_diameter_m: d, friction_velocity_m_s: u, ..Default::default() };
@@ -51,30 +39,7 @@ fn kernel_for(d: f64, u: f64, integ: Integrator) -> KernelParams {
     KernelParams::new(&p, 0.0)
 }
 
-/// One REFERENCE-item-3 hop: start at z = d with v0 at 40°, fly until back at z = d (linear
-/// interpolation to the crossing). (hop length, peak height, flight time, impact speed), or
-/// None if the integrator blew up.
-fn hop(k: &KernelParams, d: f32, v0: f32, dt: f32) -> Option<[f64; 4]> {
-    let a = 40f32.to_radians();
-    let (mut p, mut v) = ([0.0f32, 0.0, d], [v0 * a.cos(), 0.0, v0 * a.sin()]);
-    let (mut t, mut peak) = (0.0f64, d);
-    loop {
-        let (p1, v1) = kernel::flight_step(k, p, v, &WindEnv::bare(k, 0.0), dt);
-        if !p1.iter().chain(v1.iter()).all(|x| x.is_finite()) || t > 10.0 {
-            return None;
-        }
-        t += dt as f64;
-        if p1[2] <= d && v1[2] < 0.0 {
-            let f = (p[2] - d) / (p[2] - p1[2]);
-            let x = p[0] + f * (p1[0] - p[0]);
-            let vi = kernel::add(v, kernel::scale(kernel::sub(v1, v), f));
-            return Some([x as f64, peak as f64, t - dt as f64 * (1.0 - f as f64), kernel::length(vi) as f64]);
-        }
-        p = p1;
-        v = v1;
-        peak = peak.max(p[2]);
-    }
-}
+use kernel::reference_hop as hop;
 
 /// Single-thread flight steps per second of the integrator (a grain relaunched on landing).
 fn flight_speed(integ: Integrator) -> f64 {

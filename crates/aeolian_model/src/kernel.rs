@@ -387,6 +387,47 @@ pub fn flight_step(k: &KernelParams, p: V3, v: V3, env: &WindEnv, dt: f32) -> (V
     }
 }
 
+/// REFERENCE item 3 reference trajectories: (d mm, u* m/s, v0 m/s, hop length m, peak
+/// height cm, flight time s, impact speed m/s).
+pub const REFERENCE_TRAJECTORIES: [(f64, f64, f64, f64, f64, f64, f64); 10] = [
+    (0.15, 0.3, 1.0, 0.312, 1.28, 0.101, 4.26),
+    (0.15, 0.4, 0.5, 0.137, 0.40, 0.056, 3.79),
+    (0.15, 0.4, 1.0, 0.406, 1.22, 0.098, 5.73),
+    (0.15, 0.4, 2.0, 1.001, 3.49, 0.167, 7.43),
+    (0.15, 0.5, 1.0, 0.502, 1.17, 0.096, 7.23),
+    (0.25, 0.3, 1.0, 0.251, 1.63, 0.114, 3.20),
+    (0.25, 0.4, 0.5, 0.092, 0.47, 0.060, 2.44),
+    (0.25, 0.4, 1.0, 0.329, 1.58, 0.112, 4.35),
+    (0.25, 0.4, 2.0, 0.966, 4.99, 0.200, 6.50),
+    (0.25, 0.5, 1.0, 0.410, 1.53, 0.110, 5.55),
+];
+
+/// Flies the REFERENCE item 3 setup: a grain starts at z = d with speed v0 at 40° in the
+/// undisturbed wind and flies until it falls back to z = d (linear interpolation to the
+/// crossing). Returns [hop length m, peak height m, flight time s, impact speed m/s], or None
+/// if the integrator blew up or the flight exceeded 10 s.
+pub fn reference_hop(k: &KernelParams, d: f32, v0: f32, dt: f32) -> Option<[f64; 4]> {
+    let a = 40f32.to_radians();
+    let (mut p, mut v) = ([0.0f32, 0.0, d], [v0 * a.cos(), 0.0, v0 * a.sin()]);
+    let (mut t, mut peak) = (0.0f64, d);
+    loop {
+        let (p1, v1) = flight_step(k, p, v, &WindEnv::bare(k, 0.0), dt);
+        if !p1.iter().chain(v1.iter()).all(|x| x.is_finite()) || t > 10.0 {
+            return None;
+        }
+        t += dt as f64;
+        if p1[2] <= d && v1[2] < 0.0 {
+            let f = (p[2] - d) / (p[2] - p1[2]);
+            let x = p[0] + f * (p1[0] - p[0]);
+            let vi = add(v, scale(sub(v1, v), f));
+            return Some([x as f64, peak as f64, t - dt as f64 * (1.0 - f as f64), length(vi) as f64]);
+        }
+        p = p1;
+        v = v1;
+        peak = peak.max(p[2]);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -396,29 +437,6 @@ mod tests {
         let mut p = SandParams { grain_diameter_m: d, friction_velocity_m_s: u_star, ..Default::default() };
         p.advanced.integrator = integ;
         KernelParams::new(&p, 0.0)
-    }
-
-    /// Flies the REFERENCE item 3 setup: start at z = d, v0 at 40°, until back at z = d.
-    /// Returns (hop length, peak height, flight time, impact speed).
-    fn reference_hop(k: &KernelParams, d: f32, v0: f32, dt: f32) -> (f32, f32, f32, f32) {
-        let a = 40f32.to_radians();
-        let (mut p, mut v) = ([0.0, 0.0, d], [v0 * a.cos(), 0.0, v0 * a.sin()]);
-        let (mut t, mut peak) = (0.0f32, d);
-        loop {
-            let (p1, v1) = flight_step(k, p, v, &WindEnv::bare(k, 0.0), dt);
-            t += dt;
-            if p1[2] <= d && v1[2] < 0.0 {
-                // Linear interpolation to the crossing of z = d.
-                let f = (p[2] - d) / (p[2] - p1[2]);
-                let x = p[0] + f * (p1[0] - p[0]);
-                let vi = add(v, scale(sub(v1, v), f));
-                return (x, peak, t - dt * (1.0 - f), length(vi));
-            }
-            p = p1;
-            v = v1;
-            peak = peak.max(p[2]);
-            assert!(t < 10.0);
-        }
     }
 
     #[test]
@@ -438,25 +456,13 @@ mod tests {
 
     #[test]
     fn reference_trajectories_within_3_percent() {
-        // REFERENCE item 3 table: (d mm, u*, v0, L m, H cm, T s, impact speed).
-        let table = [
-            (0.15, 0.3, 1.0, 0.312, 1.28, 0.101, 4.26),
-            (0.15, 0.4, 0.5, 0.137, 0.40, 0.056, 3.79),
-            (0.15, 0.4, 1.0, 0.406, 1.22, 0.098, 5.73),
-            (0.15, 0.4, 2.0, 1.001, 3.49, 0.167, 7.43),
-            (0.15, 0.5, 1.0, 0.502, 1.17, 0.096, 7.23),
-            (0.25, 0.3, 1.0, 0.251, 1.63, 0.114, 3.20),
-            (0.25, 0.4, 0.5, 0.092, 0.47, 0.060, 2.44),
-            (0.25, 0.4, 1.0, 0.329, 1.58, 0.112, 4.35),
-            (0.25, 0.4, 2.0, 0.966, 4.99, 0.200, 6.50),
-            (0.25, 0.5, 1.0, 0.410, 1.53, 0.110, 5.55),
-        ];
+        let table = REFERENCE_TRAJECTORIES;
         for integ in [Integrator::Rk4, Integrator::Exponential] {
             for &(dmm, us, v0, l, h, t, vi) in &table {
                 let d = dmm * 1e-3;
                 let k = params(d, us, integ);
-                let (gl, gh, gt, gv) = reference_hop(&k, d as f32, v0 as f32, 1e-4);
-                let ok = |a: f32, b: f64| ((a as f64 - b) / b).abs() < 0.03;
+                let [gl, gh, gt, gv] = reference_hop(&k, d as f32, v0 as f32, 1e-4).expect("finite hop");
+                let ok = |a: f64, b: f64| ((a - b) / b).abs() < 0.03;
                 assert!(ok(gl, l) && ok(gh * 100.0, h) && ok(gv, vi) && ok(gt, t),
                     "{integ:?} d={dmm} u*={us} v0={v0}: L {gl} vs {l}, H {} vs {h}, T {gt} vs {t}, v {gv} vs {vi}", gh * 100.0);
             }
@@ -496,8 +502,8 @@ mod tests {
     fn halving_dt_converges() {
         // REFERENCE: d = 0.2 mm, u* = 0.4, v0 = 1: L changes < 1 % when halving dt below 1 ms.
         let k = params(0.2e-3, 0.4, Integrator::Exponential);
-        let l1 = reference_hop(&k, 0.2e-3, 1.0, 1e-3).0;
-        let l2 = reference_hop(&k, 0.2e-3, 1.0, 5e-4).0;
+        let l1 = reference_hop(&k, 0.2e-3, 1.0, 1e-3).unwrap()[0];
+        let l2 = reference_hop(&k, 0.2e-3, 1.0, 5e-4).unwrap()[0];
         assert!(((l1 - l2) / l2).abs() < 0.01, "{l1} {l2}");
     }
 }

@@ -195,6 +195,12 @@ fn bed_normal(k: &KernelParams, bed: &SandBed, i: usize) -> V3 {
 pub fn launch_velocity(k: &KernelParams, speed: f32, r_angle: f32, r_azimuth: f32) -> V3 {
     let alpha = k.angle_min + r_angle * k.angle_span;
     let delta = (2.0 * r_azimuth - 1.0) * k.lateral_spread;
+    directed_velocity(k, speed, alpha, delta)
+}
+
+/// `speed` at elevation `alpha`, turned by `delta` from the wind direction.
+#[inline]
+fn directed_velocity(k: &KernelParams, speed: f32, alpha: f32, delta: f32) -> V3 {
     let (sd, cd) = delta.sin_cos();
     let hx = k.wind_dir_x * cd - k.wind_dir_y * sd;
     let hy = k.wind_dir_x * sd + k.wind_dir_y * cd;
@@ -305,11 +311,7 @@ pub fn ejecta_velocity(k: &KernelParams, r_speed: f32, r_angle: f32, r_azimuth: 
     let speed = (-k.ejecta_speed_mean * r_speed.ln()).min(k.ejecta_speed_max);
     let alpha = k.ejecta_angle_min + r_angle * k.ejecta_angle_span;
     let delta = (2.0 * r_azimuth - 1.0) * k.ejecta_lateral_spread;
-    let (sd, cd) = delta.sin_cos();
-    let hx = k.wind_dir_x * cd - k.wind_dir_y * sd;
-    let hy = k.wind_dir_x * sd + k.wind_dir_y * cd;
-    let (sa, ca) = alpha.sin_cos();
-    [speed * ca * hx, speed * ca * hy, speed * sa]
+    directed_velocity(k, speed, alpha, delta)
 }
 
 /// Entrainment: group `g` owns cells g, g+G, … and pool slots g, g+G, …, so launches and slot

@@ -336,6 +336,11 @@ fn bed_normal(i: u32) -> vec3<f32> {
 fn launch_velocity(speed: f32, r_angle: f32, r_azimuth: f32) -> vec3<f32> {
     let alpha = k.angle_min + r_angle * k.angle_span;
     let delta_az = (2.0 * r_azimuth - 1.0) * k.lateral_spread;
+    return directed_velocity(speed, alpha, delta_az);
+}
+
+// passes::directed_velocity
+fn directed_velocity(speed: f32, alpha: f32, delta_az: f32) -> vec3<f32> {
     let sd = sin(delta_az);
     let cd = cos(delta_az);
     let hx = k.wind_dir_x * cd - k.wind_dir_y * sd;
@@ -355,13 +360,7 @@ fn ejecta_velocity(r_speed: f32, r_angle: f32, r_azimuth: f32) -> vec3<f32> {
     let speed = min(-k.ejecta_speed_mean * log(r_speed), k.ejecta_speed_max);
     let alpha = k.ejecta_angle_min + r_angle * k.ejecta_angle_span;
     let delta_az = (2.0 * r_azimuth - 1.0) * k.ejecta_lateral_spread;
-    let sd = sin(delta_az);
-    let cd = cos(delta_az);
-    let hx = k.wind_dir_x * cd - k.wind_dir_y * sd;
-    let hy = k.wind_dir_x * sd + k.wind_dir_y * cd;
-    let sa = sin(alpha);
-    let ca = cos(alpha);
-    return vec3<f32>(speed * ca * hx, speed * ca * hy, speed * sa);
+    return directed_velocity(speed, alpha, delta_az);
 }
 
 const LAUNCH_DONE: u32 = 0u;
