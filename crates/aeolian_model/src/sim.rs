@@ -80,56 +80,39 @@ pub fn calibrate(p: &SandParams) -> Calibration {
 pub fn transport_length(k: &KernelParams, chains: u32) -> f64 {
     let flat = [0.0f32, 0.0, 1.0];
     let max_steps = ((60.0 / k.dt) as u64).clamp(1, 2_000_000);
-    const MAX_GRAINS: u32 = 4096;
     let mut total = 0.0f64;
     for ch in 0..chains.max(1) {
         let key = hash4(k.seed, 0xCA11_B8A7, ch, 0);
         let r = |i: u32| unit_open0(hash4(key, i, 0, 0));
-        // (position, velocity, key) of grains still to fly.
-        let mut todo = vec![([0.0f32; 3], passes::launch_velocity(k, k.launch_speed, r(2), r(3)), key)];
-        let mut flown = 0u32;
-        while let Some((p0, v0, gk)) = todo.pop() {
-            flown += 1;
-            let (mut p, mut v) = (p0, v0);
-            let mut step = 0u32;
-            loop {
-                let (mut p1, mut v1) = kernel::flight_step(k, p, v, &kernel::WindEnv::bare(k, 0.0), k.dt);
-                if !p1.iter().chain(v1.iter()).all(|x| x.is_finite()) {
-                    break;
+        let (mut p, mut v) = ([0.0f32; 3], passes::launch_velocity(k, k.launch_speed, r(2), r(3)));
+        let mut step = 0u32;
+        loop {
+            let (mut p1, mut v1) = kernel::flight_step(k, p, v, &kernel::WindEnv::bare(k, 0.0), k.dt);
+            if !p1.iter().chain(v1.iter()).all(|x| x.is_finite()) {
+                break;
+            }
+            let mut rest = false;
+            if p1[2] <= 0.0 {
+                // Cut the step at the crossing, as `passes::advance_one` does.
+                if p[2] > 0.0 {
+                    let f = p[2] / (p[2] - p1[2]);
+                    p1 = kernel::add(p, kernel::scale(kernel::sub(p1, p), f));
+                    v1 = kernel::add(v, kernel::scale(kernel::sub(v1, v), f));
                 }
-                let mut rest = false;
-                if p1[2] <= 0.0 {
-                    // Cut the step at the crossing, as `passes::advance_one` does.
-                    if p[2] > 0.0 {
-                        let f = p[2] / (p[2] - p1[2]);
-                        p1 = kernel::add(p, kernel::scale(kernel::sub(p1, p), f));
-                        v1 = kernel::add(v, kernel::scale(kernel::sub(v1, v), f));
-                    }
-                    p1[2] = 0.0;
-                    if v1[2] < 0.0 {
-                        let (fate, ne) = passes::impact_response(k, v1, flat, gk, step, true);
-                        for j in 0..ne {
-                            if k.splash_model == 0 && flown + (todo.len() as u32) < MAX_GRAINS {
-                                let ek = hash4(gk, step, j, 0xE1EC_7A00);
-                                let er = |i: u32| unit_open0(hash4(ek, i, 0, 0));
-                                todo.push(([p1[0], p1[1], 0.0], passes::ejecta_velocity(k, er(5), er(2), er(3)), ek));
-                            }
-                        }
-                        match fate {
-                            Impact::Rest => rest = true,
-                            Impact::Rebound(n) | Impact::Splash(n) | Impact::Slide(n) => v1 = n,
-                        }
+                p1[2] = 0.0;
+                if v1[2] < 0.0 {
+                    match passes::impact_response(k, v1, flat, key, step, true).0 {
+                        Impact::Rest => rest = true,
+                        Impact::Rebound(n) | Impact::Splash(n) | Impact::Slide(n) => v1 = n,
                     }
                 }
-                p = p1;
-                v = v1;
-                step += 1;
-                if rest || step as u64 >= max_steps {
-                    // Net downwind distance of this grain (ejecta start where it struck).
-                    let d = (p[0] - p0[0]) * k.wind_dir_x + (p[1] - p0[1]) * k.wind_dir_y;
-                    total += (d as f64).max(0.0);
-                    break;
-                }
+            }
+            p = p1;
+            v = v1;
+            step += 1;
+            if rest || step as u64 >= max_steps {
+                total += ((p[0] * k.wind_dir_x + p[1] * k.wind_dir_y) as f64).max(0.0);
+                break;
             }
         }
     }
