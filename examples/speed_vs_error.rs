@@ -347,9 +347,7 @@ fn scene_resolution(md: &mut String, pr: &mut Progress, quick: bool) {
     let ref_spec = ripple_spectrum(&s0.bed, p0.cell_size_m, p0.advanced.sand_quantum_m);
     for (cell, p, sim, wall) in &runs {
         let s = ripple_spectrum(&sim.bed, p.cell_size_m, p.advanced.sand_quantum_m);
-        // Compare in metres: rebuild both surfaces in a common quantum (1 µm).
-        let to_um = |b: &SandBed, qm: f64| SandBed { width: b.width, height: b.height, bedrock_q: b.bedrock_q.iter().map(|&v| (v as f64 * qm * 1e6) as i32).collect(), sand_q: b.sand_q.iter().map(|&v| (v as f64 * qm * 1e6) as i32).collect() };
-        let diff = rms_difference(&to_um(&s0.bed, p0.advanced.sand_quantum_m), &to_um(&sim.bed, p.advanced.sand_quantum_m), 1e-6).unwrap_or(f64::NAN);
+        let diff = rms_difference(&s0.bed, p0.advanced.sand_quantum_m, &sim.bed, p.advanced.sand_quantum_m).unwrap_or(f64::NAN);
         writeln!(md, "| {} | {}×{} | {:.1} | {:.2} | {:.0} | {:.3} | {:+.0} % | {:.2} |", cell * 1e3, p.width, p.height, s.wavelength_m * 100.0, s.height_m * 1e3, s.index(), diff * 1e3,
             (s.wavelength_m / ref_spec.wavelength_m - 1.0) * 100.0, sim.step as f64 * p.dt_s / wall).unwrap();
     }

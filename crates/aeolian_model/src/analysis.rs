@@ -79,10 +79,12 @@ pub fn ripple_spectrum(bed: &SandBed, cell_size_m: f64, quantum_m: f64) -> Rippl
     }
 }
 
-/// rms difference of two beds' surfaces after removing each one's mean, m. Beds of different
-/// size are compared by block-averaging the finer one onto the coarser grid (integer ratio).
-pub fn rms_difference(a: &SandBed, b: &SandBed, quantum_m: f64) -> Option<f64> {
-    let (coarse, fine) = if a.width <= b.width { (a, b) } else { (b, a) };
+/// rms difference of two beds' surfaces after removing each one's mean, m; each bed has its
+/// own quantum height (runs at different cell sizes keep the grain mass, not the quantum).
+/// Beds of different size are compared by block-averaging the finer one onto the coarser
+/// grid (integer ratio); None otherwise.
+pub fn rms_difference(a: &SandBed, quantum_a_m: f64, b: &SandBed, quantum_b_m: f64) -> Option<f64> {
+    let ((coarse, qc), (fine, qf)) = if a.width <= b.width { ((a, quantum_a_m), (b, quantum_b_m)) } else { ((b, quantum_b_m), (a, quantum_a_m)) };
     if fine.width % coarse.width != 0 || fine.height % coarse.height != 0 {
         return None;
     }
@@ -98,9 +100,9 @@ pub fn rms_difference(a: &SandBed, b: &SandBed, quantum_m: f64) -> Option<f64> {
                 s += fine.surface_q((y * ry + dy) * fw + x * rx + dx) as f64;
             }
         }
-        *v = s / (rx * ry) as f64 * quantum_m;
+        *v = s / (rx * ry) as f64 * qf;
     }
-    let ca: Vec<f64> = (0..cw * ch).map(|i| coarse.surface_q(i) as f64 * quantum_m).collect();
+    let ca: Vec<f64> = (0..cw * ch).map(|i| coarse.surface_q(i) as f64 * qc).collect();
     let ma = fa.iter().sum::<f64>() / fa.len() as f64;
     let mb = ca.iter().sum::<f64>() / ca.len() as f64;
     let ss: f64 = fa.iter().zip(&ca).map(|(x, y)| ((x - ma) - (y - mb)).powi(2)).sum();
@@ -125,5 +127,24 @@ mod tests {
         assert!((s.wavelength_m - 0.2).abs() < 1e-9, "{s:?}");
         assert!((s.height_m - 2.0e-3).abs() < 1e-5, "{s:?}");
         assert!((s.index() - 100.0).abs() < 1.0);
+    }
+
+    #[test]
+    fn rms_difference_block_averages_and_converts_quanta() {
+        // The same 1 mm step profile at 2× resolution and half the quantum height: identical.
+        let mut coarse = SandBed::uniform(4, 2, 0);
+        let mut fine = SandBed::uniform(8, 4, 0);
+        for i in 0..8 {
+            coarse.sand_q[i] = if i % 4 < 2 { 1000 } else { 2000 };
+        }
+        for i in 0..32 {
+            fine.sand_q[i] = if i % 8 < 4 { 2000 } else { 4000 };
+        }
+        assert!(rms_difference(&coarse, 1e-6, &fine, 0.5e-6).unwrap() < 1e-12);
+        // Offset by 1 mm everywhere: the means are removed, still identical; halved steps differ.
+        let flat = SandBed::uniform(4, 2, 1500);
+        let d = rms_difference(&coarse, 1e-6, &flat, 1e-6).unwrap();
+        assert!((d - 0.5e-3).abs() < 1e-12, "{d}");
+        assert!(rms_difference(&coarse, 1e-6, &SandBed::uniform(3, 2, 0), 1e-6).is_none());
     }
 }

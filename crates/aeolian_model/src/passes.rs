@@ -347,10 +347,10 @@ struct GroupView<'a> {
 #[derive(Clone, Copy, PartialEq, Eq)]
 enum Launch {
     Done,
-    NoSand,
+    /// The pool slots of the group are full (counted as throttled).
     NoSlot,
-    /// Vegetation thinning or a too-slow local wind.
-    Skipped,
+    /// No sand in the cell, vegetation thinning, or a too-slow local wind.
+    None,
 }
 
 /// The body of the WGSL `entrain` entry point for one group.
@@ -439,7 +439,7 @@ fn launch_one(k: &KernelParams, step: u32, g: u32, cell: usize, nslots: u32, st:
     let attempt = st.attempts;
     st.attempts += 1;
     if view.bed.sand_q[cell] <= 0 {
-        return Launch::NoSand; // bare bedrock: no grain to lift
+        return Launch::None; // bare bedrock: no grain to lift
     }
     let key = hash4(k.seed, step, g, TAG_BIRTH | attempt);
     let r = |i: u32| unit_open0(hash4(key, i, 0, 0));
@@ -448,11 +448,11 @@ fn launch_one(k: &KernelParams, step: u32, g: u32, cell: usize, nslots: u32, st:
         // Thinning: the local flux law's share of the uniform launch rate (0 in trunks).
         let [factor, z0, ratio, _] = f.cells[cell];
         if r(4) > ratio {
-            return Launch::Skipped;
+            return Launch::None;
         }
         speed = k.launch_speed_factor * kernel::wind_speed(k, &WindEnv { z_bed: 0.0, factor, z0 }, k.reference_height);
         if !(speed >= k.rest_speed) {
-            return Launch::Skipped;
+            return Launch::None;
         }
     }
     let slot = |j: u32| (g + j * k.group_count) as usize;

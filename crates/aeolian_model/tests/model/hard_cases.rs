@@ -6,6 +6,7 @@
 use aeolian_model::params::SplashModel;
 use aeolian_model::scene::{Scene, Terrain};
 use aeolian_model::*;
+use super::plant;
 
 fn params(w: u32, h: u32, u: f64) -> SandParams {
     SandParams { width: w, height: h, friction_velocity_m_s: u, max_particles: 8192, ..Default::default() }
@@ -144,10 +145,6 @@ fn particle_pools_empty_single_and_exhausted() {
         // Exhausted every step: launches and ejecta are throttled/dropped and counted.
         assert!(s.counters.throttled + s.counters.ejecta_dropped > 0, "pool {cap}");
     }
-}
-
-fn plant(kind: PlantKind, x: f64, y: f64, h: f64, b: f64, porosity: f64) -> PlantSpec {
-    PlantSpec { kind, position_m: (x, y), height_m: h, breadth_m: b, porosity, drag_coefficient: None }
 }
 
 #[test]

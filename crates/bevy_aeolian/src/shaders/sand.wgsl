@@ -363,23 +363,23 @@ fn ejecta_velocity(r_speed: f32, r_angle: f32, r_azimuth: f32) -> vec3<f32> {
     return directed_velocity(speed, alpha, delta_az);
 }
 
+// passes::Launch
 const LAUNCH_DONE: u32 = 0u;
-const LAUNCH_NO_SAND: u32 = 1u;
-const LAUNCH_NO_SLOT: u32 = 2u;
-const LAUNCH_SKIPPED: u32 = 3u;
+const LAUNCH_NO_SLOT: u32 = 1u;
+const LAUNCH_NONE: u32 = 2u;
 
 // passes::launch_one: the caller counts launches and throttling.
 fn launch_one(step: u32, g: u32, cell: u32, nslots: u32, ejectum: bool) -> u32 {
     let attempt = g_attempts;
     g_attempts += 1u;
-    if (atomicLoad(&sand[cell]) <= 0) { return LAUNCH_NO_SAND; }
+    if (atomicLoad(&sand[cell]) <= 0) { return LAUNCH_NONE; }
     let key = hash4(k.seed, step, g, TAG_BIRTH | attempt);
     var speed = k.launch_speed;
     if (k.vegetation == 1u && !ejectum) {
         let c = wind_cells[cell];
-        if (unit_open0(hash4(key, 4u, 0u, 0u)) > c.z) { return LAUNCH_SKIPPED; }
+        if (unit_open0(hash4(key, 4u, 0u, 0u)) > c.z) { return LAUNCH_NONE; }
         speed = k.launch_speed_factor * wind_speed(WindEnv(0.0, c.x, c.y), k.reference_height);
-        if (!(speed >= k.rest_speed)) { return LAUNCH_SKIPPED; }
+        if (!(speed >= k.rest_speed)) { return LAUNCH_NONE; }
     }
     loop {
         if (g_slot >= nslots) { break; }
