@@ -21,7 +21,7 @@ fn main() -> Result<(), String> {
     for (i, s) in bed.sand_q.iter_mut().enumerate() {
         *s = (rng::hash4(5, i as u32, 0, 0) % 2_000_000) as i32;
     }
-    let mut app = headless::build_app(&HeadlessOptions { substeps_per_frame: 50, log: false })?;
+    let mut app = headless::build_app(&HeadlessOptions { substeps_per_frame: 50, log: false, ..Default::default() })?;
     headless::start(&mut app, SandField { params: p.clone(), initial_bed: bed });
     headless::run_steps(&mut app, 50, |_| {})?; // warm-up
     let it0 = headless::stats(&app).stats.counters.collapse_iterations;
@@ -36,7 +36,7 @@ fn main() -> Result<(), String> {
     let mut p = scene.params();
     p.advanced.collapse_interval_steps = 1_000_000;
     let bed = scene.build_bed(std::path::Path::new("assets/scenes")).map_err(|e| e.to_string())?;
-    let mut app = headless::build_app(&HeadlessOptions { substeps_per_frame: 100, log: false })?;
+    let mut app = headless::build_app(&HeadlessOptions { substeps_per_frame: 100, log: false, ..Default::default() })?;
     headless::start(&mut app, SandField { params: p, initial_bed: bed });
     headless::run_steps(&mut app, 1000, |_| {})?; // 5 s spin-up
     let c0 = headless::stats(&app).stats.counters;

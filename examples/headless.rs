@@ -107,7 +107,7 @@ fn run() -> Result<(), String> {
         let shear = sim.feedback.bed_shear_velocity_m_s as f64;
         (sim.bed, sim.counters, format!("CPU ({threads} threads)"), sim.setup, nf, wall, shear)
     } else {
-        let mut app = headless::build_app(&HeadlessOptions { substeps_per_frame: 100, log: false })?;
+        let mut app = headless::build_app(&HeadlessOptions { substeps_per_frame: 100, log: false, ..Default::default() })?;
         headless::spawn_plants(&mut app, &sc.plants);
         let field = SandField { params: params.clone(), initial_bed: bed.clone() };
         if let SandStatus::Invalid(e) = headless::start(&mut app, field) {

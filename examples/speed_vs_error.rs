@@ -395,7 +395,7 @@ fn backends(md: &mut String, pr: &mut Progress, quick: bool) -> Result<(), Strin
     let mut adapter = String::new();
     for sub in [1u32, 10, 100] {
         let n = if sub == 1 { steps.min(300) } else { steps };
-        let mut app = headless::build_app(&HeadlessOptions { substeps_per_frame: sub, log: false })?;
+        let mut app = headless::build_app(&HeadlessOptions { substeps_per_frame: sub, log: false, ..Default::default() })?;
         headless::start(&mut app, SandField { params: p.clone(), initial_bed: bed.clone() });
         let t = Instant::now();
         headless::run_steps(&mut app, n, |_| {})?;

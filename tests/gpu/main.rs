@@ -10,6 +10,8 @@ use bevy_aeolian::headless::{self, HeadlessOptions};
 use bevy_aeolian::plugin::{SandField, SandStatus};
 use std::time::Instant;
 
+mod render;
+
 struct GpuRun {
     sand_q: Vec<i32>,
     counters: Counters,
@@ -22,7 +24,7 @@ fn gpu_run(p: &SandParams, bed: &SandBed, steps: u64, substeps: u32) -> GpuRun {
 }
 
 fn gpu_run_with_plants(p: &SandParams, bed: &SandBed, plants: &[PlantSpec], steps: u64, substeps: u32) -> GpuRun {
-    let mut app = headless::build_app(&HeadlessOptions { substeps_per_frame: substeps, log: false }).unwrap_or_else(|e| panic!("{e}"));
+    let mut app = headless::build_app(&HeadlessOptions { substeps_per_frame: substeps, log: false, ..Default::default() }).unwrap_or_else(|e| panic!("{e}"));
     headless::spawn_plants(&mut app, plants);
     let status = headless::start(&mut app, SandField { params: p.clone(), initial_bed: bed.clone() });
     assert!(matches!(status, SandStatus::Running { .. }), "{status:?}");
@@ -323,7 +325,7 @@ fn vegetation_matches_cpu_and_conserves() {
 /// frame, and nothing is re-baked while no plant changes.
 fn plants_update_live_and_only_on_change() {
     use bevy_aeolian::plugin::{Plant, SandVegetation};
-    let mut app = headless::build_app(&HeadlessOptions { substeps_per_frame: 50, log: false }).unwrap_or_else(|e| panic!("{e}"));
+    let mut app = headless::build_app(&HeadlessOptions { substeps_per_frame: 50, log: false, ..Default::default() }).unwrap_or_else(|e| panic!("{e}"));
     let p = SandParams { width: 64, height: 32, cell_size_m: 0.02, friction_velocity_m_s: 0.45, max_particles: 16384, ..Default::default() };
     assert!(matches!(headless::start(&mut app, SandField { params: p, initial_bed: rough_bed(64, 32, 30_000, 100, 4) }), SandStatus::Running { .. }));
     let generation = |app: &bevy::app::App| app.world().resource::<SandVegetation>().generation;
@@ -371,7 +373,9 @@ fn rng_and_entrainment_match_cpu_exactly() {
 }
 
 fn main() {
-    let tests: [(&str, fn()); 12] = [
+    let tests: [(&str, fn()); 14] = [
+        ("terrain_displacement_matches_heights", render::terrain_displacement_matches_heights),
+        ("lit_terrain_and_streaks_render", render::lit_terrain_and_streaks_render),
         ("random_valid_scenes_conserve_on_gpu", random_valid_scenes_conserve_on_gpu),
         ("literature_splash_and_feedback_match_cpu", literature_splash_and_feedback_match_cpu),
         ("rng_and_entrainment_match_cpu_exactly", rng_and_entrainment_match_cpu_exactly),

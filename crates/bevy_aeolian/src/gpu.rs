@@ -18,6 +18,17 @@ use std::sync::Arc;
 /// passes are ready on the first frame).
 pub const SAND_WGSL: &str = include_str!("shaders/sand.wgsl");
 
+/// Format of the render field: surface height (m), sand depth (m), wind-speed factor, recent
+/// surface change (m).
+pub const FIELD_FORMAT: TextureFormat = TextureFormat::Rgba32Float;
+/// Time scale of the reference surface behind the recent-change channel, s of simulated time.
+pub const FIELD_CHANGE_TAU_S: f64 = 2.0;
+
+/// Bytes of a particle pool of `capacity` grains (at least one slot, as the engine allocates).
+pub fn particle_bytes(capacity: u32) -> u64 {
+    capacity.max(1) as u64 * std::mem::size_of::<Particle>() as u64
+}
+
 /// Workgroup size of every 1-D pass (`WG` in the shader).
 const WG: u32 = 64;
 /// Layout of the stats buffer (u32 words; `S_*` in the shader): the lo/hi counters, step,
@@ -123,9 +134,17 @@ pub struct GpuSandEngine {
     main_group: BindGroup,
     args_group: BindGroup,
     pipelines: Pipelines,
-    /// Surface heights in metres (R32Float), written once per frame for rendering.
-    pub height_texture: Texture,
-    pub height_view: TextureView,
+    /// The render field (Rgba32Float: surface m, sand depth m, wind factor, recent change m),
+    /// written once per frame in which the bed changed; copied into the app's
+    /// [`crate::plugin::SandTextures`] image for materials.
+    pub field_texture: Texture,
+    pub field_view: TextureView,
+    /// `write_heights` parameters (relaxation weight of the reference surface).
+    render_params: Buffer,
+    /// Reference surface for the recent-change channel, m.
+    surface_ref: Buffer,
+    /// Step of the last `write_heights`.
+    field_written_step: u64,
     pub stats_staging: Staging,
     pub sand_staging: Staging,
     /// Steps recorded so far (the CPU mirror of the GPU step word).
@@ -176,17 +195,20 @@ impl GpuSandEngine {
         let delta = device.create_buffer(&BufferDescriptor { label: Some("aeolian collapse delta"), size: n * 4, usage: BufferUsages::STORAGE, mapped_at_creation: false });
         let collapse_args = init("aeolian collapse args", bytemuck::cast_slice(&[0u32, 1, 1]), BufferUsages::STORAGE | BufferUsages::INDIRECT);
 
-        let height_texture = device.create_texture(&TextureDescriptor {
-            label: Some("aeolian heights"),
+        let field_texture = device.create_texture(&TextureDescriptor {
+            label: Some("aeolian render field"),
             size: Extent3d { width: k.width, height: k.height, depth_or_array_layers: 1 },
             mip_level_count: 1,
             sample_count: 1,
             dimension: TextureDimension::D2,
-            format: TextureFormat::R32Float,
+            format: FIELD_FORMAT,
             usage: TextureUsages::STORAGE_BINDING | TextureUsages::TEXTURE_BINDING | TextureUsages::COPY_SRC,
             view_formats: &[],
         });
-        let height_view = height_texture.create_view(&TextureViewDescriptor::default());
+        let field_view = field_texture.create_view(&TextureViewDescriptor::default());
+        let render_params = init("aeolian render params", bytemuck::cast_slice(&[0.0f32; 4]), BufferUsages::STORAGE | BufferUsages::COPY_DST);
+        let surface0: Vec<f32> = (0..bed.cell_count()).map(|i| bed.surface_q(i) as f32 * k.quantum_m).collect();
+        let surface_ref = init("aeolian reference surface", bytemuck::cast_slice(&surface0), BufferUsages::STORAGE);
 
         let main_layout = device.create_bind_group_layout(
             "aeolian main layout",
@@ -200,7 +222,7 @@ impl GpuSandEngine {
                 BindGroupLayoutEntry {
                     binding: 6,
                     visibility: ShaderStages::COMPUTE,
-                    ty: BindingType::StorageTexture { access: StorageTextureAccess::WriteOnly, format: TextureFormat::R32Float, view_dimension: TextureViewDimension::D2 },
+                    ty: BindingType::StorageTexture { access: StorageTextureAccess::WriteOnly, format: FIELD_FORMAT, view_dimension: TextureViewDimension::D2 },
                     count: None,
                 },
                 storage_entry(7, true),
@@ -208,10 +230,12 @@ impl GpuSandEngine {
                 storage_entry(9, true),
                 storage_entry(10, true),
                 storage_entry(11, false),
+                storage_entry(12, true),
+                storage_entry(13, false),
             ],
         );
         let args_layout = device.create_bind_group_layout("aeolian args layout", &[storage_entry(0, false)]);
-        let main_group = Self::make_main_group(device, &main_layout, [&kernel_buf, &bedrock, &sand, &particles, &stats, &delta], &height_view, [&drag_table, &wind_cells, &plant_of_cell, &plants, &ejecta]);
+        let main_group = Self::make_main_group(device, &main_layout, [&kernel_buf, &bedrock, &sand, &particles, &stats, &delta], &field_view, [&drag_table, &wind_cells, &plant_of_cell, &plants, &ejecta, &render_params, &surface_ref]);
         let args_group = device.create_bind_group("aeolian args group", &args_layout, &[BindGroupEntry { binding: 0, resource: collapse_args.as_entire_binding() }]);
 
         let module = device.create_and_validate_shader_module(ShaderModuleDescriptor { label: Some("aeolian sand.wgsl"), source: ShaderSource::Wgsl(SAND_WGSL.into()) });
@@ -258,8 +282,11 @@ impl GpuSandEngine {
             main_group,
             args_group,
             pipelines,
-            height_texture,
-            height_view,
+            field_texture,
+            field_view,
+            render_params,
+            surface_ref,
+            field_written_step: 0,
             steps_recorded: 0,
             heights_dirty: true,
         }
@@ -275,7 +302,7 @@ impl GpuSandEngine {
     }
 
     #[allow(clippy::too_many_arguments)]
-    fn make_main_group(device: &RenderDevice, layout: &BindGroupLayout, b: [&Buffer; 6], heights: &TextureView, v: [&Buffer; 5]) -> BindGroup {
+    fn make_main_group(device: &RenderDevice, layout: &BindGroupLayout, b: [&Buffer; 6], field: &TextureView, v: [&Buffer; 7]) -> BindGroup {
         device.create_bind_group(
             "aeolian main group",
             layout,
@@ -286,12 +313,14 @@ impl GpuSandEngine {
                 BindGroupEntry { binding: 3, resource: b[3].as_entire_binding() },
                 BindGroupEntry { binding: 4, resource: b[4].as_entire_binding() },
                 BindGroupEntry { binding: 5, resource: b[5].as_entire_binding() },
-                BindGroupEntry { binding: 6, resource: BindingResource::TextureView(heights) },
+                BindGroupEntry { binding: 6, resource: BindingResource::TextureView(field) },
                 BindGroupEntry { binding: 7, resource: v[0].as_entire_binding() },
                 BindGroupEntry { binding: 8, resource: v[1].as_entire_binding() },
                 BindGroupEntry { binding: 9, resource: v[2].as_entire_binding() },
                 BindGroupEntry { binding: 10, resource: v[3].as_entire_binding() },
                 BindGroupEntry { binding: 11, resource: v[4].as_entire_binding() },
+                BindGroupEntry { binding: 12, resource: v[5].as_entire_binding() },
+                BindGroupEntry { binding: 13, resource: v[6].as_entire_binding() },
             ],
         )
     }
@@ -309,8 +338,8 @@ impl GpuSandEngine {
                     device,
                     &self.main_layout,
                     [&self.kernel_buf, &self.bedrock, &self.sand, &self.particles, &self.stats, &self.delta],
-                    &self.height_view,
-                    [&self.drag_table, &self.wind_cells, &self.plant_of_cell, &self.plants, &self.ejecta],
+                    &self.field_view,
+                    [&self.drag_table, &self.wind_cells, &self.plant_of_cell, &self.plants, &self.ejecta, &self.render_params, &self.surface_ref],
                 );
             }
             queue.write_buffer(&self.wind_cells, 0, bytemuck::cast_slice(&f.cells));
@@ -318,6 +347,8 @@ impl GpuSandEngine {
             queue.write_buffer(&self.plants, 0, bytemuck::cast_slice(&f.plants));
         }
         queue.write_buffer(&self.kernel_buf, 0, bytemuck::bytes_of(&self.setup.kernel));
+        // The wind-factor channel of the render field changed.
+        self.heights_dirty = true;
     }
 
     /// Records `n` simulation steps. `saltation` false skips entrain/advance/deposit (the
@@ -363,18 +394,45 @@ impl GpuSandEngine {
         }
     }
 
-    /// Writes surface heights (m) into [`Self::height_texture`] if the bed changed since the
-    /// last write (a paused or calm field costs nothing here).
-    pub fn record_write_heights(&mut self, encoder: &mut CommandEncoder) {
+    /// Writes the render field ([`Self::field_texture`]) if the bed or the wind field changed
+    /// since the last write (a paused or calm field costs nothing here). Returns whether it
+    /// wrote.
+    pub fn record_write_heights(&mut self, encoder: &mut CommandEncoder, queue: &RenderQueue) -> bool {
         if !self.heights_dirty {
-            return;
+            return false;
         }
         self.heights_dirty = false;
-        let mut pass = encoder.begin_compute_pass(&ComputePassDescriptor { label: Some("aeolian heights"), timestamp_writes: None });
+        let elapsed_s = (self.steps_recorded - self.field_written_step) as f64 * self.setup.params.dt_s;
+        self.field_written_step = self.steps_recorded;
+        let weight = 1.0 - (-elapsed_s / FIELD_CHANGE_TAU_S).exp();
+        // One write per frame, applied at this frame's submission, before its commands.
+        queue.write_buffer(&self.render_params, 0, bytemuck::cast_slice(&[weight as f32, 0.0, 0.0, 0.0]));
+        let mut pass = encoder.begin_compute_pass(&ComputePassDescriptor { label: Some("aeolian render field"), timestamp_writes: None });
         pass.set_bind_group(0, &self.main_group, &[]);
         pass.set_pipeline(&self.pipelines.write_heights);
         let (x, y) = dispatch_size(self.setup.kernel.cell_count);
         pass.dispatch_workgroups(x, y, 1);
+        true
+    }
+
+    /// Copies the render field into `target` (same size, [`FIELD_FORMAT`], `COPY_DST`).
+    pub fn copy_field_to(&self, encoder: &mut CommandEncoder, target: &Texture) {
+        let k = &self.setup.kernel;
+        encoder.copy_texture_to_texture(
+            self.field_texture.as_image_copy(),
+            target.as_image_copy(),
+            Extent3d { width: k.width, height: k.height, depth_or_array_layers: 1 },
+        );
+    }
+
+    /// Copies the particle pool into `target` (at least [`Self::particle_bytes`] long).
+    pub fn copy_particles_to(&self, encoder: &mut CommandEncoder, target: &Buffer) {
+        encoder.copy_buffer_to_buffer(&self.particles, 0, target, 0, self.particle_bytes());
+    }
+
+    /// Size of the particle pool in bytes.
+    pub fn particle_bytes(&self) -> u64 {
+        particle_bytes(self.setup.kernel.capacity)
     }
 
     /// Copies the stats (and, with `heights`, the sand buffer) into staging buffers that are

@@ -2,6 +2,12 @@
 //! here, pump `update()` themselves and wait on the device after each frame.
 
 use crate::plugin::{AeolianPlugin, Plant, SandClock, SandField, SandHeights, SandReadbackRequest, SandStats, SandStatus};
+use crate::render::SandRenderPlugin;
+use bevy::asset::RenderAssetUsages;
+use bevy::camera::RenderTarget;
+use bevy::render::render_resource::{Extent3d, TextureDimension, TextureFormat, TextureUsages};
+use bevy::render::view::screenshot::{Screenshot, ScreenshotCaptured};
+use std::sync::{Arc, Mutex};
 use aeolian_model::PlantSpec;
 use bevy::app::PluginsState;
 use bevy::prelude::*;
@@ -41,11 +47,13 @@ pub struct HeadlessOptions {
     pub substeps_per_frame: u32,
     /// Install Bevy's `LogPlugin` (only once per process).
     pub log: bool,
+    /// Also add [`SandRenderPlugin`] (terrain, streaks, plant visuals) for image renders.
+    pub render: bool,
 }
 
 impl Default for HeadlessOptions {
     fn default() -> Self {
-        Self { substeps_per_frame: 64, log: false }
+        Self { substeps_per_frame: 64, log: false, render: false }
     }
 }
 
@@ -69,6 +77,9 @@ pub fn build_app(opts: &HeadlessOptions) -> Result<App, String> {
         app.add_plugins(plugins.disable::<bevy::log::LogPlugin>());
     }
     app.add_plugins(AeolianPlugin);
+    if opts.render {
+        app.add_plugins(SandRenderPlugin);
+    }
     let mut clock = SandClock::default();
     clock.substeps_per_frame = opts.substeps_per_frame;
     clock.remaining_steps = Some(0);
@@ -151,4 +162,49 @@ pub fn read_heights(app: &mut App) -> Result<Vec<i32>, String> {
 /// Latest stats.
 pub fn stats(app: &App) -> SandStats {
     app.world().resource::<SandStats>().clone()
+}
+
+/// A new sRGB image a camera can render into (`RenderTarget::Image(handle.into())`).
+pub fn image_target(app: &mut App, size: UVec2) -> Handle<Image> {
+    let mut image = Image::new_uninit(
+        Extent3d { width: size.x.max(1), height: size.y.max(1), depth_or_array_layers: 1 },
+        TextureDimension::D2,
+        TextureFormat::Rgba8UnormSrgb,
+        RenderAssetUsages::RENDER_WORLD,
+    );
+    image.texture_descriptor.usage |= TextureUsages::RENDER_ATTACHMENT;
+    app.world_mut().resource_mut::<Assets<Image>>().add(image)
+}
+
+/// The render target of a camera drawing into `image`.
+pub fn image_render_target(image: &Handle<Image>) -> RenderTarget {
+    RenderTarget::Image(image.clone().into())
+}
+
+/// Renders a frame and returns the pixels of `target` (RGBA8, sRGB), waiting for the
+/// asynchronous capture (a few frames; the simulation clock should be paused or limited).
+pub fn capture(app: &mut App, target: &Handle<Image>) -> Result<Image, String> {
+    let slot: Arc<Mutex<Option<Image>>> = Arc::default();
+    let sink = slot.clone();
+    app.world_mut().spawn(Screenshot::image(target.clone())).observe(move |ev: On<ScreenshotCaptured>| {
+        *sink.lock().unwrap_or_else(|p| p.into_inner()) = Some(ev.image.clone());
+    });
+    for _ in 0..32 {
+        frame(app);
+        if let Some(img) = slot.lock().unwrap_or_else(|p| p.into_inner()).take() {
+            return Ok(img);
+        }
+    }
+    Err("screenshot did not arrive within 32 frames".into())
+}
+
+/// Runs frames until `ready` holds (at most `max_frames`); for waiting on pipelines/assets.
+pub fn frames_until(app: &mut App, max_frames: u32, mut ready: impl FnMut(&App) -> bool) -> bool {
+    for _ in 0..max_frames {
+        if ready(app) {
+            return true;
+        }
+        frame(app);
+    }
+    ready(app)
 }

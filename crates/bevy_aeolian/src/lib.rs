@@ -15,11 +15,13 @@
 pub mod gpu;
 pub mod headless;
 pub mod plugin;
+pub mod render;
 
 pub use aeolian_model;
 
 pub mod prelude {
-    pub use crate::plugin::{AeolianPlugin, Plant, SandClock, SandField, SandHeights, SandReadbackRequest, SandStats, SandStatus, SandVegetation};
+    pub use crate::plugin::{AeolianPlugin, Plant, SandClock, SandField, SandHeights, SandReadbackRequest, SandStats, SandStatus, SandTextures, SandVegetation};
+    pub use crate::render::{PlantStyle, SandMaterial, SandOverlay, SandParticleMaterial, SandRenderPlugin, SandRenderSettings, SandSurface, SandTerrainExt};
     pub use aeolian_model::{PlantKind, PlantSpec};
     pub use aeolian_model::{SandBed, SandParams, Scene};
 }

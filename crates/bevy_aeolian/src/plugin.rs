@@ -12,14 +12,18 @@
 //!    readback copies into the frame's command encoder;
 //! 5. `Cleanup`: request the maps of the copies just submitted.
 
-use crate::gpu::{decode_stats, GpuSandEngine, GpuStats};
+use crate::gpu::{decode_stats, particle_bytes, GpuSandEngine, GpuStats, FIELD_FORMAT};
 use aeolian_model::vegetation::{self, PlantKind, PlantSpec, WindField};
 use aeolian_model::{ParamError, RunSetup, SandBed, SandParams, Scene, SceneError};
 use bevy::transform::TransformSystems;
 use bevy::core_pipeline::schedule::camera_driver;
 use bevy::prelude::*;
 use bevy::render::renderer::{RenderAdapterInfo, RenderContext, RenderDevice, RenderGraph, RenderGraphSystems, RenderQueue};
-use bevy::render::render_resource::PollType;
+use bevy::asset::RenderAssetUsages;
+use bevy::render::render_asset::RenderAssets;
+use bevy::render::render_resource::{Extent3d, PollType, TextureDimension, TextureId};
+use bevy::render::storage::{GpuShaderBuffer, ShaderBuffer};
+use bevy::render::texture::GpuImage;
 use bevy::render::{Extract, ExtractSchedule, Render, RenderApp, RenderSystems};
 use std::path::Path;
 use std::sync::mpsc::{channel, Receiver, Sender};
@@ -178,6 +182,28 @@ pub struct SandReadbackRequest {
     pub heights: bool,
 }
 
+/// GPU data of the running field that materials can bind, as assets: the render field image
+/// ([`FIELD_FORMAT`]: surface height m, sand depth m, wind-speed factor, recent surface change
+/// m; one texel per cell, read with `textureLoad`) and a copy of the particle pool
+/// (`aeolian_model::passes::Particle` array). New handles are made whenever a field starts.
+/// The render world copies into them each frame; nothing goes through the CPU.
+#[derive(Resource, Clone, Debug, Default)]
+pub struct SandTextures {
+    /// The [`SandStatus::Running`] generation these belong to (0: none yet).
+    pub generation: u32,
+    pub field: Handle<Image>,
+    pub particles: Handle<ShaderBuffer>,
+    /// Grid size in cells.
+    pub width: u32,
+    pub height: u32,
+    pub cell_size_m: f32,
+    /// Particle slots.
+    pub capacity: u32,
+    /// Copy the particle pool every frame (set by whoever draws grains; costs one buffer copy
+    /// of `capacity` × 32 bytes per frame).
+    pub copy_particles: bool,
+}
+
 /// What the render world should do this frame (copied over every frame by extraction).
 #[derive(Resource, Clone, Debug, Default)]
 pub struct SandControl {
@@ -187,6 +213,7 @@ pub struct SandControl {
     pub want_heights: bool,
     pub vegetation_generation: u32,
     pub vegetation: Option<Arc<WindField>>,
+    pub textures: SandTextures,
 }
 
 enum SandMessage {
@@ -204,6 +231,8 @@ pub struct RenderSandState {
     pub generation: u32,
     vegetation_generation: u32,
     sender: Sender<SandMessage>,
+    /// Field image texture the render field was last copied into.
+    field_target: Option<TextureId>,
 }
 
 impl Plugin for AeolianPlugin {
@@ -216,6 +245,7 @@ impl Plugin for AeolianPlugin {
             .init_resource::<SandReadbackRequest>()
             .init_resource::<SandControl>()
             .init_resource::<SandVegetation>()
+            .init_resource::<SandTextures>()
             .insert_resource(SandInbox(Mutex::new(rx)))
             .add_systems(PreUpdate, receive_results)
             .add_systems(PostUpdate, (start_field, bake_plants, drive_clock).chain().after(TransformSystems::Propagate));
@@ -224,7 +254,7 @@ impl Plugin for AeolianPlugin {
             return;
         };
         render_app
-            .insert_resource(RenderSandState { engine: None, generation: 0, vegetation_generation: 0, sender: tx })
+            .insert_resource(RenderSandState { engine: None, generation: 0, vegetation_generation: 0, sender: tx, field_target: None })
             .init_resource::<SandControl>()
             .add_systems(ExtractSchedule, extract_control)
             .add_systems(Render, prepare_engine.in_set(RenderSystems::PrepareResources))
@@ -234,7 +264,15 @@ impl Plugin for AeolianPlugin {
 }
 
 /// Validates a new or changed [`SandField`] and hands it to the render world.
-fn start_field(field: Option<Res<SandField>>, mut status: ResMut<SandStatus>, mut control: ResMut<SandControl>, mut stats: ResMut<SandStats>) {
+fn start_field(
+    field: Option<Res<SandField>>,
+    mut status: ResMut<SandStatus>,
+    mut control: ResMut<SandControl>,
+    mut stats: ResMut<SandStats>,
+    mut textures: ResMut<SandTextures>,
+    images: Option<ResMut<Assets<Image>>>,
+    buffers: Option<ResMut<Assets<ShaderBuffer>>>,
+) {
     let Some(field) = field else { return };
     if !field.is_changed() {
         return;
@@ -249,6 +287,22 @@ fn start_field(field: Option<Res<SandField>>, mut status: ResMut<SandStatus>, mu
         Ok(setup) => {
             control.generation += 1;
             *stats = SandStats { generation: control.generation, initial_sand: field.initial_bed.total_sand(), setup: Some(setup.clone()), ..default() };
+            if let (Some(mut images), Some(mut buffers)) = (images, buffers) {
+                let (w, h, capacity) = (setup.kernel.width, setup.kernel.height, setup.kernel.capacity);
+                images.remove(&textures.field);
+                buffers.remove(&textures.particles);
+                let image = Image::new_uninit(Extent3d { width: w, height: h, depth_or_array_layers: 1 }, TextureDimension::D2, FIELD_FORMAT, RenderAssetUsages::RENDER_WORLD);
+                *textures = SandTextures {
+                    generation: control.generation,
+                    field: images.add(image),
+                    particles: buffers.add(ShaderBuffer::with_size(particle_bytes(capacity) as usize, RenderAssetUsages::RENDER_WORLD)),
+                    width: w,
+                    height: h,
+                    cell_size_m: setup.kernel.cell_size,
+                    capacity,
+                    copy_particles: textures.copy_particles,
+                };
+            }
             control.start = Some(Arc::new((setup, field.initial_bed.clone())));
             *status = SandStatus::Running { generation: control.generation };
         }
@@ -295,9 +349,12 @@ fn bake_plants(
     control.vegetation = baked;
 }
 
-fn drive_clock(mut clock: ResMut<SandClock>, mut control: ResMut<SandControl>, status: Res<SandStatus>, req: Res<SandReadbackRequest>) {
+fn drive_clock(mut clock: ResMut<SandClock>, mut control: ResMut<SandControl>, status: Res<SandStatus>, req: Res<SandReadbackRequest>, textures: Res<SandTextures>) {
     control.steps_this_frame = if matches!(*status, SandStatus::Running { .. }) { clock.take_steps() } else { 0 };
     control.want_heights = req.heights;
+    if textures.is_changed() {
+        control.textures = textures.clone();
+    }
 }
 
 fn receive_results(inbox: Res<SandInbox>, mut stats: ResMut<SandStats>, mut heights: ResMut<SandHeights>, mut req: ResMut<SandReadbackRequest>, control: Res<SandControl>) {
@@ -326,6 +383,7 @@ fn prepare_engine(mut state: ResMut<RenderSandState>, control: Res<SandControl>,
         state.generation = control.generation;
         state.engine = control.start.as_ref().map(|s| GpuSandEngine::new(&device, s.0.clone(), &s.1));
         state.vegetation_generation = 0;
+        state.field_target = None;
     }
     if control.vegetation_generation != state.vegetation_generation {
         state.vegetation_generation = control.vegetation_generation;
@@ -348,14 +406,42 @@ fn prepare_engine(mut state: ResMut<RenderSandState>, control: Res<SandControl>,
 }
 
 /// The compute passes, recorded into the frame's encoder before any camera renders.
-fn run_sand_passes(mut ctx: RenderContext, mut state: ResMut<RenderSandState>, control: Res<SandControl>) {
-    let Some(engine) = state.engine.as_mut() else { return };
+fn run_sand_passes(
+    mut ctx: RenderContext,
+    mut state: ResMut<RenderSandState>,
+    control: Res<SandControl>,
+    queue: Res<RenderQueue>,
+    images: Res<RenderAssets<GpuImage>>,
+    buffers: Res<RenderAssets<GpuShaderBuffer>>,
+) {
+    let generation = state.generation;
+    let RenderSandState { engine, field_target, .. } = &mut *state;
+    let Some(engine) = engine.as_mut() else { return };
     let encoder = ctx.command_encoder();
     // Grains can only be airborne if some cell can entrain: the settings of a running field
     // are fixed, so below threshold the saltation passes are never dispatched.
     let saltation = engine.setup.kernel.launch_prob > 0.0;
     engine.record_steps(encoder, control.steps_this_frame, saltation);
-    engine.record_write_heights(encoder);
+    let wrote = engine.record_write_heights(encoder, &queue);
+    // Copies for materials, once the main world's assets of this generation are on the GPU.
+    let t = &control.textures;
+    if t.generation == generation {
+        let k = &engine.setup.kernel;
+        if let Some(image) = images.get(&t.field) {
+            let fits = image.texture_descriptor.size.width == k.width && image.texture_descriptor.size.height == k.height && image.texture_descriptor.format == FIELD_FORMAT;
+            if fits && (wrote || *field_target != Some(image.texture.id())) {
+                engine.copy_field_to(encoder, &image.texture);
+                *field_target = Some(image.texture.id());
+            }
+        }
+        if t.copy_particles {
+            if let Some(buffer) = buffers.get(&t.particles) {
+                if buffer.buffer.size() >= engine.particle_bytes() {
+                    engine.copy_particles_to(encoder, &buffer.buffer);
+                }
+            }
+        }
+    }
     engine.record_readback(encoder, control.want_heights);
 }
 

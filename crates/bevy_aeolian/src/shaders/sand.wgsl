@@ -83,7 +83,9 @@ const WG: u32 = 64u;
 @group(0) @binding(3) var<storage, read_write> particles: array<Particle>;
 @group(0) @binding(4) var<storage, read_write> stats: array<atomic<u32>>;
 @group(0) @binding(5) var<storage, read_write> delta: array<i32>;
-@group(0) @binding(6) var height_tex: texture_storage_2d<r32float, write>;
+// What the renderer reads (render::SandFieldTexture): per cell (surface m, sand depth m,
+// wind-speed factor, recent surface change m).
+@group(0) @binding(6) var field_tex: texture_storage_2d<rgba32float, write>;
 // f(Re) = C_D(Re)·Re at Re = i·DRAG_TABLE_DRE (kernel::drag_table()).
 @group(0) @binding(7) var<storage, read> drag_table: array<f32>;
 
@@ -94,6 +96,10 @@ const WG: u32 = 64u;
 @group(0) @binding(10) var<storage, read> plants: array<Plant>;
 // Ejecta asked for by impacts, per cell (literature splash); launched and cleared by entrain.
 @group(0) @binding(11) var<storage, read_write> ejecta: array<atomic<u32>>;
+// write_heights only: x = relaxation weight of the reference surface for this write
+// (1 − exp(−elapsed / τ)), and the reference surface itself (m).
+@group(0) @binding(12) var<storage, read> render_params: vec4<f32>;
+@group(0) @binding(13) var<storage, read_write> surface_ref: array<f32>;
 
 const DRAG_TABLE_LEN: u32 = 4096u;
 const DRAG_TABLE_DRE: f32 = 0.25;
@@ -814,10 +820,19 @@ fn end_step() {
     atomicStore(&stats[S_GATE], open);
 }
 
-// Surface heights in metres for rendering.
+// The render field: surface (m), sand depth (m), wind-speed factor and the surface change
+// against a reference that relaxes towards the surface with time scale τ (so erosion and
+// deposition of the last τ seconds show, whatever the frame rate).
 @compute @workgroup_size(64)
 fn write_heights(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let i = thread_index(gid, nwg);
     if (i >= k.cell_count) { return; }
-    textureStore(height_tex, vec2<u32>(i % k.width, i / k.width), vec4<f32>(surface_m(i), 0.0, 0.0, 1.0));
+    let z = surface_m(i);
+    let r = surface_ref[i];
+    let change = z - r;
+    surface_ref[i] = r + render_params.x * change;
+    var wind = 1.0;
+    if (k.vegetation == 1u) { wind = wind_cells[i].x; }
+    let depth = f32(atomicLoad(&sand[i])) * k.quantum_m;
+    textureStore(field_tex, vec2<u32>(i % k.width, i / k.width), vec4<f32>(z, depth, wind, change));
 }

@@ -1,0 +1,308 @@
+//! Drawing the sand field: the terrain material ([`terrain`]), airborne grains as streaks
+//! ([`particles`]) and plant visuals ([`plants`]). Separate from the simulation plugin: a
+//! game can simulate without drawing, or draw with its own meshes and the public materials.
+//!
+//! [`SandRenderPlugin`] spawns, for the running [`SandField`], one terrain entity and one
+//! streak entity, keeps their materials in step with [`SandRenderSettings`], and keeps a CPU
+//! copy of the bed ([`SandSurface`], read back every few frames) for culling bounds, plant
+//! bases and picking. Heights never travel to the CPU for drawing.
+
+pub mod particles;
+pub mod plants;
+pub mod terrain;
+
+use crate::plugin::{SandField, SandHeights, SandReadbackRequest, SandTextures};
+use bevy::asset::embedded_asset;
+use bevy::camera::primitives::Aabb;
+use bevy::camera::visibility::{NoAutoAabb, NoFrustumCulling};
+use bevy::light::NotShadowCaster;
+use bevy::prelude::*;
+pub use particles::{SandParticleMaterial, SandParticleUniform};
+pub use plants::{PlantStyle, PlantVisual};
+pub use terrain::{sand_base_material, terrain_mesh, SandMaterial, SandOverlay, SandTerrainExt, SandTerrainUniform};
+
+/// Adds the terrain and streak materials, the automatic terrain/streak entities and plant
+/// visuals. Needs [`crate::plugin::AeolianPlugin`].
+pub struct SandRenderPlugin;
+
+/// How the sand field is drawn; change it at run time.
+#[derive(Resource, Clone, Debug)]
+pub struct SandRenderSettings {
+    /// Spawn a terrain entity for the running field.
+    pub terrain: bool,
+    /// Most mesh segments per side (one per cell up to this; past it the mesh is coarser than
+    /// the grid and the shader interpolates).
+    pub max_mesh_segments: u32,
+    pub vertical_scale: f32,
+    pub overlay: SandOverlay,
+    pub overlay_strength: f32,
+    /// Range of the height ramp / debug view (m); `None`: the bed's current range.
+    pub overlay_range_m: Option<Vec2>,
+    /// Change (m) drawn at full colour in the erosion/deposition overlay.
+    pub change_range_m: f32,
+    pub terrain_look: SandTerrainUniform,
+    /// Draw airborne grains.
+    pub particles: bool,
+    pub particle_look: SandParticleUniform,
+    pub plant_visuals: bool,
+    /// Read the bed back every this many frames for [`SandSurface`] (0: only at start).
+    pub surface_readback_frames: u32,
+}
+
+impl Default for SandRenderSettings {
+    fn default() -> Self {
+        Self {
+            terrain: true,
+            max_mesh_segments: 512,
+            vertical_scale: 1.0,
+            overlay: SandOverlay::None,
+            overlay_strength: 0.8,
+            overlay_range_m: None,
+            change_range_m: 0.001,
+            terrain_look: SandTerrainUniform::default(),
+            particles: true,
+            particle_look: SandParticleUniform::default(),
+            plant_visuals: true,
+            surface_readback_frames: 30,
+        }
+    }
+}
+
+/// The CPU copy of the sand surface (m, bedrock + sand), from the initial bed and then from
+/// periodic readbacks: a few frames behind the GPU. Used for culling bounds, plant bases and
+/// picking on the displaced surface.
+#[derive(Resource, Clone, Debug, Default)]
+pub struct SandSurface {
+    pub generation: u32,
+    /// Simulation step of the copy.
+    pub step: u64,
+    pub width: u32,
+    pub height: u32,
+    pub cell_size_m: f32,
+    /// Row-major, `width × height`.
+    pub surface_m: Vec<f32>,
+    pub min_m: f32,
+    pub max_m: f32,
+}
+
+impl SandSurface {
+    fn from_quanta(generation: u32, step: u64, bed: &aeolian_model::SandBed, sand_q: &[i32], quantum_m: f64, cell_size_m: f64) -> Self {
+        let surface_m: Vec<f32> = bed.bedrock_q.iter().zip(sand_q).map(|(&r, &s)| ((r as i64 + s as i64) as f64 * quantum_m) as f32).collect();
+        let (min_m, max_m) = surface_m.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &z| (a.min(z), b.max(z)));
+        Self { generation, step, width: bed.width, height: bed.height, cell_size_m: cell_size_m as f32, surface_m, min_m, max_m }
+    }
+
+    fn at(&self, i: i64, j: i64) -> f32 {
+        let (w, h) = (self.width as i64, self.height as i64);
+        self.surface_m[(j.rem_euclid(h) * w + i.rem_euclid(w)) as usize]
+    }
+
+    /// Surface height at field point (x, z) in metres, bilinear between cell centres and
+    /// periodic (the terrain shader's and `passes::surface_bilinear`'s rule). `None` before a
+    /// field runs.
+    pub fn height_at(&self, x: f32, z: f32) -> Option<f32> {
+        if self.surface_m.is_empty() || !x.is_finite() || !z.is_finite() {
+            return None;
+        }
+        let fx = x / self.cell_size_m - 0.5;
+        let fy = z / self.cell_size_m - 0.5;
+        let (ix, iy) = (fx.floor(), fy.floor());
+        let (tx, ty) = (fx - ix, fy - iy);
+        let (i, j) = (ix as i64, iy as i64);
+        let a = self.at(i, j) + tx * (self.at(i + 1, j) - self.at(i, j));
+        let b = self.at(i, j + 1) + tx * (self.at(i + 1, j + 1) - self.at(i, j + 1));
+        Some(a + ty * (b - a))
+    }
+
+    /// Domain size in metres (x, z).
+    pub fn size_m(&self) -> Vec2 {
+        Vec2::new(self.width as f32 * self.cell_size_m, self.height as f32 * self.cell_size_m)
+    }
+}
+
+/// The terrain entity spawned for the running field.
+#[derive(Component, Clone, Copy, Debug)]
+pub struct SandTerrain {
+    pub generation: u32,
+}
+
+/// The streak entity spawned for the running field.
+#[derive(Component, Clone, Copy, Debug)]
+pub struct SandStreaks {
+    pub generation: u32,
+}
+
+impl Plugin for SandRenderPlugin {
+    fn build(&self, app: &mut App) {
+        embedded_asset!(app, "terrain.wgsl");
+        embedded_asset!(app, "particles.wgsl");
+        app.add_plugins((MaterialPlugin::<SandMaterial>::default(), MaterialPlugin::<SandParticleMaterial>::default()))
+            .init_resource::<SandRenderSettings>()
+            .init_resource::<SandSurface>()
+            .add_systems(Startup, plants::init_plant_assets)
+            .add_systems(Update, (spawn_field_entities, update_surface, sync_materials, update_bounds, plants::sync_plant_visuals).chain());
+    }
+}
+
+/// Despawns the entities of a previous field and spawns terrain and streaks for a new one.
+#[allow(clippy::too_many_arguments)]
+fn spawn_field_entities(
+    mut commands: Commands,
+    mut textures: ResMut<SandTextures>,
+    settings: Res<SandRenderSettings>,
+    old_terrain: Query<(Entity, &SandTerrain)>,
+    old_streaks: Query<(Entity, &SandStreaks)>,
+    mut meshes: ResMut<Assets<Mesh>>,
+    mut terrain_materials: ResMut<Assets<SandMaterial>>,
+    mut particle_materials: ResMut<Assets<SandParticleMaterial>>,
+) {
+    if textures.copy_particles != settings.particles {
+        textures.copy_particles = settings.particles;
+    }
+    let generation = textures.generation;
+    if generation == 0 || !(textures.is_changed() || settings.is_changed()) {
+        return;
+    }
+    let want_terrain = settings.terrain;
+    for (e, t) in &old_terrain {
+        if t.generation != generation || !want_terrain {
+            commands.entity(e).despawn();
+        }
+    }
+    for (e, s) in &old_streaks {
+        if s.generation != generation || !want_terrain {
+            commands.entity(e).despawn();
+        }
+    }
+    if !want_terrain || old_terrain.iter().any(|(_, t)| t.generation == generation) {
+        return;
+    }
+    let cells = UVec2::new(textures.width, textures.height);
+    let size = cells.as_vec2() * textures.cell_size_m;
+    let segments = cells.min(UVec2::splat(settings.max_mesh_segments.max(1)));
+    let ext = SandTerrainExt::new(textures.field.clone(), cells, textures.cell_size_m);
+    let material = terrain_materials.add(SandMaterial { base: sand_base_material(), extension: ext });
+    commands.spawn((
+        Name::new("sand terrain"),
+        SandTerrain { generation },
+        Mesh3d(meshes.add(terrain_mesh(size, segments, false))),
+        MeshMaterial3d(material),
+        Transform::IDENTITY,
+        NoAutoAabb,
+        Aabb::from_min_max(Vec3::new(0.0, -1.0, 0.0), Vec3::new(size.x, 1.0, size.y)),
+    ));
+    let look = SandParticleUniform { cells, cell_size_m: textures.cell_size_m, ..settings.particle_look };
+    let material = particle_materials.add(SandParticleMaterial { params: look, particles: textures.particles.clone(), field: textures.field.clone() });
+    commands.spawn((
+        Name::new("sand streaks"),
+        SandStreaks { generation },
+        Mesh3d(meshes.add(particles::streak_mesh(textures.capacity))),
+        MeshMaterial3d(material),
+        Transform::IDENTITY,
+        NoFrustumCulling,
+        NotShadowCaster,
+        if settings.particles { Visibility::Inherited } else { Visibility::Hidden },
+    ));
+}
+
+/// Keeps [`SandSurface`] current: the initial bed when a field starts, then a readback every
+/// `surface_readback_frames` frames.
+fn update_surface(
+    field: Option<Res<SandField>>,
+    textures: Res<SandTextures>,
+    heights: Res<SandHeights>,
+    settings: Res<SandRenderSettings>,
+    mut request: ResMut<SandReadbackRequest>,
+    mut surface: ResMut<SandSurface>,
+    mut frames: Local<u32>,
+) {
+    let Some(field) = field else { return };
+    let p = &field.params;
+    let bed = &field.initial_bed;
+    let quantum = p.advanced.sand_quantum_m;
+    if textures.generation != surface.generation && textures.generation != 0 {
+        *surface = SandSurface::from_quanta(textures.generation, 0, bed, &bed.sand_q, quantum, p.cell_size_m);
+    }
+    if heights.is_changed() && heights.generation == surface.generation && heights.step > surface.step && heights.sand_q.len() == bed.cell_count() {
+        *surface = SandSurface::from_quanta(heights.generation, heights.step, bed, &heights.sand_q, quantum, p.cell_size_m);
+    }
+    *frames += 1;
+    if settings.surface_readback_frames > 0 && *frames >= settings.surface_readback_frames {
+        *frames = 0;
+        request.heights = true;
+    }
+}
+
+/// Pushes settings and the field image into every material that follows them.
+fn sync_materials(
+    settings: Res<SandRenderSettings>,
+    textures: Res<SandTextures>,
+    surface: Res<SandSurface>,
+    mut terrain_materials: ResMut<Assets<SandMaterial>>,
+    mut particle_materials: ResMut<Assets<SandParticleMaterial>>,
+    mut streaks: Query<&mut Visibility, With<SandStreaks>>,
+) {
+    let range_changed = surface.is_changed() && settings.overlay_range_m.is_none() && settings.overlay != SandOverlay::None;
+    if !(settings.is_changed() || textures.is_changed() || range_changed) || textures.generation == 0 {
+        return;
+    }
+    let cells = UVec2::new(textures.width, textures.height);
+    let vs = settings.vertical_scale;
+    let relief = (surface.max_m - surface.min_m).max(1.0e-4);
+    let auto = Vec2::new(surface.min_m, surface.min_m + relief);
+    let range = match settings.overlay {
+        SandOverlay::ErosionDeposition => Vec2::new(0.0, settings.change_range_m),
+        SandOverlay::DebugWorldHeight => settings.overlay_range_m.unwrap_or(auto * vs),
+        _ => settings.overlay_range_m.unwrap_or(auto),
+    };
+    let ids: Vec<AssetId<SandMaterial>> = terrain_materials.iter().filter(|(_, m)| m.extension.follow_settings).map(|(id, _)| id).collect();
+    for id in ids {
+        if let Some(mut m) = terrain_materials.get_mut(id) {
+            m.extension.params = SandTerrainUniform {
+                cells,
+                cell_size_m: textures.cell_size_m,
+                vertical_scale: vs,
+                overlay: settings.overlay.code(),
+                overlay_strength: settings.overlay_strength,
+                overlay_range: range,
+                ..settings.terrain_look
+            };
+            m.extension.field = textures.field.clone();
+        }
+    }
+    let ids: Vec<AssetId<SandParticleMaterial>> = particle_materials.iter().map(|(id, _)| id).collect();
+    for id in ids {
+        if let Some(mut m) = particle_materials.get_mut(id) {
+            m.params = SandParticleUniform { cells, cell_size_m: textures.cell_size_m, vertical_scale: vs, ..settings.particle_look };
+        }
+    }
+    for mut v in &mut streaks {
+        *v = if settings.particles { Visibility::Inherited } else { Visibility::Hidden };
+    }
+}
+
+/// Culling bounds of the terrain: the bed's current range (scaled) with a margin of half its
+/// relief plus 20 cells, so growth between readbacks stays inside.
+fn update_bounds(surface: Res<SandSurface>, settings: Res<SandRenderSettings>, mut terrain: Query<&mut Aabb, With<SandTerrain>>) {
+    if !(surface.is_changed() || settings.is_changed()) || surface.surface_m.is_empty() {
+        return;
+    }
+    let vs = settings.vertical_scale;
+    let margin = 0.5 * (surface.max_m - surface.min_m) * vs + 20.0 * surface.cell_size_m;
+    let size = surface.size_m();
+    for mut aabb in &mut terrain {
+        *aabb = Aabb::from_min_max(Vec3::new(0.0, surface.min_m * vs - margin, 0.0), Vec3::new(size.x, surface.max_m * vs + margin, size.y));
+    }
+}
+
+/// A sun for sand: a shadowing directional light at `elevation_deg` above the horizon,
+/// shining from `azimuth_deg` (0 = from −x towards +x, 90 = from −z). Ripples a millimetre
+/// high show only under grazing light, so scenes use 10–25°.
+pub fn sun(elevation_deg: f32, azimuth_deg: f32, illuminance_lux: f32) -> (DirectionalLight, Transform) {
+    let (el, az) = (elevation_deg.to_radians(), azimuth_deg.to_radians());
+    let towards_sun = Vec3::new(-az.cos() * el.cos(), el.sin(), -az.sin() * el.cos());
+    (
+        DirectionalLight { illuminance: illuminance_lux, shadow_maps_enabled: true, ..default() },
+        Transform::from_translation(towards_sun).looking_at(Vec3::ZERO, Vec3::Y),
+    )
+}

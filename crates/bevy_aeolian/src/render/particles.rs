@@ -1,0 +1,93 @@
+//! Airborne grains drawn as streaks straight from the GPU particle pool (`particles.wgsl`):
+//! one static mesh of `capacity` quads whose vertex shader reads the slot's position and
+//! velocity from a copy of the pool made on the GPU each frame (no CPU round trip).
+
+use bevy::asset::RenderAssetUsages;
+use bevy::material::AlphaMode;
+use bevy::mesh::{Indices, PrimitiveTopology};
+use bevy::prelude::*;
+use bevy::render::render_resource::{AsBindGroup, ShaderType};
+use bevy::render::storage::ShaderBuffer;
+use bevy::shader::ShaderRef;
+
+pub(crate) const PARTICLE_SHADER: &str = "embedded://bevy_aeolian/render/particles.wgsl";
+
+/// The uniform of the streak shader (`Streaks` in `particles.wgsl`, same field order).
+#[derive(Clone, Copy, Debug, ShaderType, Reflect)]
+pub struct SandParticleUniform {
+    /// Linear RGBA; alpha is the streak head's opacity.
+    pub color: Vec4,
+    pub cells: UVec2,
+    pub cell_size_m: f32,
+    /// The terrain's vertical scale (grains fly at their true height above the drawn bed).
+    pub vertical_scale: f32,
+    /// Streak length = speed × this (paper Fig. 4a: streaks show the grain's recent path).
+    pub streak_seconds: f32,
+    pub width_m: f32,
+    pub min_length_m: f32,
+    /// Fraction of the slots drawn, in [0, 1].
+    pub density: f32,
+}
+
+impl Default for SandParticleUniform {
+    fn default() -> Self {
+        Self {
+            color: LinearRgba::from(Color::srgba(0.98, 0.90, 0.72, 0.9)).to_vec4(),
+            cells: UVec2::ONE,
+            cell_size_m: 0.01,
+            vertical_scale: 1.0,
+            streak_seconds: 0.012,
+            width_m: 0.0015,
+            min_length_m: 0.002,
+            density: 1.0,
+        }
+    }
+}
+
+/// The streak material.
+#[derive(Asset, TypePath, AsBindGroup, Debug, Clone)]
+pub struct SandParticleMaterial {
+    #[uniform(0)]
+    pub params: SandParticleUniform,
+    /// `plugin::SandTextures::particles`.
+    #[storage(1, read_only)]
+    pub particles: Handle<ShaderBuffer>,
+    /// `plugin::SandTextures::field` (bed height under each grain).
+    #[texture(2, sample_type = "float", filterable = false)]
+    pub field: Handle<Image>,
+}
+
+impl Material for SandParticleMaterial {
+    fn vertex_shader() -> ShaderRef {
+        PARTICLE_SHADER.into()
+    }
+    fn fragment_shader() -> ShaderRef {
+        PARTICLE_SHADER.into()
+    }
+    fn alpha_mode(&self) -> AlphaMode {
+        AlphaMode::Blend
+    }
+    fn enable_prepass() -> bool {
+        false
+    }
+    fn enable_shadows() -> bool {
+        false
+    }
+}
+
+/// `slots` quads; vertex position = (slot, corner, 0). GPU-only.
+pub fn streak_mesh(slots: u32) -> Mesh {
+    let n = slots.max(1);
+    let mut positions = Vec::with_capacity(n as usize * 4);
+    let mut indices = Vec::with_capacity(n as usize * 6);
+    for s in 0..n {
+        for c in 0..4u32 {
+            positions.push([s as f32, c as f32, 0.0]);
+        }
+        let b = s * 4;
+        indices.extend_from_slice(&[b, b + 1, b + 2, b, b + 2, b + 3]);
+    }
+    Mesh::new(PrimitiveTopology::TriangleList, RenderAssetUsages::RENDER_WORLD)
+        .with_inserted_attribute(Mesh::ATTRIBUTE_POSITION, positions)
+        .with_inserted_indices(Indices::U32(indices))
+}

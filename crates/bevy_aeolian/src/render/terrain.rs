@@ -1,0 +1,170 @@
+//! The sand terrain material: `ExtendedMaterial<StandardMaterial, SandTerrainExt>`, whose
+//! vertex shader (`terrain.wgsl`) displaces a flat grid by the simulation's render field on
+//! the GPU (no height copy to the CPU), in the main pass and in the prepass (shadows).
+//!
+//! A game can put [`SandMaterial`] on its own mesh: any mesh in the xz plane whose local x
+//! and z are metres from the corner of cell (0, 0), with UVs, works; [`terrain_mesh`] builds
+//! one. Bind it to a field with [`SandTerrainExt::new`]; with `follow_settings` true the
+//! render plugin keeps its field image and overlay in step with [`super::SandRenderSettings`].
+
+use bevy::asset::RenderAssetUsages;
+use bevy::mesh::{Indices, PrimitiveTopology};
+use bevy::pbr::{ExtendedMaterial, MaterialExtension};
+use bevy::prelude::*;
+use bevy::render::render_resource::{AsBindGroup, ShaderType};
+use bevy::shader::ShaderRef;
+
+/// The sand terrain material.
+pub type SandMaterial = ExtendedMaterial<StandardMaterial, SandTerrainExt>;
+
+pub(crate) const TERRAIN_SHADER: &str = "embedded://bevy_aeolian/render/terrain.wgsl";
+
+/// What the terrain shows on top of the sand colour.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Reflect)]
+pub enum SandOverlay {
+    #[default]
+    None,
+    /// Surface height as a colour ramp over `overlay_range` (m).
+    Height,
+    /// Wind-speed factor of the baked vegetation field (sheltered cells blue).
+    WindFactor,
+    /// Surface change over the last ~2 s of simulated time (`gpu::FIELD_CHANGE_TAU_S`):
+    /// deposition blue, erosion red, full colour at ± `overlay_range.y` m.
+    ErosionDeposition,
+    /// Unlit grey = (world y − lo) / (hi − lo) over `overlay_range`: checks the displacement.
+    DebugWorldHeight,
+}
+
+impl SandOverlay {
+    pub const ALL: [SandOverlay; 5] = [SandOverlay::None, SandOverlay::Height, SandOverlay::WindFactor, SandOverlay::ErosionDeposition, SandOverlay::DebugWorldHeight];
+
+    pub fn code(self) -> u32 {
+        self as u32
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            SandOverlay::None => "none",
+            SandOverlay::Height => "height",
+            SandOverlay::WindFactor => "wind factor",
+            SandOverlay::ErosionDeposition => "erosion/deposition",
+            SandOverlay::DebugWorldHeight => "debug: world height",
+        }
+    }
+
+    /// The next overlay in [`Self::ALL`] order (for a toggle key).
+    pub fn next(self) -> Self {
+        Self::ALL[(self as usize + 1) % Self::ALL.len()]
+    }
+}
+
+/// The uniform of the terrain shader (`SandTerrain` in `terrain.wgsl`, same field order).
+#[derive(Clone, Copy, Debug, ShaderType, Reflect)]
+pub struct SandTerrainUniform {
+    /// Linear RGBA albedo of sand.
+    pub sand_albedo: Vec4,
+    /// Linear RGBA albedo of exposed bedrock.
+    pub bedrock_albedo: Vec4,
+    /// Grid size in cells (the field image's size).
+    pub cells: UVec2,
+    pub cell_size_m: f32,
+    /// Multiplies heights (1 = true scale; ripples are a few mm high).
+    pub vertical_scale: f32,
+    /// [`SandOverlay::code`].
+    pub overlay: u32,
+    /// Overlay opacity in [0, 1].
+    pub overlay_strength: f32,
+    /// Height ramp range (m, world for the debug view); for erosion/deposition `y` is the
+    /// change shown at full colour.
+    pub overlay_range: Vec2,
+    /// Sand depth below which bedrock shows through, m.
+    pub bedrock_reveal_m: f32,
+    /// Relative albedo variation between cells (0 = uniform).
+    pub albedo_variation: f32,
+}
+
+impl Default for SandTerrainUniform {
+    fn default() -> Self {
+        Self {
+            sand_albedo: LinearRgba::from(Color::srgb(0.86, 0.72, 0.50)).to_vec4(),
+            bedrock_albedo: LinearRgba::from(Color::srgb(0.45, 0.36, 0.30)).to_vec4(),
+            cells: UVec2::ONE,
+            cell_size_m: 0.01,
+            vertical_scale: 1.0,
+            overlay: 0,
+            overlay_strength: 0.8,
+            overlay_range: Vec2::new(0.0, 0.05),
+            bedrock_reveal_m: 0.002,
+            albedo_variation: 0.12,
+        }
+    }
+}
+
+/// The extension part of [`SandMaterial`]: the field image and the shader's settings.
+#[derive(Asset, AsBindGroup, Reflect, Debug, Clone, Default)]
+pub struct SandTerrainExt {
+    #[uniform(100)]
+    pub params: SandTerrainUniform,
+    /// `plugin::SandTextures::field` (or any image in `gpu::FIELD_FORMAT` of `params.cells`).
+    #[texture(101, sample_type = "float", filterable = false)]
+    pub field: Handle<Image>,
+    /// Let the render plugin update `field`, `cells`, `cell_size_m` and the overlay settings.
+    #[reflect(ignore)]
+    pub follow_settings: bool,
+}
+
+impl SandTerrainExt {
+    /// An extension bound to `field` (an image of `cells` texels, one per cell).
+    pub fn new(field: Handle<Image>, cells: UVec2, cell_size_m: f32) -> Self {
+        Self { params: SandTerrainUniform { cells, cell_size_m, ..default() }, field, follow_settings: true }
+    }
+}
+
+impl MaterialExtension for SandTerrainExt {
+    fn vertex_shader() -> ShaderRef {
+        TERRAIN_SHADER.into()
+    }
+    fn fragment_shader() -> ShaderRef {
+        TERRAIN_SHADER.into()
+    }
+    fn prepass_vertex_shader() -> ShaderRef {
+        TERRAIN_SHADER.into()
+    }
+}
+
+/// A base `StandardMaterial` that looks like dry sand: matte, slightly rough, no sheen.
+pub fn sand_base_material() -> StandardMaterial {
+    StandardMaterial { base_color: Color::WHITE, perceptual_roughness: 0.93, reflectance: 0.25, metallic: 0.0, ..default() }
+}
+
+/// A flat grid in the xz plane covering `[0, size.x] × [0, size.y]` metres with
+/// `(segments.x + 1) × (segments.y + 1)` vertices, up normals and UVs in [0, 1] (the shader
+/// displaces it). Main-world copy kept for ray casts only if `keep_on_cpu`.
+pub fn terrain_mesh(size: Vec2, segments: UVec2, keep_on_cpu: bool) -> Mesh {
+    let (nx, nz) = (segments.x.max(1), segments.y.max(1));
+    let mut positions = Vec::with_capacity(((nx + 1) * (nz + 1)) as usize);
+    let mut uvs = Vec::with_capacity(positions.capacity());
+    for j in 0..=nz {
+        for i in 0..=nx {
+            let (u, v) = (i as f32 / nx as f32, j as f32 / nz as f32);
+            positions.push([u * size.x, 0.0, v * size.y]);
+            uvs.push([u, v]);
+        }
+    }
+    let normals = vec![[0.0f32, 1.0, 0.0]; positions.len()];
+    let mut indices = Vec::with_capacity((nx * nz * 6) as usize);
+    for j in 0..nz {
+        for i in 0..nx {
+            let a = j * (nx + 1) + i;
+            let (b, c, d) = (a + 1, a + nx + 1, a + nx + 2);
+            // Counter-clockwise seen from +y.
+            indices.extend_from_slice(&[a, c, b, b, c, d]);
+        }
+    }
+    let usage = if keep_on_cpu { RenderAssetUsages::default() } else { RenderAssetUsages::RENDER_WORLD };
+    Mesh::new(PrimitiveTopology::TriangleList, usage)
+        .with_inserted_attribute(Mesh::ATTRIBUTE_POSITION, positions)
+        .with_inserted_attribute(Mesh::ATTRIBUTE_NORMAL, normals)
+        .with_inserted_attribute(Mesh::ATTRIBUTE_UV_0, uvs)
+        .with_inserted_indices(Indices::U32(indices))
+}

@@ -1,0 +1,212 @@
+// Sand terrain: an extension of StandardMaterial (render/terrain.rs). The vertex shader
+// displaces a flat grid by the simulation's render field (gpu.rs FIELD_FORMAT: surface m,
+// sand depth m, wind factor, recent change m; one texel per cell, periodic) and rebuilds the
+// normal from height differences (the bilinear patch's gradient); the same vertex function serves the prepass, so shadow
+// maps and depth see the displaced surface. The fragment shader picks the albedo (sand with
+// a little grain-scale variation, bedrock where the sand is stripped, overlays) and hands
+// it to Bevy's PBR lighting.
+
+#import bevy_pbr::{
+    mesh_functions,
+    view_transformations::position_world_to_clip,
+}
+#ifdef PREPASS_PIPELINE
+// Prepass and shadows: only the vertex stage is ours (StandardMaterial's prepass fragment).
+#import bevy_pbr::prepass_io::VertexOutput
+#else
+#import bevy_pbr::{
+    forward_io::{VertexOutput, FragmentOutput},
+    pbr_fragment::pbr_input_from_standard_material,
+    pbr_functions::{alpha_discard, apply_pbr_lighting, main_pass_post_lighting_processing},
+}
+#endif
+
+// render/terrain.rs SandTerrainUniform (same field order).
+struct SandTerrain {
+    sand_albedo: vec4<f32>,
+    bedrock_albedo: vec4<f32>,
+    cells: vec2<u32>,
+    cell_size_m: f32,
+    vertical_scale: f32,
+    overlay: u32,
+    overlay_strength: f32,
+    overlay_range: vec2<f32>,
+    bedrock_reveal_m: f32,
+    albedo_variation: f32,
+}
+
+@group(#{MATERIAL_BIND_GROUP}) @binding(100) var<uniform> terrain: SandTerrain;
+@group(#{MATERIAL_BIND_GROUP}) @binding(101) var field_tex: texture_2d<f32>;
+
+const OVERLAY_NONE: u32 = 0u;
+const OVERLAY_HEIGHT: u32 = 1u;
+const OVERLAY_WIND: u32 = 2u;
+const OVERLAY_CHANGE: u32 = 3u;
+const OVERLAY_DEBUG_HEIGHT: u32 = 4u;
+
+fn texel(ix: i32, iy: i32) -> vec4<f32> {
+    let w = i32(terrain.cells.x);
+    let h = i32(terrain.cells.y);
+    let x = ((ix % w) + w) % w;
+    let y = ((iy % h) + h) % h;
+    return textureLoad(field_tex, vec2<i32>(x, y), 0);
+}
+
+// Bilinear between cell centres, periodic: passes::surface_bilinear on every channel.
+// (x, z) are metres from the corner of cell (0, 0) (mesh-local x and z).
+fn field_at(x: f32, z: f32) -> vec4<f32> {
+    let fx = x / terrain.cell_size_m - 0.5;
+    let fy = z / terrain.cell_size_m - 0.5;
+    let ix = floor(fx);
+    let iy = floor(fy);
+    let tx = fx - ix;
+    let ty = fy - iy;
+    let i = i32(ix);
+    let j = i32(iy);
+    let a = mix(texel(i, j), texel(i + 1, j), tx);
+    let b = mix(texel(i, j + 1), texel(i + 1, j + 1), tx);
+    return mix(a, b, ty);
+}
+
+// Surface height and its gradient at (x, z) from the same four texels: the derivative of the
+// bilinear patch (at the grid's cell corners, where the mesh's vertices are, a centred
+// difference). Four loads per vertex: lavapipe (Mesa 22.3) crashed with the 20 of five
+// separate bilinear lookups.
+fn surface_and_gradient(x: f32, z: f32) -> vec3<f32> {
+    let fx = x / terrain.cell_size_m - 0.5;
+    let fy = z / terrain.cell_size_m - 0.5;
+    let ix = floor(fx);
+    let iy = floor(fy);
+    let tx = fx - ix;
+    let ty = fy - iy;
+    let i = i32(ix);
+    let j = i32(iy);
+    let z00 = texel(i, j).x;
+    let z10 = texel(i + 1, j).x;
+    let z01 = texel(i, j + 1).x;
+    let z11 = texel(i + 1, j + 1).x;
+    let a = mix(z00, z10, tx);
+    let b = mix(z01, z11, tx);
+    let s = terrain.vertical_scale;
+    let h = mix(a, b, ty);
+    let dx = mix(z10 - z00, z11 - z01, ty) / terrain.cell_size_m;
+    let dz = (b - a) / terrain.cell_size_m;
+    return s * vec3<f32>(h, dx, dz);
+}
+
+struct TerrainVertex {
+    @builtin(instance_index) instance_index: u32,
+    @location(0) position: vec3<f32>,
+}
+
+@vertex
+fn vertex(v: TerrainVertex) -> VertexOutput {
+    var out: VertexOutput;
+    let world_from_local = mesh_functions::get_world_from_local(v.instance_index);
+    let p = v.position;
+    let c = terrain.cell_size_m;
+    let hg = surface_and_gradient(p.x, p.z);
+    let local = vec3<f32>(p.x, p.y + hg.x, p.z);
+    let normal = normalize(vec3<f32>(-hg.y, 1.0, -hg.z));
+    out.world_position = mesh_functions::mesh_position_local_to_world(world_from_local, vec4<f32>(local, 1.0));
+    out.position = position_world_to_clip(out.world_position.xyz);
+#ifdef PREPASS_PIPELINE
+#ifdef UNCLIPPED_DEPTH_ORTHO_EMULATION
+    out.unclipped_depth = out.position.z;
+    out.position.z = min(out.position.z, 1.0);
+#endif
+#ifdef NORMAL_PREPASS_OR_DEFERRED_PREPASS
+    out.world_normal = mesh_functions::mesh_normal_local_to_world(normal, v.instance_index);
+#endif
+#ifdef MOTION_VECTOR_PREPASS
+    // The bed moves by grains per frame: no motion vectors worth the second field.
+    out.previous_world_position = out.world_position;
+#endif
+#else
+    out.world_normal = mesh_functions::mesh_normal_local_to_world(normal, v.instance_index);
+#endif
+#ifdef VERTEX_UVS_A
+    out.uv = vec2<f32>(p.x / (f32(terrain.cells.x) * c), p.z / (f32(terrain.cells.y) * c));
+#endif
+#ifdef VERTEX_OUTPUT_INSTANCE_INDEX
+    out.instance_index = v.instance_index;
+#endif
+#ifdef VISIBILITY_RANGE_DITHER
+    out.visibility_range_dither = mesh_functions::get_visibility_range_dither_level(v.instance_index, world_from_local[3]);
+#endif
+    return out;
+}
+
+fn hash2(x: u32, y: u32) -> f32 {
+    var h = x * 0x8da6b343u ^ y * 0xd8163841u;
+    h = (h ^ (h >> 16u)) * 0x7feb352du;
+    h = (h ^ (h >> 15u)) * 0x846ca68bu;
+    h = h ^ (h >> 16u);
+    return f32(h >> 8u) * (1.0 / 16777216.0);
+}
+
+// A perceptual ramp (dark blue → teal → yellow → red) for the height overlay.
+fn ramp(t: f32) -> vec3<f32> {
+    let s = clamp(t, 0.0, 1.0);
+    let c0 = vec3<f32>(0.05, 0.05, 0.35);
+    let c1 = vec3<f32>(0.0, 0.55, 0.55);
+    let c2 = vec3<f32>(0.95, 0.85, 0.1);
+    let c3 = vec3<f32>(0.75, 0.05, 0.05);
+    if (s < 0.333) { return mix(c0, c1, s * 3.0); }
+    if (s < 0.667) { return mix(c1, c2, (s - 0.333) * 3.0); }
+    return mix(c2, c3, (s - 0.667) * 3.0);
+}
+
+#ifndef PREPASS_PIPELINE
+@fragment
+fn fragment(in: VertexOutput, @builtin(front_facing) is_front: bool) -> FragmentOutput {
+#ifdef VERTEX_UVS_A
+    let uv = in.uv;
+#else
+    let uv = vec2<f32>(0.0);
+#endif
+    let cells = vec2<f32>(terrain.cells);
+    let x = uv.x * cells.x * terrain.cell_size_m;
+    let z = uv.y * cells.y * terrain.cell_size_m;
+    let f = field_at(x, z);
+
+    if (terrain.overlay == OVERLAY_DEBUG_HEIGHT) {
+        // Unlit: grey = (world y − lo) / (hi − lo), for checking the displacement.
+        var dbg: FragmentOutput;
+        let r = terrain.overlay_range;
+        let g = clamp((in.world_position.y - r.x) / (r.y - r.x), 0.0, 1.0);
+        dbg.color = vec4<f32>(g, g, g, 1.0);
+        return dbg;
+    }
+
+    var pbr_input = pbr_input_from_standard_material(in, is_front);
+    // Grain-scale variation per cell plus a coarser one over 8 × 8 cells.
+    let cell = vec2<u32>(floor(uv * cells));
+    let n = 0.6 * hash2(cell.x, cell.y) + 0.4 * hash2(cell.x / 8u + 7919u, cell.y / 8u + 104729u);
+    var albedo = terrain.sand_albedo.rgb * (1.0 + terrain.albedo_variation * (n - 0.5));
+    // Bedrock shows where less than bedrock_reveal_m of sand is left.
+    let bare = 1.0 - smoothstep(0.0, terrain.bedrock_reveal_m, f.y);
+    albedo = mix(albedo, terrain.bedrock_albedo.rgb, bare);
+    let r = terrain.overlay_range;
+    if (terrain.overlay == OVERLAY_HEIGHT) {
+        albedo = mix(albedo, ramp((f.x - r.x) / (r.y - r.x)), terrain.overlay_strength);
+    } else if (terrain.overlay == OVERLAY_WIND) {
+        // Wind-speed factor: 1 (free stream) stays sand-coloured, sheltered cells turn blue.
+        let shelter = clamp(1.0 - f.z, 0.0, 1.0);
+        albedo = mix(albedo, mix(albedo, vec3<f32>(0.1, 0.25, 0.9), shelter), terrain.overlay_strength);
+    } else if (terrain.overlay == OVERLAY_CHANGE) {
+        // Recent change: deposition blue, erosion red, full colour at ±overlay_range.y.
+        let t = clamp(f.w / max(r.y, 1.0e-9), -1.0, 1.0);
+        var tint = vec3<f32>(0.15, 0.35, 0.95);
+        if (t < 0.0) { tint = vec3<f32>(0.9, 0.15, 0.1); }
+        albedo = mix(albedo, tint, abs(t) * terrain.overlay_strength);
+    }
+    pbr_input.material.base_color = vec4<f32>(albedo, 1.0);
+    pbr_input.material.base_color = alpha_discard(pbr_input.material, pbr_input.material.base_color);
+
+    var out: FragmentOutput;
+    out.color = apply_pbr_lighting(pbr_input);
+    out.color = main_pass_post_lighting_processing(pbr_input, out.color);
+    return out;
+}
+#endif
