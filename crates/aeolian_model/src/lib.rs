@@ -16,6 +16,7 @@ pub mod passes;
 pub mod physics;
 pub mod rng;
 pub mod scene;
+pub mod sculpt;
 pub mod sim;
 pub mod vegetation;
 

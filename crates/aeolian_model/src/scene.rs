@@ -20,6 +20,10 @@ pub enum Terrain {
     Heightmap { path: String, height_range_m: f64 },
     /// A plane rising along +x at `slope_deg` (for avalanche tests), plus a perturbation.
     Ramp { slope_deg: f64, perturbation_m: f64 },
+    /// An exact bed (bedrock and sand quanta per cell, [`write_bed_file`]) of grid size, in
+    /// this scene's quantum; `bedrock_depth_m` is ignored. Written by the editor's save, so a
+    /// saved scene reloads bit for bit. `path` is relative to the scene file.
+    Bed { path: String },
 }
 
 /// A scene file. See `docs/scenes.md` for every field.
@@ -152,7 +156,17 @@ impl Scene {
         let q = self.advanced.sand_quantum_m;
         let seed = crate::rng::fold_seed(self.seed);
         let noise = |i: u32| unit_open0(hash4(seed, 0x7e44_a1u32, i, 0)) as f64;
+        if let Terrain::Bed { path } = &self.terrain {
+            let full = base_dir.join(path);
+            let bed = read_bed_file(&full).map_err(|m| invalid("terrain.path", m))?;
+            if (bed.width, bed.height) != (w, h) {
+                return Err(invalid("terrain.path", format!("{} is {}×{} but grid is {w}×{h}", full.display(), bed.width, bed.height)));
+            }
+            bed.validate(w, h).map_err(|e| invalid("terrain.path", format!("{}: {e}", full.display())))?;
+            return Ok(bed);
+        }
         let mut surface: Vec<f64> = match &self.terrain {
+            Terrain::Bed { .. } => unreachable!("handled above"),
             Terrain::Flat { perturbation_m } => (0..w * h).map(|i| noise(i) * perturbation_m).collect(),
             Terrain::Ramp { slope_deg, perturbation_m } => {
                 let t = slope_deg.to_radians().tan();
@@ -178,6 +192,37 @@ impl Scene {
         let sand_q = surface.iter().map(|s| (s / q).round() as i32).collect();
         Ok(SandBed { width: w, height: h, bedrock_q: vec![0; (w * h) as usize], sand_q })
     }
+}
+
+const BED_MAGIC: &[u8; 8] = b"AEOLBED1";
+
+/// Writes a bed exactly: magic `AEOLBED1`, width and height (u32 LE), then bedrock and sand
+/// quanta (i32 LE, row-major).
+pub fn write_bed_file(path: &Path, bed: &SandBed) -> Result<(), String> {
+    let mut bytes = Vec::with_capacity(16 + bed.cell_count() * 8);
+    bytes.extend_from_slice(BED_MAGIC);
+    bytes.extend_from_slice(&bed.width.to_le_bytes());
+    bytes.extend_from_slice(&bed.height.to_le_bytes());
+    for v in bed.bedrock_q.iter().chain(&bed.sand_q) {
+        bytes.extend_from_slice(&v.to_le_bytes());
+    }
+    std::fs::write(path, bytes).map_err(|e| format!("cannot write {}: {e}", path.display()))
+}
+
+/// Reads a file written by [`write_bed_file`].
+pub fn read_bed_file(path: &Path) -> Result<SandBed, String> {
+    let bytes = std::fs::read(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    if bytes.len() < 16 || &bytes[..8] != BED_MAGIC {
+        return Err(format!("{}: not a bed file (no AEOLBED1 header)", path.display()));
+    }
+    let w = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
+    let h = u32::from_le_bytes(bytes[12..16].try_into().expect("4 bytes"));
+    let n = w as usize * h as usize;
+    if w == 0 || h == 0 || bytes.len() != 16 + n * 8 {
+        return Err(format!("{}: {w}×{h} needs {} bytes, file has {}", path.display(), 16 + n * 8, bytes.len()));
+    }
+    let ints: Vec<i32> = bytes[16..].chunks_exact(4).map(|c| i32::from_le_bytes(c.try_into().expect("4 bytes"))).collect();
+    Ok(SandBed { width: w, height: h, bedrock_q: ints[..n].to_vec(), sand_q: ints[n..].to_vec() })
 }
 
 /// Reads a 16-bit (or 8-bit, scaled) grayscale PNG: (width, height, row-major values).

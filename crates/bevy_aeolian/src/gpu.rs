@@ -40,7 +40,9 @@ const S_GATE: usize = 36;
 const S_BED_SHEAR: usize = 37;
 const S_RATIO: usize = 136;
 const FEEDBACK_BINS: usize = aeolian_model::kernel::FEEDBACK_BINS;
-pub const STATS_WORDS: usize = S_RATIO + FEEDBACK_BINS;
+/// Sculpted sand (64-bit lo/hi): added, then removed.
+const S_SCULPT: usize = S_RATIO + FEEDBACK_BINS;
+pub const STATS_WORDS: usize = S_SCULPT + 4;
 const _: () = assert!(S_DIRTY < S_GATE, "counters overlap the feedback words");
 
 /// Workgroup counts for `threads` threads of a 1-D pass, folded into 2-D past 65535.
@@ -111,6 +113,7 @@ struct Pipelines {
     collapse_apply: ComputePipeline,
     end_step: ComputePipeline,
     write_heights: ComputePipeline,
+    sculpt: ComputePipeline,
 }
 
 /// All GPU state of one sand field.
@@ -145,6 +148,8 @@ pub struct GpuSandEngine {
     surface_ref: Buffer,
     /// Step of the last `write_heights`.
     field_written_step: u64,
+    /// Sculpt requests of this frame, (cell, quanta); room for one per cell.
+    sculpt_list: Buffer,
     pub stats_staging: Staging,
     pub sand_staging: Staging,
     /// Steps recorded so far (the CPU mirror of the GPU step word).
@@ -209,6 +214,7 @@ impl GpuSandEngine {
         let render_params = init("aeolian render params", bytemuck::cast_slice(&[0.0f32; 4]), BufferUsages::STORAGE | BufferUsages::COPY_DST);
         let surface0: Vec<f32> = (0..bed.cell_count()).map(|i| bed.surface_q(i) as f32 * k.quantum_m).collect();
         let surface_ref = init("aeolian reference surface", bytemuck::cast_slice(&surface0), BufferUsages::STORAGE);
+        let sculpt_list = device.create_buffer(&BufferDescriptor { label: Some("aeolian sculpt list"), size: n.max(1) * 8, usage: BufferUsages::STORAGE | BufferUsages::COPY_DST, mapped_at_creation: false });
 
         let main_layout = device.create_bind_group_layout(
             "aeolian main layout",
@@ -232,10 +238,11 @@ impl GpuSandEngine {
                 storage_entry(11, false),
                 storage_entry(12, true),
                 storage_entry(13, false),
+                storage_entry(14, true),
             ],
         );
         let args_layout = device.create_bind_group_layout("aeolian args layout", &[storage_entry(0, false)]);
-        let main_group = Self::make_main_group(device, &main_layout, [&kernel_buf, &bedrock, &sand, &particles, &stats, &delta], &field_view, [&drag_table, &wind_cells, &plant_of_cell, &plants, &ejecta, &render_params, &surface_ref]);
+        let main_group = Self::make_main_group(device, &main_layout, [&kernel_buf, &bedrock, &sand, &particles, &stats, &delta], &field_view, [&drag_table, &wind_cells, &plant_of_cell, &plants, &ejecta, &render_params, &surface_ref, &sculpt_list]);
         let args_group = device.create_bind_group("aeolian args group", &args_layout, &[BindGroupEntry { binding: 0, resource: collapse_args.as_entire_binding() }]);
 
         let module = device.create_and_validate_shader_module(ShaderModuleDescriptor { label: Some("aeolian sand.wgsl"), source: ShaderSource::Wgsl(SAND_WGSL.into()) });
@@ -260,6 +267,7 @@ impl GpuSandEngine {
             collapse_apply: make("collapse_apply", &main_pl),
             end_step: make("end_step", &main_pl),
             write_heights: make("write_heights", &main_pl),
+            sculpt: make("sculpt", &main_pl),
         };
         Self {
             stats_staging: Staging::new(device, "aeolian stats staging", (STATS_WORDS * 4) as u64),
@@ -287,6 +295,7 @@ impl GpuSandEngine {
             render_params,
             surface_ref,
             field_written_step: 0,
+            sculpt_list,
             steps_recorded: 0,
             heights_dirty: true,
         }
@@ -302,7 +311,7 @@ impl GpuSandEngine {
     }
 
     #[allow(clippy::too_many_arguments)]
-    fn make_main_group(device: &RenderDevice, layout: &BindGroupLayout, b: [&Buffer; 6], field: &TextureView, v: [&Buffer; 7]) -> BindGroup {
+    fn make_main_group(device: &RenderDevice, layout: &BindGroupLayout, b: [&Buffer; 6], field: &TextureView, v: [&Buffer; 8]) -> BindGroup {
         device.create_bind_group(
             "aeolian main group",
             layout,
@@ -321,6 +330,7 @@ impl GpuSandEngine {
                 BindGroupEntry { binding: 11, resource: v[4].as_entire_binding() },
                 BindGroupEntry { binding: 12, resource: v[5].as_entire_binding() },
                 BindGroupEntry { binding: 13, resource: v[6].as_entire_binding() },
+                BindGroupEntry { binding: 14, resource: v[7].as_entire_binding() },
             ],
         )
     }
@@ -339,7 +349,7 @@ impl GpuSandEngine {
                     &self.main_layout,
                     [&self.kernel_buf, &self.bedrock, &self.sand, &self.particles, &self.stats, &self.delta],
                     &self.field_view,
-                    [&self.drag_table, &self.wind_cells, &self.plant_of_cell, &self.plants, &self.ejecta, &self.render_params, &self.surface_ref],
+                    [&self.drag_table, &self.wind_cells, &self.plant_of_cell, &self.plants, &self.ejecta, &self.render_params, &self.surface_ref, &self.sculpt_list],
                 );
             }
             queue.write_buffer(&self.wind_cells, 0, bytemuck::cast_slice(&f.cells));
@@ -406,13 +416,32 @@ impl GpuSandEngine {
         self.field_written_step = self.steps_recorded;
         let weight = 1.0 - (-elapsed_s / FIELD_CHANGE_TAU_S).exp();
         // One write per frame, applied at this frame's submission, before its commands.
-        queue.write_buffer(&self.render_params, 0, bytemuck::cast_slice(&[weight as f32, 0.0, 0.0, 0.0]));
+        queue.write_buffer(&self.render_params, 0, bytemuck::bytes_of(&(weight as f32)));
         let mut pass = encoder.begin_compute_pass(&ComputePassDescriptor { label: Some("aeolian render field"), timestamp_writes: None });
         pass.set_bind_group(0, &self.main_group, &[]);
         pass.set_pipeline(&self.pipelines.write_heights);
         let (x, y) = dispatch_size(self.setup.kernel.cell_count);
         pass.dispatch_workgroups(x, y, 1);
         true
+    }
+
+    /// Applies sculpt requests ((cell, quanta), one entry per cell, see
+    /// `aeolian_model::sculpt::apply_sculpt`) before this frame's steps; what was really added
+    /// and removed lands in the stats ([`GpuStats::sculpt_added`], [`GpuStats::sculpt_removed`]).
+    pub fn record_sculpt(&mut self, encoder: &mut CommandEncoder, queue: &RenderQueue, list: &[(u32, i32)]) {
+        let n = self.setup.kernel.cell_count as usize;
+        let entries: Vec<[i32; 2]> = list.iter().filter(|e| (e.0 as usize) < n).take(n).map(|&(c, d)| [c as i32, d]).collect();
+        if entries.is_empty() {
+            return;
+        }
+        queue.write_buffer(&self.sculpt_list, 0, bytemuck::cast_slice(&entries));
+        queue.write_buffer(&self.render_params, 4, bytemuck::bytes_of(&(entries.len() as u32)));
+        self.heights_dirty = true;
+        let mut pass = encoder.begin_compute_pass(&ComputePassDescriptor { label: Some("aeolian sculpt"), timestamp_writes: None });
+        pass.set_bind_group(0, &self.main_group, &[]);
+        pass.set_pipeline(&self.pipelines.sculpt);
+        let (x, y) = dispatch_size(entries.len() as u32);
+        pass.dispatch_workgroups(x, y, 1);
     }
 
     /// Copies the render field into `target` (same size, [`FIELD_FORMAT`], `COPY_DST`).
@@ -467,9 +496,20 @@ pub struct GpuStats {
     pub step: u64,
     /// Fluid shear velocity at the bed under the wind feedback (u* without it), m s⁻¹.
     pub bed_shear_velocity_m_s: f32,
+    /// Sand added and removed by sculpting since the field started, quanta.
+    pub sculpt_added: u64,
+    pub sculpt_removed: u64,
 }
 
 pub fn decode_stats(bytes: &[u8], step: u64) -> GpuStats {
     let words: &[u32] = bytemuck::cast_slice(bytes);
-    GpuStats { counters: Counters::from_gpu_words(words), gpu_step: words[S_STEP], step, bed_shear_velocity_m_s: f32::from_bits(words[S_BED_SHEAR]) }
+    let w64 = |i: usize| words[i] as u64 | (words[i + 1] as u64) << 32;
+    GpuStats {
+        counters: Counters::from_gpu_words(words),
+        gpu_step: words[S_STEP],
+        step,
+        bed_shear_velocity_m_s: f32::from_bits(words[S_BED_SHEAR]),
+        sculpt_added: w64(S_SCULPT),
+        sculpt_removed: w64(S_SCULPT + 2),
+    }
 }

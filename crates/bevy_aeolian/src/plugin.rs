@@ -166,6 +166,14 @@ pub struct SandStats {
     pub setup: Option<RunSetup>,
 }
 
+impl SandStats {
+    /// Sand the field must hold now, quanta: the initial sand plus what sculpting added minus
+    /// what it removed (as of these stats).
+    pub fn expected_sand(&self) -> u64 {
+        (self.initial_sand + self.stats.sculpt_added).saturating_sub(self.stats.sculpt_removed)
+    }
+}
+
 /// Latest sand heights read back from the GPU, on request ([`SandReadbackRequest`]).
 #[derive(Resource, Clone, Debug, Default)]
 pub struct SandHeights {
@@ -214,6 +222,18 @@ pub struct SandControl {
     pub vegetation_generation: u32,
     pub vegetation: Option<Arc<WindField>>,
     pub textures: SandTextures,
+    /// Sculpt requests to apply this frame (merged, one per cell).
+    pub sculpt: Option<Arc<Vec<(u32, i32)>>>,
+}
+
+/// Queue of sculpt requests for the running field: (cell, quanta) pairs from
+/// `aeolian_model::sculpt::brush_delta`. They are merged and applied on the GPU before the
+/// next frame's steps; what was really added and removed is counted in
+/// [`GpuStats::sculpt_added`] / [`GpuStats::sculpt_removed`], so the sand balance
+/// [`SandStats::expected_sand`] stays exact.
+#[derive(Resource, Clone, Debug, Default)]
+pub struct SandSculpt {
+    pub pending: Vec<(u32, i32)>,
 }
 
 enum SandMessage {
@@ -246,6 +266,7 @@ impl Plugin for AeolianPlugin {
             .init_resource::<SandControl>()
             .init_resource::<SandVegetation>()
             .init_resource::<SandTextures>()
+            .init_resource::<SandSculpt>()
             .insert_resource(SandInbox(Mutex::new(rx)))
             .add_systems(PreUpdate, receive_results)
             .add_systems(PostUpdate, (start_field, bake_plants, drive_clock).chain().after(TransformSystems::Propagate));
@@ -349,7 +370,22 @@ fn bake_plants(
     control.vegetation = baked;
 }
 
-fn drive_clock(mut clock: ResMut<SandClock>, mut control: ResMut<SandControl>, status: Res<SandStatus>, req: Res<SandReadbackRequest>, textures: Res<SandTextures>) {
+fn drive_clock(
+    mut clock: ResMut<SandClock>,
+    mut control: ResMut<SandControl>,
+    status: Res<SandStatus>,
+    req: Res<SandReadbackRequest>,
+    textures: Res<SandTextures>,
+    mut sculpt: ResMut<SandSculpt>,
+) {
+    control.sculpt = None;
+    if !sculpt.pending.is_empty() {
+        let merged = aeolian_model::sculpt::merge_deltas(&sculpt.pending);
+        sculpt.pending.clear();
+        if matches!(*status, SandStatus::Running { .. }) {
+            control.sculpt = Some(Arc::new(merged));
+        }
+    }
     control.steps_this_frame = if matches!(*status, SandStatus::Running { .. }) { clock.take_steps() } else { 0 };
     control.want_heights = req.heights;
     if textures.is_changed() {
@@ -421,6 +457,9 @@ fn run_sand_passes(
     // Grains can only be airborne if some cell can entrain: the settings of a running field
     // are fixed, so below threshold the saltation passes are never dispatched.
     let saltation = engine.setup.kernel.launch_prob > 0.0;
+    if let Some(list) = control.sculpt.as_ref() {
+        engine.record_sculpt(encoder, &queue, list);
+    }
     engine.record_steps(encoder, control.steps_this_frame, saltation);
     let wrote = engine.record_write_heights(encoder, &queue);
     // Copies for materials, once the main world's assets of this generation are on the GPU.

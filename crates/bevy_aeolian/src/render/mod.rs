@@ -265,6 +265,7 @@ fn sync_materials(
                 overlay: settings.overlay.code(),
                 overlay_strength: settings.overlay_strength,
                 overlay_range: range,
+                fragment_normals: (textures.width > settings.max_mesh_segments || textures.height > settings.max_mesh_segments) as u32,
                 ..settings.terrain_look
             };
             m.extension.field = textures.field.clone();
@@ -302,7 +303,8 @@ pub fn sun(elevation_deg: f32, azimuth_deg: f32, illuminance_lux: f32) -> (Direc
     let (el, az) = (elevation_deg.to_radians(), azimuth_deg.to_radians());
     let towards_sun = Vec3::new(-az.cos() * el.cos(), el.sin(), -az.sin() * el.cos());
     (
-        DirectionalLight { illuminance: illuminance_lux, shadow_maps_enabled: true, ..default() },
+        // Grazing light on a nearly flat bed needs more bias than the defaults against acne.
+        DirectionalLight { illuminance: illuminance_lux, shadow_maps_enabled: true, shadow_depth_bias: 0.08, shadow_normal_bias: 3.0, ..default() },
         Transform::from_translation(towards_sun).looking_at(Vec3::ZERO, Vec3::Y),
     )
 }

@@ -32,7 +32,7 @@ pub struct SandParticleUniform {
 impl Default for SandParticleUniform {
     fn default() -> Self {
         Self {
-            color: LinearRgba::from(Color::srgba(0.98, 0.90, 0.72, 0.9)).to_vec4(),
+            color: LinearRgba::from(Color::srgba(1.0, 0.93, 0.78, 0.55)).to_vec4(),
             cells: UVec2::ONE,
             cell_size_m: 0.01,
             vertical_scale: 1.0,

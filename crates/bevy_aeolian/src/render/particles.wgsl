@@ -90,7 +90,7 @@ fn vertex(v: StreakVertex) -> StreakOutput {
     if (corner == 3u) { p = head - side; }
     out.position = position_world_to_clip(p);
     // Bright head, fading tail.
-    out.alpha = select(0.15, 1.0, corner >= 2u);
+    out.alpha = select(0.0, 1.0, corner >= 2u);
     return out;
 }
 

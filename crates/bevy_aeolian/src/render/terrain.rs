@@ -9,9 +9,10 @@
 
 use bevy::asset::RenderAssetUsages;
 use bevy::mesh::{Indices, PrimitiveTopology};
-use bevy::pbr::{ExtendedMaterial, MaterialExtension};
+use bevy::mesh::MeshVertexBufferLayoutRef;
+use bevy::pbr::{ExtendedMaterial, MaterialExtension, MaterialExtensionKey, MaterialExtensionPipeline};
 use bevy::prelude::*;
-use bevy::render::render_resource::{AsBindGroup, ShaderType};
+use bevy::render::render_resource::{AsBindGroup, RenderPipelineDescriptor, ShaderType, SpecializedMeshPipelineError};
 use bevy::shader::ShaderRef;
 
 /// The sand terrain material.
@@ -81,6 +82,13 @@ pub struct SandTerrainUniform {
     pub bedrock_reveal_m: f32,
     /// Relative albedo variation between cells (0 = uniform).
     pub albedo_variation: f32,
+    /// 1: Lambert + ambient without shadows instead of Bevy's PBR lighting (for software
+    /// renderers such as lavapipe, where the PBR fragment dominates the frame).
+    pub fast_lighting: u32,
+    /// 1: normals per fragment from the field (12 texel loads), for meshes coarser than the
+    /// grid; 0: the vertex normals (enough when the mesh has a vertex per cell). The render
+    /// plugin sets it from the mesh it builds.
+    pub fragment_normals: u32,
 }
 
 impl Default for SandTerrainUniform {
@@ -95,7 +103,9 @@ impl Default for SandTerrainUniform {
             overlay_strength: 0.8,
             overlay_range: Vec2::new(0.0, 0.05),
             bedrock_reveal_m: 0.002,
-            albedo_variation: 0.12,
+            albedo_variation: 0.08,
+            fast_lighting: 0,
+            fragment_normals: 0,
         }
     }
 }
@@ -129,6 +139,21 @@ impl MaterialExtension for SandTerrainExt {
     }
     fn prepass_vertex_shader() -> ShaderRef {
         TERRAIN_SHADER.into()
+    }
+
+    /// The fragment stage needs the mesh's instance index to turn its per-fragment normal
+    /// into world space.
+    fn specialize(
+        _pipeline: &MaterialExtensionPipeline,
+        descriptor: &mut RenderPipelineDescriptor,
+        _layout: &MeshVertexBufferLayoutRef,
+        _key: MaterialExtensionKey<Self>,
+    ) -> Result<(), SpecializedMeshPipelineError> {
+        descriptor.vertex.shader_defs.push("VERTEX_OUTPUT_INSTANCE_INDEX".into());
+        if let Some(f) = descriptor.fragment.as_mut() {
+            f.shader_defs.push("VERTEX_OUTPUT_INSTANCE_INDEX".into());
+        }
+        Ok(())
     }
 }
 

@@ -1,7 +1,7 @@
 // Sand terrain: an extension of StandardMaterial (render/terrain.rs). The vertex shader
 // displaces a flat grid by the simulation's render field (gpu.rs FIELD_FORMAT: surface m,
 // sand depth m, wind factor, recent change m; one texel per cell, periodic) and rebuilds the
-// normal from height differences (the bilinear patch's gradient); the same vertex function serves the prepass, so shadow
+// normal from height differences (the bilinear quad's gradient, again per fragment); the same vertex function serves the prepass, so shadow
 // maps and depth see the displaced surface. The fragment shader picks the albedo (sand with
 // a little grain-scale variation, bedrock where the sand is stripped, overlays) and hands
 // it to Bevy's PBR lighting.
@@ -16,6 +16,7 @@
 #else
 #import bevy_pbr::{
     forward_io::{VertexOutput, FragmentOutput},
+    mesh_view_bindings::{lights, view},
     pbr_fragment::pbr_input_from_standard_material,
     pbr_functions::{alpha_discard, apply_pbr_lighting, main_pass_post_lighting_processing},
 }
@@ -33,6 +34,8 @@ struct SandTerrain {
     overlay_range: vec2<f32>,
     bedrock_reveal_m: f32,
     albedo_variation: f32,
+    fast_lighting: u32,
+    fragment_normals: u32,
 }
 
 @group(#{MATERIAL_BIND_GROUP}) @binding(100) var<uniform> terrain: SandTerrain;
@@ -52,46 +55,72 @@ fn texel(ix: i32, iy: i32) -> vec4<f32> {
     return textureLoad(field_tex, vec2<i32>(x, y), 0);
 }
 
-// Bilinear between cell centres, periodic: passes::surface_bilinear on every channel.
-// (x, z) are metres from the corner of cell (0, 0) (mesh-local x and z).
-fn field_at(x: f32, z: f32) -> vec4<f32> {
+// The four texels around (x, z) (metres from the corner of cell (0, 0)) and the bilinear
+// weights: cell centres are at (i + ½) c, the grid is periodic (passes::surface_bilinear).
+struct Quad { t00: vec4<f32>, t10: vec4<f32>, t01: vec4<f32>, t11: vec4<f32>, w: vec2<f32> }
+
+fn quad_at(x: f32, z: f32) -> Quad {
     let fx = x / terrain.cell_size_m - 0.5;
     let fy = z / terrain.cell_size_m - 0.5;
     let ix = floor(fx);
     let iy = floor(fy);
-    let tx = fx - ix;
-    let ty = fy - iy;
     let i = i32(ix);
     let j = i32(iy);
-    let a = mix(texel(i, j), texel(i + 1, j), tx);
-    let b = mix(texel(i, j + 1), texel(i + 1, j + 1), tx);
-    return mix(a, b, ty);
+    return Quad(texel(i, j), texel(i + 1, j), texel(i, j + 1), texel(i + 1, j + 1), vec2<f32>(fx - ix, fy - iy));
 }
 
-// Surface height and its gradient at (x, z) from the same four texels: the derivative of the
-// bilinear patch (at the grid's cell corners, where the mesh's vertices are, a centred
-// difference). Four loads per vertex: lavapipe (Mesa 22.3) crashed with the 20 of five
-// separate bilinear lookups.
-fn surface_and_gradient(x: f32, z: f32) -> vec3<f32> {
+fn quad_value(p: Quad) -> vec4<f32> {
+    return mix(mix(p.t00, p.t10, p.w.x), mix(p.t01, p.t11, p.w.x), p.w.y);
+}
+
+// Gradient of the (vertically scaled) surface: the bilinear quad's derivative, which at the
+// cell corners, where the mesh's vertices are, is a centred difference.
+fn quad_gradient(p: Quad) -> vec2<f32> {
+    let s = terrain.vertical_scale / terrain.cell_size_m;
+    let dx = mix(p.t10.x - p.t00.x, p.t11.x - p.t01.x, p.w.y);
+    let dz = mix(p.t01.x - p.t00.x, p.t11.x - p.t10.x, p.w.x);
+    return s * vec2<f32>(dx, dz);
+}
+
+// Centred-difference gradient at the centre of cell (i, j).
+fn centre_gradient(i: i32, j: i32) -> vec2<f32> {
+    let s = terrain.vertical_scale / (2.0 * terrain.cell_size_m);
+    return s * vec2<f32>(texel(i + 1, j).x - texel(i - 1, j).x, texel(i, j + 1).x - texel(i, j - 1).x);
+}
+
+// Smooth gradient at (x, z): the centred differences of the four surrounding cell centres,
+// interpolated bilinearly (12 texels). Used per fragment when the mesh is coarser than the
+// grid, so ripples stay lit at the grid's resolution, as a normal map would.
+fn smooth_gradient(x: f32, z: f32) -> vec2<f32> {
     let fx = x / terrain.cell_size_m - 0.5;
     let fy = z / terrain.cell_size_m - 0.5;
     let ix = floor(fx);
     let iy = floor(fy);
-    let tx = fx - ix;
-    let ty = fy - iy;
     let i = i32(ix);
     let j = i32(iy);
-    let z00 = texel(i, j).x;
-    let z10 = texel(i + 1, j).x;
-    let z01 = texel(i, j + 1).x;
-    let z11 = texel(i + 1, j + 1).x;
-    let a = mix(z00, z10, tx);
-    let b = mix(z01, z11, tx);
-    let s = terrain.vertical_scale;
-    let h = mix(a, b, ty);
-    let dx = mix(z10 - z00, z11 - z01, ty) / terrain.cell_size_m;
-    let dz = (b - a) / terrain.cell_size_m;
-    return s * vec3<f32>(h, dx, dz);
+    let t = vec2<f32>(fx - ix, fy - iy);
+    let a = mix(centre_gradient(i, j), centre_gradient(i + 1, j), t.x);
+    let b = mix(centre_gradient(i, j + 1), centre_gradient(i + 1, j + 1), t.x);
+    return mix(a, b, t.y);
+}
+
+// Smooth value noise over cells (for the albedo variation).
+fn value_noise(x: f32, z: f32, scale_cells: f32) -> f32 {
+    let fx = x / (terrain.cell_size_m * scale_cells);
+    let fy = z / (terrain.cell_size_m * scale_cells);
+    let ix = floor(fx);
+    let iy = floor(fy);
+    let t = vec2<f32>(fx - ix, fy - iy);
+    let u = t * t * (3.0 - 2.0 * t);
+    let i = u32(i32(ix) + 100000);
+    let j = u32(i32(iy) + 100000);
+    let a = mix(hash2(i, j), hash2(i + 1u, j), u.x);
+    let b = mix(hash2(i, j + 1u), hash2(i + 1u, j + 1u), u.x);
+    return mix(a, b, u.y);
+}
+
+fn up_normal(g: vec2<f32>) -> vec3<f32> {
+    return normalize(vec3<f32>(-g.x, 1.0, -g.y));
 }
 
 struct TerrainVertex {
@@ -105,9 +134,11 @@ fn vertex(v: TerrainVertex) -> VertexOutput {
     let world_from_local = mesh_functions::get_world_from_local(v.instance_index);
     let p = v.position;
     let c = terrain.cell_size_m;
-    let hg = surface_and_gradient(p.x, p.z);
-    let local = vec3<f32>(p.x, p.y + hg.x, p.z);
-    let normal = normalize(vec3<f32>(-hg.y, 1.0, -hg.z));
+    // Four loads per vertex: lavapipe (Mesa 22.3) crashed with the 20 of five separate
+    // bilinear lookups.
+    let quad = quad_at(p.x, p.z);
+    let local = vec3<f32>(p.x, p.y + terrain.vertical_scale * quad_value(quad).x, p.z);
+    let normal = up_normal(quad_gradient(quad));
     out.world_position = mesh_functions::mesh_position_local_to_world(world_from_local, vec4<f32>(local, 1.0));
     out.position = position_world_to_clip(out.world_position.xyz);
 #ifdef PREPASS_PIPELINE
@@ -168,7 +199,8 @@ fn fragment(in: VertexOutput, @builtin(front_facing) is_front: bool) -> Fragment
     let cells = vec2<f32>(terrain.cells);
     let x = uv.x * cells.x * terrain.cell_size_m;
     let z = uv.y * cells.y * terrain.cell_size_m;
-    let f = field_at(x, z);
+    let quad = quad_at(x, z);
+    let f = quad_value(quad);
 
     if (terrain.overlay == OVERLAY_DEBUG_HEIGHT) {
         // Unlit: grey = (world y − lo) / (hi − lo), for checking the displacement.
@@ -179,10 +211,13 @@ fn fragment(in: VertexOutput, @builtin(front_facing) is_front: bool) -> Fragment
         return dbg;
     }
 
-    var pbr_input = pbr_input_from_standard_material(in, is_front);
-    // Grain-scale variation per cell plus a coarser one over 8 × 8 cells.
-    let cell = vec2<u32>(floor(uv * cells));
-    let n = 0.6 * hash2(cell.x, cell.y) + 0.4 * hash2(cell.x / 8u + 7919u, cell.y / 8u + 104729u);
+    var lit = in;
+    if (terrain.fragment_normals != 0u) {
+        lit.world_normal = mesh_functions::mesh_normal_local_to_world(up_normal(smooth_gradient(x, z)), in.instance_index);
+    }
+    var pbr_input = pbr_input_from_standard_material(lit, is_front);
+    // Smooth variation over ~3 and ~20 cells (no cell-sized blocks).
+    let n = 0.5 * value_noise(x, z, 3.0) + 0.5 * value_noise(x + 17.0, z + 31.0, 20.0);
     var albedo = terrain.sand_albedo.rgb * (1.0 + terrain.albedo_variation * (n - 0.5));
     // Bedrock shows where less than bedrock_reveal_m of sand is left.
     let bare = 1.0 - smoothstep(0.0, terrain.bedrock_reveal_m, f.y);
@@ -205,7 +240,19 @@ fn fragment(in: VertexOutput, @builtin(front_facing) is_front: bool) -> Fragment
     pbr_input.material.base_color = alpha_discard(pbr_input.material, pbr_input.material.base_color);
 
     var out: FragmentOutput;
-    out.color = apply_pbr_lighting(pbr_input);
+    if (terrain.fast_lighting != 0u) {
+        // Lambert from the directional lights plus ambient, no shadows: the software-renderer
+        // path (SandTerrainUniform::fast_lighting), several times cheaper than the PBR loop.
+        let n = pbr_input.N;
+        var light = lights.ambient_color.rgb;
+        for (var i = 0u; i < lights.n_directional_lights; i++) {
+            let d = lights.directional_lights[i];
+            light += d.color.rgb * max(dot(n, d.direction_to_light), 0.0) * (1.0 / 3.14159265);
+        }
+        out.color = vec4<f32>(albedo * light * view.exposure, 1.0);
+    } else {
+        out.color = apply_pbr_lighting(pbr_input);
+    }
     out.color = main_pass_post_lighting_processing(pbr_input, out.color);
     return out;
 }

@@ -66,6 +66,10 @@ const S_BED_SHEAR: u32 = 37u;
 const S_DRAG: u32 = 40u;
 const S_TAU: u32 = 104u;
 const S_RATIO: u32 = 136u;
+// Sand added / removed by sculpting: 64-bit counters (add64 index → words 168..172).
+const C_SCULPT_ADDED: u32 = 84u;
+const C_SCULPT_REMOVED: u32 = 85u;
+const MAX_COLUMN_QUANTA: i32 = 1073741824;
 const FB_BINS: u32 = 32u;
 const FB_Z_MIN: f32 = 2.0e-4;
 const FB_RATIO: f32 = 1.3;
@@ -100,6 +104,8 @@ const WG: u32 = 64u;
 // (1 − exp(−elapsed / τ)), and the reference surface itself (m).
 @group(0) @binding(12) var<storage, read> render_params: vec4<f32>;
 @group(0) @binding(13) var<storage, read_write> surface_ref: array<f32>;
+// sculpt only: (cell, requested change in quanta), render_params.y (as u32 bits) entries.
+@group(0) @binding(14) var<storage, read> sculpt_list: array<vec2<i32>>;
 
 const DRAG_TABLE_LEN: u32 = 4096u;
 const DRAG_TABLE_DRE: f32 = 0.25;
@@ -835,4 +841,27 @@ fn write_heights(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wor
     if (k.vegetation == 1u) { wind = wind_cells[i].x; }
     let depth = f32(atomicLoad(&sand[i])) * k.quantum_m;
     textureStore(field_tex, vec2<u32>(i % k.width, i / k.width), vec4<f32>(z, depth, wind, change));
+}
+
+// sculpt::apply_sculpt: one thread per requested cell (one entry per cell, so no two threads
+// touch the same column); positive changes add up to the column limit, negative ones take at
+// most the sand present. Both are counted.
+@compute @workgroup_size(64)
+fn sculpt(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let t = thread_index(gid, nwg);
+    if (t >= bitcast<u32>(render_params.y)) { return; }
+    let e = sculpt_list[t];
+    let i = u32(e.x);
+    if (i >= k.cell_count) { return; }
+    let d = e.y;
+    let s = atomicLoad(&sand[i]);
+    if (d > 0) {
+        let add = min(d, max(MAX_COLUMN_QUANTA - (bedrock[i] + s), 0));
+        atomicAdd(&sand[i], add);
+        add64(C_SCULPT_ADDED, u32(add));
+    } else if (d < 0) {
+        let take = min(-d, s);
+        atomicSub(&sand[i], take);
+        add64(C_SCULPT_REMOVED, u32(take));
+    }
 }

@@ -1,0 +1,553 @@
+//! The desert demo: the paper's scenes (Demo 1 ripples, Demo 2 stronger wind, Demo 3 sand
+//! shadow, Demo 4 vegetation cover, trunk and tussock) simulated on the GPU and drawn with
+//! the sand terrain material, grain streaks and plant visuals.
+//!
+//! ```text
+//! cargo run --release --example desert_demo                      # window
+//! cargo run --release --example desert_demo -- --scene demo3     # start with Demo 3
+//! cargo run --release --example desert_demo -- --headless --scene demo1 --seconds 60 --screenshot out/demo1.png
+//! ```
+//!
+//! Window keys: 1–5 scene, Space pause, N single step, + / − speed, P particles, O overlay,
+//! V plant visuals, H height exaggeration, R reset; left drag orbit, right drag pan, wheel zoom.
+
+use aeolian_model::{scene, Scene};
+use bevy::input::mouse::{AccumulatedMouseMotion, AccumulatedMouseScroll};
+use bevy::prelude::*;
+use bevy::render::renderer::RenderAdapterInfo;
+use bevy_aeolian::headless::{self, HeadlessOptions};
+use bevy_aeolian::plugin::{AeolianPlugin, Plant, SandClock, SandField, SandStats, SandStatus};
+use bevy_aeolian::render::{self, SandRenderPlugin, SandRenderSettings};
+use bevy_egui::{egui, EguiContexts, EguiPlugin, EguiPrimaryContextPass};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// The scenes, keys 1–5.
+const SCENES: [(&str, &str); 5] = [
+    ("demo1", "demo1_ripples.ron"),
+    ("demo2", "demo2_strong_wind.ron"),
+    ("demo3", "demo3_sand_shadow.ron"),
+    ("demo4", "demo4_vegetation_cover.ron"),
+    ("trunk", "trunk_and_tussock.ron"),
+];
+
+/// Grazing light across the crests (the wind blows along +x, ripple crests run along z).
+const SUN_ELEVATION_DEG: f32 = 12.0;
+const SUN_AZIMUTH_DEG: f32 = 0.0;
+/// Ripples are 1–3 mm high on a 2.56 m field: drawn 3× higher (H cycles 1, 3, 10).
+const VERTICAL_SCALE: f32 = 3.0;
+const SKY: Color = Color::srgb(0.62, 0.74, 0.88);
+
+const USAGE: &str = "usage: desert_demo [--scene demo1|demo2|demo3|demo4|trunk|1-5|PATH] [--substeps N] [--size WxH] [--mesh-segments N]
+                   [--fast-lighting | --pbr-lighting] [--no-particles] [--no-shadows] [--no-terrain]
+                   [--headless [--cpu-seconds C] --seconds S --screenshot PATH] [--frames N (window: quit after N frames)]
+  --vertical-scale V: height exaggeration (default 3: ripples are ~2 mm high)
+  --hq: the real-GPU look (PBR, shadows, MSAA, full mesh) even on lavapipe, for stills
+  --cpu-seconds C: first simulate C s on the CPU twin (faster than lavapipe), then S s on the GPU";
+
+struct Args {
+    scene: PathBuf,
+    headless: bool,
+    seconds: f64,
+    screenshot: Option<PathBuf>,
+    size: Option<UVec2>,
+    substeps: Option<u32>,
+    frames: Option<u32>,
+    particles: bool,
+    shadows: bool,
+    terrain: bool,
+    mesh_segments: Option<u32>,
+    lighting: Option<bool>,
+    cpu_seconds: f64,
+    /// Use the real-GPU look whatever the adapter (for stills).
+    hq: bool,
+    vertical_scale: f32,
+}
+
+fn scenes_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/scenes")
+}
+
+fn scene_path(name: &str) -> PathBuf {
+    let by_key = SCENES.iter().enumerate().find(|(i, (key, _))| *key == name || (i + 1).to_string() == name);
+    match by_key {
+        Some((_, (_, file))) => scenes_dir().join(file),
+        None => PathBuf::from(name),
+    }
+}
+
+fn parse_args() -> Result<Args, String> {
+    let mut a = Args { scene: scene_path("demo1"), headless: false, seconds: 0.0, screenshot: None, size: None, substeps: None, frames: None, particles: true, shadows: true, terrain: true, mesh_segments: None, lighting: None, cpu_seconds: 0.0, hq: false, vertical_scale: VERTICAL_SCALE };
+    let mut it = std::env::args().skip(1);
+    while let Some(flag) = it.next() {
+        let mut val = || it.next().ok_or(format!("{flag} needs a value\n{USAGE}"));
+        match flag.as_str() {
+            "--scene" => a.scene = scene_path(&val()?),
+            "--headless" => a.headless = true,
+            "--no-particles" => a.particles = false,
+            "--no-shadows" => a.shadows = false,
+            "--no-terrain" => a.terrain = false,
+            "--fast-lighting" => a.lighting = Some(true),
+            "--hq" => a.hq = true,
+            "--vertical-scale" => a.vertical_scale = val()?.parse().map_err(|e| format!("--vertical-scale: {e}"))?,
+            "--pbr-lighting" => a.lighting = Some(false),
+            "--mesh-segments" => a.mesh_segments = Some(val()?.parse().map_err(|e| format!("--mesh-segments: {e}"))?),
+            "--seconds" => a.seconds = val()?.parse().map_err(|e| format!("--seconds: {e}"))?,
+            "--cpu-seconds" => a.cpu_seconds = val()?.parse().map_err(|e| format!("--cpu-seconds: {e}"))?,
+            "--screenshot" => a.screenshot = Some(PathBuf::from(val()?)),
+            "--substeps" => a.substeps = Some(val()?.parse().map_err(|e| format!("--substeps: {e}"))?),
+            "--frames" => a.frames = Some(val()?.parse().map_err(|e| format!("--frames: {e}"))?),
+            "--size" => {
+                let v = val()?;
+                let (w, h) = v.split_once('x').ok_or(format!("--size WxH, got {v}"))?;
+                a.size = Some(UVec2::new(w.parse().map_err(|e| format!("--size: {e}"))?, h.parse().map_err(|e| format!("--size: {e}"))?));
+            }
+            "-h" | "--help" => return Err(USAGE.into()),
+            other => return Err(format!("unknown argument {other}\n{USAGE}")),
+        }
+    }
+    if !(a.vertical_scale.is_finite() && a.vertical_scale > 0.0) {
+        return Err("--vertical-scale must be a finite number > 0".into());
+    }
+    if !(a.seconds.is_finite() && a.seconds >= 0.0 && a.cpu_seconds.is_finite() && a.cpu_seconds >= 0.0) {
+        return Err("--seconds and --cpu-seconds must be finite numbers ≥ 0".into());
+    }
+    if a.headless && a.screenshot.is_none() {
+        return Err(format!("--headless needs --screenshot PATH\n{USAGE}"));
+    }
+    Ok(a)
+}
+
+/// A scene file turned into a field and its plants.
+struct LoadedScene {
+    name: String,
+    field: SandField,
+    plants: Vec<aeolian_model::PlantSpec>,
+    dt_s: f64,
+}
+
+fn load_scene(path: &Path) -> Result<LoadedScene, String> {
+    let sc = Scene::load(path).map_err(|e| e.to_string())?;
+    let base = path.parent().unwrap_or(Path::new("."));
+    let field = SandField::from_scene(&sc, base).map_err(|e| e.to_string())?;
+    Ok(LoadedScene { name: sc.name.clone(), field, plants: sc.plants.clone(), dt_s: sc.dt_s })
+}
+
+/// Defaults that keep the demo interactive. On lavapipe (the GPU is a CPU) the forward pass
+/// costs ~0.3 µs per pixel whatever the shading, so it gets a smaller window, no MSAA, the
+/// fast terrain lighting, a 64-segment mesh (the fragment normals keep the ripples lit at
+/// grid resolution) and 2 simulation steps per frame; a real GPU gets 8 steps and full PBR
+/// (numbers in docs/benchmarks.md).
+struct Profile {
+    substeps: u32,
+    mesh_segments: u32,
+    particle_density: f32,
+    fast_lighting: bool,
+    msaa: Msaa,
+    /// Window size when none was asked for.
+    window: UVec2,
+}
+
+fn profile_for(adapter: &str) -> Profile {
+    if adapter.to_lowercase().contains("llvmpipe") {
+        Profile { substeps: 2, mesh_segments: 64, particle_density: 0.5, fast_lighting: true, msaa: Msaa::Off, window: UVec2::new(960, 540) }
+    } else {
+        Profile { substeps: 8, mesh_segments: 512, particle_density: 1.0, fast_lighting: false, msaa: Msaa::Sample4, window: UVec2::new(1280, 720) }
+    }
+}
+
+/// An orbit camera around `focus`.
+#[derive(Component, Clone, Copy, Debug)]
+struct OrbitCamera {
+    focus: Vec3,
+    yaw: f32,
+    pitch: f32,
+    distance: f32,
+}
+
+impl OrbitCamera {
+    /// Looking at the domain's centre from its +z side, 30° down.
+    fn framing(field: &SandField) -> Self {
+        let p = &field.params;
+        let size = Vec2::new(p.width as f32, p.height as f32) * p.cell_size_m as f32;
+        Self { focus: Vec3::new(size.x / 2.0, 0.0, size.y / 2.0), yaw: 0.0, pitch: 35f32.to_radians(), distance: 0.75 * size.max_element() }
+    }
+
+    fn transform(&self) -> Transform {
+        let dir = Vec3::new(self.yaw.sin() * self.pitch.cos(), self.pitch.sin(), self.yaw.cos() * self.pitch.cos());
+        Transform::from_translation(self.focus + dir * self.distance).looking_at(self.focus, Vec3::Y)
+    }
+}
+
+/// Spawns the sun and the scene's plants (plants of a previous scene are removed first).
+fn spawn_scene_contents(world: &mut World, loaded: &LoadedScene) {
+    let old: Vec<Entity> = world.query_filtered::<Entity, With<Plant>>().iter(world).collect();
+    for e in old {
+        world.despawn(e);
+    }
+    for s in &loaded.plants {
+        world.spawn(Plant::from_spec(s));
+    }
+}
+
+fn main() {
+    let args = match parse_args() {
+        Ok(a) => a,
+        Err(e) => {
+            eprintln!("{e}");
+            std::process::exit(2);
+        }
+    };
+    let result = if args.headless { run_headless(&args) } else { run_window(&args) };
+    if let Err(e) = result {
+        eprintln!("desert_demo: {e}");
+        std::process::exit(1);
+    }
+}
+
+/// `--headless`: simulate `--seconds`, time a few frames at the interactive defaults, and save
+/// the view as PNG.
+fn run_headless(args: &Args) -> Result<(), String> {
+    let mut loaded = load_scene(&args.scene)?;
+    if args.cpu_seconds > 0.0 {
+        // The CPU twin is statistically the same simulation (tests/gpu: flux ratio 1.000) and
+        // ~4× faster than lavapipe; its bed becomes the GPU field's starting bed.
+        let t = Instant::now();
+        let mut sim = aeolian_model::CpuSimulation::new(&loaded.field.params, loaded.field.initial_bed.clone()).map_err(|e| e.to_string())?;
+        sim.set_plants(&loaded.plants).map_err(|e| e.to_string())?;
+        let steps = (args.cpu_seconds / loaded.dt_s).round() as u64;
+        let mut done = 0u64;
+        while done < steps {
+            let n = (steps - done).min(2000);
+            sim.run_steps(n as u32);
+            done += n;
+            eprintln!("  CPU {:.0} s simulated, {:.0} s wall", done as f64 * loaded.dt_s, t.elapsed().as_secs_f64());
+        }
+        // Grains still in the air land where they are, so no sand is lost in the hand-over.
+        let mut bed = sim.bed.clone();
+        let k = *sim.kernel();
+        for g in sim.particles.iter().filter(|g| g.flags != aeolian_model::passes::FREE) {
+            bed.sand_q[aeolian_model::passes::cell_of(&k, g.pos)] += 1;
+        }
+        if bed.total_sand() != sim.total_sand() {
+            return Err(format!("hand-over lost sand: {} → {}", sim.total_sand(), bed.total_sand()));
+        }
+        loaded.field.initial_bed = bed;
+    }
+    let mut app = headless::build_app(&HeadlessOptions { substeps_per_frame: 100, log: false, render: true })?;
+    let adapter = app.world().get_resource::<RenderAdapterInfo>().map(|a| a.0.name.clone()).unwrap_or_default();
+    let profile = if args.hq { Profile { substeps: profile_for(&adapter).substeps, ..profile_for("") } } else { profile_for(&adapter) };
+    app.insert_resource(SandRenderSettings { max_mesh_segments: args.mesh_segments.unwrap_or(profile.mesh_segments), particles: args.particles, terrain: args.terrain, vertical_scale: args.vertical_scale, ..default() });
+    app.world_mut().resource_mut::<SandRenderSettings>().particle_look.density = profile.particle_density;
+    app.world_mut().resource_mut::<SandRenderSettings>().terrain_look.fast_lighting = args.lighting.unwrap_or(profile.fast_lighting) as u32;
+    spawn_scene_contents(app.world_mut(), &loaded);
+    let mut sun = render::sun(SUN_ELEVATION_DEG, SUN_AZIMUTH_DEG, 15_000.0);
+    sun.0.shadow_maps_enabled = args.shadows;
+    app.world_mut().spawn(sun);
+    app.insert_resource(ClearColor(SKY));
+    let size = args.size.unwrap_or(profile.window);
+    let target = headless::image_target(&mut app, size);
+    let orbit = OrbitCamera::framing(&loaded.field);
+    app.world_mut().spawn((Camera3d::default(), profile.msaa, headless::image_render_target(&target), orbit.transform(), orbit));
+    if let SandStatus::Invalid(e) = headless::start(&mut app, loaded.field.clone()) {
+        return Err(format!("scene refused: {e}"));
+    }
+    let steps = (args.seconds / loaded.dt_s).round() as u64;
+    eprintln!("{}: {steps} steps of {} s on {adapter}", loaded.name, loaded.dt_s);
+    let t = Instant::now();
+    let mut next = 0.0;
+    headless::run_steps(&mut app, steps, |d| {
+        let f = d as f64 / steps.max(1) as f64;
+        if f >= next {
+            eprintln!("  {:>3.0} %  {:.0} s simulated, {:.0} s wall", f * 100.0, d as f64 * loaded.dt_s, t.elapsed().as_secs_f64());
+            next += 0.1;
+        }
+    })?;
+    let sim_wall = t.elapsed().as_secs_f64();
+    // Frame time at the interactive defaults (simulation steps + drawing), over 10 frames.
+    let substeps = args.substeps.unwrap_or(profile.substeps);
+    {
+        let mut clock = app.world_mut().resource_mut::<SandClock>();
+        clock.substeps_per_frame = substeps;
+        clock.remaining_steps = None;
+    }
+    headless::frame(&mut app);
+    let t = Instant::now();
+    let n = 10;
+    for _ in 0..n {
+        headless::frame(&mut app);
+    }
+    let frame_ms = t.elapsed().as_secs_f64() * 1e3 / n as f64;
+    app.world_mut().resource_mut::<SandClock>().remaining_steps = Some(0);
+    let img = headless::capture(&mut app, &target)?;
+    let path = args.screenshot.as_ref().expect("checked in parse_args");
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+    }
+    img.try_into_dynamic().map_err(|e| format!("screenshot: {e}"))?.to_rgb8().save(path).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+    let st = headless::stats(&app);
+    let c = st.stats.counters;
+    let sim_s = st.stats.step as f64 * loaded.dt_s;
+    let flux = scene::mean_flux(&loaded.field.params, c.flux_pos_um, c.flux_neg_um, sim_s);
+    let total = st.stats.counters.airborne();
+    eprintln!(
+        "wrote {}: t = {sim_s:.1} s simulated in {sim_wall:.1} s wall; frame {frame_ms:.1} ms at {substeps} steps/frame, {}×{} px; airborne {total}; mean flux {flux:.3e} kg/m/s; throttled {}",
+        path.display(),
+        size.x,
+        size.y,
+        c.throttled
+    );
+    Ok(())
+}
+
+/// Live state of the windowed demo.
+#[derive(Resource)]
+struct Demo {
+    scene: usize,
+    loaded: LoadedScene,
+    frame_ms: f64,
+    flux: FluxWindow,
+    quit_after: Option<u32>,
+    frames: u32,
+    profile_applied: bool,
+    substeps_arg: Option<u32>,
+    size_arg: Option<UVec2>,
+}
+
+/// Flux over the last ≥ 1 s of simulated time, from the GPU counters.
+#[derive(Default)]
+struct FluxWindow {
+    samples: std::collections::VecDeque<(u64, u64, u64)>,
+    value: f64,
+}
+
+impl FluxWindow {
+    fn push(&mut self, step: u64, pos: u64, neg: u64, field: &SandField, dt: f64) {
+        if self.samples.back().is_some_and(|s| s.0 >= step) {
+            if self.samples.back().is_some_and(|s| s.0 > step) {
+                self.samples.clear();
+            }
+            return;
+        }
+        self.samples.push_back((step, pos, neg));
+        while self.samples.len() > 2 && (step - self.samples[1].0) as f64 * dt >= 1.0 {
+            self.samples.pop_front();
+        }
+        if let (Some(a), Some(b)) = (self.samples.front(), self.samples.back()) {
+            let secs = (b.0 - a.0) as f64 * dt;
+            self.value = scene::mean_flux(&field.params, b.1 - a.1, b.2.saturating_sub(a.2), secs);
+        }
+    }
+}
+
+fn run_window(args: &Args) -> Result<(), String> {
+    headless::check_vulkan_available()?;
+    let loaded = load_scene(&args.scene)?;
+    let scene = SCENES.iter().position(|(_, f)| args.scene.ends_with(f)).unwrap_or(0);
+    let mut app = App::new();
+    app.add_plugins(DefaultPlugins.set(WindowPlugin {
+        primary_window: Some(Window { title: "bevy_aeolian — desert demo".into(), resolution: args.size.map(|s| (s.x, s.y)).unwrap_or((1280, 720)).into(), ..default() }),
+        ..default()
+    }))
+    .add_plugins((AeolianPlugin, SandRenderPlugin))
+    .add_plugins(EguiPlugin::default())
+    .insert_resource(ClearColor(SKY))
+    .insert_resource(SandRenderSettings { vertical_scale: args.vertical_scale, ..default() })
+    .insert_resource(loaded.field.clone())
+    .insert_resource(Demo { scene, loaded, frame_ms: 0.0, flux: FluxWindow::default(), quit_after: args.frames, frames: 0, profile_applied: false, substeps_arg: args.substeps, size_arg: args.size })
+    .add_systems(Startup, setup_window_scene)
+    .add_systems(Update, (apply_profile, keys, orbit_controls, track_stats, quit_after_frames))
+    .add_systems(EguiPrimaryContextPass, status_line);
+    app.run();
+    Ok(())
+}
+
+fn setup_window_scene(world: &mut World) {
+    let demo = world.remove_resource::<Demo>().expect("demo state");
+    spawn_scene_contents(world, &demo.loaded);
+    world.spawn(render::sun(SUN_ELEVATION_DEG, SUN_AZIMUTH_DEG, 15_000.0));
+    let orbit = OrbitCamera::framing(&demo.loaded.field);
+    world.spawn((Camera3d::default(), orbit.transform(), orbit));
+    world.insert_resource(demo);
+}
+
+/// Picks substeps, mesh resolution and streak density for the adapter (once).
+fn apply_profile(
+    mut demo: ResMut<Demo>,
+    adapter: Option<Res<RenderAdapterInfo>>,
+    mut clock: ResMut<SandClock>,
+    mut settings: ResMut<SandRenderSettings>,
+    mut commands: Commands,
+    cams: Query<Entity, With<OrbitCamera>>,
+    mut windows: Query<&mut Window>,
+) {
+    if demo.profile_applied {
+        return;
+    }
+    let Some(adapter) = adapter else { return };
+    let p = profile_for(&adapter.0.name);
+    clock.substeps_per_frame = demo.substeps_arg.unwrap_or(p.substeps);
+    settings.max_mesh_segments = p.mesh_segments;
+    settings.particle_look.density = p.particle_density;
+    settings.terrain_look.fast_lighting = p.fast_lighting as u32;
+    for c in &cams {
+        commands.entity(c).insert(p.msaa);
+    }
+    if demo.size_arg.is_none() {
+        for mut w in &mut windows {
+            w.resolution.set(p.window.x as f32, p.window.y as f32);
+        }
+    }
+    demo.profile_applied = true;
+    info!("desert_demo: adapter {}, {} steps per frame, mesh ≤ {} segments", adapter.0.name, clock.substeps_per_frame, p.mesh_segments);
+}
+
+fn switch_scene(world: &mut World, index: usize) {
+    let path = scenes_dir().join(SCENES[index].1);
+    match load_scene(&path) {
+        Ok(loaded) => {
+            spawn_scene_contents(world, &loaded);
+            world.insert_resource(loaded.field.clone());
+            let orbit = OrbitCamera::framing(&loaded.field);
+            let cams: Vec<Entity> = world.query_filtered::<Entity, With<OrbitCamera>>().iter(world).collect();
+            for c in cams {
+                world.entity_mut(c).insert((orbit, orbit.transform()));
+            }
+            let mut demo = world.resource_mut::<Demo>();
+            demo.scene = index;
+            demo.loaded = loaded;
+            demo.flux = FluxWindow::default();
+        }
+        Err(e) => error!("desert_demo: {e}"),
+    }
+}
+
+fn keys(world: &mut World) {
+    let input = world.resource::<ButtonInput<KeyCode>>().clone();
+    let scene_keys = [KeyCode::Digit1, KeyCode::Digit2, KeyCode::Digit3, KeyCode::Digit4, KeyCode::Digit5];
+    if let Some(i) = scene_keys.iter().position(|k| input.just_pressed(*k)) {
+        switch_scene(world, i);
+        return;
+    }
+    if input.just_pressed(KeyCode::KeyR) {
+        let field = world.resource::<Demo>().loaded.field.clone();
+        let loaded_plants = world.resource::<Demo>().loaded.plants.clone();
+        let old: Vec<Entity> = world.query_filtered::<Entity, With<Plant>>().iter(world).collect();
+        for e in old {
+            world.despawn(e);
+        }
+        for s in &loaded_plants {
+            world.spawn(Plant::from_spec(s));
+        }
+        world.insert_resource(field);
+        world.resource_mut::<Demo>().flux = FluxWindow::default();
+    }
+    let mut clock = world.resource_mut::<SandClock>();
+    if input.just_pressed(KeyCode::Space) {
+        clock.paused = !clock.paused;
+    }
+    if input.just_pressed(KeyCode::KeyN) {
+        clock.single_step();
+    }
+    if input.just_pressed(KeyCode::Equal) || input.just_pressed(KeyCode::NumpadAdd) {
+        clock.time_scale = (clock.time_scale * 2.0).min(64.0);
+    }
+    if input.just_pressed(KeyCode::Minus) || input.just_pressed(KeyCode::NumpadSubtract) {
+        clock.time_scale = (clock.time_scale / 2.0).max(1.0 / 64.0);
+    }
+    let mut settings = world.resource_mut::<SandRenderSettings>();
+    if input.just_pressed(KeyCode::KeyP) {
+        settings.particles = !settings.particles;
+    }
+    if input.just_pressed(KeyCode::KeyO) {
+        settings.overlay = settings.overlay.next();
+    }
+    if input.just_pressed(KeyCode::KeyV) {
+        settings.plant_visuals = !settings.plant_visuals;
+    }
+    if input.just_pressed(KeyCode::KeyH) {
+        settings.vertical_scale = match settings.vertical_scale {
+            v if v < 2.0 => 3.0,
+            v if v < 5.0 => 10.0,
+            _ => 1.0,
+        };
+    }
+}
+
+fn orbit_controls(
+    buttons: Res<ButtonInput<MouseButton>>,
+    motion: Res<AccumulatedMouseMotion>,
+    scroll: Res<AccumulatedMouseScroll>,
+    wants: Option<Res<bevy_egui::input::EguiWantsInput>>,
+    mut cams: Query<(&mut OrbitCamera, &mut Transform)>,
+) {
+    if wants.is_some_and(|w| w.wants_any_pointer_input()) {
+        return;
+    }
+    for (mut orbit, mut tf) in &mut cams {
+        let before = *orbit;
+        let d = motion.delta;
+        if buttons.pressed(MouseButton::Left) {
+            orbit.yaw -= d.x * 0.005;
+            orbit.pitch = (orbit.pitch + d.y * 0.005).clamp(0.05, 1.55);
+        }
+        if buttons.pressed(MouseButton::Right) || buttons.pressed(MouseButton::Middle) {
+            let right = tf.right().as_vec3();
+            let fwd = Vec3::new(-orbit.yaw.sin(), 0.0, -orbit.yaw.cos());
+            let s = orbit.distance * 0.0015;
+            orbit.focus += (-right * d.x + fwd * d.y) * s;
+        }
+        if scroll.delta.y != 0.0 {
+            orbit.distance = (orbit.distance * (1.0 - 0.1 * scroll.delta.y.clamp(-5.0, 5.0))).clamp(0.02, 50.0);
+        }
+        if orbit.yaw != before.yaw || orbit.pitch != before.pitch || orbit.focus != before.focus || orbit.distance != before.distance {
+            *tf = orbit.transform();
+        }
+    }
+}
+
+fn track_stats(time: Res<Time>, stats: Res<SandStats>, mut demo: ResMut<Demo>) {
+    let ms = time.delta_secs_f64() * 1e3;
+    demo.frame_ms = if demo.frame_ms == 0.0 { ms } else { 0.9 * demo.frame_ms + 0.1 * ms };
+    let c = stats.stats.counters;
+    let dt = demo.loaded.dt_s;
+    let field = demo.loaded.field.clone();
+    demo.flux.push(stats.stats.step, c.flux_pos_um, c.flux_neg_um, &field, dt);
+}
+
+fn quit_after_frames(mut demo: ResMut<Demo>, mut exit: MessageWriter<AppExit>) {
+    demo.frames += 1;
+    if demo.quit_after.is_some_and(|n| demo.frames >= n) {
+        info!("desert_demo: {} frames, frame time {:.1} ms", demo.frames, demo.frame_ms);
+        exit.write(AppExit::Success);
+    }
+}
+
+fn status_line(mut contexts: EguiContexts, demo: Res<Demo>, stats: Res<SandStats>, clock: Res<SandClock>, status: Res<SandStatus>, settings: Res<SandRenderSettings>) -> Result {
+    let ctx = contexts.ctx_mut()?;
+    let st = &stats.stats;
+    let sim_s = st.step as f64 * demo.loaded.dt_s;
+    let state = match &*status {
+        SandStatus::Running { .. } if clock.paused => "paused".to_string(),
+        SandStatus::Running { .. } => format!("×{} ({} steps/frame)", clock.time_scale, clock.substeps_per_frame),
+        SandStatus::Invalid(e) => format!("refused: {e}"),
+        SandStatus::Idle => "idle".into(),
+    };
+    egui::Area::new(egui::Id::new("aeolian status")).anchor(egui::Align2::LEFT_TOP, [8.0, 8.0]).show(ctx, |ui| {
+        egui::Frame::popup(ui.style()).show(ui, |ui| {
+            ui.label(egui::RichText::new(format!("[{}] {}", demo.scene + 1, demo.loaded.name)).strong());
+            ui.label(format!(
+                "frame {:.1} ms · t = {:.1} s {} · airborne {} · flux {:.2e} kg/m/s · throttled {} · overlay {}",
+                demo.frame_ms,
+                sim_s,
+                state,
+                st.counters.airborne(),
+                demo.flux.value,
+                st.counters.throttled,
+                settings.overlay.name()
+            ));
+            ui.label("1–5 scene · Space pause · N step · +/− speed · P particles · O overlay · V plants · H height ×1/3/10 · R reset · drag/wheel camera");
+        });
+    });
+    Ok(())
+}
