@@ -8,7 +8,7 @@
 //! cargo run --release --example desert_demo -- --headless --scene demo1 --seconds 60 --screenshot out/demo1.png
 //! ```
 //!
-//! Window keys: 1–5 scene, Space pause, N single step, + / − speed, P particles, O overlay,
+//! Window keys: F2 editor (plants, wind, sculpting, files; see docs/editor.md), 1–5 scene, Space pause, N single step, + / − speed, P particles, O overlay,
 //! V plant visuals, H height exaggeration, R reset; left drag orbit, right drag pan, wheel zoom.
 
 use aeolian_model::{scene, Scene};
@@ -18,6 +18,8 @@ use bevy::render::renderer::RenderAdapterInfo;
 use bevy_aeolian::headless::{self, HeadlessOptions};
 use bevy_aeolian::plugin::{AeolianPlugin, Plant, SandClock, SandField, SandStats, SandStatus};
 use bevy_aeolian::render::{self, SandRenderPlugin, SandRenderSettings};
+use bevy_aeolian::editor::ui::{EditorUi, SandEditorPlugin};
+use bevy_aeolian::editor::{EditorHistory, EditorScene};
 use bevy_egui::{egui, EguiContexts, EguiPlugin, EguiPrimaryContextPass};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -124,13 +126,14 @@ struct LoadedScene {
     field: SandField,
     plants: Vec<aeolian_model::PlantSpec>,
     dt_s: f64,
+    duration_s: f64,
 }
 
 fn load_scene(path: &Path) -> Result<LoadedScene, String> {
     let sc = Scene::load(path).map_err(|e| e.to_string())?;
     let base = path.parent().unwrap_or(Path::new("."));
     let field = SandField::from_scene(&sc, base).map_err(|e| e.to_string())?;
-    Ok(LoadedScene { name: sc.name.clone(), field, plants: sc.plants.clone(), dt_s: sc.dt_s })
+    Ok(LoadedScene { name: sc.name.clone(), field, plants: sc.plants.clone(), dt_s: sc.dt_s, duration_s: sc.duration_s })
 }
 
 /// Defaults that keep the demo interactive. On lavapipe (the GPU is a CPU) the forward pass
@@ -185,8 +188,16 @@ fn spawn_scene_contents(world: &mut World, loaded: &LoadedScene) {
     for e in old {
         world.despawn(e);
     }
-    for s in &loaded.plants {
-        world.spawn(Plant::from_spec(s));
+    if world.get_resource::<EditorHistory>().is_some() {
+        *world.resource_mut::<EditorHistory>() = EditorHistory::default();
+        for s in &loaded.plants {
+            let id = bevy_aeolian::editor::new_plant_id(world);
+            world.spawn((Plant::from_spec(s), id));
+        }
+    } else {
+        for s in &loaded.plants {
+            world.spawn(Plant::from_spec(s));
+        }
     }
 }
 
@@ -234,7 +245,7 @@ fn run_headless(args: &Args) -> Result<(), String> {
         }
         loaded.field.initial_bed = bed;
     }
-    let mut app = headless::build_app(&HeadlessOptions { substeps_per_frame: 100, log: false, render: true })?;
+    let mut app = headless::build_app(&HeadlessOptions { substeps_per_frame: 100, log: false, render: true, editor: false })?;
     let adapter = app.world().get_resource::<RenderAdapterInfo>().map(|a| a.0.name.clone()).unwrap_or_default();
     let profile = if args.hq { Profile { substeps: profile_for(&adapter).substeps, ..profile_for("") } } else { profile_for(&adapter) };
     app.insert_resource(SandRenderSettings { max_mesh_segments: args.mesh_segments.unwrap_or(profile.mesh_segments), particles: args.particles, terrain: args.terrain, vertical_scale: args.vertical_scale, ..default() });
@@ -351,6 +362,7 @@ fn run_window(args: &Args) -> Result<(), String> {
     }))
     .add_plugins((AeolianPlugin, SandRenderPlugin))
     .add_plugins(EguiPlugin::default())
+    .add_plugins(SandEditorPlugin)
     .insert_resource(ClearColor(SKY))
     .insert_resource(SandRenderSettings { vertical_scale: args.vertical_scale, ..default() })
     .insert_resource(loaded.field.clone())
@@ -365,6 +377,7 @@ fn run_window(args: &Args) -> Result<(), String> {
 fn setup_window_scene(world: &mut World) {
     let demo = world.remove_resource::<Demo>().expect("demo state");
     spawn_scene_contents(world, &demo.loaded);
+    world.insert_resource(EditorScene { name: demo.loaded.name.clone(), duration_s: demo.loaded.duration_s });
     world.spawn(render::sun(SUN_ELEVATION_DEG, SUN_AZIMUTH_DEG, 15_000.0));
     let orbit = OrbitCamera::framing(&demo.loaded.field);
     world.spawn((Camera3d::default(), orbit.transform(), orbit));
@@ -408,6 +421,7 @@ fn switch_scene(world: &mut World, index: usize) {
         Ok(loaded) => {
             spawn_scene_contents(world, &loaded);
             world.insert_resource(loaded.field.clone());
+            world.insert_resource(EditorScene { name: loaded.name.clone(), duration_s: loaded.duration_s });
             let orbit = OrbitCamera::framing(&loaded.field);
             let cams: Vec<Entity> = world.query_filtered::<Entity, With<OrbitCamera>>().iter(world).collect();
             for c in cams {
@@ -423,6 +437,9 @@ fn switch_scene(world: &mut World, index: usize) {
 }
 
 fn keys(world: &mut World) {
+    if world.get_resource::<bevy_egui::input::EguiWantsInput>().is_some_and(|w| w.wants_any_keyboard_input()) {
+        return;
+    }
     let input = world.resource::<ButtonInput<KeyCode>>().clone();
     let scene_keys = [KeyCode::Digit1, KeyCode::Digit2, KeyCode::Digit3, KeyCode::Digit4, KeyCode::Digit5];
     if let Some(i) = scene_keys.iter().position(|k| input.just_pressed(*k)) {
@@ -432,13 +449,8 @@ fn keys(world: &mut World) {
     if input.just_pressed(KeyCode::KeyR) {
         let field = world.resource::<Demo>().loaded.field.clone();
         let loaded_plants = world.resource::<Demo>().loaded.plants.clone();
-        let old: Vec<Entity> = world.query_filtered::<Entity, With<Plant>>().iter(world).collect();
-        for e in old {
-            world.despawn(e);
-        }
-        for s in &loaded_plants {
-            world.spawn(Plant::from_spec(s));
-        }
+        let loaded = LoadedScene { name: String::new(), field: field.clone(), plants: loaded_plants, dt_s: 0.0, duration_s: 0.0 };
+        spawn_scene_contents(world, &loaded);
         world.insert_resource(field);
         world.resource_mut::<Demo>().flux = FluxWindow::default();
     }
@@ -479,19 +491,24 @@ fn orbit_controls(
     motion: Res<AccumulatedMouseMotion>,
     scroll: Res<AccumulatedMouseScroll>,
     wants: Option<Res<bevy_egui::input::EguiWantsInput>>,
+    editor: Option<Res<EditorUi>>,
     mut cams: Query<(&mut OrbitCamera, &mut Transform)>,
 ) {
     if wants.is_some_and(|w| w.wants_any_pointer_input()) {
         return;
     }
+    // With the editor open the left button belongs to its tools: orbit with the right one,
+    // pan with the middle one.
+    let editing = editor.is_some_and(|e| e.open);
+    let (rotate, pan) = if editing { (MouseButton::Right, MouseButton::Middle) } else { (MouseButton::Left, MouseButton::Right) };
     for (mut orbit, mut tf) in &mut cams {
         let before = *orbit;
         let d = motion.delta;
-        if buttons.pressed(MouseButton::Left) {
+        if buttons.pressed(rotate) {
             orbit.yaw -= d.x * 0.005;
             orbit.pitch = (orbit.pitch + d.y * 0.005).clamp(0.05, 1.55);
         }
-        if buttons.pressed(MouseButton::Right) || buttons.pressed(MouseButton::Middle) {
+        if buttons.pressed(pan) || (!editing && buttons.pressed(MouseButton::Middle)) {
             let right = tf.right().as_vec3();
             let fwd = Vec3::new(-orbit.yaw.sin(), 0.0, -orbit.yaw.cos());
             let s = orbit.distance * 0.0015;
@@ -546,7 +563,7 @@ fn status_line(mut contexts: EguiContexts, demo: Res<Demo>, stats: Res<SandStats
                 st.counters.throttled,
                 settings.overlay.name()
             ));
-            ui.label("1–5 scene · Space pause · N step · +/− speed · P particles · O overlay · V plants · H height ×1/3/10 · R reset · drag/wheel camera");
+            ui.label("F2 editor · 1–5 scene · Space pause · N step · +/− speed · P particles · O overlay · V plants · H height ×1/3/10 · R reset · drag/wheel camera");
         });
     });
     Ok(())

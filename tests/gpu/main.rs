@@ -10,6 +10,7 @@ use bevy_aeolian::headless::{self, HeadlessOptions};
 use bevy_aeolian::plugin::{SandField, SandStatus};
 use std::time::Instant;
 
+mod editor;
 mod render;
 
 struct GpuRun {
@@ -373,7 +374,11 @@ fn rng_and_entrainment_match_cpu_exactly() {
 }
 
 fn main() {
-    let tests: [(&str, fn()); 14] = [
+    let tests: [(&str, fn()); 18] = [
+        ("placement_lands_on_the_displaced_bump", editor::placement_lands_on_the_displaced_bump),
+        ("save_load_round_trip_is_exact", editor::save_load_round_trip_is_exact),
+        ("plant_edit_and_undo_restore_the_wind_field", editor::plant_edit_and_undo_restore_the_wind_field),
+        ("sculpt_strokes_keep_the_sand_balance", editor::sculpt_strokes_keep_the_sand_balance),
         ("terrain_displacement_matches_heights", render::terrain_displacement_matches_heights),
         ("lit_terrain_and_streaks_render", render::lit_terrain_and_streaks_render),
         ("random_valid_scenes_conserve_on_gpu", random_valid_scenes_conserve_on_gpu),

@@ -10,7 +10,7 @@ use bevy_aeolian::plugin::{SandField, SandStatus};
 use bevy_aeolian::render::{self, SandOverlay, SandRenderSettings, SandTerrain};
 
 fn render_app(substeps: u32) -> App {
-    headless::build_app(&HeadlessOptions { substeps_per_frame: substeps, log: std::env::var_os("AEOLIAN_LOG").is_some(), render: true }).unwrap_or_else(|e| panic!("{e}"))
+    headless::build_app(&HeadlessOptions { substeps_per_frame: substeps, log: std::env::var_os("AEOLIAN_LOG").is_some(), render: true, ..Default::default() }).unwrap_or_else(|e| panic!("{e}"))
 }
 
 fn srgb_to_linear(b: u8) -> f32 {

@@ -361,6 +361,14 @@ impl GpuSandEngine {
         self.heights_dirty = true;
     }
 
+    /// Replaces the settings of the running field (same grid, capacity and quantum: the
+    /// plugin checks) without touching the bed, the grains or the counters. Vegetation must be
+    /// set again afterwards ([`Self::set_vegetation`]).
+    pub fn retune(&mut self, queue: &RenderQueue, setup: RunSetup) {
+        self.setup = setup;
+        queue.write_buffer(&self.kernel_buf, 0, bytemuck::bytes_of(&self.setup.kernel));
+    }
+
     /// Records `n` simulation steps. `saltation` false skips entrain/advance/deposit (the
     /// caller knows no cell can entrain and nothing is airborne).
     pub fn record_steps(&mut self, encoder: &mut CommandEncoder, n: u32, saltation: bool) {

@@ -49,11 +49,13 @@ pub struct HeadlessOptions {
     pub log: bool,
     /// Also add [`SandRenderPlugin`] (terrain, streaks, plant visuals) for image renders.
     pub render: bool,
+    /// Also add the editor's core ([`crate::editor::SandEditorCorePlugin`], no UI).
+    pub editor: bool,
 }
 
 impl Default for HeadlessOptions {
     fn default() -> Self {
-        Self { substeps_per_frame: 64, log: false, render: false }
+        Self { substeps_per_frame: 64, log: false, render: false, editor: false }
     }
 }
 
@@ -79,6 +81,9 @@ pub fn build_app(opts: &HeadlessOptions) -> Result<App, String> {
     app.add_plugins(AeolianPlugin);
     if opts.render {
         app.add_plugins(SandRenderPlugin);
+    }
+    if opts.editor {
+        app.add_plugins(crate::editor::SandEditorCorePlugin);
     }
     let mut clock = SandClock::default();
     clock.substeps_per_frame = opts.substeps_per_frame;

@@ -12,6 +12,7 @@
 //!     .run();
 //! ```
 
+pub mod editor;
 pub mod gpu;
 pub mod headless;
 pub mod plugin;

@@ -224,6 +224,35 @@ pub struct SandControl {
     pub textures: SandTextures,
     /// Sculpt requests to apply this frame (merged, one per cell).
     pub sculpt: Option<Arc<Vec<(u32, i32)>>>,
+    /// Live settings change of the running field (see [`SandRetune`]).
+    pub retune_generation: u32,
+    pub retune: Option<Arc<RunSetup>>,
+}
+
+/// Changes the running field's settings live, keeping its bed and the grains in the air: set
+/// `request`; the outcome lands in `result`. Wind (u*, direction), grain diameter, roughness,
+/// repose angle, flux and threshold laws, splash and drag settings apply at once; settings
+/// that size or seed the buffers (grid, cell size, time step, particle budget, seed, sand
+/// quantum) are refused with the reason (they need a restart: change [`SandField`]).
+#[derive(Resource, Clone, Debug, Default)]
+pub struct SandRetune {
+    pub request: Option<SandParams>,
+    pub result: Option<Result<(), ParamError>>,
+    /// Bumped on every applied change.
+    pub generation: u32,
+}
+
+/// Why `new` cannot replace `old` live, if it cannot.
+pub fn restart_needed(old: &SandParams, new: &SandParams) -> Option<ParamError> {
+    let fixed: [(&str, bool); 6] = [
+        ("grid", old.width != new.width || old.height != new.height),
+        ("cell_size_m", old.cell_size_m != new.cell_size_m),
+        ("dt_s", old.dt_s != new.dt_s),
+        ("max_particles", old.max_particles != new.max_particles),
+        ("seed", old.seed != new.seed),
+        ("advanced.sand_quantum_m", old.advanced.sand_quantum_m != new.advanced.sand_quantum_m),
+    ];
+    fixed.iter().find(|(_, changed)| *changed).map(|(field, _)| ParamError { field: field.to_string(), message: "sizes or seeds the GPU buffers: applies on reset".into() })
 }
 
 /// Queue of sculpt requests for the running field: (cell, quanta) pairs from
@@ -253,6 +282,7 @@ pub struct RenderSandState {
     sender: Sender<SandMessage>,
     /// Field image texture the render field was last copied into.
     field_target: Option<TextureId>,
+    retune_generation: u32,
 }
 
 impl Plugin for AeolianPlugin {
@@ -267,15 +297,16 @@ impl Plugin for AeolianPlugin {
             .init_resource::<SandVegetation>()
             .init_resource::<SandTextures>()
             .init_resource::<SandSculpt>()
+            .init_resource::<SandRetune>()
             .insert_resource(SandInbox(Mutex::new(rx)))
             .add_systems(PreUpdate, receive_results)
-            .add_systems(PostUpdate, (start_field, bake_plants, drive_clock).chain().after(TransformSystems::Propagate));
+            .add_systems(PostUpdate, (start_field, retune_field, bake_plants, drive_clock).chain().after(TransformSystems::Propagate));
         let Some(render_app) = app.get_sub_app_mut(RenderApp) else {
             warn!("bevy_aeolian: no RenderApp (rendering disabled); the GPU simulation will not run");
             return;
         };
         render_app
-            .insert_resource(RenderSandState { engine: None, generation: 0, vegetation_generation: 0, sender: tx, field_target: None })
+            .insert_resource(RenderSandState { engine: None, generation: 0, vegetation_generation: 0, sender: tx, field_target: None, retune_generation: 0 })
             .init_resource::<SandControl>()
             .add_systems(ExtractSchedule, extract_control)
             .add_systems(Render, prepare_engine.in_set(RenderSystems::PrepareResources))
@@ -330,9 +361,39 @@ fn start_field(
     }
 }
 
-/// Re-bakes the wind field when a plant was added, changed, moved or removed, or the field
-/// restarted.
+/// Applies a [`SandRetune`] request to the running field.
+fn retune_field(mut retune: ResMut<SandRetune>, field: Option<ResMut<SandField>>, status: Res<SandStatus>, mut control: ResMut<SandControl>, mut stats: ResMut<SandStats>) {
+    let Some(new) = retune.request.take() else { return };
+    let Some(mut field) = field else {
+        retune.result = Some(Err(ParamError { field: "field".into(), message: "no sand field is running".into() }));
+        return;
+    };
+    if !matches!(*status, SandStatus::Running { .. }) {
+        retune.result = Some(Err(ParamError { field: "field".into(), message: "the field is not running".into() }));
+        return;
+    }
+    if let Some(e) = restart_needed(&field.params, &new) {
+        retune.result = Some(Err(e));
+        return;
+    }
+    match RunSetup::new(&new, &field.initial_bed) {
+        Err(e) => retune.result = Some(Err(e)),
+        Ok(setup) => {
+            // Not a restart: the bed and the grains in the air stay.
+            field.bypass_change_detection().params = new;
+            stats.setup = Some(setup.clone());
+            control.retune = Some(Arc::new(setup));
+            control.retune_generation += 1;
+            retune.generation += 1;
+            retune.result = Some(Ok(()));
+        }
+    }
+}
+
+/// Re-bakes the wind field when a plant was added, changed, moved or removed, the field
+/// restarted, or its settings changed live.
 fn bake_plants(
+    retune: Res<SandRetune>,
     field: Option<Res<SandField>>,
     status: Res<SandStatus>,
     changed: Query<(), (With<Plant>, Or<(Changed<Plant>, Changed<GlobalTransform>)>)>,
@@ -343,7 +404,7 @@ fn bake_plants(
 ) {
     let any_removed = removed.read().count() > 0;
     let Some(field) = field else { return };
-    let restarted = field.is_changed();
+    let restarted = field.is_changed() || retune.is_changed();
     if !(restarted || any_removed || !changed.is_empty()) || !matches!(*status, SandStatus::Running { .. }) {
         return;
     }
@@ -420,6 +481,15 @@ fn prepare_engine(mut state: ResMut<RenderSandState>, control: Res<SandControl>,
         state.engine = control.start.as_ref().map(|s| GpuSandEngine::new(&device, s.0.clone(), &s.1));
         state.vegetation_generation = 0;
         state.field_target = None;
+        state.retune_generation = control.retune_generation;
+    }
+    if control.retune_generation != state.retune_generation {
+        state.retune_generation = control.retune_generation;
+        if let (Some(engine), Some(setup)) = (state.engine.as_mut(), control.retune.as_ref()) {
+            engine.retune(&queue, (**setup).clone());
+            // The baked plants go back in on top (the main world re-bakes on every retune).
+            state.vegetation_generation = 0;
+        }
     }
     if control.vegetation_generation != state.vegetation_generation {
         state.vegetation_generation = control.vegetation_generation;

@@ -1,0 +1,424 @@
+//! The editor's core, without any UI: plant placement on the displaced sand surface,
+//! undoable edits (place, move, edit, delete, sculpt), scene save/load and height export.
+//! [`SandEditorCorePlugin`] installs it; the egui editor ([`ui::SandEditorPlugin`], feature
+//! `editor`) drives it from windows, mouse and keys. Everything here takes a `&mut World`,
+//! so tools and tests can call the same paths the UI does.
+
+#[cfg(feature = "editor")]
+pub mod ui;
+
+use crate::plugin::{Plant, SandField, SandHeights, SandReadbackRequest, SandRetune, SandSculpt, SandStats};
+use crate::render::{PlantStyle, SandRenderSettings, SandSurface};
+use aeolian_model::scene::{read_bed_file, write_bed_file, write_height_png};
+use aeolian_model::sculpt::{brush_delta, Brush};
+use aeolian_model::{PlantKind, PlantSpec, SandBed, SandParams, Scene, Terrain};
+use bevy::prelude::*;
+use std::path::{Path, PathBuf};
+
+/// Adds the editor's resources and its save system. No UI.
+pub struct SandEditorCorePlugin;
+
+impl Plugin for SandEditorCorePlugin {
+    fn build(&self, app: &mut App) {
+        app.init_resource::<EditorHistory>().init_resource::<EditorFiles>().init_resource::<EditorScene>().add_systems(Update, finish_save);
+    }
+}
+
+/// Stable id of a plant placed or loaded through the editor (entities change on undo/redo).
+#[derive(Component, Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct PlantId(pub u64);
+
+/// A plant template of the palette.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlantPreset {
+    pub style: PlantStyle,
+    pub kind: PlantKind,
+    pub height_m: f64,
+    pub breadth_m: f64,
+    pub porosity: f64,
+    pub drag_coefficient: Option<f64>,
+}
+
+impl PlantPreset {
+    /// Grass tussock, shrub, tree trunk and cactus (porosities from Guan et al.'s range).
+    pub fn palette() -> Vec<PlantPreset> {
+        vec![
+            PlantPreset { style: PlantStyle::GrassTussock, kind: PlantKind::Porous, height_m: 0.10, breadth_m: 0.16, porosity: 0.4, drag_coefficient: None },
+            PlantPreset { style: PlantStyle::Shrub, kind: PlantKind::Porous, height_m: 0.30, breadth_m: 0.30, porosity: 0.5, drag_coefficient: None },
+            PlantPreset { style: PlantStyle::Trunk, kind: PlantKind::Trunk, height_m: 0.60, breadth_m: 0.06, porosity: 0.0, drag_coefficient: None },
+            PlantPreset { style: PlantStyle::Cactus, kind: PlantKind::Trunk, height_m: 0.35, breadth_m: 0.10, porosity: 0.0, drag_coefficient: None },
+        ]
+    }
+
+    pub fn spec_at(&self, x: f64, z: f64) -> PlantSpec {
+        PlantSpec { kind: self.kind, position_m: (x, z), height_m: self.height_m, breadth_m: self.breadth_m, porosity: self.porosity, drag_coefficient: self.drag_coefficient }
+    }
+}
+
+/// One undoable change. Applying one returns its inverse.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Edit {
+    Spawn { id: PlantId, spec: PlantSpec, style: Option<PlantStyle> },
+    Despawn { id: PlantId },
+    /// Replace a plant's spec (a move or a parameter change).
+    Set { id: PlantId, spec: PlantSpec },
+    /// Sculpt requests (cell, quanta). The inverse asks for the opposite change; where the
+    /// forward change was clamped (a lower stroke reaching bedrock) the undo adds back what
+    /// was asked, and the sculpt counters say so.
+    Sculpt { delta: Vec<(u32, i32)> },
+}
+
+/// Undo and redo stacks, and the id counter.
+#[derive(Resource, Clone, Debug, Default)]
+pub struct EditorHistory {
+    pub undo: Vec<Edit>,
+    pub redo: Vec<Edit>,
+    next_id: u64,
+}
+
+/// The scene the editor loaded (name and duration are kept for saving).
+#[derive(Resource, Clone, Debug, Default)]
+pub struct EditorScene {
+    pub name: String,
+    pub duration_s: f64,
+}
+
+/// A save in progress (it waits for a height readback) and the last file operation's outcome,
+/// for the UI to show.
+#[derive(Resource, Clone, Debug, Default)]
+pub struct EditorFiles {
+    pending_save: Option<(PathBuf, u64, u32)>,
+    pub last: Option<Result<String, String>>,
+}
+
+impl EditorFiles {
+    pub fn saving(&self) -> bool {
+        self.pending_save.is_some()
+    }
+}
+
+/// Entity of the plant with `id`.
+pub fn find_plant(world: &mut World, id: PlantId) -> Option<Entity> {
+    world.query::<(Entity, &PlantId)>().iter(world).find(|(_, p)| **p == id).map(|(e, _)| e)
+}
+
+/// The spec of a plant entity (its `Transform` gives the position).
+pub fn plant_spec(world: &World, e: Entity) -> Option<PlantSpec> {
+    let p = world.get::<Plant>(e)?;
+    let t = world.get::<Transform>(e)?;
+    Some(p.spec(t.translation))
+}
+
+fn ground_y(world: &World, x: f32, z: f32) -> f32 {
+    let vs = world.get_resource::<SandRenderSettings>().map(|s| s.vertical_scale).unwrap_or(1.0);
+    world.get_resource::<SandSurface>().and_then(|s| s.height_at(x, z)).unwrap_or(0.0) * vs
+}
+
+fn spawn_plant(world: &mut World, id: PlantId, spec: &PlantSpec, style: Option<PlantStyle>) -> Entity {
+    let (plant, mut tf) = Plant::from_spec(spec);
+    tf.translation.y = ground_y(world, tf.translation.x, tf.translation.z);
+    let mut e = world.spawn((plant, tf, id));
+    if let Some(s) = style {
+        e.insert(s);
+    }
+    e.id()
+}
+
+/// Applies `edit` and returns its inverse. Plants are validated first (the error names the
+/// field); nothing changes on an error.
+pub fn apply_edit(world: &mut World, edit: Edit) -> Result<Edit, String> {
+    match edit {
+        Edit::Spawn { id, spec, style } => {
+            spec.validate(0).map_err(|e| e.to_string())?;
+            spawn_plant(world, id, &spec, style);
+            Ok(Edit::Despawn { id })
+        }
+        Edit::Despawn { id } => {
+            let e = find_plant(world, id).ok_or(format!("plant {} not found", id.0))?;
+            let spec = plant_spec(world, e).ok_or("plant without spec")?;
+            let style = world.get::<PlantStyle>(e).copied();
+            world.despawn(e);
+            Ok(Edit::Spawn { id, spec, style })
+        }
+        Edit::Set { id, spec } => {
+            spec.validate(0).map_err(|e| e.to_string())?;
+            let e = find_plant(world, id).ok_or(format!("plant {} not found", id.0))?;
+            let old = plant_spec(world, e).ok_or("plant without spec")?;
+            let (plant, mut tf) = Plant::from_spec(&spec);
+            tf.translation.y = ground_y(world, tf.translation.x, tf.translation.z);
+            let mut ent = world.entity_mut(e);
+            *ent.get_mut::<Plant>().expect("plant") = plant;
+            ent.get_mut::<Transform>().expect("transform").translation = tf.translation;
+            Ok(Edit::Set { id, spec: old })
+        }
+        Edit::Sculpt { delta } => {
+            let inverse: Vec<(u32, i32)> = delta.iter().map(|&(c, d)| (c, -d)).collect();
+            world.resource_mut::<SandSculpt>().pending.extend_from_slice(&delta);
+            Ok(Edit::Sculpt { delta: inverse })
+        }
+    }
+}
+
+/// Applies `edit` and records it for undo (clearing redo).
+pub fn edit(world: &mut World, edit: Edit) -> Result<(), String> {
+    let inverse = apply_edit(world, edit)?;
+    let mut h = world.resource_mut::<EditorHistory>();
+    h.undo.push(inverse);
+    h.redo.clear();
+    Ok(())
+}
+
+/// Records an edit that was already applied (a drag that moved the plant live), as its inverse.
+pub fn record_applied(world: &mut World, inverse: Edit) {
+    let mut h = world.resource_mut::<EditorHistory>();
+    h.undo.push(inverse);
+    h.redo.clear();
+}
+
+/// Undoes the last edit; false if there is none (or it no longer applies).
+pub fn undo(world: &mut World) -> bool {
+    let Some(e) = world.resource_mut::<EditorHistory>().undo.pop() else { return false };
+    match apply_edit(world, e) {
+        Ok(inv) => {
+            world.resource_mut::<EditorHistory>().redo.push(inv);
+            true
+        }
+        Err(_) => false,
+    }
+}
+
+/// Redoes the last undone edit.
+pub fn redo(world: &mut World) -> bool {
+    let Some(e) = world.resource_mut::<EditorHistory>().redo.pop() else { return false };
+    match apply_edit(world, e) {
+        Ok(inv) => {
+            world.resource_mut::<EditorHistory>().undo.push(inv);
+            true
+        }
+        Err(_) => false,
+    }
+}
+
+/// A fresh plant id.
+pub fn new_plant_id(world: &mut World) -> PlantId {
+    let mut h = world.resource_mut::<EditorHistory>();
+    h.next_id += 1;
+    PlantId(h.next_id)
+}
+
+/// Places a plant of `preset` at field point (x, z) (undoable) and returns its id.
+pub fn place_plant(world: &mut World, preset: &PlantPreset, x: f32, z: f32) -> Result<PlantId, String> {
+    let id = new_plant_id(world);
+    edit(world, Edit::Spawn { id, spec: preset.spec_at(x as f64, z as f64), style: Some(preset.style) })?;
+    Ok(id)
+}
+
+/// The editor plant nearest to field point (x, z) within `radius_m` (or its own breadth).
+pub fn plant_near(world: &mut World, x: f32, z: f32, radius_m: f32) -> Option<(Entity, PlantId)> {
+    let mut best = None;
+    let mut best_d = f32::INFINITY;
+    for (e, id, p, t) in world.query::<(Entity, &PlantId, &Plant, &Transform)>().iter(world) {
+        let d = Vec2::new(t.translation.x - x, t.translation.z - z).length();
+        if d <= radius_m.max(p.breadth_m as f32 * 0.5) && d < best_d {
+            best_d = d;
+            best = Some((e, *id));
+        }
+    }
+    best
+}
+
+/// Where `ray` first meets the displaced sand surface (heights × `vertical_scale`, field
+/// coordinates = world x, z), by marching half-cell steps over the domain and bisecting the
+/// crossing. `None` if it misses the field.
+pub fn pick_surface(surface: &SandSurface, vertical_scale: f32, ray: Ray3d) -> Option<Vec3> {
+    if surface.surface_m.is_empty() {
+        return None;
+    }
+    let size = surface.size_m();
+    let (lo, hi) = (surface.min_m * vertical_scale, surface.max_m * vertical_scale);
+    let o = ray.origin;
+    let d = ray.direction.as_vec3();
+    // Clip the ray to the field's box.
+    let (mut t0, mut t1) = (0.0f32, f32::INFINITY);
+    for (oa, da, a, b) in [(o.x, d.x, 0.0, size.x), (o.y, d.y, lo - 1e-4, hi + 1e-4), (o.z, d.z, 0.0, size.y)] {
+        if da.abs() < 1e-12 {
+            if oa < a || oa > b {
+                return None;
+            }
+        } else {
+            let (ta, tb) = ((a - oa) / da, (b - oa) / da);
+            t0 = t0.max(ta.min(tb));
+            t1 = t1.min(ta.max(tb));
+        }
+    }
+    if !(t0 <= t1) || !t1.is_finite() {
+        return None;
+    }
+    let above = |t: f32| {
+        let p = o + d * t;
+        p.y - surface.height_at(p.x, p.z).unwrap_or(0.0) * vertical_scale
+    };
+    let step = 0.5 * surface.cell_size_m / d.xz().length().max(1e-3);
+    let mut a = t0;
+    let mut fa = above(a);
+    if fa <= 0.0 {
+        return Some(o + d * a);
+    }
+    let mut t = t0;
+    while t < t1 {
+        let b = (t + step).min(t1);
+        let fb = above(b);
+        if fb <= 0.0 {
+            let (mut l, mut r) = (a, b);
+            for _ in 0..40 {
+                let m = 0.5 * (l + r);
+                if above(m) > 0.0 {
+                    l = m;
+                } else {
+                    r = m;
+                }
+            }
+            return Some(o + d * r);
+        }
+        a = b;
+        fa = fb;
+        t = b;
+    }
+    let _ = fa;
+    None
+}
+
+/// The current bed as the CPU knows it: the last readback (or the initial bed).
+pub fn current_bed(world: &World) -> Option<SandBed> {
+    let field = world.get_resource::<SandField>()?;
+    let h = world.get_resource::<SandHeights>()?;
+    let stats = world.get_resource::<SandStats>()?;
+    let mut bed = field.initial_bed.clone();
+    if h.generation == stats.generation && h.sand_q.len() == bed.cell_count() {
+        bed.sand_q = h.sand_q.clone();
+    }
+    Some(bed)
+}
+
+/// One sculpt stroke (undoable): returns the requested change in quanta (positive: sand to
+/// add, negative: to remove). The GPU applies it on the next frame and counts what it really
+/// added and removed (`SandStats::stats.sculpt_added` / `sculpt_removed`).
+pub fn sculpt(world: &mut World, brush: &Brush) -> Result<i64, String> {
+    let bed = current_bed(world).ok_or("no sand field is running")?;
+    let p = &world.resource::<SandField>().params;
+    let delta = brush_delta(&bed, p.cell_size_m, p.advanced.sand_quantum_m, brush);
+    let requested = delta.iter().map(|&(_, d)| d as i64).sum();
+    if !delta.is_empty() {
+        edit(world, Edit::Sculpt { delta })?;
+    }
+    Ok(requested)
+}
+
+/// Asks for a height readback and saves the scene at `path` (RON) with its bed beside it
+/// (`<stem>.bed`, exact) once the heights arrive; the outcome lands in [`EditorFiles::last`].
+/// Grains in flight at that moment are not part of the saved bed (the message says how many).
+pub fn request_save(world: &mut World, path: &Path) {
+    let step = world.resource::<SandStats>().stats.step;
+    let generation = world.resource::<SandStats>().generation;
+    world.resource_mut::<SandReadbackRequest>().heights = true;
+    world.resource_mut::<EditorFiles>().pending_save = Some((path.to_path_buf(), step, generation));
+}
+
+/// The scene of the running field with `bed` and the current plants.
+pub fn scene_snapshot(world: &mut World, bed_file: &str) -> Option<Scene> {
+    let p: SandParams = world.get_resource::<SandField>()?.params.clone();
+    let info = world.get_resource::<EditorScene>().cloned().unwrap_or_default();
+    let mut plants: Vec<(u64, PlantSpec)> = world.query::<(Entity, Option<&PlantId>, &Plant, &Transform)>().iter(world).map(|(e, id, pl, t)| (id.map(|i| i.0).unwrap_or(e.to_bits()), pl.spec(t.translation))).collect();
+    plants.sort_by_key(|(id, _)| *id);
+    Some(Scene {
+        name: info.name,
+        grid: (p.width, p.height),
+        cell_size_m: p.cell_size_m,
+        grain_diameter_m: p.grain_diameter_m,
+        friction_velocity_m_s: p.friction_velocity_m_s,
+        wind_direction_deg: p.wind_direction_deg,
+        roughness_length_m: p.roughness_length_m,
+        repose_angle_deg: p.repose_angle_deg,
+        dt_s: p.dt_s,
+        duration_s: info.duration_s,
+        max_particles: p.max_particles,
+        seed: p.seed,
+        terrain: Terrain::Bed { path: bed_file.to_string() },
+        bedrock_depth_m: 0.0,
+        advanced: p.advanced.clone(),
+        plants: plants.into_iter().map(|(_, s)| s).collect(),
+    })
+}
+
+/// Writes `scene` and `bed` (the bed file named by the scene's terrain, next to `path`).
+pub fn write_scene(path: &Path, scene: &Scene, bed: &SandBed) -> Result<(), String> {
+    let Terrain::Bed { path: bed_name } = &scene.terrain else { return Err("scene terrain is not a bed file".into()) };
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+    }
+    let base = path.parent().unwrap_or(Path::new("."));
+    write_bed_file(&base.join(bed_name), bed)?;
+    std::fs::write(path, scene.to_ron()).map_err(|e| format!("cannot write {}: {e}", path.display()))
+}
+
+fn finish_save(world: &mut World) {
+    let Some((path, step, generation)) = world.resource::<EditorFiles>().pending_save.clone() else { return };
+    let h = world.resource::<SandHeights>();
+    if h.generation != generation || h.step < step || world.resource::<SandReadbackRequest>().heights {
+        return;
+    }
+    let airborne = world.resource::<SandStats>().stats.counters.airborne();
+    let result = (|| {
+        let bed = current_bed(world).ok_or("no sand field")?;
+        let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("scene");
+        let bed_name = format!("{stem}.bed");
+        let scene = scene_snapshot(world, &bed_name).ok_or("no sand field")?;
+        write_scene(&path, &scene, &bed)?;
+        Ok::<_, String>(format!("saved {} ({} plants, step {}; {airborne} grains in flight not saved)", path.display(), scene.plants.len(), world.resource::<SandHeights>().step))
+    })();
+    let mut files = world.resource_mut::<EditorFiles>();
+    files.pending_save = None;
+    files.last = Some(result);
+}
+
+/// Loads a scene file: restarts the field from it, replaces the plants, clears the history.
+pub fn load_scene(world: &mut World, path: &Path) -> Result<(), String> {
+    let sc = Scene::load(path).map_err(|e| e.to_string())?;
+    let base = path.parent().unwrap_or(Path::new("."));
+    let field = SandField::from_scene(&sc, base).map_err(|e| e.to_string())?;
+    let old: Vec<Entity> = world.query_filtered::<Entity, With<Plant>>().iter(world).collect();
+    for e in old {
+        world.despawn(e);
+    }
+    world.insert_resource(field);
+    *world.resource_mut::<EditorHistory>() = EditorHistory::default();
+    for spec in &sc.plants {
+        let id = new_plant_id(world);
+        spawn_plant(world, id, spec, None);
+    }
+    world.insert_resource(EditorScene { name: sc.name.clone(), duration_s: sc.duration_s });
+    Ok(())
+}
+
+/// Writes the last read-back heights as a 16-bit PNG; returns the height range (m).
+pub fn export_heights(world: &World, path: &Path) -> Result<(f64, f64), String> {
+    let bed = current_bed(world).ok_or("no sand field is running")?;
+    let q = world.resource::<SandField>().params.advanced.sand_quantum_m;
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+    }
+    write_height_png(path, &bed, q)
+}
+
+/// Reads a bed file (for tools that compare saved beds).
+pub fn read_bed(path: &Path) -> Result<SandBed, String> {
+    read_bed_file(path)
+}
+
+/// Queues a live settings change (see [`SandRetune`]); the outcome appears in
+/// `SandRetune::result` after the next update.
+pub fn tune(world: &mut World, params: SandParams) -> Result<(), String> {
+    params.validate().map_err(|e| e.to_string())?;
+    world.resource_mut::<SandRetune>().request = Some(params);
+    Ok(())
+}

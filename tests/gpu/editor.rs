@@ -1,0 +1,205 @@
+//! The editor's core on the GPU: placement on the displaced surface, save/load, undo of plant
+//! edits (wind field bit for bit) and the sand balance of sculpt strokes.
+
+use aeolian_model::sculpt::{apply_sculpt, merge_deltas, Brush, BrushMode};
+use aeolian_model::*;
+use bevy::prelude::*;
+use bevy_aeolian::editor::{self, Edit, EditorFiles, PlantPreset};
+use bevy_aeolian::headless::{self, HeadlessOptions};
+use bevy_aeolian::plugin::{Plant, SandClock, SandField, SandStatus, SandVegetation};
+use bevy_aeolian::render::{SandRenderSettings, SandSurface};
+
+fn editor_app() -> App {
+    let mut app = headless::build_app(&HeadlessOptions { substeps_per_frame: 20, log: false, render: true, editor: true }).unwrap_or_else(|e| panic!("{e}"));
+    app.insert_resource(SandRenderSettings { particles: false, ..Default::default() });
+    app
+}
+
+fn start(app: &mut App, p: SandParams, bed: SandBed) {
+    let status = headless::start(app, SandField { params: p, initial_bed: bed });
+    assert!(matches!(status, SandStatus::Running { .. }), "{status:?}");
+}
+
+/// A camera, a known 5 cm bump: the cursor over the bump's top maps, through the editor's
+/// placement path (cursor → ray → displaced surface → plant), to a plant standing on the top,
+/// not on the flat mesh below.
+pub fn placement_lands_on_the_displaced_bump() {
+    let (w, h, cell) = (64u32, 64u32, 0.01f64);
+    let p = SandParams { width: w, height: h, cell_size_m: cell, friction_velocity_m_s: 0.0, max_particles: 16, ..Default::default() };
+    let q = p.advanced.sand_quantum_m;
+    let mut bed = SandBed::uniform(w, h, (0.004 / q) as i32);
+    for j in 28..36 {
+        for i in 20..30 {
+            bed.sand_q[(j * w + i) as usize] += (0.05 / q) as i32;
+        }
+    }
+    let mut app = editor_app();
+    start(&mut app, p, bed);
+    let target = headless::image_target(&mut app, UVec2::new(320, 240));
+    let cam = app.world_mut().spawn((Camera3d::default(), headless::image_render_target(&target), Transform::from_xyz(0.05, 0.45, 0.75).looking_at(Vec3::new(0.25, 0.0, 0.32), Vec3::Y))).id();
+    for _ in 0..3 {
+        headless::frame(&mut app);
+    }
+    let top = Vec3::new(0.25, 0.054, 0.32);
+    let (camera, gt) = {
+        let e = app.world().entity(cam);
+        (e.get::<Camera>().unwrap().clone(), *e.get::<GlobalTransform>().unwrap())
+    };
+    let cursor = camera.world_to_viewport(&gt, top).expect("bump in view");
+    let ray = camera.viewport_to_world(&gt, cursor).unwrap();
+    let hit = editor::pick_surface(app.world().resource::<SandSurface>(), 1.0, ray).expect("ray hits the field");
+    let preset = PlantPreset::palette()[0].clone();
+    let id = editor::place_plant(app.world_mut(), &preset, hit.x, hit.z).unwrap();
+    headless::frame(&mut app);
+    let e = editor::find_plant(app.world_mut(), id).unwrap();
+    let at = app.world().get::<Transform>(e).unwrap().translation;
+    let flat_t = -ray.origin.y / ray.direction.y;
+    let flat = ray.origin + ray.direction.as_vec3() * flat_t;
+    println!("    cursor ({:.1}, {:.1}) px → plant at ({:.4}, {:.4}, {:.4}) m; bump top ({:.3}, {:.3}, {:.3}); flat mesh would give ({:.3}, 0, {:.3})", cursor.x, cursor.y, at.x, at.y, at.z, top.x, top.y, top.z, flat.x, flat.z);
+    assert!((at - top).length() < 0.002, "plant {at} not on the bump top {top}");
+    assert!((flat - top).xz().length() > 0.03, "test does not separate the displaced surface from the flat mesh");
+    let spec = app.world().get::<Plant>(e).unwrap().spec(at);
+    let veg = app.world().resource::<SandVegetation>();
+    assert_eq!(veg.plants, vec![spec], "the placed plant is in the baked field");
+}
+
+fn breezy(w: u32, h: u32) -> (SandParams, SandBed) {
+    let mut p = SandParams { width: w, height: h, cell_size_m: 0.01, friction_velocity_m_s: 0.4, max_particles: 16384, ..Default::default() };
+    p.advanced.sand_quantum_m = 8e-6;
+    let mut bed = SandBed::uniform(w, h, (0.02 / 8e-6) as i32);
+    for (i, s) in bed.sand_q.iter_mut().enumerate() {
+        *s += (rng::hash4(3, i as u32, 0, 0) % 25) as i32;
+    }
+    (p, bed)
+}
+
+/// Save → load reproduces the scene exactly: parameters, plants and every cell of the bed.
+pub fn save_load_round_trip_is_exact() {
+    let (p, bed) = breezy(48, 40);
+    let mut app = editor_app();
+    start(&mut app, p, bed);
+    let palette = PlantPreset::palette();
+    let a = editor::place_plant(app.world_mut(), &palette[0], 0.12, 0.2).unwrap();
+    editor::place_plant(app.world_mut(), &palette[2], 0.3, 0.1).unwrap();
+    let e = editor::find_plant(app.world_mut(), a).unwrap();
+    let mut spec = editor::plant_spec(app.world(), e).unwrap();
+    spec.porosity = 0.3;
+    editor::edit(app.world_mut(), Edit::Set { id: a, spec }).unwrap();
+    headless::run_steps(&mut app, 150, |_| {}).unwrap();
+    app.world_mut().resource_mut::<SandClock>().remaining_steps = Some(0);
+    let dir = std::env::temp_dir().join(format!("aeolian_save_{}", std::process::id()));
+    let path = dir.join("scene.ron");
+    editor::request_save(app.world_mut(), &path);
+    let ok = headless::frames_until(&mut app, 64, |a| a.world().resource::<EditorFiles>().last.is_some());
+    assert!(ok, "save never finished");
+    let msg = app.world_mut().resource_mut::<EditorFiles>().last.take().unwrap();
+    println!("    {}", msg.as_ref().unwrap_or_else(|e| panic!("{e}")));
+    let saved_bed = editor::current_bed(app.world()).unwrap();
+    let saved_params = app.world().resource::<SandField>().params.clone();
+    let mut saved_plants: Vec<PlantSpec> = app.world_mut().query::<(&Plant, &Transform)>().iter(app.world()).map(|(p, t)| p.spec(t.translation)).collect();
+    saved_plants.sort_by(|x, y| x.position_m.partial_cmp(&y.position_m).unwrap());
+    assert!(saved_bed != app.world().resource::<SandField>().initial_bed, "the bed should have changed before saving");
+
+    let mut app2 = editor_app();
+    editor::load_scene(app2.world_mut(), &path).unwrap();
+    for _ in 0..3 {
+        headless::frame(&mut app2);
+    }
+    assert!(matches!(*app2.world().resource::<SandStatus>(), SandStatus::Running { .. }));
+    let loaded_heights = headless::read_heights(&mut app2).unwrap();
+    assert_eq!(loaded_heights, saved_bed.sand_q, "sand differs after load");
+    assert_eq!(app2.world().resource::<SandField>().initial_bed.bedrock_q, saved_bed.bedrock_q);
+    assert_eq!(app2.world().resource::<SandField>().params, saved_params, "parameters differ after load");
+    let mut loaded_plants: Vec<PlantSpec> = app2.world_mut().query::<(&Plant, &Transform)>().iter(app2.world()).map(|(p, t)| p.spec(t.translation)).collect();
+    loaded_plants.sort_by(|x, y| x.position_m.partial_cmp(&y.position_m).unwrap());
+    assert_eq!(loaded_plants, saved_plants, "plants differ after load");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn wind_bits(app: &App) -> Vec<u32> {
+    let veg = app.world().resource::<SandVegetation>();
+    veg.field.as_ref().map(|f| f.cells.iter().flat_map(|c| c.iter().map(|v| v.to_bits())).collect()).unwrap_or_default()
+}
+
+/// Editing a plant through the editor changes the wind field on the next frame; undo brings
+/// back the previous one bit for bit; redo the edited one.
+pub fn plant_edit_and_undo_restore_the_wind_field() {
+    let (p, bed) = breezy(64, 48);
+    let mut app = editor_app();
+    start(&mut app, p, bed);
+    let id = editor::place_plant(app.world_mut(), &PlantPreset::palette()[1], 0.2, 0.24).unwrap();
+    headless::frame(&mut app);
+    let before = wind_bits(&app);
+    assert!(!before.is_empty(), "no wind field after placing a shrub");
+    let e = editor::find_plant(app.world_mut(), id).unwrap();
+    let mut spec = editor::plant_spec(app.world(), e).unwrap();
+    spec.breadth_m *= 1.5;
+    spec.position_m.0 += 0.05;
+    editor::edit(app.world_mut(), Edit::Set { id, spec }).unwrap();
+    headless::frame(&mut app);
+    let edited = wind_bits(&app);
+    let changed = before.iter().zip(&edited).filter(|(a, b)| a != b).count();
+    assert!(changed > 0, "the edit did not change the wind field");
+    assert!(editor::undo(app.world_mut()));
+    headless::frame(&mut app);
+    assert_eq!(wind_bits(&app), before, "undo did not restore the wind field bit for bit");
+    assert!(editor::redo(app.world_mut()));
+    headless::frame(&mut app);
+    assert_eq!(wind_bits(&app), edited, "redo did not restore the edited wind field");
+    // Delete and undo: the plant comes back, and with it the same field.
+    editor::edit(app.world_mut(), Edit::Despawn { id }).unwrap();
+    headless::frame(&mut app);
+    assert!(wind_bits(&app).is_empty());
+    assert!(editor::undo(app.world_mut()));
+    headless::frame(&mut app);
+    assert_eq!(wind_bits(&app), edited);
+    println!("    {changed} wind values changed by the edit; undo/redo/delete restore them bit for bit");
+}
+
+/// Sculpt strokes: the GPU applies exactly what the CPU twin does on the same bed, the
+/// counters report it, and bed + airborne = initial + added − removed.
+pub fn sculpt_strokes_keep_the_sand_balance() {
+    let (p, bed) = breezy(64, 48);
+    let quantum = p.advanced.sand_quantum_m;
+    let mut app = editor_app();
+    start(&mut app, p.clone(), bed);
+    headless::run_steps(&mut app, 100, |_| {}).unwrap();
+    app.world_mut().resource_mut::<SandClock>().remaining_steps = Some(0);
+    let now = headless::read_heights(&mut app).unwrap();
+    let mut cpu = editor::current_bed(app.world()).unwrap();
+    assert_eq!(cpu.sand_q, now);
+    let strokes = [
+        Brush { mode: BrushMode::Raise, center_m: (0.2, 0.2), radius_m: 0.06, amount_m: 0.003 },
+        Brush { mode: BrushMode::Lower, center_m: (0.45, 0.3), radius_m: 0.05, amount_m: 1.0 },
+        Brush { mode: BrushMode::Smooth, center_m: (0.3, 0.25), radius_m: 0.2, amount_m: 1.0 },
+    ];
+    let before = headless::stats(&app);
+    let mut requested = Vec::new();
+    let mut all = Vec::new();
+    for b in &strokes {
+        let d = aeolian_model::sculpt::brush_delta(&cpu, p.cell_size_m, quantum, b);
+        requested.push(editor::sculpt(app.world_mut(), b).unwrap());
+        all.extend(d);
+    }
+    let expect = apply_sculpt(&mut cpu, &merge_deltas(&all));
+    headless::frame(&mut app);
+    let gpu = headless::read_heights(&mut app).unwrap();
+    let st = headless::stats(&app);
+    assert_eq!(gpu, cpu.sand_q, "GPU sculpt differs from the CPU twin");
+    assert_eq!(st.stats.sculpt_added - before.stats.sculpt_added, expect.added);
+    assert_eq!(st.stats.sculpt_removed - before.stats.sculpt_removed, expect.removed);
+    assert!(expect.added > 0 && expect.removed > 0);
+    assert!((expect.removed as i64) < -requested[1], "the lower stroke should hit the bedrock and take less than asked");
+    let total = |a: &App, sand: &[i32]| sand.iter().map(|&v| v as i64).sum::<i64>() + headless::stats(a).stats.counters.airborne() as i64;
+    assert_eq!(total(&app, &gpu), st.expected_sand() as i64, "bed + airborne ≠ initial + added − removed");
+    // Keep simulating: the balance still holds.
+    headless::run_steps(&mut app, 200, |_| {}).unwrap();
+    app.world_mut().resource_mut::<SandClock>().remaining_steps = Some(0);
+    let later = headless::read_heights(&mut app).unwrap();
+    let st2 = headless::stats(&app);
+    assert_eq!(total(&app, &later), st2.expected_sand() as i64);
+    println!(
+        "    requested {:+} / {:+} / {:+} quanta (raise / lower / smooth); applied +{} −{}; sand {} = initial {} + added − removed",
+        requested[0], requested[1], requested[2], expect.added, expect.removed, st2.expected_sand(), st2.initial_sand
+    );
+}
