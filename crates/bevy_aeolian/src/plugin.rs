@@ -53,7 +53,7 @@ impl SandField {
 /// re-baked while no plant changes. An invalid plant (porosity outside [0, 1], negative or
 /// non-finite sizes) is logged with its field and left out; it never stops the simulation.
 #[derive(Component, Clone, Debug, PartialEq)]
-#[require(Transform)]
+#[require(Transform, Visibility)]
 pub struct Plant {
     pub kind: PlantKind,
     pub height_m: f64,
