@@ -203,3 +203,42 @@ pub fn sculpt_strokes_keep_the_sand_balance() {
         requested[0], requested[1], requested[2], expect.added, expect.removed, st2.expected_sand(), st2.initial_sand
     );
 }
+
+/// Live settings: lowering u* to zero stops aerodynamic entrainment at once while the bed and
+/// the grains in the air stay (sand conserved); a buffer-sizing change is refused, naming
+/// the field.
+pub fn live_retune_keeps_the_field() {
+    use bevy_aeolian::plugin::SandRetune;
+    let (p, bed) = breezy(48, 40);
+    let mut app = editor_app();
+    start(&mut app, p.clone(), bed.clone());
+    headless::run_steps(&mut app, 100, |_| {}).unwrap();
+    let aero = |a: &App| {
+        let c = headless::stats(a).stats.counters;
+        c.launches - c.ejections
+    };
+    assert!(aero(&app) > 0);
+    let mut calm = p.clone();
+    calm.friction_velocity_m_s = 0.0;
+    editor::tune(app.world_mut(), calm.clone()).unwrap();
+    headless::frame(&mut app);
+    assert_eq!(app.world().resource::<SandRetune>().result, Some(Ok(())));
+    assert_eq!(app.world().resource::<SandField>().params, calm);
+    headless::run_steps(&mut app, 5, |_| {}).unwrap();
+    let a0 = aero(&app);
+    headless::run_steps(&mut app, 200, |_| {}).unwrap();
+    assert_eq!(aero(&app), a0, "aerodynamic launches went on after u* = 0");
+    app.world_mut().resource_mut::<SandClock>().remaining_steps = Some(0);
+    let sand = headless::read_heights(&mut app).unwrap();
+    let st = headless::stats(&app);
+    assert_eq!(sand.iter().map(|&v| v as u64).sum::<u64>() + st.stats.counters.airborne(), bed.total_sand(), "retune lost sand");
+    let mut bigger = calm.clone();
+    bigger.max_particles *= 2;
+    editor::tune(app.world_mut(), bigger).unwrap();
+    headless::frame(&mut app);
+    match app.world().resource::<SandRetune>().result.clone() {
+        Some(Err(e)) => assert_eq!(e.field, "max_particles"),
+        other => panic!("a particle-budget change must be refused live, got {other:?}"),
+    }
+    println!("    {a0} aerodynamic launches before u* → 0, none after; budget change refused");
+}

@@ -374,7 +374,8 @@ fn rng_and_entrainment_match_cpu_exactly() {
 }
 
 fn main() {
-    let tests: [(&str, fn()); 18] = [
+    let tests: [(&str, fn()); 19] = [
+        ("live_retune_keeps_the_field", editor::live_retune_keeps_the_field),
         ("placement_lands_on_the_displaced_bump", editor::placement_lands_on_the_displaced_bump),
         ("save_load_round_trip_is_exact", editor::save_load_round_trip_is_exact),
         ("plant_edit_and_undo_restore_the_wind_field", editor::plant_edit_and_undo_restore_the_wind_field),

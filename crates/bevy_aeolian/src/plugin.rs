@@ -363,6 +363,10 @@ fn start_field(
 
 /// Applies a [`SandRetune`] request to the running field.
 fn retune_field(mut retune: ResMut<SandRetune>, field: Option<ResMut<SandField>>, status: Res<SandStatus>, mut control: ResMut<SandControl>, mut stats: ResMut<SandStats>) {
+    // Look before taking: a mutable access would mark the resource changed every frame.
+    if retune.request.is_none() {
+        return;
+    }
     let Some(new) = retune.request.take() else { return };
     let Some(mut field) = field else {
         retune.result = Some(Err(ParamError { field: "field".into(), message: "no sand field is running".into() }));
@@ -401,10 +405,13 @@ fn bake_plants(
     plants: Query<(&Plant, &GlobalTransform)>,
     mut veg: ResMut<SandVegetation>,
     mut control: ResMut<SandControl>,
+    mut seen_retune: Local<u32>,
 ) {
     let any_removed = removed.read().count() > 0;
     let Some(field) = field else { return };
-    let restarted = field.is_changed() || retune.is_changed();
+    let retuned = retune.generation != *seen_retune;
+    *seen_retune = retune.generation;
+    let restarted = field.is_changed() || retuned;
     if !(restarted || any_removed || !changed.is_empty()) || !matches!(*status, SandStatus::Running { .. }) {
         return;
     }

@@ -11,7 +11,9 @@ pub mod particles;
 pub mod plants;
 pub mod terrain;
 
-use crate::plugin::{SandField, SandHeights, SandReadbackRequest, SandTextures};
+use crate::plugin::{SandField, SandHeights, SandReadbackRequest, SandTextures, SandVegetation};
+use bevy::asset::RenderAssetUsages;
+use bevy::render::render_resource::{Extent3d, TextureDimension, TextureFormat};
 use bevy::asset::embedded_asset;
 use bevy::camera::primitives::Aabb;
 use bevy::camera::visibility::{NoAutoAabb, NoFrustumCulling};
@@ -139,9 +141,42 @@ impl Plugin for SandRenderPlugin {
         app.add_plugins((MaterialPlugin::<SandMaterial>::default(), MaterialPlugin::<SandParticleMaterial>::default()))
             .init_resource::<SandRenderSettings>()
             .init_resource::<SandSurface>()
+            .init_resource::<SandRoughness>()
             .add_systems(Startup, plants::init_plant_assets)
-            .add_systems(Update, (spawn_field_entities, update_surface, sync_materials, update_bounds, plants::sync_plant_visuals).chain());
+            .add_systems(Update, (spawn_field_entities, update_roughness, update_surface, sync_materials, update_bounds, plants::sync_plant_visuals).chain());
     }
+}
+
+/// The roughness image of the current vegetation bake (z0 per cell, R32Float).
+#[derive(Resource, Clone, Debug, Default)]
+pub struct SandRoughness {
+    pub image: Handle<Image>,
+    generation: u32,
+}
+
+/// Uploads z0 per cell after each bake (the plants' cover roughness, else the bed's z0).
+fn update_roughness(veg: Res<SandVegetation>, field: Option<Res<SandField>>, textures: Res<SandTextures>, mut rough: ResMut<SandRoughness>, mut images: ResMut<Assets<Image>>) {
+    let Some(field) = field else { return };
+    if !(veg.is_changed() || textures.is_changed()) || (rough.generation == veg.generation && images.contains(&rough.image) && !textures.is_changed()) {
+        return;
+    }
+    let p = &field.params;
+    let n = p.cell_count();
+    let z0_bed = p.roughness_length_m.unwrap_or(p.grain_diameter_m / 30.0) as f32;
+    let values: Vec<f32> = match veg.field.as_ref() {
+        Some(f) if f.cells.len() == n => f.cells.iter().map(|c| c[1]).collect(),
+        _ => vec![z0_bed; n],
+    };
+    images.remove(&rough.image);
+    let image = Image::new(
+        Extent3d { width: p.width, height: p.height, depth_or_array_layers: 1 },
+        TextureDimension::D2,
+        bytemuck::cast_slice(&values).to_vec(),
+        TextureFormat::R32Float,
+        RenderAssetUsages::RENDER_WORLD,
+    );
+    rough.image = images.add(image);
+    rough.generation = veg.generation;
 }
 
 /// Despawns the entities of a previous field and spawns terrain and streaks for a new one.
@@ -237,13 +272,14 @@ fn update_surface(
 fn sync_materials(
     settings: Res<SandRenderSettings>,
     textures: Res<SandTextures>,
+    rough: Res<SandRoughness>,
     surface: Res<SandSurface>,
     mut terrain_materials: ResMut<Assets<SandMaterial>>,
     mut particle_materials: ResMut<Assets<SandParticleMaterial>>,
     mut streaks: Query<&mut Visibility, With<SandStreaks>>,
 ) {
     let range_changed = surface.is_changed() && settings.overlay_range_m.is_none() && settings.overlay != SandOverlay::None;
-    if !(settings.is_changed() || textures.is_changed() || range_changed) || textures.generation == 0 {
+    if !(settings.is_changed() || textures.is_changed() || rough.is_changed() || range_changed) || textures.generation == 0 {
         return;
     }
     let cells = UVec2::new(textures.width, textures.height);
@@ -269,6 +305,7 @@ fn sync_materials(
                 ..settings.terrain_look
             };
             m.extension.field = textures.field.clone();
+            m.extension.roughness = rough.image.clone();
         }
     }
     let ids: Vec<AssetId<SandParticleMaterial>> = particle_materials.iter().map(|(id, _)| id).collect();

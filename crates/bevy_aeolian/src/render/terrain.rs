@@ -34,10 +34,12 @@ pub enum SandOverlay {
     ErosionDeposition,
     /// Unlit grey = (world y − lo) / (hi − lo) over `overlay_range`: checks the displacement.
     DebugWorldHeight,
+    /// Aerodynamic roughness z0 (bed or plant cover), log ramp from 1 µm to 10 cm.
+    Roughness,
 }
 
 impl SandOverlay {
-    pub const ALL: [SandOverlay; 5] = [SandOverlay::None, SandOverlay::Height, SandOverlay::WindFactor, SandOverlay::ErosionDeposition, SandOverlay::DebugWorldHeight];
+    pub const ALL: [SandOverlay; 6] = [SandOverlay::None, SandOverlay::Height, SandOverlay::WindFactor, SandOverlay::Roughness, SandOverlay::ErosionDeposition, SandOverlay::DebugWorldHeight];
 
     pub fn code(self) -> u32 {
         self as u32
@@ -50,12 +52,14 @@ impl SandOverlay {
             SandOverlay::WindFactor => "wind factor",
             SandOverlay::ErosionDeposition => "erosion/deposition",
             SandOverlay::DebugWorldHeight => "debug: world height",
+            SandOverlay::Roughness => "roughness z0",
         }
     }
 
     /// The next overlay in [`Self::ALL`] order (for a toggle key).
     pub fn next(self) -> Self {
-        Self::ALL[(self as usize + 1) % Self::ALL.len()]
+        let i = Self::ALL.iter().position(|o| *o == self).unwrap_or(0);
+        Self::ALL[(i + 1) % Self::ALL.len()]
     }
 }
 
@@ -118,6 +122,10 @@ pub struct SandTerrainExt {
     /// `plugin::SandTextures::field` (or any image in `gpu::FIELD_FORMAT` of `params.cells`).
     #[texture(101, sample_type = "float", filterable = false)]
     pub field: Handle<Image>,
+    /// Roughness length z0 per cell (R32Float, m), for the roughness overlay: the render
+    /// plugin uploads it after every vegetation bake.
+    #[texture(102, sample_type = "float", filterable = false)]
+    pub roughness: Handle<Image>,
     /// Let the render plugin update `field`, `cells`, `cell_size_m` and the overlay settings.
     #[reflect(ignore)]
     pub follow_settings: bool,
@@ -126,7 +134,7 @@ pub struct SandTerrainExt {
 impl SandTerrainExt {
     /// An extension bound to `field` (an image of `cells` texels, one per cell).
     pub fn new(field: Handle<Image>, cells: UVec2, cell_size_m: f32) -> Self {
-        Self { params: SandTerrainUniform { cells, cell_size_m, ..default() }, field, follow_settings: true }
+        Self { params: SandTerrainUniform { cells, cell_size_m, ..default() }, field, roughness: Handle::default(), follow_settings: true }
     }
 }
 

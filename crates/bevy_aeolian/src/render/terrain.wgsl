@@ -40,12 +40,14 @@ struct SandTerrain {
 
 @group(#{MATERIAL_BIND_GROUP}) @binding(100) var<uniform> terrain: SandTerrain;
 @group(#{MATERIAL_BIND_GROUP}) @binding(101) var field_tex: texture_2d<f32>;
+@group(#{MATERIAL_BIND_GROUP}) @binding(102) var roughness_tex: texture_2d<f32>;
 
 const OVERLAY_NONE: u32 = 0u;
 const OVERLAY_HEIGHT: u32 = 1u;
 const OVERLAY_WIND: u32 = 2u;
 const OVERLAY_CHANGE: u32 = 3u;
 const OVERLAY_DEBUG_HEIGHT: u32 = 4u;
+const OVERLAY_ROUGHNESS: u32 = 5u;
 
 fn texel(ix: i32, iy: i32) -> vec4<f32> {
     let w = i32(terrain.cells.x);
@@ -229,6 +231,11 @@ fn fragment(in: VertexOutput, @builtin(front_facing) is_front: bool) -> Fragment
         // Wind-speed factor: 1 (free stream) stays sand-coloured, sheltered cells turn blue.
         let shelter = clamp(1.0 - f.z, 0.0, 1.0);
         albedo = mix(albedo, mix(albedo, vec3<f32>(0.1, 0.25, 0.9), shelter), terrain.overlay_strength);
+    } else if (terrain.overlay == OVERLAY_ROUGHNESS) {
+        let dims = vec2<i32>(textureDimensions(roughness_tex));
+        let c = clamp(vec2<i32>(floor(vec2<f32>(x, z) / terrain.cell_size_m)), vec2<i32>(0), dims - 1);
+        let z0 = max(textureLoad(roughness_tex, c, 0).x, 1.0e-9);
+        albedo = mix(albedo, ramp((log2(z0) * 0.30103 + 6.0) / 5.0), terrain.overlay_strength);
     } else if (terrain.overlay == OVERLAY_CHANGE) {
         // Recent change: deposition blue, erosion red, full colour at ±overlay_range.y.
         let t = clamp(f.w / max(r.y, 1.0e-9), -1.0, 1.0);
