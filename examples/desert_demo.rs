@@ -44,6 +44,8 @@ const USAGE: &str = "usage: desert_demo [--scene demo1|demo2|demo3|demo4|trunk|1
                    [--fast-lighting | --pbr-lighting] [--no-particles] [--no-shadows] [--no-terrain]
                    [--headless [--cpu-seconds C] --seconds S --screenshot PATH] [--frames N (window: quit after N frames)]
   --vertical-scale V: height exaggeration (default 3: ripples are ~2 mm high)
+  --overlay none|height|wind|roughness|erosion/deposition, --sun-azimuth DEG, --streak-density F (headless)
+  --editor: open the editor at start; --window-screenshot PATH (with --frames N): save the window at frame N − 5
   --hq: the real-GPU look (PBR, shadows, MSAA, full mesh) even on lavapipe, for stills
   --cpu-seconds C: first simulate C s on the CPU twin (faster than lavapipe), then S s on the GPU";
 
@@ -64,6 +66,11 @@ struct Args {
     /// Use the real-GPU look whatever the adapter (for stills).
     hq: bool,
     vertical_scale: f32,
+    overlay: Option<render::SandOverlay>,
+    sun_azimuth_deg: f32,
+    streak_density: Option<f32>,
+    editor_open: bool,
+    window_screenshot: Option<PathBuf>,
 }
 
 fn scenes_dir() -> PathBuf {
@@ -79,7 +86,7 @@ fn scene_path(name: &str) -> PathBuf {
 }
 
 fn parse_args() -> Result<Args, String> {
-    let mut a = Args { scene: scene_path("demo1"), headless: false, seconds: 0.0, screenshot: None, size: None, substeps: None, frames: None, particles: true, shadows: true, terrain: true, mesh_segments: None, lighting: None, cpu_seconds: 0.0, hq: false, vertical_scale: VERTICAL_SCALE };
+    let mut a = Args { scene: scene_path("demo1"), headless: false, seconds: 0.0, screenshot: None, size: None, substeps: None, frames: None, particles: true, shadows: true, terrain: true, mesh_segments: None, lighting: None, cpu_seconds: 0.0, hq: false, vertical_scale: VERTICAL_SCALE, overlay: None, sun_azimuth_deg: SUN_AZIMUTH_DEG, streak_density: None, editor_open: false, window_screenshot: None };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
         let mut val = || it.next().ok_or(format!("{flag} needs a value\n{USAGE}"));
@@ -91,6 +98,14 @@ fn parse_args() -> Result<Args, String> {
             "--no-terrain" => a.terrain = false,
             "--fast-lighting" => a.lighting = Some(true),
             "--hq" => a.hq = true,
+            "--editor" => a.editor_open = true,
+            "--window-screenshot" => a.window_screenshot = Some(PathBuf::from(val()?)),
+            "--sun-azimuth" => a.sun_azimuth_deg = val()?.parse().map_err(|e| format!("--sun-azimuth: {e}"))?,
+            "--streak-density" => a.streak_density = Some(val()?.parse().map_err(|e| format!("--streak-density: {e}"))?),
+            "--overlay" => {
+                let v = val()?;
+                a.overlay = Some(*render::SandOverlay::ALL.iter().find(|o| o.name().split(' ').next().map(|w| w.trim_end_matches(':')) == Some(v.as_str())).ok_or(format!("--overlay: one of none, height, wind, roughness, erosion/deposition, debug; got {v}"))?);
+            }
             "--vertical-scale" => a.vertical_scale = val()?.parse().map_err(|e| format!("--vertical-scale: {e}"))?,
             "--pbr-lighting" => a.lighting = Some(false),
             "--mesh-segments" => a.mesh_segments = Some(val()?.parse().map_err(|e| format!("--mesh-segments: {e}"))?),
@@ -249,10 +264,13 @@ fn run_headless(args: &Args) -> Result<(), String> {
     let adapter = app.world().get_resource::<RenderAdapterInfo>().map(|a| a.0.name.clone()).unwrap_or_default();
     let profile = if args.hq { Profile { substeps: profile_for(&adapter).substeps, ..profile_for("") } } else { profile_for(&adapter) };
     app.insert_resource(SandRenderSettings { max_mesh_segments: args.mesh_segments.unwrap_or(profile.mesh_segments), particles: args.particles, terrain: args.terrain, vertical_scale: args.vertical_scale, ..default() });
-    app.world_mut().resource_mut::<SandRenderSettings>().particle_look.density = profile.particle_density;
+    app.world_mut().resource_mut::<SandRenderSettings>().particle_look.density = args.streak_density.unwrap_or(profile.particle_density);
+    if let Some(o) = args.overlay {
+        app.world_mut().resource_mut::<SandRenderSettings>().overlay = o;
+    }
     app.world_mut().resource_mut::<SandRenderSettings>().terrain_look.fast_lighting = args.lighting.unwrap_or(profile.fast_lighting) as u32;
     spawn_scene_contents(app.world_mut(), &loaded);
-    let mut sun = render::sun(SUN_ELEVATION_DEG, SUN_AZIMUTH_DEG, 15_000.0);
+    let mut sun = render::sun(SUN_ELEVATION_DEG, args.sun_azimuth_deg, 15_000.0);
     sun.0.shadow_maps_enabled = args.shadows;
     app.world_mut().spawn(sun);
     app.insert_resource(ClearColor(SKY));
@@ -320,6 +338,7 @@ struct Demo {
     flux: FluxWindow,
     quit_after: Option<u32>,
     frames: u32,
+    window_screenshot: Option<PathBuf>,
     profile_applied: bool,
     substeps_arg: Option<u32>,
     size_arg: Option<UVec2>,
@@ -366,10 +385,13 @@ fn run_window(args: &Args) -> Result<(), String> {
     .insert_resource(ClearColor(SKY))
     .insert_resource(SandRenderSettings { vertical_scale: args.vertical_scale, ..default() })
     .insert_resource(loaded.field.clone())
-    .insert_resource(Demo { scene, loaded, frame_ms: 0.0, flux: FluxWindow::default(), quit_after: args.frames, frames: 0, profile_applied: false, substeps_arg: args.substeps, size_arg: args.size })
+    .insert_resource(Demo { scene, loaded, frame_ms: 0.0, flux: FluxWindow::default(), quit_after: args.frames, frames: 0, window_screenshot: args.window_screenshot.clone(), profile_applied: false, substeps_arg: args.substeps, size_arg: args.size })
     .add_systems(Startup, setup_window_scene)
     .add_systems(Update, (apply_profile, keys, orbit_controls, track_stats, quit_after_frames))
     .add_systems(EguiPrimaryContextPass, status_line);
+    if args.editor_open {
+        app.world_mut().resource_mut::<EditorUi>().open = true;
+    }
     app.run();
     Ok(())
 }
@@ -532,8 +554,13 @@ fn track_stats(time: Res<Time>, stats: Res<SandStats>, mut demo: ResMut<Demo>) {
     demo.flux.push(stats.stats.step, c.flux_pos_um, c.flux_neg_um, &field, dt);
 }
 
-fn quit_after_frames(mut demo: ResMut<Demo>, mut exit: MessageWriter<AppExit>) {
+fn quit_after_frames(mut demo: ResMut<Demo>, mut exit: MessageWriter<AppExit>, mut commands: Commands) {
     demo.frames += 1;
+    if let (Some(n), Some(path)) = (demo.quit_after, demo.window_screenshot.clone()) {
+        if demo.frames + 5 == n {
+            commands.spawn(bevy::render::view::screenshot::Screenshot::primary_window()).observe(bevy::render::view::screenshot::save_to_disk(path));
+        }
+    }
     if demo.quit_after.is_some_and(|n| demo.frames >= n) {
         info!("desert_demo: {} frames, frame time {:.1} ms", demo.frames, demo.frame_ms);
         exit.write(AppExit::Success);

@@ -421,3 +421,36 @@ fn plants_on_the_boundary_and_overlapping_conserve_sand() {
     let e = sim.set_plants(&[plant(PlantKind::Porous, 0.5, 0.5, 0.2, 0.2, -0.1)]).unwrap_err();
     assert_eq!(e.field, "plants[0].porosity");
 }
+
+/// A scene whose terrain is an exact bed file (what the editor saves) rebuilds that bed bit
+/// for bit; a bed of the wrong size or a file that is not a bed is refused, naming
+/// `terrain.path`.
+#[test]
+fn bed_file_scenes_round_trip_exactly() {
+    let dir = std::env::temp_dir().join(format!("aeolian_bed_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut sc = Scene::load(&scenes_dir().join("trunk_and_tussock.ron")).unwrap();
+    let bed = sc.build_bed(&scenes_dir()).unwrap();
+    let mut changed = bed.clone();
+    for (i, s) in changed.sand_q.iter_mut().enumerate() {
+        *s += (i % 97) as i32;
+    }
+    changed.bedrock_q[5] = 123;
+    aeolian_model::scene::write_bed_file(&dir.join("x.bed"), &changed).unwrap();
+    sc.terrain = Terrain::Bed { path: "x.bed".into() };
+    std::fs::write(dir.join("x.ron"), sc.to_ron()).unwrap();
+    let again = Scene::load(&dir.join("x.ron")).unwrap();
+    assert_eq!(again, sc);
+    assert_eq!(again.build_bed(&dir).unwrap(), changed);
+    let small = SandBed::uniform(4, 4, 10);
+    aeolian_model::scene::write_bed_file(&dir.join("small.bed"), &small).unwrap();
+    sc.terrain = Terrain::Bed { path: "small.bed".into() };
+    match sc.build_bed(&dir) {
+        Err(SceneError::Invalid(e)) => assert_eq!(e.field, "terrain.path"),
+        other => panic!("wrong-size bed accepted: {other:?}"),
+    }
+    std::fs::write(dir.join("junk.bed"), b"not a bed").unwrap();
+    sc.terrain = Terrain::Bed { path: "junk.bed".into() };
+    assert!(matches!(sc.build_bed(&dir), Err(SceneError::Invalid(e)) if e.field == "terrain.path"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
