@@ -175,28 +175,31 @@ pub fn record_applied(world: &mut World, inverse: Edit) {
     h.redo.clear();
 }
 
-/// Undoes the last edit; false if there is none (or it no longer applies).
-pub fn undo(world: &mut World) -> bool {
-    let Some(e) = world.resource_mut::<EditorHistory>().undo.pop() else { return false };
+/// Pops an edit from one stack, applies it and pushes its inverse on the other.
+fn replay(world: &mut World, from_undo: bool) -> bool {
+    let popped = {
+        let mut h = world.resource_mut::<EditorHistory>();
+        if from_undo { h.undo.pop() } else { h.redo.pop() }
+    };
+    let Some(e) = popped else { return false };
     match apply_edit(world, e) {
         Ok(inv) => {
-            world.resource_mut::<EditorHistory>().redo.push(inv);
+            let mut h = world.resource_mut::<EditorHistory>();
+            if from_undo { h.redo.push(inv) } else { h.undo.push(inv) }
             true
         }
         Err(_) => false,
     }
 }
 
+/// Undoes the last edit; false if there is none (or it no longer applies).
+pub fn undo(world: &mut World) -> bool {
+    replay(world, true)
+}
+
 /// Redoes the last undone edit.
 pub fn redo(world: &mut World) -> bool {
-    let Some(e) = world.resource_mut::<EditorHistory>().redo.pop() else { return false };
-    match apply_edit(world, e) {
-        Ok(inv) => {
-            world.resource_mut::<EditorHistory>().undo.push(inv);
-            true
-        }
-        Err(_) => false,
-    }
+    replay(world, false)
 }
 
 /// A fresh plant id.

@@ -61,14 +61,18 @@ fn texel(ix: i32, iy: i32) -> vec4<f32> {
 // weights: cell centres are at (i + ½) c, the grid is periodic (passes::surface_bilinear).
 struct Quad { t00: vec4<f32>, t10: vec4<f32>, t01: vec4<f32>, t11: vec4<f32>, w: vec2<f32> }
 
+// The cell centre (i, j) at or below-left of (x, z), and the bilinear weights towards (i+1, j+1).
+struct CellPos { i: i32, j: i32, t: vec2<f32> }
+
+fn cell_pos(x: f32, z: f32) -> CellPos {
+    let f = vec2<f32>(x, z) / terrain.cell_size_m - 0.5;
+    let fl = floor(f);
+    return CellPos(i32(fl.x), i32(fl.y), f - fl);
+}
+
 fn quad_at(x: f32, z: f32) -> Quad {
-    let fx = x / terrain.cell_size_m - 0.5;
-    let fy = z / terrain.cell_size_m - 0.5;
-    let ix = floor(fx);
-    let iy = floor(fy);
-    let i = i32(ix);
-    let j = i32(iy);
-    return Quad(texel(i, j), texel(i + 1, j), texel(i, j + 1), texel(i + 1, j + 1), vec2<f32>(fx - ix, fy - iy));
+    let c = cell_pos(x, z);
+    return Quad(texel(c.i, c.j), texel(c.i + 1, c.j), texel(c.i, c.j + 1), texel(c.i + 1, c.j + 1), c.t);
 }
 
 fn quad_value(p: Quad) -> vec4<f32> {
@@ -94,16 +98,10 @@ fn centre_gradient(i: i32, j: i32) -> vec2<f32> {
 // interpolated bilinearly (12 texels). Used per fragment when the mesh is coarser than the
 // grid, so ripples stay lit at the grid's resolution, as a normal map would.
 fn smooth_gradient(x: f32, z: f32) -> vec2<f32> {
-    let fx = x / terrain.cell_size_m - 0.5;
-    let fy = z / terrain.cell_size_m - 0.5;
-    let ix = floor(fx);
-    let iy = floor(fy);
-    let i = i32(ix);
-    let j = i32(iy);
-    let t = vec2<f32>(fx - ix, fy - iy);
-    let a = mix(centre_gradient(i, j), centre_gradient(i + 1, j), t.x);
-    let b = mix(centre_gradient(i, j + 1), centre_gradient(i + 1, j + 1), t.x);
-    return mix(a, b, t.y);
+    let c = cell_pos(x, z);
+    let a = mix(centre_gradient(c.i, c.j), centre_gradient(c.i + 1, c.j), c.t.x);
+    let b = mix(centre_gradient(c.i, c.j + 1), centre_gradient(c.i + 1, c.j + 1), c.t.x);
+    return mix(a, b, c.t.y);
 }
 
 // Smooth value noise over cells (for the albedo variation).
