@@ -21,7 +21,7 @@ use bevy::prelude::*;
 use bevy::render::renderer::{RenderAdapterInfo, RenderContext, RenderDevice, RenderGraph, RenderGraphSystems, RenderQueue};
 use bevy::asset::RenderAssetUsages;
 use bevy::render::render_asset::RenderAssets;
-use bevy::render::render_resource::{Extent3d, PollType, TextureDimension, TextureId};
+use bevy::render::render_resource::{BufferId, Extent3d, PollType, TextureDimension, TextureId};
 use bevy::render::storage::{GpuShaderBuffer, ShaderBuffer};
 use bevy::render::texture::GpuImage;
 use bevy::render::{Extract, ExtractSchedule, Render, RenderApp, RenderSystems};
@@ -282,6 +282,8 @@ pub struct RenderSandState {
     sender: Sender<SandMessage>,
     /// Field image texture the render field was last copied into.
     field_target: Option<TextureId>,
+    /// Particle buffer the pool was last copied into.
+    particles_target: Option<BufferId>,
     retune_generation: u32,
 }
 
@@ -306,7 +308,7 @@ impl Plugin for AeolianPlugin {
             return;
         };
         render_app
-            .insert_resource(RenderSandState { engine: None, generation: 0, vegetation_generation: 0, sender: tx, field_target: None, retune_generation: 0 })
+            .insert_resource(RenderSandState { engine: None, generation: 0, vegetation_generation: 0, sender: tx, field_target: None, particles_target: None, retune_generation: 0 })
             .init_resource::<SandControl>()
             .add_systems(ExtractSchedule, extract_control)
             .add_systems(Render, prepare_engine.in_set(RenderSystems::PrepareResources))
@@ -488,6 +490,7 @@ fn prepare_engine(mut state: ResMut<RenderSandState>, control: Res<SandControl>,
         state.engine = control.start.as_ref().map(|s| GpuSandEngine::new(&device, s.0.clone(), &s.1));
         state.vegetation_generation = 0;
         state.field_target = None;
+        state.particles_target = None;
         state.retune_generation = control.retune_generation;
     }
     if control.retune_generation != state.retune_generation {
@@ -528,7 +531,7 @@ fn run_sand_passes(
     buffers: Res<RenderAssets<GpuShaderBuffer>>,
 ) {
     let generation = state.generation;
-    let RenderSandState { engine, field_target, .. } = &mut *state;
+    let RenderSandState { engine, field_target, particles_target, .. } = &mut *state;
     let Some(engine) = engine.as_mut() else { return };
     let encoder = ctx.command_encoder();
     // Grains can only be airborne if some cell can entrain: the settings of a running field
@@ -550,12 +553,17 @@ fn run_sand_passes(
                 *field_target = Some(image.texture.id());
             }
         }
+        // The pool only changes when steps run (a paused field costs no copy).
         if t.copy_particles {
             if let Some(buffer) = buffers.get(&t.particles) {
-                if buffer.buffer.size() >= engine.particle_bytes() {
+                let fresh = *particles_target != Some(buffer.buffer.id());
+                if buffer.buffer.size() >= engine.particle_bytes() && (control.steps_this_frame > 0 || fresh) {
                     engine.copy_particles_to(encoder, &buffer.buffer);
+                    *particles_target = Some(buffer.buffer.id());
                 }
             }
+        } else {
+            *particles_target = None;
         }
     }
     engine.record_readback(encoder, control.want_heights);
