@@ -143,7 +143,7 @@ impl Plugin for SandRenderPlugin {
             .init_resource::<SandSurface>()
             .init_resource::<SandRoughness>()
             .add_systems(Startup, plants::init_plant_assets)
-            .add_systems(Update, (spawn_field_entities, update_roughness, update_surface, sync_materials, update_bounds, plants::sync_plant_visuals).chain());
+            .add_systems(Update, (spawn_field_entities, update_roughness, update_surface, sync_materials, resize_streaks, update_bounds, plants::sync_plant_visuals).chain());
     }
 }
 
@@ -231,7 +231,7 @@ fn spawn_field_entities(
     commands.spawn((
         Name::new("sand streaks"),
         SandStreaks { generation },
-        Mesh3d(meshes.add(particles::streak_mesh(textures.capacity))),
+        Mesh3d(meshes.add(particles::streak_mesh(particles::drawn_slots(textures.capacity, settings.particle_look.density)))),
         MeshMaterial3d(material),
         Transform::IDENTITY,
         NoFrustumCulling,
@@ -317,6 +317,22 @@ fn sync_materials(
     for mut v in &mut streaks {
         *v = if settings.particles { Visibility::Inherited } else { Visibility::Hidden };
     }
+}
+
+/// Rebuilds the streak mesh when the density changes: vertex work is proportional to the
+/// slots drawn, so the density control saves it instead of discarding slots in the shader.
+fn resize_streaks(settings: Res<SandRenderSettings>, textures: Res<SandTextures>, mut meshes: ResMut<Assets<Mesh>>, mut streaks: Query<&mut Mesh3d, With<SandStreaks>>, mut drawn: Local<(u32, u32)>) {
+    let want = (particles::drawn_slots(textures.capacity, settings.particle_look.density), textures.generation);
+    if *drawn == want {
+        return;
+    }
+    for mut m in &mut streaks {
+        if *drawn != (0, 0) || m.0 == Handle::default() {
+            meshes.remove(&m.0);
+            m.0 = meshes.add(particles::streak_mesh(want.0));
+        }
+    }
+    *drawn = want;
 }
 
 /// Culling bounds of the terrain: the bed's current range (scaled) with a margin of half its

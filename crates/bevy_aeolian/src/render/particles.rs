@@ -25,7 +25,9 @@ pub struct SandParticleUniform {
     pub streak_seconds: f32,
     pub width_m: f32,
     pub min_length_m: f32,
-    /// Fraction of the slots drawn, in [0, 1].
+    /// Fraction of the pool's slots drawn, in [0, 1]: the streak mesh covers the first
+    /// `density × capacity` slots (every group's lowest slots, which fill first), so vertex
+    /// work shrinks with it ([`drawn_slots`]). Not read by the shader.
     pub density: f32,
 }
 
@@ -73,6 +75,12 @@ impl Material for SandParticleMaterial {
     fn enable_shadows() -> bool {
         false
     }
+}
+
+/// Slots the streak mesh covers for a pool of `capacity` at `density` (at least one).
+pub fn drawn_slots(capacity: u32, density: f32) -> u32 {
+    let d = if density.is_finite() { density.clamp(0.0, 1.0) } else { 1.0 };
+    ((capacity as f64 * d as f64).ceil() as u32).clamp(1, capacity.max(1))
 }
 
 /// `slots` quads; vertex position = (slot, corner, 0). GPU-only.

@@ -1,8 +1,8 @@
 // Airborne grains as streaks (render/particles.rs), pulled straight from the copy of the
 // simulation's particle pool: quad q of the mesh is slot q; its 4 corners span the path of
 // the last `streak_seconds` (tail = position − velocity·τ), camera-facing, `width_m` wide.
-// Slots that are not airborne, or left out by the density control, collapse to a point
-// outside the clip volume and cost only their 4 vertex invocations.
+// Slots that are not airborne collapse to a point outside the clip volume and cost only their
+// 4 vertex invocations; the density control draws a prefix of the slots (a smaller mesh).
 
 #import bevy_pbr::{
     mesh_functions,
@@ -22,6 +22,7 @@ struct Streaks {
     streak_seconds: f32,
     width_m: f32,
     min_length_m: f32,
+    // Applied by the mesh's slot count (render/particles.rs drawn_slots), not here.
     density: f32,
 }
 
@@ -42,13 +43,6 @@ struct StreakOutput {
     @location(0) alpha: f32,
 }
 
-fn keep(slot: u32) -> bool {
-    var h = slot * 0x9e3779b9u;
-    h = (h ^ (h >> 16u)) * 0x7feb352du;
-    h = h ^ (h >> 15u);
-    return f32(h >> 8u) * (1.0 / 16777216.0) < streaks.density;
-}
-
 // Field (x, y, z up) → mesh-local (x, y up, z), lifted with the displaced terrain: a grain at
 // height a above the bed is drawn a above the (vertically scaled) terrain surface.
 fn to_local(p: vec3<f32>) -> vec3<f32> {
@@ -67,7 +61,7 @@ fn vertex(v: StreakVertex) -> StreakOutput {
     let corner = u32(v.position.y);
     let g = particles[slot];
     out.alpha = 0.0;
-    if (g.flags != AIRBORNE || !keep(slot)) {
+    if (g.flags != AIRBORNE) {
         out.position = vec4<f32>(2.0, 2.0, 2.0, 1.0);
         return out;
     }
