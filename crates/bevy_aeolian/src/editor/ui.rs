@@ -423,7 +423,10 @@ fn editor_windows(
     }
     let ctx = contexts.ctx_mut()?;
     let st = &mut *ui_state;
-    egui::Window::new("Plants & tools").default_pos([8.0, 90.0]).show(ctx, |ui| {
+    // Left column: plants, wind; right column: views, files (fits a 960 × 540 window collapsed).
+    let screen = ctx.content_rect();
+    let right = (screen.right() - 330.0).max(screen.left() + 340.0);
+    egui::Window::new("Plants & tools").default_pos([8.0, 110.0]).default_open(true).show(ctx, |ui| {
         ui.horizontal(|ui| {
             for (t, name) in [(Tool::Plant, "plant"), (Tool::Scatter, "scatter"), (Tool::Raise, "raise"), (Tool::Lower, "lower"), (Tool::Smooth, "smooth")] {
                 ui.selectable_value(&mut st.tool, t, name);
@@ -492,7 +495,7 @@ fn editor_windows(
         });
     });
 
-    egui::Window::new("Wind & sand").default_pos([8.0, 420.0]).show(ctx, |ui| {
+    egui::Window::new("Wind & sand").default_pos([8.0, screen.bottom() - 40.0]).default_open(false).show(ctx, |ui| {
         if let Some(field) = field.as_ref() {
             let mut d = st.draft.clone().unwrap_or_else(|| field.params.clone());
             let mut changed = false;
@@ -548,7 +551,7 @@ fn editor_windows(
         });
     });
 
-    egui::Window::new("View & numbers").default_pos([1000.0, 90.0]).show(ctx, |ui| {
+    egui::Window::new("View & numbers").default_pos([right, 110.0]).show(ctx, |ui| {
         ui.horizontal_wrapped(|ui| {
             for o in SandOverlay::ALL {
                 if ui.selectable_label(settings.overlay == o, o.name()).clicked() {
@@ -591,7 +594,7 @@ fn editor_windows(
         ui.label(format!("flux over the last {} samples (max {max:.2e})", st.flux.len()));
     });
 
-    egui::Window::new("Files").default_pos([1000.0, 480.0]).show(ctx, |ui| {
+    egui::Window::new("Files").default_pos([right - 120.0, screen.bottom() - 40.0]).default_open(false).show(ctx, |ui| {
         ui.horizontal(|ui| {
             ui.label("scene");
             ui.text_edit_singleline(&mut st.scene_path);
