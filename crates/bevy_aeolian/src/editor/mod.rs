@@ -9,7 +9,7 @@ pub mod ui;
 
 use crate::plugin::{Plant, SandField, SandHeights, SandReadbackRequest, SandRetune, SandSculpt, SandStats};
 use crate::render::{PlantStyle, SandRenderSettings, SandSurface};
-use aeolian_model::scene::{read_bed_file, write_bed_file, write_height_png};
+use aeolian_model::scene::{write_bed_file, write_height_png};
 use aeolian_model::sculpt::{brush_delta, Brush};
 use aeolian_model::{PlantKind, PlantSpec, SandBed, SandParams, Scene, Terrain};
 use bevy::prelude::*;
@@ -263,8 +263,7 @@ pub fn pick_surface(surface: &SandSurface, vertical_scale: f32, ray: Ray3d) -> O
     };
     let step = 0.5 * surface.cell_size_m / d.xz().length().max(1e-3);
     let mut a = t0;
-    let mut fa = above(a);
-    if fa <= 0.0 {
+    if above(a) <= 0.0 {
         return Some(o + d * a);
     }
     let mut t = t0;
@@ -284,10 +283,8 @@ pub fn pick_surface(surface: &SandSurface, vertical_scale: f32, ray: Ray3d) -> O
             return Some(o + d * r);
         }
         a = b;
-        fa = fb;
         t = b;
     }
-    let _ = fa;
     None
 }
 
@@ -411,11 +408,6 @@ pub fn export_heights(world: &World, path: &Path) -> Result<(f64, f64), String> 
         std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
     }
     write_height_png(path, &bed, q)
-}
-
-/// Reads a bed file (for tools that compare saved beds).
-pub fn read_bed(path: &Path) -> Result<SandBed, String> {
-    read_bed_file(path)
 }
 
 /// Queues a live settings change (see [`SandRetune`]); the outcome appears in

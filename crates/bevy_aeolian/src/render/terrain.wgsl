@@ -42,7 +42,7 @@ struct SandTerrain {
 @group(#{MATERIAL_BIND_GROUP}) @binding(101) var field_tex: texture_2d<f32>;
 @group(#{MATERIAL_BIND_GROUP}) @binding(102) var roughness_tex: texture_2d<f32>;
 
-const OVERLAY_NONE: u32 = 0u;
+// Overlay codes: SandOverlay::code (0 = none).
 const OVERLAY_HEIGHT: u32 = 1u;
 const OVERLAY_WIND: u32 = 2u;
 const OVERLAY_CHANGE: u32 = 3u;
