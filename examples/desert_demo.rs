@@ -16,10 +16,10 @@ use bevy::input::mouse::{AccumulatedMouseMotion, AccumulatedMouseScroll};
 use bevy::prelude::*;
 use bevy::render::renderer::RenderAdapterInfo;
 use bevy_aeolian::headless::{self, HeadlessOptions};
-use bevy_aeolian::plugin::{AeolianPlugin, Plant, SandClock, SandField, SandStats, SandStatus};
+use bevy_aeolian::plugin::{AeolianPlugin, SandClock, SandField, SandStats, SandStatus};
 use bevy_aeolian::render::{self, SandRenderPlugin, SandRenderSettings};
 use bevy_aeolian::editor::ui::{EditorUi, SandEditorPlugin};
-use bevy_aeolian::editor::{EditorHistory, EditorScene};
+use bevy_aeolian::editor::{self, EditorScene};
 use bevy_egui::{egui, EguiContexts, EguiPlugin, EguiPrimaryContextPass};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -197,25 +197,6 @@ impl OrbitCamera {
     }
 }
 
-/// Spawns the sun and the scene's plants (plants of a previous scene are removed first).
-fn spawn_scene_contents(world: &mut World, loaded: &LoadedScene) {
-    let old: Vec<Entity> = world.query_filtered::<Entity, With<Plant>>().iter(world).collect();
-    for e in old {
-        world.despawn(e);
-    }
-    if world.get_resource::<EditorHistory>().is_some() {
-        *world.resource_mut::<EditorHistory>() = EditorHistory::default();
-        for s in &loaded.plants {
-            let id = bevy_aeolian::editor::new_plant_id(world);
-            world.spawn((Plant::from_spec(s), id));
-        }
-    } else {
-        for s in &loaded.plants {
-            world.spawn(Plant::from_spec(s));
-        }
-    }
-}
-
 fn main() {
     let args = match parse_args() {
         Ok(a) => a,
@@ -269,7 +250,7 @@ fn run_headless(args: &Args) -> Result<(), String> {
         app.world_mut().resource_mut::<SandRenderSettings>().overlay = o;
     }
     app.world_mut().resource_mut::<SandRenderSettings>().terrain_look.fast_lighting = args.lighting.unwrap_or(profile.fast_lighting) as u32;
-    spawn_scene_contents(app.world_mut(), &loaded);
+    editor::replace_plants(app.world_mut(), &loaded.plants);
     let mut sun = render::sun(SUN_ELEVATION_DEG, args.sun_azimuth_deg, 15_000.0);
     sun.0.shadow_maps_enabled = args.shadows;
     app.world_mut().spawn(sun);
@@ -398,7 +379,7 @@ fn run_window(args: &Args) -> Result<(), String> {
 
 fn setup_window_scene(world: &mut World) {
     let demo = world.remove_resource::<Demo>().expect("demo state");
-    spawn_scene_contents(world, &demo.loaded);
+    editor::replace_plants(world, &demo.loaded.plants);
     world.insert_resource(EditorScene { name: demo.loaded.name.clone(), duration_s: demo.loaded.duration_s });
     world.spawn(render::sun(SUN_ELEVATION_DEG, SUN_AZIMUTH_DEG, 15_000.0));
     let orbit = OrbitCamera::framing(&demo.loaded.field);
@@ -441,7 +422,7 @@ fn switch_scene(world: &mut World, index: usize) {
     let path = scenes_dir().join(SCENES[index].1);
     match load_scene(&path) {
         Ok(loaded) => {
-            spawn_scene_contents(world, &loaded);
+            editor::replace_plants(world, &loaded.plants);
             world.insert_resource(loaded.field.clone());
             world.insert_resource(EditorScene { name: loaded.name.clone(), duration_s: loaded.duration_s });
             let orbit = OrbitCamera::framing(&loaded.field);
@@ -470,9 +451,8 @@ fn keys(world: &mut World) {
     }
     if input.just_pressed(KeyCode::KeyR) {
         let field = world.resource::<Demo>().loaded.field.clone();
-        let loaded_plants = world.resource::<Demo>().loaded.plants.clone();
-        let loaded = LoadedScene { name: String::new(), field: field.clone(), plants: loaded_plants, dt_s: 0.0, duration_s: 0.0 };
-        spawn_scene_contents(world, &loaded);
+        let plants = world.resource::<Demo>().loaded.plants.clone();
+        editor::replace_plants(world, &plants);
         world.insert_resource(field);
         world.resource_mut::<Demo>().flux = FluxWindow::default();
     }

@@ -194,7 +194,7 @@ pub struct SandReadbackRequest {
 /// ([`FIELD_FORMAT`]: surface height m, sand depth m, wind-speed factor, recent surface change
 /// m; one texel per cell, read with `textureLoad`) and a copy of the particle pool
 /// (`aeolian_model::passes::Particle` array). New handles are made whenever a field starts.
-/// The render world copies into them each frame; nothing goes through the CPU.
+/// The render world copies into them on the GPU when they change; nothing goes through the CPU.
 #[derive(Resource, Clone, Debug, Default)]
 pub struct SandTextures {
     /// The [`SandStatus::Running`] generation these belong to (0: none yet).
@@ -207,8 +207,8 @@ pub struct SandTextures {
     pub cell_size_m: f32,
     /// Particle slots.
     pub capacity: u32,
-    /// Copy the particle pool every frame (set by whoever draws grains; costs one buffer copy
-    /// of `capacity` × 32 bytes per frame).
+    /// Copy the particle pool into `particles` (set by whoever draws grains): one GPU copy of
+    /// `capacity` × 32 bytes on each frame that ran steps.
     pub copy_particles: bool,
 }
 

@@ -381,21 +381,36 @@ fn finish_save(world: &mut World) {
     files.last = Some(result);
 }
 
+/// Removes every plant and spawns `plants` instead (a scene change or reset). With the
+/// editor core installed they get editor ids and the history is cleared (its edits refer to
+/// the old plants).
+pub fn replace_plants(world: &mut World, plants: &[PlantSpec]) {
+    let old: Vec<Entity> = world.query_filtered::<Entity, With<Plant>>().iter(world).collect();
+    for e in old {
+        world.despawn(e);
+    }
+    let editor = world.get_resource::<EditorHistory>().is_some();
+    if editor {
+        *world.resource_mut::<EditorHistory>() = EditorHistory::default();
+    }
+    for spec in plants {
+        if editor {
+            let id = new_plant_id(world);
+            spawn_plant(world, id, spec, None);
+        } else {
+            let (plant, tf) = Plant::from_spec(spec);
+            world.spawn((plant, tf));
+        }
+    }
+}
+
 /// Loads a scene file: restarts the field from it, replaces the plants, clears the history.
 pub fn load_scene(world: &mut World, path: &Path) -> Result<(), String> {
     let sc = Scene::load(path).map_err(|e| e.to_string())?;
     let base = path.parent().unwrap_or(Path::new("."));
     let field = SandField::from_scene(&sc, base).map_err(|e| e.to_string())?;
-    let old: Vec<Entity> = world.query_filtered::<Entity, With<Plant>>().iter(world).collect();
-    for e in old {
-        world.despawn(e);
-    }
     world.insert_resource(field);
-    *world.resource_mut::<EditorHistory>() = EditorHistory::default();
-    for spec in &sc.plants {
-        let id = new_plant_id(world);
-        spawn_plant(world, id, spec, None);
-    }
+    replace_plants(world, &sc.plants);
     world.insert_resource(EditorScene { name: sc.name.clone(), duration_s: sc.duration_s });
     Ok(())
 }

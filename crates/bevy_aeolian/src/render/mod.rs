@@ -11,7 +11,7 @@ pub mod particles;
 pub mod plants;
 pub mod terrain;
 
-use crate::plugin::{SandField, SandHeights, SandReadbackRequest, SandTextures, SandVegetation};
+use crate::plugin::{SandField, SandHeights, SandReadbackRequest, SandStats, SandTextures, SandVegetation};
 use bevy::asset::RenderAssetUsages;
 use bevy::render::render_resource::{Extent3d, TextureDimension, TextureFormat};
 use bevy::asset::embedded_asset;
@@ -122,16 +122,24 @@ impl SandSurface {
     }
 }
 
-/// The terrain entity spawned for the running field.
+/// The terrain entity spawned for the running field; `segments` is what its mesh was built
+/// with (zero before the first build).
 #[derive(Component, Clone, Copy, Debug)]
 pub struct SandTerrain {
     pub generation: u32,
+    pub segments: UVec2,
 }
 
-/// The streak entity spawned for the running field.
+/// The streak entity spawned for the running field; `slots` is what its mesh covers.
 #[derive(Component, Clone, Copy, Debug)]
 pub struct SandStreaks {
     pub generation: u32,
+    pub slots: u32,
+}
+
+/// Terrain mesh segments for the field: one per cell up to `max_mesh_segments`.
+fn terrain_segments(textures: &SandTextures, settings: &SandRenderSettings) -> UVec2 {
+    UVec2::new(textures.width, textures.height).min(UVec2::splat(settings.max_mesh_segments.max(1)))
 }
 
 impl Plugin for SandRenderPlugin {
@@ -143,7 +151,7 @@ impl Plugin for SandRenderPlugin {
             .init_resource::<SandSurface>()
             .init_resource::<SandRoughness>()
             .add_systems(Startup, plants::init_plant_assets)
-            .add_systems(Update, (spawn_field_entities, update_roughness, update_surface, sync_materials, resize_streaks, update_bounds, plants::sync_plant_visuals).chain());
+            .add_systems(Update, (spawn_field_entities, sync_meshes, update_roughness, update_surface, sync_materials, update_bounds, plants::sync_plant_visuals).chain());
     }
 }
 
@@ -151,13 +159,12 @@ impl Plugin for SandRenderPlugin {
 #[derive(Resource, Clone, Debug, Default)]
 pub struct SandRoughness {
     pub image: Handle<Image>,
-    generation: u32,
 }
 
 /// Uploads z0 per cell after each bake (the plants' cover roughness, else the bed's z0).
 fn update_roughness(veg: Res<SandVegetation>, field: Option<Res<SandField>>, textures: Res<SandTextures>, mut rough: ResMut<SandRoughness>, mut images: ResMut<Assets<Image>>) {
     let Some(field) = field else { return };
-    if !(veg.is_changed() || textures.is_changed()) || (rough.generation == veg.generation && images.contains(&rough.image) && !textures.is_changed()) {
+    if !(veg.is_changed() || textures.is_changed()) {
         return;
     }
     let p = &field.params;
@@ -176,7 +183,6 @@ fn update_roughness(veg: Res<SandVegetation>, field: Option<Res<SandField>>, tex
         RenderAssetUsages::RENDER_WORLD,
     );
     rough.image = images.add(image);
-    rough.generation = veg.generation;
 }
 
 /// Despawns the entities of a previous field and spawns terrain and streaks for a new one.
@@ -187,7 +193,6 @@ fn spawn_field_entities(
     settings: Res<SandRenderSettings>,
     old_terrain: Query<(Entity, &SandTerrain)>,
     old_streaks: Query<(Entity, &SandStreaks)>,
-    mut meshes: ResMut<Assets<Mesh>>,
     mut terrain_materials: ResMut<Assets<SandMaterial>>,
     mut particle_materials: ResMut<Assets<SandParticleMaterial>>,
 ) {
@@ -214,13 +219,13 @@ fn spawn_field_entities(
     }
     let cells = UVec2::new(textures.width, textures.height);
     let size = cells.as_vec2() * textures.cell_size_m;
-    let segments = cells.min(UVec2::splat(settings.max_mesh_segments.max(1)));
     let ext = SandTerrainExt::new(textures.field.clone(), cells, textures.cell_size_m);
     let material = terrain_materials.add(SandMaterial { base: sand_base_material(), extension: ext });
     commands.spawn((
         Name::new("sand terrain"),
-        SandTerrain { generation },
-        Mesh3d(meshes.add(terrain_mesh(size, segments, false))),
+        SandTerrain { generation, segments: UVec2::ZERO },
+        // Built by `sync_meshes`.
+        Mesh3d(Handle::default()),
         MeshMaterial3d(material),
         Transform::IDENTITY,
         NoAutoAabb,
@@ -230,8 +235,8 @@ fn spawn_field_entities(
     let material = particle_materials.add(SandParticleMaterial { params: look, particles: textures.particles.clone(), field: textures.field.clone() });
     commands.spawn((
         Name::new("sand streaks"),
-        SandStreaks { generation },
-        Mesh3d(meshes.add(particles::streak_mesh(particles::drawn_slots(textures.capacity, settings.particle_look.density)))),
+        SandStreaks { generation, slots: 0 },
+        Mesh3d(Handle::default()),
         MeshMaterial3d(material),
         Transform::IDENTITY,
         NoFrustumCulling,
@@ -241,15 +246,18 @@ fn spawn_field_entities(
 }
 
 /// Keeps [`SandSurface`] current: the initial bed when a field starts, then a readback every
-/// `surface_readback_frames` frames.
+/// `surface_readback_frames` frames — only while the bed can have changed (steps ran or sand
+/// was sculpted since the last request), so a paused field costs no copies.
+#[allow(clippy::too_many_arguments)]
 fn update_surface(
     field: Option<Res<SandField>>,
     textures: Res<SandTextures>,
     heights: Res<SandHeights>,
+    stats: Res<SandStats>,
     settings: Res<SandRenderSettings>,
     mut request: ResMut<SandReadbackRequest>,
     mut surface: ResMut<SandSurface>,
-    mut frames: Local<u32>,
+    mut last: Local<(u32, (u64, u64, u64))>,
 ) {
     let Some(field) = field else { return };
     let p = &field.params;
@@ -258,12 +266,15 @@ fn update_surface(
     if textures.generation != surface.generation && textures.generation != 0 {
         *surface = SandSurface::from_quanta(textures.generation, 0, bed, &bed.sand_q, quantum, p.cell_size_m);
     }
-    if heights.is_changed() && heights.generation == surface.generation && heights.step > surface.step && heights.sand_q.len() == bed.cell_count() {
+    if heights.is_changed() && heights.generation == surface.generation && heights.sand_q.len() == bed.cell_count() {
         *surface = SandSurface::from_quanta(heights.generation, heights.step, bed, &heights.sand_q, quantum, p.cell_size_m);
     }
-    *frames += 1;
-    if settings.surface_readback_frames > 0 && *frames >= settings.surface_readback_frames {
-        *frames = 0;
+    let st = &stats.stats;
+    let bed_state = (st.step, st.sculpt_added, st.sculpt_removed);
+    last.0 += 1;
+    if settings.surface_readback_frames > 0 && last.0 >= settings.surface_readback_frames && bed_state != last.1 {
+        last.0 = 0;
+        last.1 = bed_state;
         request.heights = true;
     }
 }
@@ -301,7 +312,7 @@ fn sync_materials(
                 overlay: settings.overlay.code(),
                 overlay_strength: settings.overlay_strength,
                 overlay_range: range,
-                fragment_normals: (textures.width > settings.max_mesh_segments || textures.height > settings.max_mesh_segments) as u32,
+                fragment_normals: (terrain_segments(&textures, &settings) != cells) as u32,
                 ..settings.terrain_look
             };
             m.extension.field = textures.field.clone();
@@ -319,20 +330,34 @@ fn sync_materials(
     }
 }
 
-/// Rebuilds the streak mesh when the density changes: vertex work is proportional to the
-/// slots drawn, so the density control saves it instead of discarding slots in the shader.
-fn resize_streaks(settings: Res<SandRenderSettings>, textures: Res<SandTextures>, mut meshes: ResMut<Assets<Mesh>>, mut streaks: Query<&mut Mesh3d, With<SandStreaks>>, mut drawn: Local<(u32, u32)>) {
-    let want = (particles::drawn_slots(textures.capacity, settings.particle_look.density), textures.generation);
-    if *drawn == want {
-        return;
-    }
-    for mut m in &mut streaks {
-        if *drawn != (0, 0) || m.0 == Handle::default() {
+/// (Re)builds the terrain and streak meshes when what they need differs from what they were
+/// built with: a new field, `max_mesh_segments`, or the streak density (vertex work is
+/// proportional to the slots drawn, so the density control shrinks the mesh rather than
+/// discarding slots in the shader).
+fn sync_meshes(
+    settings: Res<SandRenderSettings>,
+    textures: Res<SandTextures>,
+    mut meshes: ResMut<Assets<Mesh>>,
+    mut terrain: Query<(&mut SandTerrain, &mut Mesh3d), Without<SandStreaks>>,
+    mut streaks: Query<(&mut SandStreaks, &mut Mesh3d), Without<SandTerrain>>,
+) {
+    let segments = terrain_segments(&textures, &settings);
+    for (mut t, mut m) in &mut terrain {
+        if t.segments != segments {
+            let size = UVec2::new(textures.width, textures.height).as_vec2() * textures.cell_size_m;
             meshes.remove(&m.0);
-            m.0 = meshes.add(particles::streak_mesh(want.0));
+            m.0 = meshes.add(terrain_mesh(size, segments, false));
+            t.segments = segments;
         }
     }
-    *drawn = want;
+    let slots = particles::drawn_slots(textures.capacity, settings.particle_look.density);
+    for (mut s, mut m) in &mut streaks {
+        if s.slots != slots {
+            meshes.remove(&m.0);
+            m.0 = meshes.add(particles::streak_mesh(slots));
+            s.slots = slots;
+        }
+    }
 }
 
 /// Culling bounds of the terrain: the bed's current range (scaled) with a margin of half its
