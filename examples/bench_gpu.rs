@@ -1,52 +1,178 @@
-//! GPU pass benchmark on whatever Vulkan adapter is present (lavapipe on CPU-only machines).
-//! `cargo run --release --example bench_gpu`
+//! GPU benchmark on whatever Vulkan adapter is present (lavapipe on CPU-only machines).
+//! `cargo run --release --example bench_gpu [-- --quick]`
 //!
-//! - collapse: an over-steep random bed, u* = 0, one collapse iteration per step → cell-updates/s
-//! - saltation: Demo 1 after a spin-up, collapse off → particle-steps/s (entrain+advance+deposit)
+//! On the fixed benchmark scene `assets/scenes/bench_demo1_1cm.ron` (Demo 1 as of issue 11):
+//! - anchor: a bare drag-and-gravity kernel (one dispatch per step, one thread per grain,
+//!   log wind, Cheng-free quadratic drag, floor bounce) on the same adapter, in this run;
+//! - saltation in steady state: particle-steps/s, ms per step, and GPU time per pass from
+//!   timestamp queries (where the adapter has them);
+//! - cost against the airborne count (three pool sizes) and an idle field (u* below threshold);
+//! - collapse: an over-steep random bed, u* = 0 → cell-updates/s.
+//!
+//! Timings, not tests: nothing here passes or fails.
 
-use aeolian_model::{rng, SandBed, Scene};
+use aeolian_model::{rng, SandBed, SandParams, Scene};
+use bevy::prelude::*;
+use bevy::render::render_resource::*;
+use bevy::render::renderer::{RenderAdapterInfo, RenderDevice, RenderQueue};
+use bevy_aeolian::gpu::{PassTimes, StepPass};
 use bevy_aeolian::headless::{self, HeadlessOptions};
-use bevy_aeolian::plugin::SandField;
+use bevy_aeolian::plugin::{SandField, SandPassProfile};
 use std::time::Instant;
 
+const SCENE: &str = "assets/scenes/bench_demo1_1cm.ron";
+
 fn main() -> Result<(), String> {
-    let scene = Scene::load(std::path::Path::new("assets/scenes/demo1_ripples.ron")).map_err(|e| e.to_string())?;
+    let quick = std::env::args().any(|a| a == "--quick");
+    let scene = Scene::load(std::path::Path::new(SCENE)).map_err(|e| e.to_string())?;
+    let bed = scene.build_bed(std::path::Path::new("assets/scenes")).map_err(|e| e.to_string())?;
+    let (spin, steps) = if quick { (400, 200) } else { (1000, 1000) };
 
-    // Collapse.
-    let mut p = scene.params();
-    p.friction_velocity_m_s = 0.0;
-    p.advanced.collapse_interval_steps = 1;
-    p.advanced.collapse_iterations = 1;
-    let mut bed = SandBed::uniform(p.width, p.height, 0);
-    for (i, s) in bed.sand_q.iter_mut().enumerate() {
-        *s = (rng::hash4(5, i as u32, 0, 0) % 2_000_000) as i32;
-    }
-    let mut app = headless::build_app(&HeadlessOptions { substeps_per_frame: 50, log: false, ..Default::default() })?;
-    headless::start(&mut app, SandField { params: p.clone(), initial_bed: bed });
-    headless::run_steps(&mut app, 50, |_| {})?; // warm-up
-    let it0 = headless::stats(&app).stats.counters.collapse_iterations;
-    let t = Instant::now();
-    headless::run_steps(&mut app, 500, |_| {})?;
-    let s = t.elapsed().as_secs_f64();
-    let iters = headless::stats(&app).stats.counters.collapse_iterations - it0;
-    println!("adapter: {}", headless::stats(&app).adapter);
-    println!("collapse: {iters} iterations over {} cells in {s:.2} s → {:.1} M cell-updates/s", p.cell_count(), iters as f64 * p.cell_count() as f64 / s / 1e6);
+    let mut app = headless::build_app(&HeadlessOptions { substeps_per_frame: 100, log: false, ..Default::default() })?;
+    println!("adapter: {}", app.world().get_resource::<RenderAdapterInfo>().map(|a| a.0.name.clone()).unwrap_or_default());
+    let anchor = bare_kernel_rate(&app, 24_576, if quick { 200 } else { 1000 });
+    println!("anchor: bare drag-and-gravity kernel, 24 576 grains, one dispatch per step → {:.2} M particle-steps/s", anchor / 1e6);
 
-    // Saltation.
+    // Saltation in steady state on the benchmark scene.
     let mut p = scene.params();
     p.advanced.collapse_interval_steps = 1_000_000;
-    let bed = scene.build_bed(std::path::Path::new("assets/scenes")).map_err(|e| e.to_string())?;
-    let mut app = headless::build_app(&HeadlessOptions { substeps_per_frame: 100, log: false, ..Default::default() })?;
-    headless::start(&mut app, SandField { params: p, initial_bed: bed });
-    headless::run_steps(&mut app, 1000, |_| {})?; // 5 s spin-up
-    let c0 = headless::stats(&app).stats.counters;
+    let r = saltation(&mut app, &p, &bed, spin, steps, true)?;
+    println!("saltation: {} steps, {:.0} grains in flight, {:.2} M particle-steps/s ({:.0} % of the anchor), {:.2} ms per step",
+        steps, r.airborne, r.rate / 1e6, 100.0 * r.rate / anchor, r.ms_per_step);
+    print_passes(&r.times);
+
+    // Cost against the airborne count: the scene's pool, half and a quarter of it (the pool
+    // caps the airborne count; throttled launches are counted).
+    for frac in [1.0, 0.5, 0.25] {
+        let mut q = p.clone();
+        q.max_particles = (p.max_particles as f64 * frac) as u32;
+        let r = saltation(&mut app, &q, &bed, spin, steps / 2, false)?;
+        println!("pool {:6}: {:7.0} airborne, {:6.2} ms per step, {:.3} µs per airborne grain-step", q.max_particles, r.airborne, r.ms_per_step, r.ms_per_step * 1e3 / r.airborne.max(1.0));
+    }
+
+    // An idle field: u* below the fluid threshold, nothing flies.
+    let mut q = p.clone();
+    q.friction_velocity_m_s = 0.1;
+    let idle = saltation(&mut app, &q, &bed, 10, steps, false)?;
+    println!("idle (u* = 0.1 m/s < u*t): {:.3} ms per step = {:.2} % of the active field's", idle.ms_per_step, 100.0 * idle.ms_per_step / r.ms_per_step);
+
+    // Collapse.
+    let mut q = scene.params();
+    q.friction_velocity_m_s = 0.0;
+    q.advanced.collapse_interval_steps = 1;
+    q.advanced.collapse_iterations = 1;
+    let mut rough = SandBed::uniform(q.width, q.height, 0);
+    for (i, s) in rough.sand_q.iter_mut().enumerate() {
+        *s = (rng::hash4(5, i as u32, 0, 0) % 2_000_000) as i32;
+    }
+    headless::start(&mut app, SandField { params: q.clone(), initial_bed: rough });
+    headless::run_steps(&mut app, 50, |_| {})?;
+    let it0 = headless::stats(&app).stats.counters.collapse_iterations;
     let t = Instant::now();
-    let steps = 1000;
-    headless::run_steps(&mut app, steps, |_| {})?;
+    headless::run_steps(&mut app, if quick { 100 } else { 500 }, |_| {})?;
     let s = t.elapsed().as_secs_f64();
-    let c1 = headless::stats(&app).stats.counters;
-    let ps = c1.particle_steps - c0.particle_steps;
-    println!("saltation: {steps} steps, {} particle-steps ({} per step) in {s:.2} s → {:.2} M particle-steps/s, {:.1} ms per step",
-        ps, ps / steps, ps as f64 / s / 1e6, s / steps as f64 * 1e3);
+    let iters = headless::stats(&app).stats.counters.collapse_iterations - it0;
+    println!("collapse: {iters} iterations over {} cells in {s:.2} s → {:.1} M cell-updates/s", q.cell_count(), iters as f64 * q.cell_count() as f64 / s / 1e6);
     Ok(())
+}
+
+struct Saltation {
+    rate: f64,
+    ms_per_step: f64,
+    airborne: f64,
+    times: Option<PassTimes>,
+}
+
+/// Starts `p` on `bed`, spins up, then times `steps` steps (wall clock, the headless frame
+/// waits for the device) and, with `profile`, samples GPU time per pass.
+fn saltation(app: &mut App, p: &SandParams, bed: &SandBed, spin: u64, steps: u64, profile: bool) -> Result<Saltation, String> {
+    headless::start(app, SandField { params: p.clone(), initial_bed: bed.clone() });
+    headless::run_steps(app, spin, |_| {})?;
+    let c0 = headless::stats(app).stats.counters;
+    let t = Instant::now();
+    headless::run_steps(app, steps, |_| {})?;
+    let s = t.elapsed().as_secs_f64();
+    let c1 = headless::stats(app).stats.counters;
+    let ps = (c1.particle_steps - c0.particle_steps) as f64;
+    let mut times = None;
+    if profile {
+        app.world_mut().resource_mut::<SandPassProfile>().enabled = true;
+        headless::run_steps(app, 200, |_| {})?;
+        for _ in 0..4 {
+            headless::frame(app);
+        }
+        let prof = app.world().resource::<SandPassProfile>().clone();
+        times = if prof.supported == Some(true) { Some(prof.times) } else { None };
+        if times.is_none() {
+            println!("  (no timestamp queries on this adapter: per-pass times not measured)");
+        }
+        app.world_mut().resource_mut::<SandPassProfile>().enabled = false;
+    }
+    Ok(Saltation { rate: ps / s, ms_per_step: s * 1e3 / steps as f64, airborne: ps / steps as f64, times })
+}
+
+fn print_passes(times: &Option<PassTimes>) {
+    let Some(t) = times else { return };
+    let total: f64 = t.seconds.iter().sum();
+    println!("  GPU time per step by pass (timestamps, {} steps sampled, each pass its own compute pass):", t.steps);
+    for (i, kind) in StepPass::ALL.iter().enumerate() {
+        if t.count[i] > 0 {
+            println!("    {:9} {:8.3} ms per step  ({:4.1} %)", kind.name(), t.seconds[i] * 1e3 / t.steps.max(1) as f64, 100.0 * t.seconds[i] / total.max(1e-12));
+        }
+    }
+    println!("    {:9} {:8.3} ms per step", "sum", total * 1e3 / t.steps.max(1) as f64);
+}
+
+/// The anchor: the least a saltation step can cost on this adapter. One thread per grain
+/// reads its 32-byte slot, takes one exponential drag step in a log wind with gravity,
+/// bounces off z = 0, and writes the slot back; one dispatch per step.
+const BARE_WGSL: &str = r#"
+struct P { pos: vec3<f32>, flags: u32, vel: vec3<f32>, key: u32 }
+@group(0) @binding(0) var<storage, read_write> parts: array<P>;
+@compute @workgroup_size(64)
+fn bare(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = gid.x;
+    if (i >= arrayLength(&parts)) { return; }
+    var q = parts[i];
+    let dt = 0.005;
+    let z = max(q.pos.z, 1e-5);
+    let u = vec3<f32>(0.5 * log(z / 5e-6), 0.0, 0.0);
+    let rel = u - q.vel;
+    let rate = 0.05 * length(rel) + 10.0;
+    let e = exp(-rate * dt);
+    q.vel = q.vel * e + u * (1.0 - e) + vec3<f32>(0.0, 0.0, -9.81 * dt);
+    q.pos = q.pos + q.vel * dt;
+    if (q.pos.z < 0.0) { q.pos.z = -q.pos.z; q.vel.z = abs(q.vel.z) * 0.8 + 0.3; }
+    parts[i] = q;
+}
+"#;
+
+fn bare_kernel_rate(app: &App, grains: u32, steps: u32) -> f64 {
+    let device = app.world().resource::<RenderDevice>();
+    let queue = app.world().resource::<RenderQueue>();
+    let init: Vec<[f32; 8]> = (0..grains).map(|i| [i as f32 * 1e-3, 0.0, 0.01, 0.0, 1.0, 0.0, 0.5, 0.0]).collect();
+    let buf = device.create_buffer_with_data(&BufferInitDescriptor { label: Some("bare grains"), contents: bytemuck::cast_slice(&init), usage: BufferUsages::STORAGE });
+    let module = device.create_and_validate_shader_module(ShaderModuleDescriptor { label: Some("bare"), source: ShaderSource::Wgsl(BARE_WGSL.into()) });
+    let entry = BindGroupLayoutEntry { binding: 0, visibility: ShaderStages::COMPUTE, ty: BindingType::Buffer { ty: BufferBindingType::Storage { read_only: false }, has_dynamic_offset: false, min_binding_size: None }, count: None };
+    let layout = device.create_bind_group_layout("bare layout", &[entry]);
+    let group = device.create_bind_group("bare group", &layout, &[BindGroupEntry { binding: 0, resource: buf.as_entire_binding() }]);
+    let pl = device.create_pipeline_layout(&PipelineLayoutDescriptor { label: Some("bare"), bind_group_layouts: &[Some(&layout)], immediate_size: 0 });
+    let pipeline = device.create_compute_pipeline(&RawComputePipelineDescriptor { label: Some("bare"), layout: Some(&pl), module: &module, entry_point: Some("bare"), compilation_options: PipelineCompilationOptions::default(), cache: None });
+    let run = |n: u32| {
+        let mut enc = device.create_command_encoder(&CommandEncoderDescriptor { label: Some("bare") });
+        {
+            let mut pass = enc.begin_compute_pass(&ComputePassDescriptor { label: Some("bare"), timestamp_writes: None });
+            pass.set_pipeline(&pipeline);
+            pass.set_bind_group(0, &group, &[]);
+            for _ in 0..n {
+                pass.dispatch_workgroups(grains.div_ceil(64), 1, 1);
+            }
+        }
+        queue.submit([enc.finish()]);
+        let _ = device.poll(PollType::wait_indefinitely());
+    };
+    run(20);
+    let t = Instant::now();
+    run(steps);
+    grains as f64 * steps as f64 / t.elapsed().as_secs_f64()
 }

@@ -16,7 +16,7 @@ use bevy::input::mouse::{AccumulatedMouseMotion, AccumulatedMouseScroll};
 use bevy::prelude::*;
 use bevy::render::renderer::RenderAdapterInfo;
 use bevy_aeolian::headless::{self, HeadlessOptions};
-use bevy_aeolian::plugin::{AeolianPlugin, SandClock, SandField, SandStats, SandStatus};
+use bevy_aeolian::plugin::{AeolianPlugin, Sand, SandClock, SandField, SandStats, SandStatus};
 use bevy_aeolian::render::{self, SandRenderPlugin, SandRenderSettings};
 use bevy_aeolian::editor::ui::{EditorUi, SandEditorPlugin};
 use bevy_aeolian::editor::{self, EditorScene};
@@ -153,11 +153,14 @@ fn load_scene(path: &Path) -> Result<LoadedScene, String> {
 
 /// Defaults that keep the demo interactive. On lavapipe (the GPU is a CPU) the forward pass
 /// costs ~0.3 µs per pixel whatever the shading, so it gets a smaller window, no MSAA, the
-/// fast terrain lighting, a 64-segment mesh (the fragment normals keep the ripples lit at
-/// grid resolution) and 2 simulation steps per frame; a real GPU gets 8 steps and full PBR
-/// (numbers in docs/benchmarks.md).
+/// fast terrain lighting and a 64-segment mesh (the fragment normals keep the ripples lit at
+/// grid resolution); a real GPU gets full PBR (numbers in docs/benchmarks.md). Either way the
+/// sand follows the clock (real time), as many steps per frame as the frame budget allows.
 struct Profile {
-    substeps: u32,
+    /// Real-time pacing: the first cap on steps per frame, and the frame time the cap adapts
+    /// to (None: the cap stays).
+    max_steps: u32,
+    frame_budget_s: Option<f64>,
     mesh_segments: u32,
     particle_density: f32,
     fast_lighting: bool,
@@ -168,9 +171,9 @@ struct Profile {
 
 fn profile_for(adapter: &str) -> Profile {
     if adapter.to_lowercase().contains("llvmpipe") {
-        Profile { substeps: 2, mesh_segments: 64, particle_density: 0.5, fast_lighting: true, msaa: Msaa::Off, window: UVec2::new(960, 540) }
+        Profile { max_steps: 8, frame_budget_s: Some(0.28), mesh_segments: 64, particle_density: 0.5, fast_lighting: true, msaa: Msaa::Off, window: UVec2::new(960, 540) }
     } else {
-        Profile { substeps: 8, mesh_segments: 512, particle_density: 1.0, fast_lighting: false, msaa: Msaa::Sample4, window: UVec2::new(1280, 720) }
+        Profile { max_steps: 16, frame_budget_s: Some(1.0 / 30.0), mesh_segments: 512, particle_density: 1.0, fast_lighting: false, msaa: Msaa::Sample4, window: UVec2::new(1280, 720) }
     }
 }
 
@@ -243,7 +246,7 @@ fn run_headless(args: &Args) -> Result<(), String> {
     }
     let mut app = headless::build_app(&HeadlessOptions { substeps_per_frame: 100, log: false, render: true, editor: false })?;
     let adapter = app.world().get_resource::<RenderAdapterInfo>().map(|a| a.0.name.clone()).unwrap_or_default();
-    let profile = if args.hq { Profile { substeps: profile_for(&adapter).substeps, ..profile_for("") } } else { profile_for(&adapter) };
+    let profile = if args.hq { Profile { max_steps: profile_for(&adapter).max_steps, frame_budget_s: profile_for(&adapter).frame_budget_s, ..profile_for("") } } else { profile_for(&adapter) };
     app.insert_resource(SandRenderSettings { max_mesh_segments: args.mesh_segments.unwrap_or(profile.mesh_segments), particles: args.particles, terrain: args.terrain, vertical_scale: args.vertical_scale, ..default() });
     app.world_mut().resource_mut::<SandRenderSettings>().particle_look.density = args.streak_density.unwrap_or(profile.particle_density);
     if let Some(o) = args.overlay {
@@ -274,20 +277,23 @@ fn run_headless(args: &Args) -> Result<(), String> {
         }
     })?;
     let sim_wall = t.elapsed().as_secs_f64();
-    // Frame time at the interactive defaults (simulation steps + drawing), over 10 frames.
-    let substeps = args.substeps.unwrap_or(profile.substeps);
-    {
-        let mut clock = app.world_mut().resource_mut::<SandClock>();
-        clock.substeps_per_frame = substeps;
-        clock.remaining_steps = None;
+    // Frame time and sand speed at the interactive defaults (real-time pacing, the cap adapting
+    // to the frame budget, simulation + drawing): 20 frames to settle, then 10 timed.
+    *app.world_mut().resource_mut::<SandClock>() = demo_clock(&profile, args.substeps);
+    for _ in 0..20 {
+        headless::frame(&mut app);
     }
-    headless::frame(&mut app);
     let t = Instant::now();
+    let steps0 = app.world().resource::<Time<Sand>>().context().steps;
     let n = 10;
     for _ in 0..n {
         headless::frame(&mut app);
     }
-    let frame_ms = t.elapsed().as_secs_f64() * 1e3 / n as f64;
+    let wall = t.elapsed().as_secs_f64();
+    let frame_ms = wall * 1e3 / n as f64;
+    let sand_steps = app.world().resource::<Time<Sand>>().context().steps - steps0;
+    let speed = sand_steps as f64 * loaded.dt_s / wall;
+    let substeps = sand_steps as f64 / n as f64;
     app.world_mut().resource_mut::<SandClock>().remaining_steps = Some(0);
     let img = headless::capture(&mut app, &target)?;
     let path = args.screenshot.as_ref().expect("checked in parse_args");
@@ -301,7 +307,7 @@ fn run_headless(args: &Args) -> Result<(), String> {
     let flux = scene::mean_flux(&loaded.field.params, c.flux_pos_um, c.flux_neg_um, sim_s);
     let total = st.stats.counters.airborne();
     eprintln!(
-        "wrote {}: t = {sim_s:.1} s simulated in {sim_wall:.1} s wall; frame {frame_ms:.1} ms at {substeps} steps/frame, {}×{} px; airborne {total}; mean flux {flux:.3e} kg/m/s; throttled {}",
+        "wrote {}: t = {sim_s:.1} s simulated in {sim_wall:.1} s wall; frame {frame_ms:.1} ms at {substeps:.1} steps/frame (sand at {speed:.3}× real time), {}×{} px; airborne {total}; mean flux {flux:.3e} kg/m/s; throttled {}",
         path.display(),
         size.x,
         size.y,
@@ -402,7 +408,7 @@ fn apply_profile(
     }
     let Some(adapter) = adapter else { return };
     let p = profile_for(&adapter.0.name);
-    clock.substeps_per_frame = demo.substeps_arg.unwrap_or(p.substeps);
+    *clock = demo_clock(&p, demo.substeps_arg);
     settings.max_mesh_segments = p.mesh_segments;
     settings.particle_look.density = p.particle_density;
     settings.terrain_look.fast_lighting = p.fast_lighting as u32;
@@ -415,7 +421,16 @@ fn apply_profile(
         }
     }
     demo.profile_applied = true;
-    info!("desert_demo: adapter {}, {} steps per frame, mesh ≤ {} segments", adapter.0.name, clock.substeps_per_frame, p.mesh_segments);
+    info!("desert_demo: adapter {}, pacing {:?} (frame budget {:?} s), mesh ≤ {} segments", adapter.0.name, clock.pacing, clock.frame_budget_s, p.mesh_segments);
+}
+
+/// The demo's clock: real time, the step cap adapting to the profile's frame budget; with
+/// `--substeps N`, a fixed N steps per frame instead.
+fn demo_clock(p: &Profile, substeps: Option<u32>) -> SandClock {
+    match substeps {
+        Some(n) => SandClock::steps_per_frame(n),
+        None => SandClock::real_time(p.max_steps, p.frame_budget_s),
+    }
 }
 
 fn switch_scene(world: &mut World, index: usize) {
@@ -547,13 +562,21 @@ fn quit_after_frames(mut demo: ResMut<Demo>, mut exit: MessageWriter<AppExit>, m
     }
 }
 
-fn status_line(mut contexts: EguiContexts, demo: Res<Demo>, stats: Res<SandStats>, clock: Res<SandClock>, status: Res<SandStatus>, settings: Res<SandRenderSettings>) -> Result {
+fn status_line(mut contexts: EguiContexts, demo: Res<Demo>, stats: Res<SandStats>, clock: Res<SandClock>, sand_time: Res<Time<Sand>>, status: Res<SandStatus>, settings: Res<SandRenderSettings>) -> Result {
     let ctx = contexts.ctx_mut()?;
     let st = &stats.stats;
     let sim_s = st.step as f64 * demo.loaded.dt_s;
     let state = match &*status {
         SandStatus::Running { .. } if clock.paused => "paused".to_string(),
-        SandStatus::Running { .. } => format!("×{} ({} steps/frame)", clock.time_scale, clock.substeps_per_frame),
+        // The honest readout: sand seconds per wall second over the last 2 s, against the
+        // speed asked for, with the cap and the steps dropped because of it.
+        SandStatus::Running { .. } => format!(
+            "sand at {:.2}× real time (asked ×{}; ≤ {} steps/frame; {} steps dropped)",
+            sand_time.context().speed,
+            clock.time_scale,
+            clock.steps_cap(),
+            clock.dropped_steps
+        ),
         SandStatus::Invalid(e) => format!("refused: {e}"),
         SandStatus::Idle => "idle".into(),
     };

@@ -373,8 +373,60 @@ fn rng_and_entrainment_match_cpu_exactly() {
     println!("    {} launches from identical cells", c.counters.launches);
 }
 
+/// Runs a real-time clock (cap `cap` steps per frame) for `wall_s` seconds of manual virtual
+/// time at `fps` frames per second; returns (GPU steps, dropped steps, Time<Sand> elapsed s).
+fn real_time_steps(fps: f64, wall_s: f64, cap: u32, pause_midway: bool) -> (u64, u64, f64) {
+    use bevy::prelude::*;
+    use bevy::time::TimeUpdateStrategy;
+    use bevy_aeolian::plugin::{Sand, SandClock};
+    let mut app = headless::build_app(&HeadlessOptions::default()).unwrap_or_else(|e| panic!("{e}"));
+    let p = small(32, 32, 0.4);
+    assert!(matches!(headless::start(&mut app, SandField { params: p, initial_bed: SandBed::uniform(32, 32, 20_000) }), SandStatus::Running { .. }));
+    app.insert_resource(TimeUpdateStrategy::ManualDuration(std::time::Duration::from_secs_f64(1.0 / fps)));
+    app.insert_resource(SandClock::real_time(cap, None));
+    let frames = (wall_s * fps).round() as u32;
+    for f in 0..frames {
+        if pause_midway && f == frames / 2 {
+            app.world_mut().resource_mut::<Time<Virtual>>().pause();
+        }
+        headless::frame(&mut app);
+    }
+    app.world_mut().resource_mut::<SandClock>().paused = true;
+    for _ in 0..4 {
+        headless::frame(&mut app);
+    }
+    let st = headless::stats(&app);
+    let elapsed = app.world().resource::<Time<Sand>>().elapsed_secs_f64();
+    assert_eq!(app.world().resource::<Time<Sand>>().context().steps, st.stats.gpu_step as u64, "Time<Sand> and the GPU disagree");
+    (st.stats.gpu_step as u64, app.world().resource::<SandClock>().dropped_steps, elapsed)
+}
+
+/// Steps come from time, not frames: at 30 and 144 frames per second the same wall time runs
+/// the same steps (±1), the backlog over the cap is dropped and counted, and pausing virtual
+/// time pauses the sand.
+fn clock_follows_time_at_any_frame_rate() {
+    let dt = SandParams::default().dt_s;
+    let wall = 2.0;
+    let want = (wall / dt).round() as i64;
+    let (a, da, ea) = real_time_steps(30.0, wall, 100, false);
+    let (b, db, _) = real_time_steps(144.0, wall, 100, false);
+    println!("    {wall} s of virtual time: {a} steps at 30 fps, {b} at 144 fps (want {want}); Time<Sand> {ea:.3} s");
+    assert!((a as i64 - want).abs() <= 1 && (b as i64 - want).abs() <= 1, "{a} / {b} steps, want {want}");
+    assert!((a as i64 - b as i64).abs() <= 1);
+    assert_eq!((da, db), (0, 0), "nothing should be dropped under the cap");
+    assert!((ea - a as f64 * dt).abs() < 1e-9);
+    // Cap 2 steps per frame at 30 fps: 60 frames × 2 steps run, the rest dropped and counted.
+    let (c, dc, _) = real_time_steps(30.0, wall, 2, false);
+    assert_eq!(c, 120);
+    assert!((c + dc) as i64 - want >= -1 && (c + dc) as i64 - want <= 1, "run {c} + dropped {dc} vs {want}");
+    // Virtual time paused halfway: half the steps.
+    let (h, _, _) = real_time_steps(30.0, wall, 100, true);
+    assert!((h as i64 - want / 2).abs() <= 1, "{h} steps with virtual time paused halfway, want {}", want / 2);
+}
+
 fn main() {
-    let tests: [(&str, fn()); 19] = [
+    let tests: [(&str, fn()); 20] = [
+        ("clock_follows_time_at_any_frame_rate", clock_follows_time_at_any_frame_rate),
         ("live_retune_keeps_the_field", editor::live_retune_keeps_the_field),
         ("placement_lands_on_the_displaced_bump", editor::placement_lands_on_the_displaced_bump),
         ("save_load_round_trip_is_exact", editor::save_load_round_trip_is_exact),

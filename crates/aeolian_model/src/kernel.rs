@@ -82,7 +82,9 @@ pub struct KernelParams {
     pub feedback_tau_scale: f32,
     /// dt / feedback_relaxation_s (≤ 1).
     pub feedback_alpha: f32,
-    pub _pad0: u32,
+    /// ln z0 of the scene's roughness length (the log wind takes ln z − ln z0, so one log per
+    /// wind evaluation serves the profile and the feedback ratio).
+    pub ln_z0: f32,
     pub _pad1: u32,
     /// Wind-speed ratio U_fed/U_undisturbed at the profile heights z_j = FEEDBACK_Z_MIN_M ×
     /// FEEDBACK_BIN_RATIO^j (1 everywhere without feedback); updated every step.
@@ -94,11 +96,24 @@ pub const FEEDBACK_BINS: usize = 32;
 pub const FEEDBACK_Z_MIN_M: f32 = 2.0e-4;
 pub const FEEDBACK_BIN_RATIO: f32 = 1.3;
 
+/// floor(x) without a libm call: baseline x86-64 has no SSE4.1 `roundss`, so `f32::floor`
+/// is a function call (measured: 10 % of the CPU backend's time). Exact for every f32 (values
+/// of magnitude ≥ 2²³ are integers already; NaN and ±∞ pass through), the same as WGSL's
+/// `floor` except for the sign of −0.
+#[inline(always)]
+pub fn floor(x: f32) -> f32 {
+    if !(x.abs() < 8_388_608.0) {
+        return x;
+    }
+    let t = x as i32 as f32;
+    if t > x { t - 1.0 } else { t }
+}
+
 /// Per-grain drag sample in fixed point (1e-6 m s⁻¹, clamped to ±20 m s⁻¹ so 64 of them fit
 /// an i32 workgroup sum on the GPU).
 #[inline]
 pub fn drag_units(dv: f32) -> i32 {
-    (dv * 1.0e6 + 0.5).floor().clamp(-2.0e7, 2.0e7) as i32
+    floor(dv * 1.0e6 + 0.5).clamp(-2.0e7, 2.0e7) as i32
 }
 
 /// Height bin of a grain `z` above the bed (0 below the first edge, clamped at the top).
@@ -108,7 +123,7 @@ pub fn feedback_bin(z: f32) -> usize {
         return 0;
     }
     let t = (z / FEEDBACK_Z_MIN_M).ln() * (1.0 / FEEDBACK_BIN_RATIO.ln());
-    (t.floor() as usize).min(FEEDBACK_BINS - 1)
+    (floor(t) as usize).min(FEEDBACK_BINS - 1)
 }
 
 /// The wind-speed ratio at height `z`, interpolated linearly in ln z between the edges.
@@ -117,8 +132,17 @@ pub fn wind_ratio_at(k: &KernelParams, z: f32) -> f32 {
     if z <= FEEDBACK_Z_MIN_M {
         return k.wind_ratio[0];
     }
-    let t = (z / FEEDBACK_Z_MIN_M).ln() * (1.0 / FEEDBACK_BIN_RATIO.ln());
-    let j = t.floor();
+    wind_ratio_at_ln(k, z.ln())
+}
+
+/// [`wind_ratio_at`] from ln z (for z above the first edge).
+#[inline]
+pub fn wind_ratio_at_ln(k: &KernelParams, ln_z: f32) -> f32 {
+    let t = (ln_z - FEEDBACK_Z_MIN_M.ln()) * (1.0 / FEEDBACK_BIN_RATIO.ln());
+    if t <= 0.0 {
+        return k.wind_ratio[0];
+    }
+    let j = floor(t);
     if j >= (FEEDBACK_BINS - 1) as f32 {
         return k.wind_ratio[FEEDBACK_BINS - 1];
     }
@@ -230,7 +254,7 @@ impl KernelParams {
             feedback_tau_scale: (p.quantum_mass_kg() * 1.0e-6
                 / (p.dt_s * p.width as f64 * p.height as f64 * p.cell_size_m * p.cell_size_m)) as f32,
             feedback_alpha: (p.dt_s / a.feedback_relaxation_s).min(1.0) as f32,
-            _pad0: 0,
+            ln_z0: (p.z0() as f32).ln(),
             _pad1: 0,
             wind_ratio: [1.0; FEEDBACK_BINS],
         }
@@ -268,21 +292,30 @@ pub struct WindEnv {
     pub z_bed: f32,
     pub factor: f32,
     pub z0: f32,
+    /// ln z0.
+    pub ln_z0: f32,
 }
 
 impl WindEnv {
     /// Uniform wind over a bed at `z_bed`.
     pub fn bare(k: &KernelParams, z_bed: f32) -> Self {
-        Self { z_bed, factor: 1.0, z0: k.z0 }
+        Self { z_bed, factor: 1.0, z0: k.z0, ln_z0: k.ln_z0 }
+    }
+
+    /// The wind over a bed at `z_bed` with a local speed factor and roughness length.
+    pub fn local(z_bed: f32, factor: f32, z0: f32) -> Self {
+        Self { z_bed, factor, z0, ln_z0: z0.ln() }
     }
 }
 
-/// Log-profile wind speed at height `z` above the bed; zero at and below z0.
+/// Log-profile wind speed at height `z` above the bed; zero at and below z0. One log serves
+/// the profile and the feedback ratio.
 #[inline]
 pub fn wind_speed(k: &KernelParams, env: &WindEnv, z: f32) -> f32 {
     if z > env.z0 {
-        let u = env.factor * k.u_star_over_kappa * (z / env.z0).ln();
-        if k.feedback == 1 { u * wind_ratio_at(k, z) } else { u }
+        let ln_z = z.ln();
+        let u = env.factor * k.u_star_over_kappa * (ln_z - env.ln_z0);
+        if k.feedback == 1 { u * wind_ratio_at_ln(k, ln_z) } else { u }
     } else {
         0.0
     }
@@ -315,7 +348,7 @@ pub fn drag_rate(k: &KernelParams, s: f32) -> f32 {
     let x = re * (1.0 / DRAG_TABLE_DRE);
     if k.use_drag_table == 1 && x < (DRAG_TABLE_LEN - 1) as f32 {
         let t = drag_table();
-        let i = x.floor();
+        let i = floor(x);
         let j = i as usize;
         let f = t[j] + (x - i) * (t[j + 1] - t[j]);
         return k.drag_k_over_re * f;

@@ -114,8 +114,8 @@ impl Counters {
 #[inline]
 pub fn cell_of(k: &KernelParams, p: V3) -> usize {
     // Clamped as floats before the cast, exactly as the WGSL twin does.
-    let cx = (p[0] * k.inv_cell_size).floor().clamp(0.0, (k.width - 1) as f32) as u32;
-    let cy = (p[1] * k.inv_cell_size).floor().clamp(0.0, (k.height - 1) as f32) as u32;
+    let cx = kernel::floor(p[0] * k.inv_cell_size).clamp(0.0, (k.width - 1) as f32) as u32;
+    let cy = kernel::floor(p[1] * k.inv_cell_size).clamp(0.0, (k.height - 1) as f32) as u32;
     (cy * k.width + cx) as usize
 }
 
@@ -128,7 +128,7 @@ fn surface_m(k: &KernelParams, bed: &SandBed, i: usize) -> f32 {
 #[inline]
 pub fn env_of(k: &KernelParams, bed: &SandBed, veg: Option<&WindField>, i: usize) -> WindEnv {
     match veg {
-        Some(f) if k.vegetation == 1 => WindEnv { z_bed: surface_m(k, bed, i), factor: f.cells[i][0], z0: f.cells[i][1] },
+        Some(f) if k.vegetation == 1 => WindEnv::local(surface_m(k, bed, i), f.cells[i][0], f.cells[i][1]),
         _ => WindEnv::bare(k, surface_m(k, bed, i)),
     }
 }
@@ -136,7 +136,7 @@ pub fn env_of(k: &KernelParams, bed: &SandBed, veg: Option<&WindField>, i: usize
 /// Minimal-image offset on a periodic axis (WGSL twin: same floor form).
 #[inline]
 pub fn min_image(d: f32, len: f32) -> f32 {
-    d - (d / len + 0.5).floor() * len
+    d - kernel::floor(d / len + 0.5) * len
 }
 
 #[inline]
@@ -147,7 +147,7 @@ fn is_trunk(veg: Option<&WindField>, i: usize) -> bool {
 /// Periodic wrap of a coordinate into [0, len).
 #[inline]
 pub fn wrap(x: f32, len: f32) -> f32 {
-    let w = x - (x / len).floor() * len;
+    let w = x - kernel::floor(x / len) * len;
     if w >= len || w < 0.0 {
         0.0
     } else {
@@ -162,17 +162,32 @@ pub fn wrap(x: f32, len: f32) -> f32 {
 pub fn surface_bilinear(k: &KernelParams, bed: &SandBed, x: f32, y: f32) -> f32 {
     let fx = x * k.inv_cell_size - 0.5;
     let fy = y * k.inv_cell_size - 0.5;
-    let (ix, iy) = (fx.floor(), fy.floor());
+    let (ix, iy) = (kernel::floor(fx), kernel::floor(fy));
     let (tx, ty) = (fx - ix, fy - iy);
     let (w, h) = (k.width as i32, k.height as i32);
-    let x0 = (ix as i32).rem_euclid(w);
-    let y0 = (iy as i32).rem_euclid(h);
-    let x1 = (x0 + 1) % w;
-    let y1 = (y0 + 1) % h;
-    let z = |xx: i32, yy: i32| surface_m(k, bed, (yy * w + xx) as usize);
-    let a = z(x0, y0) + tx * (z(x1, y0) - z(x0, y0));
-    let b = z(x0, y1) + tx * (z(x1, y1) - z(x0, y1));
+    let x0 = wrap_index(ix as i32, w);
+    let y0 = wrap_index(iy as i32, h);
+    let x1 = wrap_index(x0 + 1, w);
+    let y1 = wrap_index(y0 + 1, h);
+    let (r0, r1) = ((y0 * w) as usize, (y1 * w) as usize);
+    let (z00, z10) = (surface_m(k, bed, r0 + x0 as usize), surface_m(k, bed, r0 + x1 as usize));
+    let (z01, z11) = (surface_m(k, bed, r1 + x0 as usize), surface_m(k, bed, r1 + x1 as usize));
+    let a = z00 + tx * (z10 - z00);
+    let b = z01 + tx * (z11 - z01);
     a + ty * (b - a)
+}
+
+/// `i` wrapped into [0, n): two compares for the [−n, 2n) that wrapped grains produce (the
+/// WGSL twin has only these), a remainder otherwise.
+#[inline(always)]
+pub fn wrap_index(i: i32, n: i32) -> i32 {
+    if i < 0 {
+        if i >= -n { i + n } else { i.rem_euclid(n) }
+    } else if i >= n {
+        if i < 2 * n { i - n } else { i.rem_euclid(n) }
+    } else {
+        i
+    }
 }
 
 /// Upward unit normal of the bed at cell `i` from central differences.
@@ -450,7 +465,7 @@ fn launch_one(k: &KernelParams, step: u32, g: u32, cell: usize, nslots: u32, st:
         if r(4) > ratio {
             return Launch::None;
         }
-        speed = k.launch_speed_factor * kernel::wind_speed(k, &WindEnv { z_bed: 0.0, factor, z0 }, k.reference_height);
+        speed = k.launch_speed_factor * kernel::wind_speed(k, &WindEnv::local(0.0, factor, z0), k.reference_height);
         if !(speed >= k.rest_speed) {
             return Launch::None;
         }
@@ -645,7 +660,7 @@ pub fn advance_one(k: &KernelParams, step: u32, bed: &SandBed, veg: Option<&Wind
 #[inline]
 fn add_flux(k: &KernelParams, p0: V3, p1: V3, c: &mut Counters) {
     let along = (p1[0] - p0[0]) * k.wind_dir_x + (p1[1] - p0[1]) * k.wind_dir_y;
-    let um = (along * 1.0e6 + 0.5).floor().clamp(-4_194_304.0, 4_194_304.0) as i32;
+    let um = kernel::floor(along * 1.0e6 + 0.5).clamp(-4_194_304.0, 4_194_304.0) as i32;
     if um >= 0 {
         c.flux_pos_um += um as u64;
     } else {

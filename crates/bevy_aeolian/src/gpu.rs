@@ -10,6 +10,7 @@ use aeolian_model::vegetation::{GpuPlant, WindField};
 use aeolian_model::{KernelParams, RunSetup, SandBed};
 use bevy::render::renderer::RenderQueue;
 use bevy::render::render_resource::*;
+use wgpu::ComputePassTimestampWrites;
 use bevy::render::renderer::RenderDevice;
 use std::sync::atomic::{AtomicU8, Ordering};
 use std::sync::Arc;
@@ -108,6 +109,7 @@ struct Pipelines {
     entrain: ComputePipeline,
     advance: ComputePipeline,
     deposit: ComputePipeline,
+    size_advance: ComputePipeline,
     collapse_gate: ComputePipeline,
     collapse_flux: ComputePipeline,
     collapse_apply: ComputePipeline,
@@ -124,6 +126,11 @@ pub struct GpuSandEngine {
     pub particles: Buffer,
     pub stats: Buffer,
     collapse_args: Buffer,
+    /// Active lists (two of slots in flight, one of resting slots), their lengths, and the
+    /// indirect dispatch size of advance and deposit (see `size_advance` in the shader).
+    lists: Buffer,
+    list_counts: Buffer,
+    list_args: Buffer,
     kernel_buf: Buffer,
     drag_table: Buffer,
     delta: Buffer,
@@ -156,6 +163,8 @@ pub struct GpuSandEngine {
     pub steps_recorded: u64,
     /// The bed changed since the height texture was last written.
     heights_dirty: bool,
+    /// Per-pass GPU timing, while turned on ([`Self::set_profiling`]).
+    profiler: Option<PassProfiler>,
 }
 
 fn storage_entry(binding: u32, read_only: bool) -> BindGroupLayoutEntry {
@@ -199,6 +208,9 @@ impl GpuSandEngine {
         let ejecta = init("aeolian pending ejecta", bytemuck::cast_slice(&vec![0u32; n as usize]), BufferUsages::STORAGE);
         let delta = device.create_buffer(&BufferDescriptor { label: Some("aeolian collapse delta"), size: n * 4, usage: BufferUsages::STORAGE, mapped_at_creation: false });
         let collapse_args = init("aeolian collapse args", bytemuck::cast_slice(&[0u32, 1, 1]), BufferUsages::STORAGE | BufferUsages::INDIRECT);
+        let lists = device.create_buffer(&BufferDescriptor { label: Some("aeolian active lists"), size: 3 * cap * 4, usage: BufferUsages::STORAGE, mapped_at_creation: false });
+        let list_counts = init("aeolian list counts", bytemuck::cast_slice(&[0u32; 4]), BufferUsages::STORAGE);
+        let list_args = init("aeolian advance args", bytemuck::cast_slice(&[0u32, 1, 1]), BufferUsages::STORAGE | BufferUsages::INDIRECT);
 
         let field_texture = device.create_texture(&TextureDescriptor {
             label: Some("aeolian render field"),
@@ -239,13 +251,19 @@ impl GpuSandEngine {
                 storage_entry(12, true),
                 storage_entry(13, false),
                 storage_entry(14, true),
+                storage_entry(15, false),
+                storage_entry(16, false),
             ],
         );
-        let args_layout = device.create_bind_group_layout("aeolian args layout", &[storage_entry(0, false)]);
-        let main_group = Self::make_main_group(device, &main_layout, [&kernel_buf, &bedrock, &sand, &particles, &stats, &delta], &field_view, [&drag_table, &wind_cells, &plant_of_cell, &plants, &ejecta, &render_params, &surface_ref, &sculpt_list]);
-        let args_group = device.create_bind_group("aeolian args group", &args_layout, &[BindGroupEntry { binding: 0, resource: collapse_args.as_entire_binding() }]);
+        let args_layout = device.create_bind_group_layout("aeolian args layout", &[storage_entry(0, false), storage_entry(1, false)]);
+        let main_group = Self::make_main_group(device, &main_layout, [&kernel_buf, &bedrock, &sand, &particles, &stats, &delta], &field_view, [&drag_table, &wind_cells, &plant_of_cell, &plants, &ejecta, &render_params, &surface_ref, &sculpt_list, &lists, &list_counts]);
+        let args_group = device.create_bind_group(
+            "aeolian args group",
+            &args_layout,
+            &[BindGroupEntry { binding: 0, resource: collapse_args.as_entire_binding() }, BindGroupEntry { binding: 1, resource: list_args.as_entire_binding() }],
+        );
 
-        let module = device.create_and_validate_shader_module(ShaderModuleDescriptor { label: Some("aeolian sand.wgsl"), source: ShaderSource::Wgsl(SAND_WGSL.into()) });
+        let module = device.create_and_validate_shader_module(ShaderModuleDescriptor { label: Some("aeolian sand.wgsl"), source: ShaderSource::Wgsl(std::env::var("AEOLIAN_WGSL_EXPERIMENT").ok().and_then(|p| std::fs::read_to_string(p).ok()).unwrap_or(SAND_WGSL.to_string()).into()) });
         let main_pl = device.create_pipeline_layout(&PipelineLayoutDescriptor { label: Some("aeolian main"), bind_group_layouts: &[Some(&main_layout)], immediate_size: 0 });
         let gate_pl = device.create_pipeline_layout(&PipelineLayoutDescriptor { label: Some("aeolian gate"), bind_group_layouts: &[Some(&main_layout), Some(&args_layout)], immediate_size: 0 });
         let make = |entry: &'static str, layout: &PipelineLayout| {
@@ -262,6 +280,7 @@ impl GpuSandEngine {
             entrain: make("entrain", &main_pl),
             advance: make("advance", &main_pl),
             deposit: make("deposit", &main_pl),
+            size_advance: make("size_advance", &gate_pl),
             collapse_gate: make("collapse_gate", &gate_pl),
             collapse_flux: make("collapse_flux", &main_pl),
             collapse_apply: make("collapse_apply", &main_pl),
@@ -278,6 +297,9 @@ impl GpuSandEngine {
             particles,
             stats,
             collapse_args,
+            lists,
+            list_counts,
+            list_args,
             kernel_buf,
             drag_table,
             delta,
@@ -298,6 +320,7 @@ impl GpuSandEngine {
             sculpt_list,
             steps_recorded: 0,
             heights_dirty: true,
+            profiler: None,
         }
     }
 
@@ -311,7 +334,7 @@ impl GpuSandEngine {
     }
 
     #[allow(clippy::too_many_arguments)]
-    fn make_main_group(device: &RenderDevice, layout: &BindGroupLayout, b: [&Buffer; 6], field: &TextureView, v: [&Buffer; 8]) -> BindGroup {
+    fn make_main_group(device: &RenderDevice, layout: &BindGroupLayout, b: [&Buffer; 6], field: &TextureView, v: [&Buffer; 10]) -> BindGroup {
         device.create_bind_group(
             "aeolian main group",
             layout,
@@ -331,6 +354,8 @@ impl GpuSandEngine {
                 BindGroupEntry { binding: 12, resource: v[5].as_entire_binding() },
                 BindGroupEntry { binding: 13, resource: v[6].as_entire_binding() },
                 BindGroupEntry { binding: 14, resource: v[7].as_entire_binding() },
+                BindGroupEntry { binding: 15, resource: v[8].as_entire_binding() },
+                BindGroupEntry { binding: 16, resource: v[9].as_entire_binding() },
             ],
         )
     }
@@ -349,7 +374,7 @@ impl GpuSandEngine {
                     &self.main_layout,
                     [&self.kernel_buf, &self.bedrock, &self.sand, &self.particles, &self.stats, &self.delta],
                     &self.field_view,
-                    [&self.drag_table, &self.wind_cells, &self.plant_of_cell, &self.plants, &self.ejecta, &self.render_params, &self.surface_ref, &self.sculpt_list],
+                    [&self.drag_table, &self.wind_cells, &self.plant_of_cell, &self.plants, &self.ejecta, &self.render_params, &self.surface_ref, &self.sculpt_list, &self.lists, &self.list_counts],
                 );
             }
             queue.write_buffer(&self.wind_cells, 0, bytemuck::cast_slice(&f.cells));
@@ -370,46 +395,121 @@ impl GpuSandEngine {
     }
 
     /// Records `n` simulation steps. `saltation` false skips entrain/advance/deposit (the
-    /// caller knows no cell can entrain and nothing is airborne).
+    /// caller knows no cell can entrain and nothing is airborne). With an armed
+    /// [`PassProfiler`] the first steps of the frame are recorded one compute pass per pass
+    /// kind, each bracketed by timestamps; the rest (and every step without a profiler) go
+    /// into one compute pass.
     pub fn record_steps(&mut self, encoder: &mut CommandEncoder, n: u32, saltation: bool) {
         if n == 0 {
             return;
         }
         self.heights_dirty = true;
-        let k = self.setup.kernel;
-        let adv = &self.setup.params.advanced;
-        let (interval, iters) = (adv.collapse_interval_steps as u64, adv.collapse_iterations);
-        let entrain_on = saltation && k.launch_prob > 0.0 && k.launch_speed >= k.rest_speed;
+        let mut profiled = 0;
+        if let Some(p) = self.profiler.as_mut() {
+            p.collect();
+        }
+        if let Some(prof) = self.profiler.as_mut().filter(|p| p.can_record()) {
+            prof.begin_frame();
+            while profiled < n && prof.room_for_step() {
+                for kind in StepPass::ALL {
+                    if !Self::pass_runs(&self.setup, self.steps_recorded, kind, saltation) {
+                        continue;
+                    }
+                    let writes = prof.next_pair(kind);
+                    let mut pass = encoder.begin_compute_pass(&ComputePassDescriptor { label: Some(kind.name()), timestamp_writes: Some(writes) });
+                    pass.set_bind_group(0, &self.main_group, &[]);
+                    Self::dispatch_pass(&self.pipelines, &self.setup, &self.args_group, [&self.collapse_args, &self.list_args], &mut pass, kind);
+                }
+                self.steps_recorded += 1;
+                profiled += 1;
+            }
+            prof.end_frame(encoder, profiled);
+        }
+        if profiled == n {
+            return;
+        }
         let mut pass = encoder.begin_compute_pass(&ComputePassDescriptor { label: Some("aeolian steps"), timestamp_writes: None });
         pass.set_bind_group(0, &self.main_group, &[]);
-        let particles = dispatch_size(k.capacity.max(1));
-        for _ in 0..n {
-            if entrain_on {
-                pass.set_pipeline(&self.pipelines.entrain);
+        for _ in profiled..n {
+            for kind in StepPass::ALL {
+                if Self::pass_runs(&self.setup, self.steps_recorded, kind, saltation) {
+                    Self::dispatch_pass(&self.pipelines, &self.setup, &self.args_group, [&self.collapse_args, &self.list_args], &mut pass, kind);
+                }
+            }
+            self.steps_recorded += 1;
+        }
+    }
+
+    /// Whether pass `kind` runs in the step after `steps_done` steps.
+    fn pass_runs(setup: &RunSetup, steps_done: u64, kind: StepPass, saltation: bool) -> bool {
+        let k = &setup.kernel;
+        match kind {
+            StepPass::Entrain => saltation && k.launch_prob > 0.0 && k.launch_speed >= k.rest_speed,
+            StepPass::Advance | StepPass::Deposit => saltation && k.capacity > 0,
+            StepPass::Collapse => (steps_done + 1) % setup.params.advanced.collapse_interval_steps as u64 == 0 && setup.params.advanced.collapse_iterations > 0,
+            StepPass::EndStep => true,
+        }
+    }
+
+    /// The dispatches of one pass kind of one step.
+    /// `args`: the indirect arguments of collapse and of advance/deposit.
+    fn dispatch_pass(pipelines: &Pipelines, setup: &RunSetup, args_group: &BindGroup, args: [&Buffer; 2], pass: &mut ComputePass, kind: StepPass) {
+        let [collapse_args, list_args] = args;
+        let k = &setup.kernel;
+        match kind {
+            StepPass::Entrain => {
+                pass.set_pipeline(&pipelines.entrain);
                 let (x, y) = dispatch_size(k.group_count);
                 pass.dispatch_workgroups(x, y, 1);
             }
-            if saltation && k.capacity > 0 {
-                pass.set_pipeline(&self.pipelines.advance);
-                pass.dispatch_workgroups(particles.0, particles.1, 1);
-                pass.set_pipeline(&self.pipelines.deposit);
-                pass.dispatch_workgroups(particles.0, particles.1, 1);
+            StepPass::Advance => {
+                // Sized by the active list (grains in flight), not by the pool.
+                pass.set_pipeline(&pipelines.size_advance);
+                pass.set_bind_group(1, args_group, &[]);
+                pass.dispatch_workgroups(1, 1, 1);
+                pass.set_pipeline(&pipelines.advance);
+                pass.dispatch_workgroups_indirect(list_args, 0);
             }
-            if (self.steps_recorded + 1) % interval == 0 {
-                for _ in 0..iters {
-                    pass.set_pipeline(&self.pipelines.collapse_gate);
-                    pass.set_bind_group(1, &self.args_group, &[]);
+            StepPass::Deposit => {
+                pass.set_pipeline(&pipelines.deposit);
+                pass.dispatch_workgroups_indirect(list_args, 0);
+            }
+            StepPass::Collapse => {
+                for _ in 0..setup.params.advanced.collapse_iterations {
+                    pass.set_pipeline(&pipelines.collapse_gate);
+                    pass.set_bind_group(1, args_group, &[]);
                     pass.dispatch_workgroups(1, 1, 1);
-                    pass.set_pipeline(&self.pipelines.collapse_flux);
-                    pass.dispatch_workgroups_indirect(&self.collapse_args, 0);
-                    pass.set_pipeline(&self.pipelines.collapse_apply);
-                    pass.dispatch_workgroups_indirect(&self.collapse_args, 0);
+                    pass.set_pipeline(&pipelines.collapse_flux);
+                    pass.dispatch_workgroups_indirect(collapse_args, 0);
+                    pass.set_pipeline(&pipelines.collapse_apply);
+                    pass.dispatch_workgroups_indirect(collapse_args, 0);
                 }
             }
-            pass.set_pipeline(&self.pipelines.end_step);
-            pass.dispatch_workgroups(1, 1, 1);
-            self.steps_recorded += 1;
+            StepPass::EndStep => {
+                pass.set_pipeline(&pipelines.end_step);
+                pass.dispatch_workgroups(1, 1, 1);
+            }
         }
+    }
+
+    /// Turns per-pass GPU timing on (if the adapter has timestamp queries) or off. Returns
+    /// whether it is on.
+    pub fn set_profiling(&mut self, device: &RenderDevice, queue: &RenderQueue, on: bool) -> bool {
+        if !on {
+            self.profiler = None;
+            return false;
+        }
+        if self.profiler.is_none() {
+            self.profiler = PassProfiler::new(device, queue);
+        }
+        self.profiler.is_some()
+    }
+
+    /// Per-pass GPU times measured since profiling was turned on (None without a profiler).
+    pub fn pass_times(&mut self) -> Option<PassTimes> {
+        let p = self.profiler.as_mut()?;
+        p.collect();
+        Some(p.totals.clone())
     }
 
     /// Writes the render field ([`Self::field_texture`]) if the bed or the wind field changed
@@ -491,6 +591,9 @@ impl GpuSandEngine {
     pub fn request_maps(&self) {
         self.stats_staging.request_map();
         self.sand_staging.request_map();
+        if let Some(p) = self.profiler.as_ref() {
+            p.staging.request_map();
+        }
     }
 }
 
@@ -519,5 +622,118 @@ pub fn decode_stats(bytes: &[u8], step: u64) -> GpuStats {
         bed_shear_velocity_m_s: f32::from_bits(words[S_BED_SHEAR]),
         sculpt_added: w64(S_SCULPT),
         sculpt_removed: w64(S_SCULPT + 2),
+    }
+}
+
+/// The pass kinds of one step, in dispatch order (collapse runs every
+/// `collapse_interval_steps`, all its iterations as one kind).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StepPass {
+    Entrain,
+    Advance,
+    Deposit,
+    Collapse,
+    EndStep,
+}
+
+impl StepPass {
+    pub const ALL: [StepPass; 5] = [StepPass::Entrain, StepPass::Advance, StepPass::Deposit, StepPass::Collapse, StepPass::EndStep];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            StepPass::Entrain => "entrain",
+            StepPass::Advance => "advance",
+            StepPass::Deposit => "deposit",
+            StepPass::Collapse => "collapse",
+            StepPass::EndStep => "end_step",
+        }
+    }
+}
+
+/// Accumulated GPU time per [`StepPass`] (indexed like [`StepPass::ALL`]).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PassTimes {
+    pub seconds: [f64; 5],
+    /// Timed occurrences (one per step the pass ran in).
+    pub count: [u64; 5],
+    /// Steps recorded with timestamps.
+    pub steps: u64,
+}
+
+/// Timestamp queries around each pass of the first steps of a frame (adapter feature
+/// `TIMESTAMP_QUERY`): one compute pass per pass kind with begin/end timestamps, resolved into
+/// a buffer and read back through a [`Staging`] buffer a frame later. Splitting the step into
+/// passes adds a little overhead, so the profiled steps are a sample, not the whole run.
+pub struct PassProfiler {
+    query_set: wgpu::QuerySet,
+    resolve: Buffer,
+    staging: Staging,
+    period_ns: f64,
+    /// Pass kind of each (begin, end) pair written this frame.
+    pairs: Vec<StepPass>,
+    /// Pairs waiting in the staging buffer, with their step count.
+    in_flight: Vec<StepPass>,
+    in_flight_steps: u64,
+    pub totals: PassTimes,
+}
+
+/// Query pairs per frame: room for 64 steps of all five kinds.
+const PROFILE_PAIRS: u32 = 64 * 5;
+
+impl PassProfiler {
+    fn new(device: &RenderDevice, queue: &RenderQueue) -> Option<Self> {
+        if !device.features().contains(WgpuFeatures::TIMESTAMP_QUERY) {
+            return None;
+        }
+        let query_set = device.wgpu_device().create_query_set(&wgpu::QuerySetDescriptor { label: Some("aeolian pass timestamps"), ty: wgpu::QueryType::Timestamp, count: 2 * PROFILE_PAIRS });
+        let bytes = 2 * PROFILE_PAIRS as u64 * 8;
+        let resolve = device.create_buffer(&BufferDescriptor { label: Some("aeolian timestamp resolve"), size: bytes, usage: BufferUsages::QUERY_RESOLVE | BufferUsages::COPY_SRC, mapped_at_creation: false });
+        Some(Self { query_set, resolve, staging: Staging::new(device, "aeolian timestamp staging", bytes), period_ns: queue.get_timestamp_period() as f64, pairs: Vec::new(), in_flight: Vec::new(), in_flight_steps: 0, totals: PassTimes::default() })
+    }
+
+    /// The previous frame's timestamps were read (or none are pending).
+    fn can_record(&self) -> bool {
+        self.staging.is_idle() && self.in_flight.is_empty()
+    }
+
+    fn begin_frame(&mut self) {
+        self.pairs.clear();
+    }
+
+    fn room_for_step(&self) -> bool {
+        self.pairs.len() + StepPass::ALL.len() <= PROFILE_PAIRS as usize
+    }
+
+    fn next_pair(&mut self, kind: StepPass) -> ComputePassTimestampWrites<'_> {
+        let i = self.pairs.len() as u32;
+        self.pairs.push(kind);
+        ComputePassTimestampWrites { query_set: &self.query_set, beginning_of_pass_write_index: Some(2 * i), end_of_pass_write_index: Some(2 * i + 1) }
+    }
+
+    fn end_frame(&mut self, encoder: &mut CommandEncoder, steps: u32) {
+        if self.pairs.is_empty() {
+            return;
+        }
+        let n = 2 * self.pairs.len() as u32;
+        encoder.resolve_query_set(&self.query_set, 0..n, &self.resolve, 0);
+        encoder.copy_buffer_to_buffer(&self.resolve, 0, &self.staging.buffer, 0, self.staging.size);
+        self.staging.state.store(COPIED, Ordering::Release);
+        self.in_flight = std::mem::take(&mut self.pairs);
+        self.in_flight_steps = steps as u64;
+    }
+
+    /// Adds the timestamps of the last profiled frame to the totals, once they are mapped.
+    fn collect(&mut self) {
+        let Some(bytes) = self.staging.take() else { return };
+        let ts: &[u64] = bytemuck::cast_slice(&bytes);
+        for (i, kind) in self.in_flight.iter().enumerate() {
+            let j = StepPass::ALL.iter().position(|k| k == kind).unwrap_or(0);
+            let dt = ts[2 * i + 1].saturating_sub(ts[2 * i]) as f64 * self.period_ns * 1e-9;
+            self.totals.seconds[j] += dt;
+            self.totals.count[j] += 1;
+        }
+        self.totals.steps += self.in_flight_steps;
+        self.in_flight.clear();
+        self.in_flight_steps = 0;
     }
 }

@@ -73,7 +73,7 @@ pub fn build_app(opts: &HeadlessOptions) -> Result<App, String> {
         })
         .disable::<bevy::winit::WinitPlugin>()
         .disable::<bevy::render::pipelined_rendering::PipelinedRenderingPlugin>();
-    if opts.log {
+    if opts.log || std::env::var_os("AEOLIAN_DEBUG_LOG").is_some() {
         app.add_plugins(plugins);
     } else {
         app.add_plugins(plugins.disable::<bevy::log::LogPlugin>());
@@ -85,8 +85,8 @@ pub fn build_app(opts: &HeadlessOptions) -> Result<App, String> {
     if opts.editor {
         app.add_plugins(crate::editor::SandEditorCorePlugin);
     }
-    let mut clock = SandClock::default();
-    clock.substeps_per_frame = opts.substeps_per_frame;
+    // Exact step counts: headless frames take however long they take.
+    let mut clock = SandClock::steps_per_frame(opts.substeps_per_frame);
     clock.remaining_steps = Some(0);
     app.insert_resource(clock);
     while app.plugins_state() == PluginsState::Adding {
@@ -128,7 +128,7 @@ pub fn spawn_plants(app: &mut App, plants: &[PlantSpec]) {
 pub fn run_steps(app: &mut App, n: u64, mut progress: impl FnMut(u64)) -> Result<(), String> {
     let target = app.world().resource::<SandStats>().stats.step + n + pending(app);
     app.world_mut().resource_mut::<SandClock>().remaining_steps = Some(n);
-    let mut idle_frames = 0;
+    let (mut idle_frames, mut last) = (0, u64::MAX);
     loop {
         frame(app);
         let done = app.world().resource::<SandStats>().stats.step;
@@ -136,9 +136,12 @@ pub fn run_steps(app: &mut App, n: u64, mut progress: impl FnMut(u64)) -> Result
         if done >= target {
             return Ok(());
         }
-        idle_frames += 1;
-        if idle_frames > 1_000_000 {
-            return Err("GPU simulation made no progress".into());
+        // Stats arrive a frame or two after their steps; hundreds of frames without any
+        // means the GPU work fails (a device or validation error, logged by Bevy).
+        idle_frames = if done == last { idle_frames + 1 } else { 0 };
+        last = done;
+        if idle_frames > 500 {
+            return Err(format!("GPU simulation made no progress in 500 frames (stuck at step {done} of {target}); run with AEOLIAN_DEBUG_LOG=1 for the renderer's errors"));
         }
         if !matches!(*app.world().resource::<SandStatus>(), SandStatus::Running { .. }) {
             return Err(format!("simulation not running: {:?}", app.world().resource::<SandStatus>()));

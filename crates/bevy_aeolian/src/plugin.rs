@@ -12,7 +12,7 @@
 //!    readback copies into the frame's command encoder;
 //! 5. `Cleanup`: request the maps of the copies just submitted.
 
-use crate::gpu::{decode_stats, particle_bytes, GpuSandEngine, GpuStats, FIELD_FORMAT};
+use crate::gpu::{decode_stats, particle_bytes, GpuSandEngine, GpuStats, PassTimes, FIELD_FORMAT};
 use aeolian_model::vegetation::{self, PlantKind, PlantSpec, WindField};
 use aeolian_model::{ParamError, RunSetup, SandBed, SandParams, Scene, SceneError};
 use bevy::transform::TransformSystems;
@@ -98,40 +98,110 @@ pub struct SandVegetation {
     pub bake_seconds: f64,
 }
 
-/// The simulation clock: how many fixed `dt_s` steps run per rendered frame.
+/// How the [`SandClock`] turns frames into steps.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum SandPacing {
+    /// Steps follow `Time<Virtual>` scaled by [`SandClock::time_scale`]: the clock adds each
+    /// frame's virtual delta and runs the whole steps of the field's `dt_s` that it holds, at
+    /// most `max_steps_per_frame`; a backlog beyond that is dropped and counted
+    /// ([`SandClock::dropped_steps`]), never run late. Pausing `Time<Virtual>` pauses the sand.
+    /// The same wall time gives the same number of steps at any frame rate.
+    RealTime { max_steps_per_frame: u32 },
+    /// `substeps_per_frame × time_scale` steps every frame, whatever the frame took: exact step
+    /// counts for headless runs, tests and benchmarks.
+    StepsPerFrame,
+}
+
+/// The simulation clock. The default follows real (virtual) time; headless apps step a fixed
+/// number of steps per frame.
 #[derive(Resource, Clone, Debug)]
 pub struct SandClock {
     pub paused: bool,
-    /// Steps per frame at `time_scale` 1.
+    pub pacing: SandPacing,
+    /// Steps per frame at `time_scale` 1 under [`SandPacing::StepsPerFrame`].
     pub substeps_per_frame: u32,
-    /// Multiplies the steps per frame (fractions accumulate across frames).
+    /// Simulated seconds per virtual second (real time) or multiplier of the steps per frame.
     pub time_scale: f64,
     /// When set, stop after this many more steps (headless runs and tests).
     pub remaining_steps: Option<u64>,
+    /// Under [`SandPacing::RealTime`]: adapt `max_steps_per_frame` so that frames take about
+    /// this long (seconds of real time; the cap shrinks when frames run over, grows while
+    /// steps are being dropped and frames are short). None: the cap stays as set.
+    pub frame_budget_s: Option<f64>,
+    /// Steps the real-time clock wanted but did not run (cap reached), since the app started.
+    pub dropped_steps: u64,
     single_steps: u32,
     accumulator: f64,
 }
 
+/// Default cap on steps per frame under real-time pacing: 8 steps of 5 ms is 40 ms of sand
+/// per frame, real time at 25 frames per second and more.
+pub const DEFAULT_MAX_STEPS_PER_FRAME: u32 = 8;
+
 impl Default for SandClock {
     fn default() -> Self {
-        Self { paused: false, substeps_per_frame: 8, time_scale: 1.0, remaining_steps: None, single_steps: 0, accumulator: 0.0 }
+        Self {
+            paused: false,
+            pacing: SandPacing::RealTime { max_steps_per_frame: DEFAULT_MAX_STEPS_PER_FRAME },
+            substeps_per_frame: DEFAULT_MAX_STEPS_PER_FRAME,
+            time_scale: 1.0,
+            remaining_steps: None,
+            frame_budget_s: None,
+            dropped_steps: 0,
+            single_steps: 0,
+            accumulator: 0.0,
+        }
     }
 }
 
 impl SandClock {
+    /// A clock that runs `n` steps per frame (see [`SandPacing::StepsPerFrame`]).
+    pub fn steps_per_frame(n: u32) -> Self {
+        Self { pacing: SandPacing::StepsPerFrame, substeps_per_frame: n, ..default() }
+    }
+
+    /// A real-time clock capped at `max_steps_per_frame`, adapting the cap to `frame_budget_s`
+    /// when given (see [`Self::frame_budget_s`]).
+    pub fn real_time(max_steps_per_frame: u32, frame_budget_s: Option<f64>) -> Self {
+        Self { pacing: SandPacing::RealTime { max_steps_per_frame }, frame_budget_s, ..default() }
+    }
+
     /// Runs exactly one step on the next frame, paused or not.
     pub fn single_step(&mut self) {
         self.single_steps += 1;
     }
 
-    fn take_steps(&mut self) -> u32 {
+    /// The steps per frame the clock may run now: the cap under real time, the fixed count
+    /// otherwise.
+    pub fn steps_cap(&self) -> u32 {
+        match self.pacing {
+            SandPacing::RealTime { max_steps_per_frame } => max_steps_per_frame,
+            SandPacing::StepsPerFrame => self.substeps_per_frame,
+        }
+    }
+
+    /// Steps for a frame whose virtual time advanced by `virtual_delta_s`, for a field with
+    /// steps of `dt_s`.
+    pub fn take_steps(&mut self, virtual_delta_s: f64, dt_s: f64) -> u32 {
         let mut n = self.single_steps;
         self.single_steps = 0;
         if !self.paused && self.time_scale.is_finite() && self.time_scale > 0.0 {
-            self.accumulator += self.substeps_per_frame as f64 * self.time_scale;
-            let whole = self.accumulator.floor().min(1.0e6);
+            let want = match self.pacing {
+                SandPacing::StepsPerFrame => self.substeps_per_frame as f64 * self.time_scale,
+                SandPacing::RealTime { .. } if dt_s > 0.0 && virtual_delta_s.is_finite() => virtual_delta_s.max(0.0) * self.time_scale / dt_s,
+                SandPacing::RealTime { .. } => 0.0,
+            };
+            self.accumulator += want;
+            let whole = self.accumulator.floor().min(1.0e9);
             self.accumulator -= whole;
-            n = n.saturating_add(whole as u32);
+            let mut whole = whole as u64;
+            if let SandPacing::RealTime { max_steps_per_frame } = self.pacing {
+                if whole > max_steps_per_frame as u64 {
+                    self.dropped_steps += whole - max_steps_per_frame as u64;
+                    whole = max_steps_per_frame as u64;
+                }
+            }
+            n = n.saturating_add(whole.min(u32::MAX as u64) as u32);
         }
         if let Some(rem) = self.remaining_steps.as_mut() {
             let take = (n as u64).min(*rem);
@@ -140,6 +210,34 @@ impl SandClock {
         }
         n
     }
+
+    /// Under real-time pacing with a [`Self::frame_budget_s`]: moves the cap towards the
+    /// budget after a frame of `frame_s` real seconds (multiplicative decrease when over it,
+    /// +1 step when under 90 % of it while steps are being dropped).
+    pub fn adapt_to_frame_time(&mut self, frame_s: f64, dropping: bool) {
+        let (Some(budget), SandPacing::RealTime { max_steps_per_frame }) = (self.frame_budget_s, &mut self.pacing) else { return };
+        if !(frame_s.is_finite() && budget > 0.0) {
+            return;
+        }
+        if frame_s > budget {
+            *max_steps_per_frame = ((*max_steps_per_frame as f64 * (budget / frame_s).max(0.5)).floor() as u32).max(1);
+        } else if dropping && frame_s < 0.9 * budget {
+            *max_steps_per_frame = max_steps_per_frame.saturating_add(1).min(100_000);
+        }
+    }
+}
+
+/// Simulated sand time, as a `Time<Sand>` resource: it advances by the steps recorded each
+/// frame (steps × `dt_s`), so `elapsed()` is the simulated time of the running field and
+/// `delta()` the sand time of the last frame. Restarts at zero with each new field.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Sand {
+    /// Steps recorded since the field started.
+    pub steps: u64,
+    /// Sand seconds per real second over the last ~2 s of frames (the honest speed readout).
+    pub speed: f64,
+    window_sand_s: f64,
+    window_real_s: f64,
 }
 
 /// Whether the simulation runs, and why not if it does not.
@@ -227,6 +325,8 @@ pub struct SandControl {
     /// Live settings change of the running field (see [`SandRetune`]).
     pub retune_generation: u32,
     pub retune: Option<Arc<RunSetup>>,
+    /// Time the passes with timestamp queries ([`SandPassProfile`]).
+    pub profile: bool,
 }
 
 /// Changes the running field's settings live, keeping its bed and the grains in the air: set
@@ -265,8 +365,20 @@ pub struct SandSculpt {
     pub pending: Vec<(u32, i32)>,
 }
 
+/// GPU time per pass (timestamp queries), for benchmarks and profiler overlays: set
+/// `enabled`; `supported` says whether the adapter can (it needs `TIMESTAMP_QUERY`), and
+/// `times` accumulates over the sampled steps (the first 64 steps of each frame, one compute
+/// pass per pass kind) of the running field since profiling was turned on.
+#[derive(Resource, Clone, Debug, Default)]
+pub struct SandPassProfile {
+    pub enabled: bool,
+    pub supported: Option<bool>,
+    pub times: PassTimes,
+}
+
 enum SandMessage {
     Stats { generation: u32, stats: GpuStats, adapter: String },
+    PassTimes { generation: u32, supported: bool, times: PassTimes },
     Heights { generation: u32, step: u64, sand_q: Vec<i32> },
 }
 
@@ -291,6 +403,7 @@ impl Plugin for AeolianPlugin {
     fn build(&self, app: &mut App) {
         let (tx, rx) = channel();
         app.init_resource::<SandClock>()
+            .init_resource::<Time<Sand>>()
             .init_resource::<SandStatus>()
             .init_resource::<SandStats>()
             .init_resource::<SandHeights>()
@@ -300,6 +413,7 @@ impl Plugin for AeolianPlugin {
             .init_resource::<SandTextures>()
             .init_resource::<SandSculpt>()
             .init_resource::<SandRetune>()
+            .init_resource::<SandPassProfile>()
             .insert_resource(SandInbox(Mutex::new(rx)))
             .add_systems(PreUpdate, receive_results)
             .add_systems(PostUpdate, (start_field, retune_field, bake_plants, drive_clock).chain().after(TransformSystems::Propagate));
@@ -442,12 +556,18 @@ fn bake_plants(
 
 fn drive_clock(
     mut clock: ResMut<SandClock>,
+    virt: Res<Time<Virtual>>,
+    real: Res<Time<Real>>,
+    field: Option<Res<SandField>>,
+    mut sand_time: ResMut<Time<Sand>>,
     mut control: ResMut<SandControl>,
     status: Res<SandStatus>,
     req: Res<SandReadbackRequest>,
     textures: Res<SandTextures>,
     mut sculpt: ResMut<SandSculpt>,
+    profile: Res<SandPassProfile>,
 ) {
+    control.profile = profile.enabled;
     control.sculpt = None;
     if !sculpt.pending.is_empty() {
         let merged = aeolian_model::sculpt::merge_deltas(&sculpt.pending);
@@ -456,14 +576,34 @@ fn drive_clock(
             control.sculpt = Some(Arc::new(merged));
         }
     }
-    control.steps_this_frame = if matches!(*status, SandStatus::Running { .. }) { clock.take_steps() } else { 0 };
+    let running = matches!(*status, SandStatus::Running { .. });
+    let dt_s = field.as_ref().map_or(0.0, |f| f.params.dt_s);
+    if field.as_ref().is_some_and(|f| f.is_changed()) {
+        *sand_time = Time::default();
+    }
+    let dropped_before = clock.dropped_steps;
+    let n = if running { clock.take_steps(virt.delta_secs_f64(), dt_s) } else { 0 };
+    let dropping = clock.dropped_steps > dropped_before;
+    clock.adapt_to_frame_time(real.delta_secs_f64(), dropping);
+    control.steps_this_frame = n;
+    let sand_dt = n as f64 * dt_s;
+    sand_time.advance_by(std::time::Duration::from_secs_f64(sand_dt));
+    let ctx = sand_time.context_mut();
+    ctx.steps += n as u64;
+    ctx.window_sand_s += sand_dt;
+    ctx.window_real_s += real.delta_secs_f64();
+    if ctx.window_real_s >= 2.0 {
+        ctx.speed = ctx.window_sand_s / ctx.window_real_s;
+        ctx.window_sand_s = 0.0;
+        ctx.window_real_s = 0.0;
+    }
     control.want_heights = req.heights;
     if textures.is_changed() {
         control.textures = textures.clone();
     }
 }
 
-fn receive_results(inbox: Res<SandInbox>, mut stats: ResMut<SandStats>, mut heights: ResMut<SandHeights>, mut req: ResMut<SandReadbackRequest>, control: Res<SandControl>) {
+fn receive_results(inbox: Res<SandInbox>, mut stats: ResMut<SandStats>, mut heights: ResMut<SandHeights>, mut req: ResMut<SandReadbackRequest>, control: Res<SandControl>, mut profile: ResMut<SandPassProfile>) {
     let rx = inbox.0.lock().unwrap_or_else(|p| p.into_inner());
     while let Ok(msg) = rx.try_recv() {
         match msg {
@@ -474,6 +614,12 @@ fn receive_results(inbox: Res<SandInbox>, mut stats: ResMut<SandStats>, mut heig
             SandMessage::Heights { generation, step, sand_q } if generation == control.generation => {
                 *heights = SandHeights { generation, step, sand_q };
                 req.heights = false;
+            }
+            SandMessage::PassTimes { generation, supported, times } if generation == control.generation => {
+                profile.supported = Some(supported);
+                if profile.times != times {
+                    profile.times = times;
+                }
             }
             _ => {}
         }
@@ -509,14 +655,20 @@ fn prepare_engine(mut state: ResMut<RenderSandState>, control: Res<SandControl>,
     }
     let _ = device.poll(PollType::Poll);
     let generation = state.generation;
-    if let Some(engine) = state.engine.as_ref() {
+    let RenderSandState { engine, sender, .. } = &mut *state;
+    if let Some(engine) = engine.as_mut() {
+        let supported = engine.set_profiling(&device, &queue, control.profile);
+        if control.profile {
+            let times = engine.pass_times().unwrap_or_default();
+            let _ = sender.send(SandMessage::PassTimes { generation, supported, times });
+        }
         if let Some(bytes) = engine.stats_staging.take() {
             let stats = decode_stats(&bytes, engine.stats_staging.step);
-            let _ = state.sender.send(SandMessage::Stats { generation, stats, adapter: adapter.0.name.clone() });
+            let _ = sender.send(SandMessage::Stats { generation, stats, adapter: adapter.0.name.clone() });
         }
         if let Some(bytes) = engine.sand_staging.take() {
             let sand_q = bytemuck::cast_slice(&bytes).to_vec();
-            let _ = state.sender.send(SandMessage::Heights { generation, step: engine.sand_staging.step, sand_q });
+            let _ = sender.send(SandMessage::Heights { generation, step: engine.sand_staging.step, sand_q });
         }
     }
 }

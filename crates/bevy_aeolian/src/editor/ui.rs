@@ -531,9 +531,18 @@ fn editor_windows(
             }
             st.draft = Some(d);
         }
+        let clock = &mut *clock;
         ui.horizontal(|ui| {
-            ui.label("substeps/frame");
-            ui.add(egui::DragValue::new(&mut clock.substeps_per_frame).range(0..=1000));
+            match &mut clock.pacing {
+                crate::plugin::SandPacing::RealTime { max_steps_per_frame } => {
+                    ui.label("max steps/frame");
+                    ui.add(egui::DragValue::new(max_steps_per_frame).range(0..=1000));
+                }
+                crate::plugin::SandPacing::StepsPerFrame => {
+                    ui.label("steps/frame");
+                    ui.add(egui::DragValue::new(&mut clock.substeps_per_frame).range(0..=1000));
+                }
+            }
             ui.label("time scale");
             ui.add(egui::DragValue::new(&mut clock.time_scale).speed(0.05).range(0.0..=64.0));
         });

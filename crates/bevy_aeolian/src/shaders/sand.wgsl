@@ -21,7 +21,7 @@ struct KernelParams {
     splash_model: u32, ejecta_per_speed: f32, ejecta_speed_mean: f32, ejecta_speed_max: f32,
     ejecta_angle_min: f32, ejecta_angle_span: f32, ejecta_lateral_spread: f32, feedback: u32,
     u_star: f32, air_density: f32, fluid_threshold: f32, feedback_tau_scale: f32,
-    feedback_alpha: f32, _pad0: u32, _pad1: u32,
+    feedback_alpha: f32, ln_z0: f32, _pad1: u32,
     // Initial wind ratios; the live ones are in the stats buffer (S_RATIO).
     wind_ratio: array<f32, 32>,
 }
@@ -106,6 +106,10 @@ const WG: u32 = 64u;
 @group(0) @binding(13) var<storage, read_write> surface_ref: array<f32>;
 // sculpt only: (cell, requested change in quanta), render_params.y (as u32 bits) entries.
 @group(0) @binding(14) var<storage, read> sculpt_list: array<vec2<i32>>;
+// Active lists (see advance): two lists of slots in flight and one of resting slots, 3 × capacity.
+@group(0) @binding(15) var<storage, read_write> lists: array<u32>;
+// Lengths of the three lists.
+@group(0) @binding(16) var<storage, read_write> list_counts: array<atomic<u32>, 4>;
 
 const DRAG_TABLE_LEN: u32 = 4096u;
 const DRAG_TABLE_DRE: f32 = 0.25;
@@ -161,6 +165,8 @@ fn thread_index(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
     return gid.x + gid.y * nwg.x * WG;
 }
 
+// Bed surface, quanta and metres. (A plain, non-atomic view of the bed for the passes that
+// only read it was measured on lavapipe: no difference, so every pass reads through atomics.)
 fn surface_q(i: u32) -> i32 {
     return bedrock[i] + atomicLoad(&sand[i]);
 }
@@ -168,6 +174,8 @@ fn surface_q(i: u32) -> i32 {
 fn surface_m(i: u32) -> f32 {
     return f32(surface_q(i)) * k.quantum_m;
 }
+
+
 
 fn cell_of(p: vec3<f32>) -> u32 {
     let cx = u32(clamp(floor(p.x * k.inv_cell_size), 0.0, f32(k.width - 1u)));
@@ -182,14 +190,14 @@ fn wrap(x: f32, len: f32) -> f32 {
 }
 
 // kernel::WindEnv
-struct WindEnv { z_bed: f32, factor: f32, z0: f32 }
+struct WindEnv { z_bed: f32, factor: f32, z0: f32, ln_z0: f32 }
 
 fn env_of(i: u32) -> WindEnv {
     if (k.vegetation == 1u) {
         let c = wind_cells[i];
-        return WindEnv(surface_m(i), c.x, c.y);
+        return WindEnv(surface_m(i), c.x, c.y, log(c.y));
     }
-    return WindEnv(surface_m(i), 1.0, k.z0);
+    return WindEnv(surface_m(i), 1.0, k.z0, k.ln_z0);
 }
 
 fn min_image(d: f32, len: f32) -> f32 {
@@ -211,9 +219,10 @@ fn ratio_word(i: u32) -> f32 {
     return bitcast<f32>(atomicLoad(&stats[S_RATIO + i]));
 }
 
-fn wind_ratio_at(z: f32) -> f32 {
-    if (z <= FB_Z_MIN) { return ratio_word(0u); }
-    let t = log(z / FB_Z_MIN) * (1.0 / log(FB_RATIO));
+// kernel::wind_ratio_at_ln
+fn wind_ratio_at_ln(ln_z: f32) -> f32 {
+    let t = (ln_z - log(FB_Z_MIN)) * (1.0 / log(FB_RATIO));
+    if (t <= 0.0) { return ratio_word(0u); }
     let j = floor(t);
     if (j >= f32(FB_BINS - 1u)) { return ratio_word(FB_BINS - 1u); }
     let i = u32(j);
@@ -223,8 +232,9 @@ fn wind_ratio_at(z: f32) -> f32 {
 
 fn wind_speed(env: WindEnv, z: f32) -> f32 {
     if (z > env.z0) {
-        let u = env.factor * k.u_star_over_kappa * log(z / env.z0);
-        if (k.feedback == 1u) { return u * wind_ratio_at(z); }
+        let ln_z = log(z);
+        let u = env.factor * k.u_star_over_kappa * (ln_z - env.ln_z0);
+        if (k.feedback == 1u) { return u * wind_ratio_at_ln(ln_z); }
         return u;
     }
     return 0.0;
@@ -316,10 +326,12 @@ fn surface_bilinear(x: f32, y: f32) -> f32 {
     let ty = fy - iy;
     let w = i32(k.width);
     let h = i32(k.height);
-    let x0 = ((i32(ix) % w) + w) % w;
-    let y0 = ((i32(iy) % h) + h) % h;
-    let x1 = (x0 + 1) % w;
-    let y1 = (y0 + 1) % h;
+    // Periodic neighbours without integer division (a CPU driver runs vector `%` lane by
+    // lane): the grain is wrapped into the domain, so ix, iy lie in [-1, w - 1], [-1, h - 1].
+    let x0 = wrap_index(i32(ix), w);
+    let y0 = wrap_index(i32(iy), h);
+    let x1 = wrap_index(x0 + 1, w);
+    let y1 = wrap_index(y0 + 1, h);
     let z00 = surface_m(u32(y0 * w + x0));
     let z10 = surface_m(u32(y0 * w + x1));
     let z01 = surface_m(u32(y1 * w + x0));
@@ -329,15 +341,28 @@ fn surface_bilinear(x: f32, y: f32) -> f32 {
     return a + ty * (b - a);
 }
 
-fn bed_normal(i: u32) -> vec3<f32> {
-    let w = k.width;
-    let h = k.height;
-    let x = i % w;
-    let y = i / w;
-    let e = y * w + (x + 1u) % w;
-    let wst = y * w + (x + w - 1u) % w;
-    let n = ((y + 1u) % h) * w + x;
-    let s = ((y + h - 1u) % h) * w + x;
+// Index i wrapped into [0, n) for i in [-n, 2n) (every caller's range), division-free.
+fn wrap_index(i: i32, n: i32) -> i32 {
+    return select(select(i, i - n, i >= n), i + n, i < 0);
+}
+
+// Column and row of the cell under p (the x and y of cell_of).
+fn cell_xy(p: vec3<f32>) -> vec2<i32> {
+    let cx = i32(clamp(floor(p.x * k.inv_cell_size), 0.0, f32(k.width - 1u)));
+    let cy = i32(clamp(floor(p.y * k.inv_cell_size), 0.0, f32(k.height - 1u)));
+    return vec2<i32>(cx, cy);
+}
+
+// passes::bed_normal of the cell at column x, row y.
+fn bed_normal(c: vec2<i32>) -> vec3<f32> {
+    let w = i32(k.width);
+    let h = i32(k.height);
+    let x = c.x;
+    let y = c.y;
+    let e = u32(y * w + wrap_index(x + 1, w));
+    let wst = u32(y * w + wrap_index(x - 1, w));
+    let n = u32(wrap_index(y + 1, h) * w + x);
+    let s = u32(wrap_index(y - 1, h) * w + x);
     let inv2dx = 0.5 * k.inv_cell_size;
     let gx = (surface_m(e) - surface_m(wst)) * inv2dx;
     let gy = (surface_m(n) - surface_m(s)) * inv2dx;
@@ -390,7 +415,7 @@ fn launch_one(step: u32, g: u32, cell: u32, nslots: u32, ejectum: bool) -> u32 {
     if (k.vegetation == 1u && !ejectum) {
         let c = wind_cells[cell];
         if (unit_open0(hash4(key, 4u, 0u, 0u)) > c.z) { return LAUNCH_NONE; }
-        speed = k.launch_speed_factor * wind_speed(WindEnv(0.0, c.x, c.y), k.reference_height);
+        speed = k.launch_speed_factor * wind_speed(WindEnv(0.0, c.x, c.y, log(c.y)), k.reference_height);
         if (!(speed >= k.rest_speed)) { return LAUNCH_NONE; }
     }
     loop {
@@ -418,6 +443,7 @@ fn launch_one(step: u32, g: u32, cell: u32, nslots: u32, ejectum: bool) -> u32 {
         v = launch_velocity(speed, r2, r3);
     }
     particles[s] = Particle(vec3<f32>(x, y, z), AIRBORNE, v, key);
+    append_active(step, s);
     atomicStore(&stats[S_DIRTY], 1u);
     return LAUNCH_DONE;
 }
@@ -503,12 +529,47 @@ fn is_finite3(v: vec3<f32>) -> bool {
     return all(abs(v) <= vec3<f32>(3.4e38));
 }
 
+// ---------- active lists: advance and deposit run over airborne / resting grains only ----------
+//
+// lists[cur·cap ..] holds the slots in flight this step (cur = step & 1): entrain appends what
+// it launches, advance appends the grains still flying to the other list and the grains that
+// came to rest to lists[2·cap ..], which deposit reads. Appends come in any order, which
+// changes no result: every grain's step reads only its own slot and the bed, and everything
+// it adds to shared words is an integer sum. size_advance sizes the indirect dispatches.
+
+fn list_cur(step: u32) -> u32 { return step & 1u; }
+
+fn append_active(step: u32, s: u32) {
+    let cur = list_cur(step);
+    let idx = atomicAdd(&list_counts[cur], 1u);
+    lists[cur * k.capacity + idx] = s;
+}
+
+@group(1) @binding(1) var<storage, read_write> list_args: array<u32, 3>;
+
+@compute @workgroup_size(1)
+fn size_advance() {
+    let n = atomicLoad(&list_counts[list_cur(atomicLoad(&stats[S_STEP]))]);
+    let groups = (n + WG - 1u) / WG;
+    list_args[0] = min(groups, 65535u);
+    list_args[1] = max((groups + 65534u) / 65535u, 1u);
+    list_args[2] = 1u;
+}
+
+var<workgroup> wg_keep: atomic<u32>;
+var<workgroup> wg_rest: atomic<u32>;
+var<workgroup> wg_base: vec2<u32>;
+
 @compute @workgroup_size(64)
 fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
            @builtin(local_invocation_index) lid: u32) {
-    let s = thread_index(gid, nwg);
+    let t = thread_index(gid, nwg);
     let step = atomicLoad(&stats[S_STEP]);
-    if (s < k.capacity && particles[s].flags == AIRBORNE) {
+    let cur = list_cur(step);
+    let listed = t < atomicLoad(&list_counts[cur]);
+    var s = 0u;
+    if (listed) { s = lists[cur * k.capacity + t]; }
+    if (listed) {
         var part = particles[s];
         atomicAdd(&wg_count[C_PARTICLE_STEPS], 1u);
         let p0 = part.pos;
@@ -583,9 +644,10 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
             p1 = w1;
             var flags = AIRBORNE;
             if (landed) {
-                let c1 = cell_of(p1);
+                let xy1 = cell_xy(p1);
+                let c1 = u32(xy1.y) * k.width + u32(xy1.x);
                 p1.z = surface_bilinear(p1.x, p1.y);
-                let n = bed_normal(c1);
+                let n = bed_normal(xy1);
                 if (dot(v1, n) < 0.0 && k.splash_model == 1u) {
                     // passes::literature_impact
                     let sp = length(v1);
@@ -676,7 +738,26 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
           }
         }
     }
+    // Compaction: one workgroup atomic per grain, one global atomic per workgroup and list.
+    var fate = FREE;
+    if (listed) { fate = particles[s].flags; }
+    var slot_in_wg = 0u;
+    if (fate == AIRBORNE) { slot_in_wg = atomicAdd(&wg_keep, 1u); }
+    if (fate == RESTING) { slot_in_wg = atomicAdd(&wg_rest, 1u); }
     workgroupBarrier();
+    if (lid == 0u) {
+        let nk = atomicLoad(&wg_keep);
+        let nr = atomicLoad(&wg_rest);
+        var bk = 0u;
+        var br = 0u;
+        if (nk > 0u) { bk = atomicAdd(&list_counts[cur ^ 1u], nk); }
+        if (nr > 0u) { br = atomicAdd(&list_counts[2u], nr); }
+        wg_base = vec2<u32>(bk, br);
+    }
+    workgroupBarrier();
+    let base = wg_base;
+    if (fate == AIRBORNE) { lists[(cur ^ 1u) * k.capacity + base.x + slot_in_wg] = s; }
+    if (fate == RESTING) { lists[2u * k.capacity + base.y + slot_in_wg] = s; }
     if (lid < N_COUNTERS) {
         add64(lid, atomicLoad(&wg_count[lid]));
     }
@@ -690,8 +771,10 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
 @compute @workgroup_size(64)
 fn deposit(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
            @builtin(local_invocation_index) lid: u32) {
-    let s = thread_index(gid, nwg);
-    if (s < k.capacity && particles[s].flags == RESTING) {
+    // Dispatched like advance (the resting list is never longer than the active one).
+    let t = thread_index(gid, nwg);
+    if (t < atomicLoad(&list_counts[2u])) {
+        let s = lists[2u * k.capacity + t];
         atomicAdd(&sand[cell_of(particles[s].pos)], 1);
         particles[s].flags = FREE;
         atomicAdd(&wg_count[C_DEPOSITS], 1u);
@@ -713,15 +796,16 @@ fn edge_flux(h_from: i32, h_to: i32, s_from: i32, allowed: i32, w: i32) -> i32 {
     return min(f, s_from / 8);
 }
 
-@compute @workgroup_size(64)
-fn collapse_flux(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let i = thread_index(gid, nwg);
-    if (i >= k.cell_count) { return; }
+// Collapse runs on a 2-D grid of 8×8 workgroups (thread = cell (x, y)), so no thread divides.
+@compute @workgroup_size(8, 8)
+fn collapse_flux(@builtin(global_invocation_id) gid: vec3<u32>) {
+    if (gid.x >= k.width || gid.y >= k.height) { return; }
+    let i = gid.y * k.width + gid.x;
     if (is_trunk(i)) { delta[i] = 0; return; }
     let w = i32(k.width);
     let h = i32(k.height);
-    let x = i32(i) % w;
-    let y = i32(i) / w;
+    let x = i32(gid.x);
+    let y = i32(gid.y);
     let hi = surface_q(i);
     let si = atomicLoad(&sand[i]);
     var offs = array<vec2<i32>, 8>(
@@ -730,8 +814,8 @@ fn collapse_flux(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wor
     var net = 0;
     for (var n = 0; n < 8; n += 1) {
         let o = offs[n];
-        let jx = (x + o.x + w) % w;
-        let jy = (y + o.y + h) % h;
+        let jx = wrap_index(x + o.x, w);
+        let jy = wrap_index(y + o.y, h);
         let j = u32(jy * w + jx);
         if (is_trunk(j)) { continue; }
         var allowed = k.allowed_diag_q;
@@ -743,11 +827,10 @@ fn collapse_flux(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wor
     delta[i] = net;
 }
 
-@compute @workgroup_size(64)
-fn collapse_apply(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
-                  @builtin(local_invocation_index) lid: u32) {
-    let i = thread_index(gid, nwg);
-    if (i < k.cell_count) {
+@compute @workgroup_size(8, 8)
+fn collapse_apply(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    if (gid.x < k.width && gid.y < k.height) {
+        let i = gid.y * k.width + gid.x;
         let d = delta[i];
         if (d != 0) {
             atomicAdd(&sand[i], d);
@@ -772,10 +855,9 @@ fn collapse_apply(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wo
 @compute @workgroup_size(1)
 fn collapse_gate() {
     let dirty = atomicExchange(&stats[S_DIRTY], 0u);
-    let groups = (k.cell_count + WG - 1u) / WG;
     if (dirty != 0u) {
-        collapse_args[0] = min(groups, 65535u);
-        collapse_args[1] = (groups + 65534u) / 65535u;
+        collapse_args[0] = (k.width + 7u) / 8u;
+        collapse_args[1] = (k.height + 7u) / 8u;
     } else {
         collapse_args[0] = 0u;
         collapse_args[1] = 1u;
@@ -787,7 +869,10 @@ fn collapse_gate() {
 // stresses and rewrites the wind ratios and the launch gate (sim::FeedbackState::step).
 @compute @workgroup_size(1)
 fn end_step() {
-    atomicAdd(&stats[S_STEP], 1u);
+    let step = atomicAdd(&stats[S_STEP], 1u);
+    // The list this step flew is spent (next step's entrain appends to the other one).
+    atomicStore(&list_counts[list_cur(step)], 0u);
+    atomicStore(&list_counts[2u], 0u);
     if (k.feedback != 1u) { return; }
     var tau_b: array<f32, 32>;
     for (var i = 0u; i < FB_BINS; i += 1u) {
