@@ -41,13 +41,22 @@ fn main() -> Result<(), String> {
         steps, r.airborne, r.rate / 1e6, 100.0 * r.rate / anchor, r.ms_per_step);
     print_passes(&r.times);
 
-    // Cost against the airborne count: the scene's pool, half and a quarter of it (the pool
-    // caps the airborne count; throttled launches are counted).
-    for frac in [1.0, 0.5, 0.25] {
+    // Cost against the airborne count: the scene's pool (steady state under it), then pools
+    // of a quarter, an eighth and a sixteenth of it, which cap the airborne count (the
+    // launches they refuse are counted as throttled).
+    for frac in [1.0, 0.25, 0.125, 0.0625] {
         let mut q = p.clone();
         q.max_particles = (p.max_particles as f64 * frac) as u32;
-        let r = saltation(&mut app, &q, &bed, spin, steps / 2, false)?;
-        println!("pool {:6}: {:7.0} airborne, {:6.2} ms per step, {:.3} µs per airborne grain-step", q.max_particles, r.airborne, r.ms_per_step, r.ms_per_step * 1e3 / r.airborne.max(1.0));
+        let r = saltation(&mut app, &q, &bed, spin, steps / 2, true)?;
+        let per_step = |kind: StepPass| r.times.as_ref().map_or(f64::NAN, |t| {
+            let i = StepPass::ALL.iter().position(|k| *k == kind).unwrap_or(0);
+            t.seconds[i] * 1e3 / t.steps.max(1) as f64
+        });
+        let grains = per_step(StepPass::Advance) + per_step(StepPass::Deposit);
+        println!(
+            "pool {:6}: {:7.0} airborne, {:6.2} ms per step (wall); advance + deposit {:.2} ms = {:.3} µs per airborne grain-step; entrain {:.2} ms",
+            q.max_particles, r.airborne, r.ms_per_step, grains, grains * 1e3 / r.airborne.max(1.0), per_step(StepPass::Entrain)
+        );
     }
 
     // An idle field: u* below the fluid threshold, nothing flies.

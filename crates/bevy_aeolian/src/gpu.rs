@@ -263,7 +263,7 @@ impl GpuSandEngine {
             &[BindGroupEntry { binding: 0, resource: collapse_args.as_entire_binding() }, BindGroupEntry { binding: 1, resource: list_args.as_entire_binding() }],
         );
 
-        let module = device.create_and_validate_shader_module(ShaderModuleDescriptor { label: Some("aeolian sand.wgsl"), source: ShaderSource::Wgsl(std::env::var("AEOLIAN_WGSL_EXPERIMENT").ok().and_then(|p| std::fs::read_to_string(p).ok()).unwrap_or(SAND_WGSL.to_string()).into()) });
+        let module = device.create_and_validate_shader_module(ShaderModuleDescriptor { label: Some("aeolian sand.wgsl"), source: ShaderSource::Wgsl(SAND_WGSL.into()) });
         let main_pl = device.create_pipeline_layout(&PipelineLayoutDescriptor { label: Some("aeolian main"), bind_group_layouts: &[Some(&main_layout)], immediate_size: 0 });
         let gate_pl = device.create_pipeline_layout(&PipelineLayoutDescriptor { label: Some("aeolian gate"), bind_group_layouts: &[Some(&main_layout), Some(&args_layout)], immediate_size: 0 });
         let make = |entry: &'static str, layout: &PipelineLayout| {

@@ -444,19 +444,42 @@ fn launch_one(step: u32, g: u32, cell: u32, nslots: u32, ejectum: bool) -> u32 {
     }
     particles[s] = Particle(vec3<f32>(x, y, z), AIRBORNE, v, key);
     append_active(step, s);
-    atomicStore(&stats[S_DIRTY], 1u);
     return LAUNCH_DONE;
 }
 
+// Counts of one entrain thread, summed per workgroup, then added once per workgroup (a
+// global 64-bit atomic per launch cost ~10 % of a lavapipe step).
+var<private> e_launches: u32;
+var<private> e_throttled: u32;
+var<private> e_ejections: u32;
+
 fn count_launch(r: u32) {
-    if (r == LAUNCH_DONE) { add64(C_LAUNCHES, 1u); }
-    if (r == LAUNCH_NO_SLOT) { add64(C_THROTTLED, 1u); }
+    if (r == LAUNCH_DONE) { e_launches += 1u; }
+    if (r == LAUNCH_NO_SLOT) { e_throttled += 1u; }
 }
 
 @compute @workgroup_size(64)
-fn entrain(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+fn entrain(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+           @builtin(local_invocation_index) lid: u32) {
     let g = thread_index(gid, nwg);
-    if (g >= k.group_count) { return; }
+    e_launches = 0u;
+    e_throttled = 0u;
+    e_ejections = 0u;
+    if (g < k.group_count) { entrain_group(g); }
+    if (e_launches > 0u) {
+        atomicAdd(&wg_count[C_LAUNCHES], e_launches);
+        atomicStore(&stats[S_DIRTY], 1u);
+    }
+    if (e_throttled > 0u) { atomicAdd(&wg_count[C_THROTTLED], e_throttled); }
+    if (e_ejections > 0u) { atomicAdd(&wg_count[C_EJECTIONS], e_ejections); }
+    workgroupBarrier();
+    if (lid < N_COUNTERS) {
+        add64(lid, atomicLoad(&wg_count[lid]));
+    }
+}
+
+// passes::entrain_group: the launches of group g.
+fn entrain_group(g: u32) {
     var launch_prob = k.launch_prob;
     if (k.feedback == 1u && atomicLoad(&stats[S_GATE]) == 0u) { launch_prob = 0.0; }
     let wind = launch_prob > 0.0 && k.launch_speed >= k.rest_speed;
@@ -481,8 +504,9 @@ fn entrain(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
                 if (launch_one(step, g, cell, nslots, true) != LAUNCH_DONE) { break; }
                 done += 1u;
             }
-            add64(C_EJECTIONS, done);
-            add64(C_LAUNCHES, done);
+            e_ejections += done;
+            e_launches += done;
+            // Per cell in 64 bits: a full pool can drop more than a u32 workgroup sum holds.
             add64(C_EJECTA_DROPPED, want - done);
         }
     }
@@ -493,7 +517,8 @@ fn entrain(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
         let n = min(n_full, k.max_launches_per_cell);
         for (var i = 0u; i < ncells; i += 1u) {
             let cell = g + i * gc;
-            add64(C_THROTTLED, n_full - n);
+            add64(C_THROTTLED, n_full - n); // beyond the per-cell cap (hard inputs): 64-bit
+
             for (var j = 0u; j < n; j += 1u) {
                 count_launch(launch_one(step, g, cell, nslots, false));
             }
