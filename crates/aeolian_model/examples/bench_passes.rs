@@ -29,6 +29,41 @@ fn main() {
     let s = t.elapsed().as_secs_f64();
     println!("flight_step (1 thread):   {:7.1} M steps/s  ({p:?})", n as f64 / s / 1e6);
 
+    // Anchor: the bare drag-and-gravity kernel of bench_gpu (one exponential drag step in a
+    // log wind, gravity, floor bounce; 32-byte slots) on all threads, over as many grains as
+    // are airborne here.
+    let anchor = {
+        use rayon::prelude::*;
+        let mut g: Vec<[f32; 8]> = (0..airborne.max(1)).map(|i| [i as f32 * 1e-3, 0.0, 0.01, 0.0, 1.0, 0.0, 0.5, 0.0]).collect();
+        let steps = 400;
+        let t = Instant::now();
+        for _ in 0..steps {
+            g.par_chunks_mut(4096).for_each(|c| {
+                for q in c {
+                    let dt = 0.005f32;
+                    let z = q[2].max(1e-5);
+                    let u = 0.5 * (z / 5e-6).ln();
+                    let (rx, ry, rz) = (u - q[4], -q[5], -q[6]);
+                    let rate = 0.05 * (rx * rx + ry * ry + rz * rz).sqrt() + 10.0;
+                    let e = (-rate * dt).exp();
+                    q[4] = q[4] * e + u * (1.0 - e);
+                    q[5] *= e;
+                    q[6] = q[6] * e - 9.81 * dt;
+                    for j in 0..3 {
+                        q[j] += q[4 + j] * dt;
+                    }
+                    if q[2] < 0.0 {
+                        q[2] = -q[2];
+                        q[6] = q[6].abs() * 0.8 + 0.3;
+                    }
+                }
+            });
+        }
+        let rate = g.len() as f64 * steps as f64 / t.elapsed().as_secs_f64();
+        println!("anchor (bare kernel, all threads): {:7.1} M particle-steps/s  ({:?})", rate / 1e6, g[0][2]);
+        rate
+    };
+
     let reps = 200;
     let mut parts = sim.particles.clone();
     let t = Instant::now();
@@ -42,7 +77,8 @@ fn main() {
         }
     }
     let s = t.elapsed().as_secs_f64();
-    println!("advance (all threads):    {:7.1} M particle-steps/s ({} per step; includes a pool copy)", c.particle_steps as f64 / s / 1e6, c.particle_steps / reps as u64);
+    let rate = c.particle_steps as f64 / s;
+    println!("advance (all threads):    {:7.1} M particle-steps/s ({} per step; includes a pool copy) = {:.0} % of the anchor", rate / 1e6, c.particle_steps / reps as u64, 100.0 * rate / anchor);
 
     let t = Instant::now();
     let mut bed = sim.bed.clone();
