@@ -47,7 +47,9 @@ const USAGE: &str = "usage: desert_demo [--scene demo1|demo2|demo3|demo4|trunk|1
   --overlay none|height|wind|roughness|erosion/deposition, --sun-azimuth DEG, --streak-density F (headless)
   --editor: open the editor at start; --window-screenshot PATH (with --frames N): save the window at frame N − 5
   --hq: the real-GPU look (PBR, shadows, MSAA, full mesh) even on lavapipe, for stills
-  --cpu-seconds C: first simulate C s on the CPU twin (faster than lavapipe), then S s on the GPU";
+  --cpu-seconds C: first simulate C s on the CPU twin (faster than lavapipe), then S s on the GPU
+  --substeps N: run a fixed N steps per frame instead of following the clock (real time, the
+    steps per frame capped to fit the frame budget)";
 
 struct Args {
     scene: PathBuf,
