@@ -266,9 +266,21 @@ fn invalid_settings_are_refused_without_panic() {
         SandStatus::Invalid(e) => assert_eq!(e.field, "terrain"),
         s => panic!("expected Invalid, got {s:?}"),
     }
-    // The app keeps running, and a valid field then starts.
+    // A grid the model accepts but the adapter's textures cannot hold (20 000 × 1 cells; the
+    // render field is one texel per cell): refused naming the grid, not a fatal wgpu error.
+    let max_dim = app.world().resource::<bevy::render::renderer::RenderDevice>().limits().max_texture_dimension_2d;
+    let wide = max_dim.max(16_384) + 3_616;
+    match headless::start(&mut app, SandField { params: small(wide, 1, 0.3), initial_bed: SandBed::uniform(wide, 1, 10) }) {
+        SandStatus::Invalid(e) => {
+            assert_eq!(e.field, "grid");
+            println!("    {wide}×1 refused: {}", e.message);
+        }
+        s => panic!("expected Invalid, got {s:?}"),
+    }
+    // The app keeps running, and a valid field then starts and steps.
     headless::frame(&mut app);
     assert!(matches!(headless::start(&mut app, SandField { params: small(8, 8, 0.3), initial_bed: SandBed::uniform(8, 8, 10) }), SandStatus::Running { .. }));
+    headless::run_steps(&mut app, 10, |_| {}).unwrap();
 }
 
 fn plant(kind: PlantKind, x: f64, y: f64, h: f64, b: f64, porosity: f64) -> PlantSpec {

@@ -30,6 +30,29 @@ pub fn particle_bytes(capacity: u32) -> u64 {
     capacity.max(1) as u64 * std::mem::size_of::<Particle>() as u64
 }
 
+/// Checks that a field's buffers and render texture fit the adapter: a grid or pool that
+/// passes the model's validation can still exceed them, and wgpu's error would stop the app.
+/// The error names the scene field to change (`grid` or `max_particles`).
+pub fn check_limits(limits: &WgpuLimits, k: &KernelParams) -> Result<(), aeolian_model::ParamError> {
+    let err = |field: &str, message: String| Err(aeolian_model::ParamError { field: field.into(), message });
+    let max_dim = limits.max_texture_dimension_2d;
+    if k.width > max_dim || k.height > max_dim {
+        return err("grid", format!("{}×{} cells: this adapter's textures are at most {max_dim} texels on a side", k.width, k.height));
+    }
+    let binding = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
+    // The largest per-cell buffer: the wind cells (16 bytes a cell).
+    let cells = k.cell_count as u64 * 16;
+    if cells > binding {
+        return err("grid", format!("{} cells need {cells}-byte buffers; this adapter binds at most {binding} bytes", k.cell_count));
+    }
+    // The largest per-slot buffer: the particle pool (32 bytes a slot).
+    let pool = particle_bytes(k.capacity);
+    if pool > binding {
+        return err("max_particles", format!("{} slots need a {pool}-byte pool; this adapter binds at most {binding} bytes", k.capacity));
+    }
+    Ok(())
+}
+
 /// Workgroup size of every 1-D pass (`WG` in the shader).
 const WG: u32 = 64;
 /// Layout of the stats buffer (u32 words; `S_*` in the shader): the lo/hi counters, step,

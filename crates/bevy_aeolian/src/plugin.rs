@@ -440,12 +440,17 @@ fn start_field(
     mut textures: ResMut<SandTextures>,
     images: Option<ResMut<Assets<Image>>>,
     buffers: Option<ResMut<Assets<ShaderBuffer>>>,
+    device: Option<Res<RenderDevice>>,
 ) {
     let Some(field) = field else { return };
     if !field.is_changed() {
         return;
     }
-    match RunSetup::new(&field.params, &field.initial_bed) {
+    let setup = RunSetup::new(&field.params, &field.initial_bed).and_then(|s| match device.as_ref() {
+        Some(d) => crate::gpu::check_limits(&d.limits(), &s.kernel).map(|()| s),
+        None => Ok(s),
+    });
+    match setup {
         Err(e) => {
             error!("bevy_aeolian: sand field refused, {e}");
             *status = SandStatus::Invalid(e);
