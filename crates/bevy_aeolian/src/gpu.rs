@@ -128,6 +128,7 @@ impl Staging {
     }
 }
 
+#[derive(Clone)]
 struct Pipelines {
     entrain: ComputePipeline,
     advance: ComputePipeline,
@@ -166,7 +167,9 @@ pub struct GpuSandEngine {
     main_layout: BindGroupLayout,
     main_group: BindGroup,
     args_group: BindGroup,
+    /// The pipelines of the current [`Modes`] (from `shader`).
     pipelines: Pipelines,
+    shader: ShaderSet,
     /// The render field (Rgba32Float: surface m, sand depth m, wind factor, recent change m),
     /// written once per frame in which the bed changed; copied into the app's
     /// [`crate::plugin::SandTextures`] image for materials.
@@ -289,28 +292,8 @@ impl GpuSandEngine {
         let module = device.create_and_validate_shader_module(ShaderModuleDescriptor { label: Some("aeolian sand.wgsl"), source: ShaderSource::Wgsl(SAND_WGSL.into()) });
         let main_pl = device.create_pipeline_layout(&PipelineLayoutDescriptor { label: Some("aeolian main"), bind_group_layouts: &[Some(&main_layout)], immediate_size: 0 });
         let gate_pl = device.create_pipeline_layout(&PipelineLayoutDescriptor { label: Some("aeolian gate"), bind_group_layouts: &[Some(&main_layout), Some(&args_layout)], immediate_size: 0 });
-        let make = |entry: &'static str, layout: &PipelineLayout| {
-            device.create_compute_pipeline(&RawComputePipelineDescriptor {
-                label: Some(entry),
-                layout: Some(layout),
-                module: &module,
-                entry_point: Some(entry),
-                compilation_options: PipelineCompilationOptions::default(),
-                cache: None,
-            })
-        };
-        let pipelines = Pipelines {
-            entrain: make("entrain", &main_pl),
-            advance: make("advance", &main_pl),
-            deposit: make("deposit", &main_pl),
-            size_advance: make("size_advance", &gate_pl),
-            collapse_gate: make("collapse_gate", &gate_pl),
-            collapse_flux: make("collapse_flux", &main_pl),
-            collapse_apply: make("collapse_apply", &main_pl),
-            end_step: make("end_step", &main_pl),
-            write_heights: make("write_heights", &main_pl),
-            sculpt: make("sculpt", &main_pl),
-        };
+        let mut shader = ShaderSet { module, main_layout: main_pl, gate_layout: gate_pl, built: Vec::new() };
+        let pipelines = shader.pipelines(device, Modes::of(&k));
         Self {
             stats_staging: Staging::new(device, "aeolian stats staging", (STATS_WORDS * 4) as u64),
             sand_staging: Staging::new(device, "aeolian sand staging", n * 4),
@@ -335,6 +318,7 @@ impl GpuSandEngine {
             main_group,
             args_group,
             pipelines,
+            shader,
             field_texture,
             field_view,
             render_params,
@@ -405,6 +389,7 @@ impl GpuSandEngine {
             queue.write_buffer(&self.plants, 0, bytemuck::cast_slice(&f.plants));
         }
         queue.write_buffer(&self.kernel_buf, 0, bytemuck::bytes_of(&self.setup.kernel));
+        self.pipelines = self.shader.pipelines(device, Modes::of(&self.setup.kernel));
         // The wind-factor channel of the render field changed.
         self.heights_dirty = true;
     }
@@ -412,9 +397,10 @@ impl GpuSandEngine {
     /// Replaces the settings of the running field (same grid, capacity and quantum: the
     /// plugin checks) without touching the bed, the grains or the counters. Vegetation must be
     /// set again afterwards ([`Self::set_vegetation`]).
-    pub fn retune(&mut self, queue: &RenderQueue, setup: RunSetup) {
+    pub fn retune(&mut self, device: &RenderDevice, queue: &RenderQueue, setup: RunSetup) {
         self.setup = setup;
         queue.write_buffer(&self.kernel_buf, 0, bytemuck::bytes_of(&self.setup.kernel));
+        self.pipelines = self.shader.pipelines(device, Modes::of(&self.setup.kernel));
     }
 
     /// Records `n` simulation steps. `saltation` false skips entrain/advance/deposit (the
@@ -645,6 +631,68 @@ pub fn decode_stats(bytes: &[u8], step: u64) -> GpuStats {
         bed_shear_velocity_m_s: f32::from_bits(words[S_BED_SHEAR]),
         sculpt_added: w64(S_SCULPT),
         sculpt_removed: w64(S_SCULPT + 2),
+    }
+}
+
+/// The kernel's mode switches, compiled into the pipelines as WGSL `override` constants (the
+/// same values as the kernel constants of those names). A CPU driver runs every branch of a
+/// shader for all 8 lanes of a vector under a mask, so the code of unused modes (the other
+/// splash rule and integrators, plants on a plant-free field) costs as much as the live
+/// code; as constants, those branches fold away when the pipeline is built (measured on
+/// lavapipe: advance −40 %, identical results).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Modes([u32; 6]);
+
+impl Modes {
+    /// The `override` names in `sand.wgsl`, in the order of the array.
+    pub const NAMES: [&'static str; 6] = ["INTEGRATOR", "DRAG_LAW", "DRAG_TABLE", "SPLASH_MODEL", "VEGETATION", "FEEDBACK"];
+
+    pub fn of(k: &KernelParams) -> Self {
+        Self([k.integrator, k.drag_law, k.use_drag_table, k.splash_model, k.vegetation, k.feedback])
+    }
+}
+
+/// The shader module, its layouts, and the pipelines built so far, one set per [`Modes`]
+/// (a field toggles at most a few: plants on/off, a live retune of the splash rule).
+struct ShaderSet {
+    module: ShaderModule,
+    main_layout: PipelineLayout,
+    gate_layout: PipelineLayout,
+    built: Vec<(Modes, Pipelines)>,
+}
+
+impl ShaderSet {
+    fn pipelines(&mut self, device: &RenderDevice, modes: Modes) -> Pipelines {
+        if let Some((_, p)) = self.built.iter().find(|(m, _)| *m == modes) {
+            return p.clone();
+        }
+        let constants: Vec<(&str, f64)> = Modes::NAMES.iter().zip(modes.0).map(|(n, v)| (*n, v as f64)).collect();
+        let make = |entry: &'static str, layout: &PipelineLayout| {
+            device.create_compute_pipeline(&RawComputePipelineDescriptor {
+                label: Some(entry),
+                layout: Some(layout),
+                module: &self.module,
+                entry_point: Some(entry),
+                // Keeps wgpu's zero-initialised workgroup memory (the per-workgroup sums).
+                compilation_options: PipelineCompilationOptions { constants: &constants, ..Default::default() },
+                cache: None,
+            })
+        };
+        let (main, gate) = (&self.main_layout, &self.gate_layout);
+        let p = Pipelines {
+            entrain: make("entrain", main),
+            advance: make("advance", main),
+            deposit: make("deposit", main),
+            size_advance: make("size_advance", gate),
+            collapse_gate: make("collapse_gate", gate),
+            collapse_flux: make("collapse_flux", main),
+            collapse_apply: make("collapse_apply", main),
+            end_step: make("end_step", main),
+            write_heights: make("write_heights", main),
+            sculpt: make("sculpt", main),
+        };
+        self.built.push((modes, p.clone()));
+        p
     }
 }
 

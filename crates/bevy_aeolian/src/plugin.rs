@@ -647,7 +647,7 @@ fn prepare_engine(mut state: ResMut<RenderSandState>, control: Res<SandControl>,
     if control.retune_generation != state.retune_generation {
         state.retune_generation = control.retune_generation;
         if let (Some(engine), Some(setup)) = (state.engine.as_mut(), control.retune.as_ref()) {
-            engine.retune(&queue, (**setup).clone());
+            engine.retune(&device, &queue, (**setup).clone());
             // The baked plants go back in on top (the main world re-bakes on every retune).
             state.vegetation_generation = 0;
         }

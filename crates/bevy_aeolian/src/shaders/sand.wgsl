@@ -93,7 +93,7 @@ const WG: u32 = 64u;
 // f(Re) = C_D(Re)·Re at Re = i·DRAG_TABLE_DRE (kernel::drag_table()).
 @group(0) @binding(7) var<storage, read> drag_table: array<f32>;
 
-// The baked wind field (vegetation::WindField), read only when k.vegetation == 1:
+// The baked wind field (vegetation::WindField), read only when VEGETATION == 1:
 // per cell (wind factor, z0, launch-rate ratio, flags as bits), cell → plant, plants.
 @group(0) @binding(8) var<storage, read> wind_cells: array<vec4<f32>>;
 @group(0) @binding(9) var<storage, read> plant_of_cell: array<i32>;
@@ -110,6 +110,16 @@ const WG: u32 = 64u;
 @group(0) @binding(15) var<storage, read_write> lists: array<u32>;
 // Lengths of the three lists.
 @group(0) @binding(16) var<storage, read_write> list_counts: array<atomic<u32>, 4>;
+
+// The kernel's mode switches as pipeline constants (gpu::Modes sets them from the kernel
+// constants of the same meaning): the branches of unused modes fold away when a pipeline is
+// built, instead of running masked on every lane.
+override INTEGRATOR: u32 = 1u;
+override DRAG_LAW: u32 = 0u;
+override DRAG_TABLE: u32 = 1u;
+override SPLASH_MODEL: u32 = 1u;
+override VEGETATION: u32 = 0u;
+override FEEDBACK: u32 = 1u;
 
 const DRAG_TABLE_LEN: u32 = 4096u;
 const DRAG_TABLE_DRE: f32 = 0.25;
@@ -193,7 +203,7 @@ fn wrap(x: f32, len: f32) -> f32 {
 struct WindEnv { z_bed: f32, factor: f32, z0: f32, ln_z0: f32 }
 
 fn env_of(i: u32) -> WindEnv {
-    if (k.vegetation == 1u) {
+    if (VEGETATION == 1u) {
         let c = wind_cells[i];
         return WindEnv(surface_m(i), c.x, c.y, log(c.y));
     }
@@ -205,7 +215,7 @@ fn min_image(d: f32, len: f32) -> f32 {
 }
 
 fn is_trunk(i: u32) -> bool {
-    return k.vegetation == 1u && (bitcast<u32>(wind_cells[i].w) & CELL_TRUNK) != 0u;
+    return VEGETATION == 1u && (bitcast<u32>(wind_cells[i].w) & CELL_TRUNK) != 0u;
 }
 
 // kernel::feedback_bin / wind_ratio_at
@@ -234,7 +244,7 @@ fn wind_speed(env: WindEnv, z: f32) -> f32 {
     if (z > env.z0) {
         let ln_z = log(z);
         let u = env.factor * k.u_star_over_kappa * (ln_z - env.ln_z0);
-        if (k.feedback == 1u) { return u * wind_ratio_at_ln(ln_z); }
+        if (FEEDBACK == 1u) { return u * wind_ratio_at_ln(ln_z); }
         return u;
     }
     return 0.0;
@@ -253,10 +263,10 @@ fn cheng_cd(re0: f32) -> f32 {
 }
 
 fn drag_rate(s: f32) -> f32 {
-    if (k.drag_law == 1u) { return k.inv_response_time; }
+    if (DRAG_LAW == 1u) { return k.inv_response_time; }
     let re = s * k.re_per_speed;
     let x = re * (1.0 / DRAG_TABLE_DRE);
-    if (k.use_drag_table == 1u && x < f32(DRAG_TABLE_LEN - 1u)) {
+    if (DRAG_TABLE == 1u && x < f32(DRAG_TABLE_LEN - 1u)) {
         let i = floor(x);
         let j = u32(i);
         let f = drag_table[j] + (x - i) * (drag_table[j + 1u] - drag_table[j]);
@@ -276,12 +286,12 @@ struct State { p: vec3<f32>, v: vec3<f32> }
 
 fn flight_step(p: vec3<f32>, v: vec3<f32>, env: WindEnv, dt: f32) -> State {
     let z_bed = env.z_bed;
-    if (k.integrator == 0u) {
+    if (INTEGRATOR == 0u) {
         let a = accel(v, wind_at(env, p.z - z_bed));
         let v1 = v + a * dt;
         return State(p + v1 * dt, v1);
     }
-    if (k.integrator == 2u) {
+    if (INTEGRATOR == 2u) {
         let a1 = accel(v, wind_at(env, p.z - z_bed));
         let p2 = p + v * (0.5 * dt);
         let v2 = v + a1 * (0.5 * dt);
@@ -412,7 +422,7 @@ fn launch_one(step: u32, g: u32, cell: u32, nslots: u32, ejectum: bool) -> u32 {
     if (atomicLoad(&sand[cell]) <= 0) { return LAUNCH_NONE; }
     let key = hash4(k.seed, step, g, TAG_BIRTH | attempt);
     var speed = k.launch_speed;
-    if (k.vegetation == 1u && !ejectum) {
+    if (VEGETATION == 1u && !ejectum) {
         let c = wind_cells[cell];
         if (unit_open0(hash4(key, 4u, 0u, 0u)) > c.z) { return LAUNCH_NONE; }
         speed = k.launch_speed_factor * wind_speed(WindEnv(0.0, c.x, c.y, log(c.y)), k.reference_height);
@@ -481,9 +491,9 @@ fn entrain(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
 // passes::entrain_group: the launches of group g.
 fn entrain_group(g: u32) {
     var launch_prob = k.launch_prob;
-    if (k.feedback == 1u && atomicLoad(&stats[S_GATE]) == 0u) { launch_prob = 0.0; }
+    if (FEEDBACK == 1u && atomicLoad(&stats[S_GATE]) == 0u) { launch_prob = 0.0; }
     let wind = launch_prob > 0.0 && k.launch_speed >= k.rest_speed;
-    let eject = k.splash_model == 1u;
+    let eject = SPLASH_MODEL == 1u;
     if (!wind && !eject) { return; }
     let step = atomicLoad(&stats[S_STEP]);
     let gc = k.group_count;
@@ -606,14 +616,14 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
             atomicAdd(&wg_count[C_NONFINITE], 1u);
             particles[s].flags = RESTING;
         } else {
-            if (k.feedback == 1u) {
+            if (FEEDBACK == 1u) {
                 let dv = (v1.x - v0.x) * k.wind_dir_x + (v1.y - v0.y) * k.wind_dir_y;
                 let bin = feedback_bin(0.5 * (p0.z + p1.z) - surface_m(cell_of(p0)));
                 atomicAdd(&wg_drag[bin], i32(clamp(floor(dv * 1.0e6 + 0.5), -2.0e7, 2.0e7)));
             }
             var w1 = vec3<f32>(wrap(p1.x, k.domain_x), wrap(p1.y, k.domain_y), p1.z);
             var trapped = false;
-            if (k.vegetation == 1u) {
+            if (VEGETATION == 1u) {
                 let cw = cell_of(w1);
                 let pid = plant_of_cell[cw];
                 if (pid >= 0) {
@@ -673,7 +683,7 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
                 let c1 = u32(xy1.y) * k.width + u32(xy1.x);
                 p1.z = surface_bilinear(p1.x, p1.y);
                 let n = bed_normal(xy1);
-                if (dot(v1, n) < 0.0 && k.splash_model == 1u) {
+                if (dot(v1, n) < 0.0 && SPLASH_MODEL == 1u) {
                     // passes::literature_impact
                     let sp = length(v1);
                     let vn = dot(v1, n);
@@ -786,7 +796,7 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     if (lid < N_COUNTERS) {
         add64(lid, atomicLoad(&wg_count[lid]));
     }
-    if (k.feedback == 1u && lid < FB_BINS) {
+    if (FEEDBACK == 1u && lid < FB_BINS) {
         add_signed64(S_DRAG + 2u * lid, atomicLoad(&wg_drag[lid]));
     }
 }
@@ -898,7 +908,7 @@ fn end_step() {
     // The list this step flew is spent (next step's entrain appends to the other one).
     atomicStore(&list_counts[list_cur(step)], 0u);
     atomicStore(&list_counts[2u], 0u);
-    if (k.feedback != 1u) { return; }
+    if (FEEDBACK != 1u) { return; }
     var tau_b: array<f32, 32>;
     for (var i = 0u; i < FB_BINS; i += 1u) {
         let lo = atomicExchange(&stats[S_DRAG + 2u * i], 0u);
@@ -948,7 +958,7 @@ fn write_heights(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wor
     let change = z - r;
     surface_ref[i] = r + render_params.x * change;
     var wind = 1.0;
-    if (k.vegetation == 1u) { wind = wind_cells[i].x; }
+    if (VEGETATION == 1u) { wind = wind_cells[i].x; }
     let depth = f32(atomicLoad(&sand[i])) * k.quantum_m;
     textureStore(field_tex, vec2<u32>(i % k.width, i / k.width), vec4<f32>(z, depth, wind, change));
 }
