@@ -212,16 +212,17 @@ impl SandClock {
     }
 
     /// Under real-time pacing with a [`Self::frame_budget_s`]: moves the cap towards the
-    /// budget after a frame of `frame_s` real seconds (multiplicative decrease when over it,
-    /// +1 step when under 90 % of it while steps are being dropped).
+    /// budget after a frame of `frame_s` real seconds — one step fewer (a quarter fewer for
+    /// large caps) when the frame ran over, one more while steps are being dropped and the
+    /// frame was under it. The cap settles where the frame time crosses the budget.
     pub fn adapt_to_frame_time(&mut self, frame_s: f64, dropping: bool) {
         let (Some(budget), SandPacing::RealTime { max_steps_per_frame }) = (self.frame_budget_s, &mut self.pacing) else { return };
         if !(frame_s.is_finite() && budget > 0.0) {
             return;
         }
         if frame_s > budget {
-            *max_steps_per_frame = ((*max_steps_per_frame as f64 * (budget / frame_s).max(0.5)).floor() as u32).max(1);
-        } else if dropping && frame_s < 0.9 * budget {
+            *max_steps_per_frame = max_steps_per_frame.saturating_sub((*max_steps_per_frame / 4).max(1)).max(1);
+        } else if dropping {
             *max_steps_per_frame = max_steps_per_frame.saturating_add(1).min(100_000);
         }
     }
