@@ -228,6 +228,10 @@ pub fn live_retune_keeps_the_field() {
     let a0 = aero(&app);
     headless::run_steps(&mut app, 200, |_| {}).unwrap();
     assert_eq!(aero(&app), a0, "aerodynamic launches went on after u* = 0");
+    // Still air: the grains that were flying come down (the saltation passes keep running
+    // while any are in flight).
+    let airborne_calm = headless::stats(&app).stats.counters.airborne();
+    assert_eq!(airborne_calm, 0, "grains stayed in the air after u* = 0");
     app.world_mut().resource_mut::<SandClock>().remaining_steps = Some(0);
     let sand = headless::read_heights(&mut app).unwrap();
     let st = headless::stats(&app);
@@ -240,5 +244,15 @@ pub fn live_retune_keeps_the_field() {
         Some(Err(e)) => assert_eq!(e.field, "max_particles"),
         other => panic!("a particle-budget change must be refused live, got {other:?}"),
     }
-    println!("    {a0} aerodynamic launches before u* → 0, none after; budget change refused");
+    // The wind back: transport resumes on the same bed, sand still exact.
+    editor::tune(app.world_mut(), p.clone()).unwrap();
+    headless::frame(&mut app);
+    headless::run_steps(&mut app, 100, |_| {}).unwrap();
+    let resumed = headless::stats(&app).stats.counters;
+    assert!(aero(&app) > a0 && resumed.deposits > st.stats.counters.deposits, "transport did not resume");
+    app.world_mut().resource_mut::<SandClock>().remaining_steps = Some(0);
+    let sand = headless::read_heights(&mut app).unwrap();
+    let st = headless::stats(&app);
+    assert_eq!(sand.iter().map(|&v| v as u64).sum::<u64>() + st.stats.counters.airborne(), bed.total_sand(), "retune back lost sand");
+    println!("    {a0} aerodynamic launches before u* → 0, none after, all grains landed; transport resumed; budget change refused");
 }

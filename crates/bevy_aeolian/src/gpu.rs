@@ -187,6 +187,8 @@ pub struct GpuSandEngine {
     pub sand_staging: Staging,
     /// Steps recorded so far (the CPU mirror of the GPU step word).
     pub steps_recorded: u64,
+    /// Grains in flight in the last stats read back (see [`Self::saltation_needed`]).
+    airborne_seen: u64,
     /// The bed changed since the height texture was last written.
     heights_dirty: bool,
     /// Per-pass GPU timing, while turned on ([`Self::set_profiling`]).
@@ -235,7 +237,7 @@ impl GpuSandEngine {
         let delta = device.create_buffer(&BufferDescriptor { label: Some("aeolian collapse delta"), size: n * 4, usage: BufferUsages::STORAGE, mapped_at_creation: false });
         let collapse_args = init("aeolian collapse args", bytemuck::cast_slice(&[0u32, 1, 1]), BufferUsages::STORAGE | BufferUsages::INDIRECT);
         let lists = device.create_buffer(&BufferDescriptor { label: Some("aeolian active lists"), size: 3 * cap * 4, usage: BufferUsages::STORAGE, mapped_at_creation: false });
-        let list_counts = init("aeolian list counts", bytemuck::cast_slice(&[0u32; 4]), BufferUsages::STORAGE);
+        let list_counts = init("aeolian list counts", bytemuck::cast_slice(&[0u32; 5]), BufferUsages::STORAGE);
         let list_args = init("aeolian advance args", bytemuck::cast_slice(&[0u32, 1, 1]), BufferUsages::STORAGE | BufferUsages::INDIRECT);
 
         let field_texture = device.create_texture(&TextureDescriptor {
@@ -326,6 +328,7 @@ impl GpuSandEngine {
             field_written_step: 0,
             sculpt_list,
             steps_recorded: 0,
+            airborne_seen: 0,
             heights_dirty: true,
             profiler: None,
         }
@@ -453,7 +456,8 @@ impl GpuSandEngine {
     fn pass_runs(setup: &RunSetup, steps_done: u64, kind: StepPass, saltation: bool) -> bool {
         let k = &setup.kernel;
         match kind {
-            StepPass::Entrain => saltation && k.launch_prob > 0.0 && k.launch_speed >= k.rest_speed,
+            // Also without wind: launches the ejecta that grains still in flight ask for.
+            StepPass::Entrain => saltation,
             StepPass::Advance | StepPass::Deposit => saltation && k.capacity > 0,
             StepPass::Collapse => (steps_done + 1) % setup.params.advanced.collapse_interval_steps as u64 == 0 && setup.params.advanced.collapse_iterations > 0,
             StepPass::EndStep => true,
@@ -594,6 +598,18 @@ impl GpuSandEngine {
             self.sand_staging.state.store(COPIED, Ordering::Release);
             self.sand_staging.step = self.steps_recorded;
         }
+    }
+
+    /// Whether this frame must run the saltation passes: while some cell can entrain, and while
+    /// grains are in flight (a live retune can drop the wind under the threshold with grains
+    /// in the air; they must still land). A field that never moves sand dispatches none.
+    pub fn saltation_needed(&self) -> bool {
+        self.setup.kernel.launch_prob > 0.0 || self.airborne_seen > 0
+    }
+
+    /// Notes the airborne count of stats just read back.
+    pub fn saw_stats(&mut self, stats: &GpuStats) {
+        self.airborne_seen = stats.counters.airborne();
     }
 
     /// Asks for the maps of copies submitted this frame (call after submission).

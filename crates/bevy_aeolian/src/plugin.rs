@@ -670,6 +670,7 @@ fn prepare_engine(mut state: ResMut<RenderSandState>, control: Res<SandControl>,
         }
         if let Some(bytes) = engine.stats_staging.take() {
             let stats = decode_stats(&bytes, engine.stats_staging.step);
+            engine.saw_stats(&stats);
             let _ = sender.send(SandMessage::Stats { generation, stats, adapter: adapter.0.name.clone() });
         }
         if let Some(bytes) = engine.sand_staging.take() {
@@ -692,9 +693,8 @@ fn run_sand_passes(
     let RenderSandState { engine, field_target, particles_target, .. } = &mut *state;
     let Some(engine) = engine.as_mut() else { return };
     let encoder = ctx.command_encoder();
-    // Grains can only be airborne if some cell can entrain: the settings of a running field
-    // are fixed, so below threshold the saltation passes are never dispatched.
-    let saltation = engine.setup.kernel.launch_prob > 0.0;
+    // Below threshold with nothing in flight, the saltation passes are never dispatched.
+    let saltation = engine.saltation_needed();
     if let Some(list) = control.sculpt.as_ref() {
         engine.record_sculpt(encoder, &queue, list);
     }

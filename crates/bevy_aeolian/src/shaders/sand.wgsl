@@ -108,8 +108,12 @@ const WG: u32 = 64u;
 @group(0) @binding(14) var<storage, read> sculpt_list: array<vec2<i32>>;
 // Active lists (see advance): two lists of slots in flight and one of resting slots, 3 × capacity.
 @group(0) @binding(15) var<storage, read_write> lists: array<u32>;
-// Lengths of the three lists.
-@group(0) @binding(16) var<storage, read_write> list_counts: array<atomic<u32>, 4>;
+// Lengths of the three lists, which of the two flight lists is this step's (LIST_CUR), and
+// whether advance ran this step (LIST_ADVANCED; a step without it keeps its list as it is).
+@group(0) @binding(16) var<storage, read_write> list_counts: array<atomic<u32>, 5>;
+const LIST_REST: u32 = 2u;
+const LIST_CUR: u32 = 3u;
+const LIST_ADVANCED: u32 = 4u;
 
 // The kernel's mode switches as pipeline constants (gpu::Modes sets them from the kernel
 // constants of the same meaning): the branches of unused modes fold away when a pipeline is
@@ -185,12 +189,16 @@ fn surface_m(i: u32) -> f32 {
     return f32(surface_q(i)) * k.quantum_m;
 }
 
-
+// Column and row of the cell under p (clamped into the grid).
+fn cell_xy(p: vec3<f32>) -> vec2<i32> {
+    let cx = i32(clamp(floor(p.x * k.inv_cell_size), 0.0, f32(k.width - 1u)));
+    let cy = i32(clamp(floor(p.y * k.inv_cell_size), 0.0, f32(k.height - 1u)));
+    return vec2<i32>(cx, cy);
+}
 
 fn cell_of(p: vec3<f32>) -> u32 {
-    let cx = u32(clamp(floor(p.x * k.inv_cell_size), 0.0, f32(k.width - 1u)));
-    let cy = u32(clamp(floor(p.y * k.inv_cell_size), 0.0, f32(k.height - 1u)));
-    return cy * k.width + cx;
+    let c = cell_xy(p);
+    return u32(c.y) * k.width + u32(c.x);
 }
 
 fn wrap(x: f32, len: f32) -> f32 {
@@ -356,13 +364,6 @@ fn wrap_index(i: i32, n: i32) -> i32 {
     return select(select(i, i - n, i >= n), i + n, i < 0);
 }
 
-// Column and row of the cell under p (the x and y of cell_of).
-fn cell_xy(p: vec3<f32>) -> vec2<i32> {
-    let cx = i32(clamp(floor(p.x * k.inv_cell_size), 0.0, f32(k.width - 1u)));
-    let cy = i32(clamp(floor(p.y * k.inv_cell_size), 0.0, f32(k.height - 1u)));
-    return vec2<i32>(cx, cy);
-}
-
 // passes::bed_normal of the cell at column x, row y.
 fn bed_normal(c: vec2<i32>) -> vec3<f32> {
     let w = i32(k.width);
@@ -453,12 +454,13 @@ fn launch_one(step: u32, g: u32, cell: u32, nslots: u32, ejectum: bool) -> u32 {
         v = launch_velocity(speed, r2, r3);
     }
     particles[s] = Particle(vec3<f32>(x, y, z), AIRBORNE, v, key);
-    append_active(step, s);
+    append_active(s);
     return LAUNCH_DONE;
 }
 
-// Counts of one entrain thread, summed per workgroup, then added once per workgroup (a
-// global 64-bit atomic per launch cost ~10 % of a lavapipe step).
+// Counts of one entrain thread, summed per workgroup, then added once per workgroup instead
+// of a global 64-bit atomic per launch (no measurable change on lavapipe's two threads; a
+// GPU's thousands of threads serialise on one word).
 var<private> e_launches: u32;
 var<private> e_throttled: u32;
 var<private> e_ejections: u32;
@@ -528,7 +530,6 @@ fn entrain_group(g: u32) {
         for (var i = 0u; i < ncells; i += 1u) {
             let cell = g + i * gc;
             add64(C_THROTTLED, n_full - n); // beyond the per-cell cap (hard inputs): 64-bit
-
             for (var j = 0u; j < n; j += 1u) {
                 count_launch(launch_one(step, g, cell, nslots, false));
             }
@@ -566,16 +567,16 @@ fn is_finite3(v: vec3<f32>) -> bool {
 
 // ---------- active lists: advance and deposit run over airborne / resting grains only ----------
 //
-// lists[cur·cap ..] holds the slots in flight this step (cur = step & 1): entrain appends what
+// lists[cur·cap ..] holds the slots in flight this step (cur = list_counts[LIST_CUR]): entrain appends what
 // it launches, advance appends the grains still flying to the other list and the grains that
 // came to rest to lists[2·cap ..], which deposit reads. Appends come in any order, which
 // changes no result: every grain's step reads only its own slot and the bed, and everything
 // it adds to shared words is an integer sum. size_advance sizes the indirect dispatches.
 
-fn list_cur(step: u32) -> u32 { return step & 1u; }
+fn list_cur() -> u32 { return atomicLoad(&list_counts[LIST_CUR]); }
 
-fn append_active(step: u32, s: u32) {
-    let cur = list_cur(step);
+fn append_active(s: u32) {
+    let cur = list_cur();
     let idx = atomicAdd(&list_counts[cur], 1u);
     lists[cur * k.capacity + idx] = s;
 }
@@ -584,7 +585,8 @@ fn append_active(step: u32, s: u32) {
 
 @compute @workgroup_size(1)
 fn size_advance() {
-    let n = atomicLoad(&list_counts[list_cur(atomicLoad(&stats[S_STEP]))]);
+    atomicStore(&list_counts[LIST_ADVANCED], 1u);
+    let n = atomicLoad(&list_counts[list_cur()]);
     let groups = (n + WG - 1u) / WG;
     list_args[0] = min(groups, 65535u);
     list_args[1] = max((groups + 65534u) / 65535u, 1u);
@@ -600,7 +602,7 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
            @builtin(local_invocation_index) lid: u32) {
     let t = thread_index(gid, nwg);
     let step = atomicLoad(&stats[S_STEP]);
-    let cur = list_cur(step);
+    let cur = list_cur();
     let listed = t < atomicLoad(&list_counts[cur]);
     var s = 0u;
     if (listed) { s = lists[cur * k.capacity + t]; }
@@ -786,7 +788,7 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
         var bk = 0u;
         var br = 0u;
         if (nk > 0u) { bk = atomicAdd(&list_counts[cur ^ 1u], nk); }
-        if (nr > 0u) { br = atomicAdd(&list_counts[2u], nr); }
+        if (nr > 0u) { br = atomicAdd(&list_counts[LIST_REST], nr); }
         wg_base = vec2<u32>(bk, br);
     }
     workgroupBarrier();
@@ -808,7 +810,7 @@ fn deposit(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
            @builtin(local_invocation_index) lid: u32) {
     // Dispatched like advance (the resting list is never longer than the active one).
     let t = thread_index(gid, nwg);
-    if (t < atomicLoad(&list_counts[2u])) {
+    if (t < atomicLoad(&list_counts[LIST_REST])) {
         let s = lists[2u * k.capacity + t];
         atomicAdd(&sand[cell_of(particles[s].pos)], 1);
         particles[s].flags = FREE;
@@ -904,10 +906,15 @@ fn collapse_gate() {
 // stresses and rewrites the wind ratios and the launch gate (sim::FeedbackState::step).
 @compute @workgroup_size(1)
 fn end_step() {
-    let step = atomicAdd(&stats[S_STEP], 1u);
-    // The list this step flew is spent (next step's entrain appends to the other one).
-    atomicStore(&list_counts[list_cur(step)], 0u);
-    atomicStore(&list_counts[2u], 0u);
+    atomicAdd(&stats[S_STEP], 1u);
+    // If advance ran, the list it flew is spent and the other one (the grains still flying)
+    // is the next step's; otherwise the grains in flight stay where they are.
+    if (atomicExchange(&list_counts[LIST_ADVANCED], 0u) == 1u) {
+        let cur = list_cur();
+        atomicStore(&list_counts[cur], 0u);
+        atomicStore(&list_counts[LIST_REST], 0u);
+        atomicStore(&list_counts[LIST_CUR], cur ^ 1u);
+    }
     if (FEEDBACK != 1u) { return; }
     var tau_b: array<f32, 32>;
     for (var i = 0u; i < FB_BINS; i += 1u) {
