@@ -181,6 +181,9 @@ fn run() -> Result<(), String> {
         ejections: counters.ejections,
         ejecta_dropped: counters.ejecta_dropped,
         bed_shear_velocity_m_s: bed_shear,
+        edges: format!("{:?}", params.advanced.edges),
+        sand_quanta_inflow: counters.inflow * params.advanced.morphological_acceleration as u64,
+        sand_quanta_outflow: counters.outflow * params.advanced.morphological_acceleration as u64,
         ..Default::default()
     };
     let interval = (steps - snap_step) as f64 * sc.dt_s;
@@ -188,8 +191,9 @@ fn run() -> Result<(), String> {
     std::fs::write(args.out.join("metrics.json"), m.to_json()).map_err(|e| format!("cannot write metrics.json: {e}"))?;
     eprintln!("wrote {}/height.png and metrics.json: sand {} → {} quanta, {} launches, flux {:.3e} kg/m/s (law {:.3e}), wall {wall:.1} s",
         args.out.display(), m.sand_quanta_initial, m.sand_quanta_final, m.launches, m.mean_flux_kg_m_s, m.target_flux_kg_m_s);
-    if m.sand_quanta_final != m.sand_quanta_initial {
-        return Err(format!("sand not conserved: {} → {}", m.sand_quanta_initial, m.sand_quanta_final));
+    let expected = (m.sand_quanta_initial + m.sand_quanta_inflow).checked_sub(m.sand_quanta_outflow);
+    if expected != Some(m.sand_quanta_final) {
+        return Err(format!("sand not conserved: {} + {} in − {} out → {}", m.sand_quanta_initial, m.sand_quanta_inflow, m.sand_quanta_outflow, m.sand_quanta_final));
     }
     Ok(())
 }

@@ -56,9 +56,13 @@ fn rough_bed(w: u32, h: u32, depth: i32, amp: u32, seed: u32) -> SandBed {
     b
 }
 
+/// bed + M × airborne = initial + M × (inflow − outflow) (the open-edge counters are 0 on a
+/// periodic field), no negative sand, no non-finite grain.
 fn assert_conserved(name: &str, bed: &SandBed, r: &GpuRun) {
-    let airborne_q = r.counters.airborne() * r.quanta_per_grain;
-    assert_eq!(r.sand_q.iter().map(|&v| v as u64).sum::<u64>() + airborne_q, bed.total_sand(), "{name}: sand not conserved");
+    let m = r.quanta_per_grain as i64;
+    let airborne_q = r.counters.airborne() as i64 * m;
+    let net_in = m * (r.counters.inflow as i64 - r.counters.outflow as i64);
+    assert_eq!(r.sand_q.iter().map(|&v| v as i64).sum::<i64>() + airborne_q, bed.total_sand() as i64 + net_in, "{name}: sand not conserved");
     assert!(r.sand_q.iter().all(|&s| s >= 0), "{name}: negative sand");
     assert_eq!(r.counters.nonfinite, 0, "{name}: non-finite grains");
 }
@@ -238,14 +242,73 @@ fn random_valid_scenes_conserve_on_gpu() {
         p.advanced.rest_roll_length_grains = [0.0, 10.0, 100.0][(r(14) * 3.0) as usize];
         p.advanced.rebound_lateral_spread_deg = r(15) * 90.0;
         p.advanced.morphological_acceleration = [1, 1, 3, 50][(r(16) * 4.0) as usize];
+        // Open edges (with no, weak or strong inflow); plants may then stand across an edge.
+        let open = r(17) < 0.4;
+        if open {
+            p.advanced.edges = Edges::Open;
+            p.advanced.inflow_flux_kg_m_s = [0.0, 0.002, 0.05][(r(18) * 3.0) as usize];
+        }
+        let spread = if open { (-0.2, 1.4) } else { (0.0, 1.0) };
         let dom = (w as f64 * p.cell_size_m, h as f64 * p.cell_size_m);
+        let at = |u: f64, len: f64| (spread.0 + u * spread.1) * len;
         let plants: Vec<PlantSpec> = (0..(r(12) * 3.0) as u32)
-            .map(|j| plant(if r(20 + j) < 0.5 { PlantKind::Trunk } else { PlantKind::Porous }, r(30 + j) * dom.0, r(40 + j) * dom.1, r(50 + j) * 0.3, r(60 + j) * 0.2, r(70 + j)))
+            .map(|j| plant(if r(20 + j) < 0.5 { PlantKind::Trunk } else { PlantKind::Porous }, at(r(30 + j), dom.0), at(r(40 + j), dom.1), r(50 + j) * 0.3, r(60 + j) * 0.2, r(70 + j)))
             .collect();
         let bed = rough_bed(w, h, (r(13) * 20_000.0) as i32, 100, seed);
         let g = gpu_run_with_plants(&p, &bed, &plants, 300, 100);
         assert_conserved(&format!("random scene {seed} ({w}×{h})"), &bed, &g);
     }
+}
+
+/// Open edges (issue 13 item 4) against the CPU twin: the same inflow (its count per step is
+/// one shared draw, so without throttling it is identical), outflow and flux within the
+/// statistics, exact sand accounting, avalanches that stop at the edge bit for bit.
+fn open_edges_match_cpu() {
+    for (dir, inflow) in [(0.0, 0.01), (213.0, 0.004), (90.0, 0.0)] {
+        let mut p = small(80, 40, 0.4);
+        p.max_particles = 32768;
+        p.wind_direction_deg = dir;
+        p.advanced.edges = Edges::Open;
+        p.advanced.inflow_flux_kg_m_s = inflow;
+        let bed = rough_bed(80, 40, 20_000, 100, 6);
+        let steps = 1200;
+        let g = gpu_run(&p, &bed, steps, 100);
+        let sim = cpu_run(&p, &bed, steps as u32);
+        let c = sim.counters;
+        let name = format!("open edges, wind {dir}°, inflow {inflow} kg/m/s");
+        assert_conserved(&name, &bed, &g);
+        assert_eq!(sim.total_sand() as i64, bed.total_sand() as i64 + sim.net_inflow(), "{name}: CPU");
+        let rel = |a: f64, b: f64| (a - b).abs() / b.max(1.0);
+        let flux = |c: &Counters| c.flux_pos_um as f64 - c.flux_neg_um as f64;
+        println!("    {name}: inflow gpu {} cpu {}; outflow {} vs {}; flux ratio {:.3}; throttled {} / {}",
+            g.counters.inflow, c.inflow, g.counters.outflow, c.outflow, flux(&g.counters) / flux(&c), g.counters.throttled, c.throttled);
+        assert!(c.outflow > 1000, "{name}: sand must leave: {c:?}");
+        if inflow > 0.0 {
+            assert!(c.inflow > 1000, "{name}: {c:?}");
+            if g.counters.throttled == 0 && c.throttled == 0 {
+                assert_eq!(g.counters.inflow, c.inflow, "{name}: inflow count");
+            }
+        } else {
+            assert_eq!((g.counters.inflow, c.inflow), (0, 0));
+        }
+        assert!(rel(g.counters.outflow as f64, c.outflow as f64) < 0.10, "{name}: outflow");
+        assert!(rel(flux(&g.counters), flux(&c)) < 0.10, "{name}: flux");
+    }
+    // Avalanches stop at an open edge: a pile against the x = 0 edge spreads inward only,
+    // identically on both backends.
+    let mut p = small(24, 8, 0.0);
+    p.advanced.edges = Edges::Open;
+    p.advanced.collapse_interval_steps = 1;
+    p.advanced.collapse_iterations = 8;
+    let mut bed = SandBed::uniform(24, 8, 1000);
+    for y in 0..8 {
+        bed.sand_q[y * 24] = 400_000;
+    }
+    let g = gpu_run(&p, &bed, 50, 50);
+    let cpu = cpu_run(&p, &bed, 50);
+    assert_eq!(g.sand_q, cpu.bed.sand_q, "open-edge collapse differs from CPU");
+    assert!(g.sand_q[23] == 1000 && g.sand_q[1] > 1000, "sand crossed the open edge or did not move");
+    assert_eq!(g.sand_q.iter().map(|&v| v as u64).sum::<u64>(), bed.total_sand());
 }
 
 fn hard_inputs_on_gpu() {
@@ -476,7 +539,7 @@ fn clock_follows_time_at_any_frame_rate() {
 }
 
 fn main() {
-    let tests: [(&str, fn()); 21] = [
+    let tests: [(&str, fn()); 22] = [
         ("ripple_mechanics_match_cpu", ripple_mechanics_match_cpu),
         ("clock_follows_time_at_any_frame_rate", clock_follows_time_at_any_frame_rate),
         ("live_retune_keeps_the_field", editor::live_retune_keeps_the_field),
@@ -498,6 +561,7 @@ fn main() {
         ("saltation_statistics_match_cpu", saltation_statistics_match_cpu),
         ("hard_inputs_on_gpu", hard_inputs_on_gpu),
         ("invalid_settings_are_refused_without_panic", invalid_settings_are_refused_without_panic),
+        ("open_edges_match_cpu", open_edges_match_cpu),
     ];
     let filter: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with('-')).collect();
     let (mut passed, mut failed) = (0, 0);

@@ -96,6 +96,10 @@ pub struct KernelParams {
     pub rebound_lateral_spread: f32,
     /// Quanta a grain takes from / gives to the bed: the morphological acceleration M.
     pub quanta_per_grain: u32,
+    /// 1 = open edges (`Edges::Open`): grains that leave are gone, lookups clamp at the edge.
+    pub open_edges: u32,
+    /// Expected incoming grains per step across the upwind edges (open edges; 0 = none).
+    pub inflow_per_step: f32,
     /// Wind-speed ratio U_fed/U_undisturbed at the profile heights z_j = FEEDBACK_Z_MIN_M ×
     /// FEEDBACK_BIN_RATIO^j (1 everywhere without feedback); updated every step.
     pub wind_ratio: [f32; FEEDBACK_BINS],
@@ -274,6 +278,8 @@ impl KernelParams {
             },
             rebound_lateral_spread: a.rebound_lateral_spread_deg.to_radians() as f32,
             quanta_per_grain: a.morphological_acceleration,
+            open_edges: u32::from(a.edges == crate::params::Edges::Open),
+            inflow_per_step: p.inflow_grains_per_step().min(1.0e9) as f32,
             wind_ratio: [1.0; FEEDBACK_BINS],
         }
     }

@@ -22,7 +22,7 @@ pub mod vegetation;
 
 pub use bed::SandBed;
 pub use kernel::KernelParams;
-pub use params::{AdvancedParams, DragLaw, Integrator, ParamError, SandParams};
+pub use params::{AdvancedParams, DragLaw, Edges, Integrator, ParamError, SandParams};
 pub use passes::{Counters, Particle};
 pub use physics::{FluxLaw, Materials, ThresholdLaw};
 pub use scene::{Metrics, Scene, SceneError, Terrain};

@@ -57,6 +57,21 @@ pub enum SplashModel {
     Literature,
 }
 
+/// What happens at the field's edges.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub enum Edges {
+    /// The field repeats: a grain that flies out of one edge comes in at the opposite one,
+    /// wakes and avalanches cross the edges (the paper's demos; a tileable patch).
+    #[default]
+    Periodic,
+    /// A patch of desert with edges: a grain that flies out is gone (counted as outflow), an
+    /// upwind inflow (`inflow_flux_kg_m_s`) comes in across the edges the wind blows in
+    /// through, avalanches do not cross an edge, and the bed beyond an edge is read as the
+    /// edge cell's (zero-gradient). Sand stays exactly accounted:
+    /// bed + airborne = initial + inflow − outflow.
+    Open,
+}
+
 /// The knobs that a scene may leave at their defaults.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -133,6 +148,12 @@ pub struct AdvancedParams {
     pub max_launches_per_cell_step: u32,
     /// Monte-Carlo chains used to calibrate the launch rate against the flux law.
     pub calibration_chains: u32,
+    /// Periodic (default) or open edges.
+    pub edges: Edges,
+    /// Open edges only: saltation flux coming in across the upwind edges, kg m⁻¹ s⁻¹ (per
+    /// metre of edge across the wind; 0 = none). Each incoming grain starts a hop at the edge
+    /// at the launch speed, so the flux inside adapts to the field over the saturation length.
+    pub inflow_flux_kg_m_s: f64,
 }
 
 impl Default for AdvancedParams {
@@ -173,6 +194,8 @@ impl Default for AdvancedParams {
             entrain_groups: 4096,
             max_launches_per_cell_step: 16,
             calibration_chains: 2048,
+            edges: Edges::Periodic,
+            inflow_flux_kg_m_s: 0.0,
         }
     }
 }
@@ -304,6 +327,10 @@ impl SandParams {
         if a.morphological_acceleration == 0 || a.morphological_acceleration > 1000 {
             return Err(err("advanced.morphological_acceleration", format!("must be in [1, 1000], got {}", a.morphological_acceleration)));
         }
+        check_range("advanced.inflow_flux_kg_m_s", a.inflow_flux_kg_m_s, 0.0, false, 10.0)?;
+        if a.inflow_flux_kg_m_s > 0.0 && a.edges == Edges::Periodic {
+            return Err(err("advanced.inflow_flux_kg_m_s", "an inflow needs `edges: Open` (a periodic field has no upwind edge)"));
+        }
         if a.collapse_interval_steps == 0 {
             return Err(err("advanced.collapse_interval_steps", "must be ≥ 1"));
         }
@@ -352,6 +379,18 @@ impl SandParams {
         let q = self.advanced.sand_quantum_m;
         let clamp = |v: f64| v.floor().clamp(0.0, (1u32 << 30) as f64) as i32;
         (clamp(t * self.cell_size_m / q), clamp(t * std::f64::consts::SQRT_2 * self.cell_size_m / q))
+    }
+
+    /// Incoming grains per step across the upwind edges (open edges): inflow flux × the
+    /// edge length the wind crosses (Ly |cos θ| + Lx |sin θ|) × dt / grain mass.
+    pub fn inflow_grains_per_step(&self) -> f64 {
+        if self.advanced.edges != Edges::Open || self.advanced.inflow_flux_kg_m_s <= 0.0 {
+            return 0.0;
+        }
+        let dir = self.wind_direction_deg.to_radians();
+        let (lx, ly) = (self.width as f64 * self.cell_size_m, self.height as f64 * self.cell_size_m);
+        let across = ly * dir.cos().abs() + lx * dir.sin().abs();
+        self.advanced.inflow_flux_kg_m_s * across * self.dt_s / self.quantum_mass_kg()
     }
 
     /// Effective number of entrainment groups: never more than cells or pool slots.

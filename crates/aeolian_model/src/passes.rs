@@ -20,6 +20,7 @@ pub const RESTING: u32 = 2;
 /// Random-stream tags (top bits of the 4th hash word).
 pub const TAG_SKIP: u32 = 0x4000_0000;
 pub const TAG_BIRTH: u32 = 0x8000_0000;
+pub const TAG_INFLOW: u32 = 0x2000_0000;
 
 /// One pool slot: 32 bytes, the layout of WGSL `Particle`.
 #[repr(C)]
@@ -62,10 +63,17 @@ pub struct Counters {
     pub ejections: u64,
     /// Ejecta not launched: the cell had no sand left, the per-cell cap or a full pool.
     pub ejecta_dropped: u64,
+    /// Open edges: grains that came in across the upwind edges (M quanta each).
+    pub inflow: u64,
+    /// Open edges: grains that flew out across an edge (M quanta each).
+    pub outflow: u64,
 }
 
-/// Number of 64-bit counters, and their u32 word count in the GPU stats buffer.
-pub const COUNTER_COUNT: usize = 17;
+/// Number of 64-bit counters.
+pub const COUNTER_COUNT: usize = 19;
+/// Where counter i sits in the GPU stats buffer, as a 64-bit index (words 2j, 2j + 1): the
+/// first 17 lead the buffer, the open-edge pair came later and sits after the sculpt words.
+pub const GPU_COUNTER_INDEX: [usize; COUNTER_COUNT] = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 86, 87];
 
 impl Counters {
     pub fn to_array(&self) -> [u64; COUNTER_COUNT] {
@@ -73,7 +81,7 @@ impl Counters {
             self.launches, self.impacts, self.rebounds, self.splashes, self.deposits, self.throttled,
             self.particle_steps, self.nonfinite, self.flux_pos_um, self.flux_neg_um, self.collapse_moved,
             self.collapse_iterations, self.plant_collisions, self.plant_traps, self.ejecta_requested,
-            self.ejections, self.ejecta_dropped,
+            self.ejections, self.ejecta_dropped, self.inflow, self.outflow,
         ]
     }
 
@@ -82,22 +90,23 @@ impl Counters {
             launches: a[0], impacts: a[1], rebounds: a[2], splashes: a[3], deposits: a[4], throttled: a[5],
             particle_steps: a[6], nonfinite: a[7], flux_pos_um: a[8], flux_neg_um: a[9], collapse_moved: a[10],
             collapse_iterations: a[11], plant_collisions: a[12], plant_traps: a[13], ejecta_requested: a[14],
-            ejections: a[15], ejecta_dropped: a[16],
+            ejections: a[15], ejecta_dropped: a[16], inflow: a[17], outflow: a[18],
         }
     }
 
-    /// Reads the GPU's lo/hi word pairs.
+    /// Reads the GPU's lo/hi word pairs (the whole stats buffer, [`GPU_COUNTER_INDEX`]).
     pub fn from_gpu_words(words: &[u32]) -> Self {
         let mut a = [0u64; COUNTER_COUNT];
-        for (i, v) in a.iter_mut().enumerate() {
-            *v = words[2 * i] as u64 | ((words[2 * i + 1] as u64) << 32);
+        for (v, &j) in a.iter_mut().zip(&GPU_COUNTER_INDEX) {
+            *v = words[2 * j] as u64 | ((words[2 * j + 1] as u64) << 32);
         }
         Self::from_array(a)
     }
 
-    /// Grains in the air: every launch ends in exactly one deposit.
+    /// Grains in the air: every launch or incoming grain ends in exactly one deposit or
+    /// one exit across an open edge.
     pub fn airborne(&self) -> u64 {
-        self.launches - self.deposits
+        (self.launches + self.inflow).saturating_sub(self.deposits + self.outflow)
     }
 
     pub fn add(&mut self, o: &Counters) {
@@ -144,6 +153,33 @@ fn is_trunk(veg: Option<&WindField>, i: usize) -> bool {
     veg.is_some_and(|f| f.is_trunk(i))
 }
 
+/// A coordinate after a move: wrapped into [0, len) on a periodic field, unchanged with
+/// open edges (a grain past an edge leaves; see [`outside`]).
+#[inline]
+pub fn fold(k: &KernelParams, x: f32, len: f32) -> f32 {
+    if k.open_edges == 1 { x } else { wrap(x, len) }
+}
+
+/// Offset between two points on one axis: the periodic minimal image, or the plain
+/// difference with open edges.
+#[inline]
+pub fn offset(k: &KernelParams, d: f32, len: f32) -> f32 {
+    if k.open_edges == 1 { d } else { min_image(d, len) }
+}
+
+/// Whether a horizontal position lies outside the field (open edges: the grain is gone).
+#[inline]
+pub fn outside(k: &KernelParams, p: V3) -> bool {
+    !(p[0] >= 0.0 && p[0] < k.domain_x && p[1] >= 0.0 && p[1] < k.domain_y)
+}
+
+/// Neighbour index along one axis: periodic wrap, or clamped to the edge cell with open edges
+/// (the bed beyond an open edge reads as the edge cell's: zero gradient).
+#[inline(always)]
+pub fn edge_index(k: &KernelParams, i: i32, n: i32) -> i32 {
+    if k.open_edges == 1 { i.clamp(0, n - 1) } else { wrap_index(i, n) }
+}
+
 /// Periodic wrap of a coordinate into [0, len).
 #[inline]
 pub fn wrap(x: f32, len: f32) -> f32 {
@@ -172,10 +208,11 @@ pub fn surface_grad(k: &KernelParams, bed: &SandBed, x: f32, y: f32) -> (f32, f3
     let (ix, iy) = (kernel::floor(fx), kernel::floor(fy));
     let (tx, ty) = (fx - ix, fy - iy);
     let (w, h) = (k.width as i32, k.height as i32);
-    let x0 = wrap_index(ix as i32, w);
-    let y0 = wrap_index(iy as i32, h);
-    let x1 = wrap_index(x0 + 1, w);
-    let y1 = wrap_index(y0 + 1, h);
+    let (ix, iy) = (ix as i32, iy as i32);
+    let x0 = edge_index(k, ix, w);
+    let y0 = edge_index(k, iy, h);
+    let x1 = edge_index(k, ix + 1, w);
+    let y1 = edge_index(k, iy + 1, h);
     let (r0, r1) = ((y0 * w) as usize, (y1 * w) as usize);
     let (z00, z10) = (surface_m(k, bed, r0 + x0 as usize), surface_m(k, bed, r0 + x1 as usize));
     let (z01, z11) = (surface_m(k, bed, r1 + x0 as usize), surface_m(k, bed, r1 + x1 as usize));
@@ -251,8 +288,9 @@ pub fn roll_downslope(k: &KernelParams, p: &mut V3, gx: f32, gy: f32) {
     if k.roll_length > 0.0 && s2 > 0.0 {
         let s = s2.sqrt();
         let r = k.roll_length * (s * k.inv_tan_repose).min(1.0) / s;
-        p[0] = wrap(p[0] - gx * r, k.domain_x);
-        p[1] = wrap(p[1] - gy * r, k.domain_y);
+        // With open edges a grain that rolls past an edge rests in the edge cell (cell_of clamps).
+        p[0] = fold(k, p[0] - gx * r, k.domain_x);
+        p[1] = fold(k, p[1] - gy * r, k.domain_y);
     }
 }
 
@@ -410,7 +448,8 @@ pub const IMPACT_POINT_UNITS: f32 = 1024.0;
 pub fn entrain(k: &KernelParams, step: u32, bed: &mut SandBed, parts: &mut [Particle], pending: &mut [u32], veg: Option<&WindField>, c: &mut Counters) -> bool {
     let wind = k.launch_prob > 0.0 && k.launch_speed >= k.rest_speed;
     let eject = k.splash_model == 1 && pending[..k.cell_count as usize].iter().any(|&n| n > 0);
-    if !wind && !eject {
+    let inflow = inflow_count(k, step);
+    if !wind && !eject && inflow == 0 {
         return false;
     }
     let mut view = GroupView { bed, parts, pending, veg: veg.filter(|_| k.vegetation == 1) };
@@ -418,9 +457,21 @@ pub fn entrain(k: &KernelParams, step: u32, bed: &mut SandBed, parts: &mut [Part
     // group's work is one or two hashes.
     let mut any = false;
     for g in 0..k.group_count {
-        any |= entrain_group(k, step, g, &mut view, eject, wind, c);
+        any |= entrain_group(k, step, g, &mut view, eject, wind, inflow, c);
     }
     any
+}
+
+/// Grains coming in across the upwind edges this step (open edges): `inflow_per_step` with
+/// stochastic rounding of its fraction (one draw per step, the same on both backends).
+#[inline]
+pub fn inflow_count(k: &KernelParams, step: u32) -> u32 {
+    if !(k.inflow_per_step > 0.0) {
+        return 0;
+    }
+    let n = kernel::floor(k.inflow_per_step);
+    let u = unit_open0(hash4(k.seed, step, 0x1AF1_0E57, TAG_INFLOW));
+    (n as u32).saturating_add(u32::from(u <= k.inflow_per_step - n))
 }
 
 /// What [`entrain`]'s groups work on.
@@ -441,8 +492,10 @@ enum Launch {
     None,
 }
 
-/// The body of the WGSL `entrain` entry point for one group.
-fn entrain_group(k: &KernelParams, step: u32, g: u32, view: &mut GroupView, eject: bool, wind: bool, c: &mut Counters) -> bool {
+/// The body of the WGSL `entrain` entry point for one group: its cells' ejecta, then its
+/// share of the incoming grains (j = g, g + G, … < `inflow`), then aerodynamic launches.
+#[allow(clippy::too_many_arguments)]
+fn entrain_group(k: &KernelParams, step: u32, g: u32, view: &mut GroupView, eject: bool, wind: bool, inflow: u32, c: &mut Counters) -> bool {
     let gc = k.group_count;
     let ncells = (k.cell_count - g).div_ceil(gc);
     let nslots = if k.capacity > g { (k.capacity - g).div_ceil(gc) } else { 0 };
@@ -473,6 +526,17 @@ fn entrain_group(k: &KernelParams, step: u32, g: u32, view: &mut GroupView, ejec
             c.ejecta_dropped += (want - done) as u64;
             any |= done > 0;
         }
+    }
+    let mut j = g;
+    while j < inflow {
+        match inflow_one(k, step, g, nslots, &mut st, view) {
+            Launch::Done => {
+                c.inflow += 1;
+                any = true;
+            }
+            _ => c.throttled += 1,
+        }
+        j += gc;
     }
     if !wind {
         return any;
@@ -550,15 +614,9 @@ fn launch_one(k: &KernelParams, step: u32, g: u32, cell: usize, nslots: u32, st:
             return Launch::None;
         }
     }
-    let slot = |j: u32| (g + j * k.group_count) as usize;
-    while st.slot < nslots && view.parts[slot(st.slot)].flags != FREE {
-        st.slot += 1;
-    }
-    if st.slot >= nslots {
+    let Some(s) = take_slot(k, g, nslots, st, view.parts) else {
         return Launch::NoSlot;
-    }
-    let s = slot(st.slot);
-    st.slot += 1;
+    };
     view.bed.sand_q[cell] -= m;
     let (cx, cy) = ((cell as u32 % k.width) as f32, (cell as u32 / k.width) as f32);
     let (x, y) = match ejected_at {
@@ -567,6 +625,52 @@ fn launch_one(k: &KernelParams, step: u32, g: u32, cell: usize, nslots: u32, st:
     };
     let z = surface_m(k, view.bed, cell);
     let vel = if ejectum { ejecta_velocity(k, r(5), r(2), r(3)) } else { launch_velocity(k, speed, r(2), r(3)) };
+    view.parts[s] = Particle { pos: [x, y, z], flags: AIRBORNE, vel, key };
+    Launch::Done
+}
+
+/// The group's next free pool slot (slots g, g + G, …), searched from where the last
+/// launch of this step left off.
+fn take_slot(k: &KernelParams, g: u32, nslots: u32, st: &mut GroupState, parts: &[Particle]) -> Option<usize> {
+    let slot = |j: u32| (g + j * k.group_count) as usize;
+    while st.slot < nslots && parts[slot(st.slot)].flags != FREE {
+        st.slot += 1;
+    }
+    if st.slot >= nslots {
+        return None;
+    }
+    st.slot += 1;
+    Some(slot(st.slot - 1))
+}
+
+/// Where incoming grains enter: just inside the upwind edges, at a uniform point along
+/// the edge length the wind crosses (an x edge with weight Ly |w_x|, a y edge with Lx |w_y|).
+#[inline]
+pub fn inflow_point(k: &KernelParams, r_edge: f32, r_along: f32) -> (f32, f32) {
+    let (ax, ay) = (k.wind_dir_x.abs() * k.domain_y, k.wind_dir_y.abs() * k.domain_x);
+    let along = (r_along - 0.5) * 0.998 + 0.5;
+    let inset = 0.001 * k.cell_size;
+    if r_edge * (ax + ay) < ax {
+        (if k.wind_dir_x > 0.0 { inset } else { k.domain_x - inset }, along * k.domain_y)
+    } else {
+        (along * k.domain_x, if k.wind_dir_y > 0.0 { inset } else { k.domain_y - inset })
+    }
+}
+
+/// One grain coming in across an open upwind edge: it starts a hop at the edge from the bed
+/// surface there, at the launch speed (the wind's, as an aerodynamic launch), into the
+/// group's next free slot. It takes no sand from the bed: it is inflow (M quanta).
+fn inflow_one(k: &KernelParams, step: u32, g: u32, nslots: u32, st: &mut GroupState, view: &mut GroupView) -> Launch {
+    let attempt = st.attempts;
+    st.attempts += 1;
+    let key = hash4(k.seed, step, g, TAG_BIRTH | attempt);
+    let r = |i: u32| unit_open0(hash4(key, i, 0, 0));
+    let Some(s) = take_slot(k, g, nslots, st, view.parts) else {
+        return Launch::NoSlot;
+    };
+    let (x, y) = inflow_point(k, r(0), r(1));
+    let z = surface_m(k, view.bed, cell_of(k, [x, y, 0.0]));
+    let vel = launch_velocity(k, k.launch_speed, r(2), r(3));
     view.parts[s] = Particle { pos: [x, y, z], flags: AIRBORNE, vel, key };
     Launch::Done
 }
@@ -654,14 +758,14 @@ pub fn advance_one(k: &KernelParams, step: u32, bed: &SandBed, veg: Option<&Wind
     }
     let drag_dv = (v1[0] - v0[0]) * k.wind_dir_x + (v1[1] - v0[1]) * k.wind_dir_y;
     let bin = kernel::feedback_bin(0.5 * (p0[2] + p1[2]) - zc0);
-    let mut w1 = [wrap(p1[0], k.domain_x), wrap(p1[1], k.domain_y), p1[2]];
+    let mut w1 = [fold(k, p1[0], k.domain_x), fold(k, p1[1], k.domain_y), p1[2]];
     if let Some(f) = veg {
         let cw = cell_of(k, w1);
         let pid = f.plant_of_cell[cw];
         if pid >= 0 {
             let pl = f.plants[pid as usize];
-            let ox = min_image(w1[0] - pl.x, k.domain_x);
-            let oy = min_image(w1[1] - pl.y, k.domain_y);
+            let ox = offset(k, w1[0] - pl.x, k.domain_x);
+            let oy = offset(k, w1[1] - pl.y, k.domain_y);
             let dist = (ox * ox + oy * oy).sqrt();
             if dist < pl.radius && p1[2] < surface_m(k, bed, cw) + pl.height {
                 if pl.kind == 0 {
@@ -678,7 +782,7 @@ pub fn advance_one(k: &KernelParams, step: u32, bed: &SandBed, veg: Option<&Wind
                         v1[1] = ty * k.tangential_restitution - vn * k.normal_restitution * ny;
                     }
                     c.plant_collisions += 1;
-                    w1 = [wrap(p1[0], k.domain_x), wrap(p1[1], k.domain_y), p1[2]];
+                    w1 = [fold(k, p1[0], k.domain_x), fold(k, p1[1], k.domain_y), p1[2]];
                 } else {
                     // Porous canopy: trapped with probability 1 − exp(−(1 − β) s / breadth).
                     let s = kernel::length(kernel::sub(p1, p0));
@@ -700,9 +804,17 @@ pub fn advance_one(k: &KernelParams, step: u32, bed: &SandBed, veg: Option<&Wind
     if let Some(f) = hit.filter(|&f| f < 1.0) {
         p1 = kernel::add(p0, kernel::scale(kernel::sub(p1, p0), f));
         v1 = kernel::add(v0, kernel::scale(kernel::sub(v1, v0), f));
-        w1 = [wrap(p1[0], k.domain_x), wrap(p1[1], k.domain_y), p1[2]];
+        w1 = [fold(k, p1[0], k.domain_x), fold(k, p1[1], k.domain_y), p1[2]];
     }
     add_flux(k, p0, p1, c);
+    if k.open_edges == 1 && outside(k, p1) {
+        // Flew out across an open edge: gone, counted (its flux inside is counted above).
+        c.outflow += 1;
+        p.pos = p1;
+        p.vel = v1;
+        p.flags = FREE;
+        return (None, drag_dv, bin);
+    }
     let mut p1 = w1;
     let mut ejecta = None;
     if landed {
@@ -803,8 +915,13 @@ pub fn collapse_delta(k: &KernelParams, bed: &SandBed, veg: Option<&WindField>, 
     let hi = bed.surface_q(i);
     let si = bed.sand_q[i];
     let mut net = 0;
+    let open = k.open_edges == 1;
     for (n, (dx, dy)) in N8.iter().enumerate() {
-        let j = ((y + dy).rem_euclid(h) * w + (x + dx).rem_euclid(w)) as usize;
+        let (jx, jy) = (x + dx, y + dy);
+        if open && (jx < 0 || jx >= w || jy < 0 || jy >= h) {
+            continue; // no avalanche across an open edge
+        }
+        let j = (jy.rem_euclid(h) * w + jx.rem_euclid(w)) as usize;
         if is_trunk(veg, j) {
             continue;
         }

@@ -389,6 +389,12 @@ pub struct Metrics {
     /// the end, m per minute (cross-correlation peak within ½ λ).
     pub ripple_migration_m_per_min: f64,
     pub ripple_migration_interval_s: f64,
+    /// `Periodic` or `Open` (`advanced.edges`).
+    pub edges: String,
+    /// Open edges: sand that came in across the upwind edges and left across any edge,
+    /// quanta; `sand_quanta_final` = initial + inflow − outflow.
+    pub sand_quanta_inflow: u64,
+    pub sand_quanta_outflow: u64,
 }
 
 impl Metrics {

@@ -208,10 +208,18 @@ impl CpuSimulation {
         &self.setup.kernel
     }
 
-    /// Bed sand plus airborne grains (M quanta each), quanta: constant for the whole run.
+    /// Bed sand plus airborne grains (M quanta each), quanta: constant for the whole run on a
+    /// periodic field, initial + inflow − outflow with open edges ([`Self::net_inflow`]).
     /// (Pending ejecta are still bed sand: they leave the bed only when launched.)
     pub fn total_sand(&self) -> u64 {
         self.bed.total_sand() + self.counters.airborne() * self.setup.kernel.quanta_per_grain as u64
+    }
+
+    /// Sand that came in minus sand that left across open edges so far, quanta (0 on a
+    /// periodic field): `total_sand()` = initial + this, exactly.
+    pub fn net_inflow(&self) -> i64 {
+        let m = self.setup.kernel.quanta_per_grain as i64;
+        m * (self.counters.inflow as i64 - self.counters.outflow as i64)
     }
 
     /// The bed with every grain still in flight landed in the cell under it (M quanta each):

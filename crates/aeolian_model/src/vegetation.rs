@@ -8,7 +8,7 @@
 //! cells), runs only on change, and its result must be identical on both backends; see
 //! `docs/benchmarks.md` for its cost.
 
-use crate::params::{ParamError, SandParams};
+use crate::params::{Edges, ParamError, SandParams};
 use crate::physics;
 use bytemuck::{Pod, Zeroable};
 use serde::{Deserialize, Serialize};
@@ -51,12 +51,37 @@ pub const WAKE_BETA: f64 = 0.18;
 pub const WAKE_MAX_DEFICIT: f64 = 0.9;
 /// Wakes fade out (smoothstep) between 0.8 and 1.0 of this many plant heights downwind.
 pub const WAKE_LENGTH_HEIGHTS: f64 = 30.0;
-/// Radius (in mean plant heights) of the window for the local frontal-area index λ.
+/// Radius (in mean plant heights) of the disc whose area the local frontal-area index λ is
+/// averaged over. The window itself is a biweight (1 − r²/R²)² of radius √3 × this, which has
+/// the same area (πR²/3) and weighs a plant at the centre the same as the disc did, but fades
+/// to zero with zero slope at its edge — so λ, z0 and the threshold change smoothly instead of
+/// stepping at a disc edge.
 pub const ROUGHNESS_WINDOW_HEIGHTS: f64 = 10.0;
 /// Below this λ the cover is a few isolated plants, which act through their wakes: Lettau's
 /// cover roughness is not applied (otherwise a lone tussock would raise z0 over a 10 h disc and
-/// double-count its own wake).
+/// double-count its own wake). It comes in smoothly: ln z0 moves from the bare value to
+/// Lettau's by a smoothstep of (λ − λ_min)/λ_min (full at 2 λ_min).
 pub const LETTAU_LAMBDA_MIN: f64 = 0.005;
+
+/// Biweight window weight at distance `dist` of a window of radius `radius`.
+pub fn window_weight(dist: f64, radius: f64) -> f64 {
+    if dist >= radius {
+        return 0.0;
+    }
+    let t = 1.0 - (dist / radius) * (dist / radius);
+    t * t
+}
+
+/// The local roughness length: bare sand below λ_min, Lettau's 0.5 h̄ λ (λ ≤ λ_max) above
+/// 2 λ_min, blended in ln z0 between (the wind is logarithmic in z0).
+pub fn cover_z0(z0_bare: f64, hbar: f64, lambda: f64) -> f64 {
+    let t = ((lambda - LETTAU_LAMBDA_MIN) / LETTAU_LAMBDA_MIN).clamp(0.0, 1.0);
+    if t <= 0.0 {
+        return z0_bare;
+    }
+    let lettau = z0_bare.max(0.5 * hbar * lambda.min(LETTAU_LAMBDA_MAX));
+    (z0_bare.ln() + t * t * (3.0 - 2.0 * t) * (lettau.ln() - z0_bare.ln())).exp()
+}
 /// Lettau's z0 = 0.5 h λ is valid only for sparse cover: λ is capped here (REFERENCE item 5).
 pub const LETTAU_LAMBDA_MAX: f64 = 0.1;
 
@@ -189,13 +214,20 @@ pub fn bake(p: &SandParams, plants: &[PlantSpec]) -> Option<WindField> {
     let mut plant_of_cell = vec![-1i32; n];
     let mut gpu = Vec::with_capacity(live.len());
     let mean_h = live.iter().map(|s| s.height_m).sum::<f64>() / live.len() as f64;
-    let window = (ROUGHNESS_WINDOW_HEIGHTS * mean_h).max(dx);
-    let window_area = std::f64::consts::PI * window * window;
+    let disc = (ROUGHNESS_WINDOW_HEIGHTS * mean_h).max(dx);
+    let window = 3f64.sqrt() * disc; // the biweight's radius
+    let window_area = std::f64::consts::PI * disc * disc; // = ∫ biweight dA
+    // Periodic: positions wrap and offsets take the minimal image, so wakes cross the edges
+    // (and a wake is cut at half the field, so it never reaches its own plant). Open: plain
+    // offsets, cells beyond an edge do not exist (a plant may stand outside and still shelter
+    // the field).
+    let open = p.advanced.edges == Edges::Open;
+    let image = |d: f64, len: f64| if open { d } else { min_image(d, len) };
     for (pi, s) in live.iter().enumerate() {
-        let (px, py) = (s.position_m.0.rem_euclid(lx), s.position_m.1.rem_euclid(ly));
+        let (px, py) = if open { s.position_m } else { (s.position_m.0.rem_euclid(lx), s.position_m.1.rem_euclid(ly)) };
         let r = 0.5 * s.breadth_m;
         let cd = s.drag();
-        let length = (WAKE_LENGTH_HEIGHTS * s.height_m).min(0.5 * lx.max(ly));
+        let length = if open { WAKE_LENGTH_HEIGHTS * s.height_m } else { (WAKE_LENGTH_HEIGHTS * s.height_m).min(0.5 * lx.max(ly)) };
         gpu.push(GpuPlant {
             x: px as f32,
             y: py as f32,
@@ -209,15 +241,21 @@ pub fn bake(p: &SandParams, plants: &[PlantSpec]) -> Option<WindField> {
         let reach = length.max(window).max(r + dx);
         let (rx, ry) = ((reach / dx).ceil() as i64 + 1, (reach / dx).ceil() as i64 + 1);
         let (cx, cy) = ((px / dx).floor() as i64, (py / dx).floor() as i64);
-        let span_x = (2 * rx + 1).min(w as i64);
-        let span_y = (2 * ry + 1).min(h as i64);
-        for oy in 0..span_y {
-            let gy = (cy - span_y / 2 + oy).rem_euclid(h as i64) as usize;
-            for ox in 0..span_x {
-                let gx = (cx - span_x / 2 + ox).rem_euclid(w as i64) as usize;
+        // The cells in reach: a window of at most one field width (periodic), or the window
+        // cut to the field (open).
+        let (xs, ys) = if open {
+            ((cx - rx).max(0)..(cx + rx + 1).min(w as i64), (cy - ry).max(0)..(cy + ry + 1).min(h as i64))
+        } else {
+            let (sx, sy) = ((2 * rx + 1).min(w as i64), (2 * ry + 1).min(h as i64));
+            ((cx - sx / 2)..(cx - sx / 2 + sx), (cy - sy / 2)..(cy - sy / 2 + sy))
+        };
+        for ry in ys {
+            let gy = ry.rem_euclid(h as i64) as usize;
+            for rx in xs.clone() {
+                let gx = rx.rem_euclid(w as i64) as usize;
                 let i = gy * w + gx;
-                let ddx = min_image((gx as f64 + 0.5) * dx - px, lx);
-                let ddy = min_image((gy as f64 + 0.5) * dx - py, ly);
+                let ddx = image((gx as f64 + 0.5) * dx - px, lx);
+                let ddy = image((gy as f64 + 0.5) * dx - py, ly);
                 let dist = (ddx * ddx + ddy * ddy).sqrt();
                 let along = ddx * wx + ddy * wy;
                 let across = -ddx * wy + ddy * wx;
@@ -235,9 +273,10 @@ pub fn bake(p: &SandParams, plants: &[PlantSpec]) -> Option<WindField> {
                 if dist <= r + 0.75 * dx && plant_of_cell[i] < 0 {
                     plant_of_cell[i] = pi as i32;
                 }
-                if dist <= window {
-                    frontal[i] += s.breadth_m * s.height_m;
-                    frontal_h[i] += s.breadth_m * s.height_m * s.height_m;
+                let wgt = window_weight(dist, window);
+                if wgt > 0.0 {
+                    frontal[i] += wgt * s.breadth_m * s.height_m;
+                    frontal_h[i] += wgt * s.breadth_m * s.height_m * s.height_m;
                 }
             }
         }
@@ -249,12 +288,7 @@ pub fn bake(p: &SandParams, plants: &[PlantSpec]) -> Option<WindField> {
     let cells = (0..n)
         .map(|i| {
             let lambda = frontal[i] / window_area;
-            let z0 = if frontal[i] > 0.0 && lambda >= LETTAU_LAMBDA_MIN {
-                let hbar = frontal_h[i] / frontal[i];
-                z0_bare.max(0.5 * hbar * lambda.min(LETTAU_LAMBDA_MAX))
-            } else {
-                z0_bare
-            };
+            let z0 = if frontal[i] > 0.0 { cover_z0(z0_bare, frontal_h[i] / frontal[i], lambda) } else { z0_bare };
             let u_loc = p.friction_velocity_m_s * factor[i];
             let ut_loc = ut * threshold_multiplier(lambda.min(LETTAU_LAMBDA_MAX));
             let ratio = if flags[i] & CELL_TRUNK != 0 || u_loc <= ut_loc || q_ref <= 0.0 {
@@ -331,6 +365,64 @@ mod tests {
         assert!(bake(&p, &[]).is_none());
         let inert = PlantSpec { kind: PlantKind::Porous, position_m: (0.5, 0.5), height_m: 0.0, breadth_m: 0.3, porosity: 0.5, drag_coefficient: None };
         assert!(bake(&p, &[inert]).is_none());
+    }
+
+    /// No steps from the bake (issue 13 item 3). A step between neighbouring cells keeps its
+    /// size when the grid is refined; a continuous field's jumps halve. So, beyond 5 plant
+    /// heights from every stem, the largest neighbour jump of the wind factor and of ln z0 at
+    /// 5 mm cells must be at most 0.65 × that at 1 cm (plus 1e-3), and below 0.06 / 0.14 at
+    /// 1 cm — for the Demo 3 and Demo 4 plants and a random cover, in three wind directions.
+    /// The old top-hat window with a hard λ_min switch stepped z0 by ×60 at its disc edge
+    /// (ln z0 jump 4.1 at any resolution).
+    #[test]
+    fn bake_is_continuous_away_from_stems() {
+        let demo3 = [(0.5, 0.64, 0.12, 0.1), (0.6, 1.9, 0.1, 0.08), (1.4, 1.3, 0.15, 0.12)];
+        let demo4 = [(0.4, 0.4, 0.1, 0.08), (1.2, 0.5, 0.12, 0.1), (2.0, 0.35, 0.1, 0.08), (0.8, 1.2, 0.11, 0.09), (1.7, 1.3, 0.12, 0.1), (0.3, 2.0, 0.1, 0.08), (1.3, 2.1, 0.12, 0.1), (2.2, 1.9, 0.1, 0.08)];
+        let random: Vec<(f64, f64, f64, f64)> = (0..12u32)
+            .map(|i| {
+                let r = |j: u32| crate::rng::unit_open0(crate::rng::hash4(77, i, j, 0)) as f64;
+                (r(0) * 2.56, r(1) * 2.56, 0.05 + 0.1 * r(2), 0.04 + 0.08 * r(3))
+            })
+            .collect();
+        let jumps = |plants: &[PlantSpec], n: usize, dir: f64| -> (f64, f64) {
+            let dx = 2.56 / n as f64;
+            let p = SandParams { width: n as u32, height: n as u32, cell_size_m: dx, wind_direction_deg: dir, ..Default::default() };
+            let f = bake(&p, plants).unwrap();
+            let far = |cx: usize, cy: usize| {
+                plants.iter().all(|s| {
+                    let ox = min_image((cx as f64 + 0.5) * dx - s.position_m.0, 2.56);
+                    let oy = min_image((cy as f64 + 0.5) * dx - s.position_m.1, 2.56);
+                    (ox * ox + oy * oy).sqrt() > 5.0 * s.height_m
+                })
+            };
+            let (mut jf, mut jz) = (0.0f64, 0.0f64);
+            for cy in 0..n {
+                for cx in 0..n {
+                    let (nx, ny) = ((cx + 1) % n, (cy + 1) % n);
+                    if !(far(cx, cy) && far(nx, cy) && far(cx, ny)) {
+                        continue;
+                    }
+                    let a = f.cells[cy * n + cx];
+                    for b in [f.cells[cy * n + nx], f.cells[ny * n + cx]] {
+                        jf = jf.max((a[0] - b[0]).abs() as f64);
+                        jz = jz.max((a[1].ln() - b[1].ln()).abs() as f64);
+                    }
+                }
+            }
+            (jf, jz)
+        };
+        for (name, set) in [("demo3", &demo3[..]), ("demo4", &demo4[..]), ("random", &random[..])] {
+            let plants: Vec<PlantSpec> = set
+                .iter()
+                .map(|&(x, y, h, b)| PlantSpec { kind: PlantKind::Porous, position_m: (x, y), height_m: h, breadth_m: b, porosity: 0.5, drag_coefficient: Some(0.7) })
+                .collect();
+            for dir in [0.0, 30.0, 200.0] {
+                let (cf, cz) = jumps(&plants, 256, dir);
+                let (ff, fz) = jumps(&plants, 512, dir);
+                assert!(cf < 0.06 && cz < 0.14, "{name}, wind {dir}°: jump at 1 cm: factor {cf:.4}, ln z0 {cz:.3}");
+                assert!(ff <= 0.65 * cf + 1e-3 && fz <= 0.65 * cz + 1e-3, "{name}, wind {dir}°: jumps do not shrink with the cell: factor {cf:.4} → {ff:.4}, ln z0 {cz:.4} → {fz:.4}");
+            }
+        }
     }
 
     #[test]

@@ -5,7 +5,7 @@
 //! `RenderContext` encoder from a `RenderGraph` system, so the simulation is ordinary render
 //! work, submitted with the frame.
 
-use aeolian_model::passes::{Counters, Particle, COUNTER_COUNT};
+use aeolian_model::passes::{Counters, Particle, COUNTER_COUNT, GPU_COUNTER_INDEX};
 use aeolian_model::vegetation::{GpuPlant, WindField};
 use aeolian_model::{KernelParams, RunSetup, SandBed};
 use bevy::render::renderer::RenderQueue;
@@ -58,16 +58,19 @@ const WG: u32 = 64;
 /// Layout of the stats buffer (u32 words; `S_*` in the shader): the lo/hi counters, step,
 /// dirty flag, then the wind feedback's launch gate, bed shear velocity (f32 bits), per-bin
 /// drag sums (i64 lo/hi), smoothed stresses and wind ratios (f32 bits).
-const S_STEP: usize = 2 * COUNTER_COUNT;
-const S_DIRTY: usize = 2 * COUNTER_COUNT + 1;
+const S_STEP: usize = 34;
+const S_DIRTY: usize = 35;
 const S_GATE: usize = 36;
 const S_BED_SHEAR: usize = 37;
 const S_RATIO: usize = 136;
 const FEEDBACK_BINS: usize = aeolian_model::kernel::FEEDBACK_BINS;
 /// Sculpted sand (64-bit lo/hi): added, then removed.
 const S_SCULPT: usize = S_RATIO + FEEDBACK_BINS;
-pub const STATS_WORDS: usize = S_SCULPT + 4;
+/// The open-edge counters (inflow, outflow: 64-bit lo/hi), `passes::GPU_COUNTER_INDEX` 17–18.
+const S_OPEN: usize = S_SCULPT + 4;
+pub const STATS_WORDS: usize = S_OPEN + 4;
 const _: () = assert!(S_DIRTY < S_GATE, "counters overlap the feedback words");
+const _: () = assert!(2 * GPU_COUNTER_INDEX[16] + 2 == S_STEP && 2 * GPU_COUNTER_INDEX[17] == S_OPEN && 2 * GPU_COUNTER_INDEX[18] == S_OPEN + 2 && COUNTER_COUNT == 19, "stats layout");
 
 /// Workgroup counts for `threads` threads of a 1-D pass, folded into 2-D past 65535.
 pub fn dispatch_size(threads: u32) -> (u32, u32) {
@@ -604,7 +607,7 @@ impl GpuSandEngine {
     /// grains are in flight (a live retune can drop the wind under the threshold with grains
     /// in the air; they must still land). A field that never moves sand dispatches none.
     pub fn saltation_needed(&self) -> bool {
-        self.setup.kernel.launch_prob > 0.0 || self.airborne_seen > 0
+        self.setup.kernel.launch_prob > 0.0 || self.setup.kernel.inflow_per_step > 0.0 || self.airborne_seen > 0
     }
 
     /// Notes the airborne count of stats just read back.
@@ -657,14 +660,14 @@ pub fn decode_stats(bytes: &[u8], step: u64) -> GpuStats {
 /// code; as constants, those branches fold away when the pipeline is built (measured on
 /// lavapipe: advance −40 %, identical results).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Modes([u32; 6]);
+pub struct Modes([u32; 7]);
 
 impl Modes {
     /// The `override` names in `sand.wgsl`, in the order of the array.
-    pub const NAMES: [&'static str; 6] = ["INTEGRATOR", "DRAG_LAW", "DRAG_TABLE", "SPLASH_MODEL", "VEGETATION", "FEEDBACK"];
+    pub const NAMES: [&'static str; 7] = ["INTEGRATOR", "DRAG_LAW", "DRAG_TABLE", "SPLASH_MODEL", "VEGETATION", "FEEDBACK", "OPEN_EDGES"];
 
     pub fn of(k: &KernelParams) -> Self {
-        Self([k.integrator, k.drag_law, k.use_drag_table, k.splash_model, k.vegetation, k.feedback])
+        Self([k.integrator, k.drag_law, k.use_drag_table, k.splash_model, k.vegetation, k.feedback, k.open_edges])
     }
 }
 

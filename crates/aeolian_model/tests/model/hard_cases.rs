@@ -31,7 +31,7 @@ fn check(name: &str, p: &SandParams, b: SandBed, plants: &[PlantSpec], steps: u3
     while done < steps {
         sim.run_steps(chunk.min(steps - done));
         done += chunk;
-        assert_eq!(sim.total_sand(), total, "{name}: sand not conserved at step {}", sim.step);
+        assert_eq!(sim.total_sand() as i64, total as i64 + sim.net_inflow(), "{name}: sand not conserved at step {}", sim.step);
         assert!(sim.bed.sand_q.iter().all(|&s| s >= 0), "{name}: negative sand");
         assert_eq!(sim.nonfinite_now(), 0, "{name}: non-finite grain");
         assert!(sim.feedback.bed_shear_velocity_m_s.is_finite(), "{name}: feedback not finite");
@@ -216,8 +216,39 @@ fn non_finite_scene_fields_name_the_field() {
     }
 }
 
+/// Open edges with plants: stems straddling the upwind and downwind edges and a corner,
+/// a tussock beyond the edge, and an inflow into a field covered edge to edge by plants
+/// (every grain coming in meets a canopy or a trunk). Exact accounting with inflow and
+/// outflow, finite, in any wind direction.
+#[test]
+fn open_edges_with_plants_at_and_across_the_edges() {
+    for dir in [0.0, 135.0, 270.0] {
+        let mut p = params(40, 24, 0.5);
+        p.wind_direction_deg = dir;
+        p.advanced.edges = Edges::Open;
+        p.advanced.inflow_flux_kg_m_s = 0.02;
+        let lx = 0.40;
+        let edge_plants = [
+            plant(PlantKind::Trunk, 0.0, 0.12, 0.3, 0.06, 0.0),
+            plant(PlantKind::Porous, lx, 0.05, 0.2, 0.1, 0.4),
+            plant(PlantKind::Porous, 0.0, 0.0, 0.2, 0.1, 0.4),
+            plant(PlantKind::Porous, -0.08, 0.2, 0.15, 0.08, 0.5),
+        ];
+        let s = check(&format!("plants at open edges, wind {dir}°"), &p, bed(40, 24, 5000, 7), &edge_plants, 600);
+        assert!(s.counters.inflow > 0 && s.counters.outflow > 0, "{:?}", s.counters);
+        // Full cover: a plant every 4 cm, alternating trunks and tussocks, over and past the edges.
+        let cover: Vec<PlantSpec> = (0..12)
+            .flat_map(|i| (0..8).map(move |j| (i, j)))
+            .map(|(i, j)| plant(if (i + j) % 2 == 0 { PlantKind::Trunk } else { PlantKind::Porous }, -0.02 + i as f64 * 0.04, -0.02 + j as f64 * 0.04, 0.1, 0.035, 0.3))
+            .collect();
+        let s = check(&format!("inflow into full cover, wind {dir}°"), &p, bed(40, 24, 5000, 8), &cover, 600);
+        assert!(s.counters.inflow > 0 && s.counters.plant_traps + s.counters.plant_collisions > 0, "{:?}", s.counters);
+    }
+}
+
 /// Property test: random valid scenes (grid, wind, grain, dt, pool, splash mode, plants, roll,
-/// rebound spread, time-lapse) all conserve sand exactly and stay finite.
+/// rebound spread, time-lapse, open edges with inflow) all conserve sand exactly (bed +
+/// airborne = initial + inflow − outflow) and stay finite.
 #[test]
 fn random_valid_scenes_conserve_and_stay_finite() {
     for seed in 0..40u32 {
@@ -240,9 +271,17 @@ fn random_valid_scenes_conserve_and_stay_finite() {
         p.advanced.rest_roll_length_grains = [0.0, 10.0, 100.0][(r(14) * 3.0) as usize];
         p.advanced.rebound_lateral_spread_deg = r(15) * 90.0;
         p.advanced.morphological_acceleration = [1, 1, 3, 50][(r(16) * 4.0) as usize];
+        // Open edges with no, weak or strong inflow; plants may then stand across or beyond an edge.
+        let open = r(17) < 0.4;
+        if open {
+            p.advanced.edges = Edges::Open;
+            p.advanced.inflow_flux_kg_m_s = [0.0, 0.002, 0.05][(r(18) * 3.0) as usize];
+        }
+        let spread = if open { (-0.2, 1.4) } else { (0.0, 1.0) };
         let domain = (w as f64 * p.cell_size_m, h as f64 * p.cell_size_m);
+        let at = |u: f64, len: f64| (spread.0 + u * spread.1) * len;
         let plants: Vec<PlantSpec> = (0..(r(12) * 4.0) as u32)
-            .map(|j| plant(if r(20 + j) < 0.5 { PlantKind::Trunk } else { PlantKind::Porous }, r(30 + j) * domain.0, r(40 + j) * domain.1, r(50 + j) * 0.3, r(60 + j) * 0.2, r(70 + j)))
+            .map(|j| plant(if r(20 + j) < 0.5 { PlantKind::Trunk } else { PlantKind::Porous }, at(r(30 + j), domain.0), at(r(40 + j), domain.1), r(50 + j) * 0.3, r(60 + j) * 0.2, r(70 + j)))
             .collect();
         let b = bed(w, h, (r(13) * 20_000.0) as i32, seed);
         check(&format!("random scene {seed} ({w}×{h}, {p:?})"), &p, b, &plants, 300);

@@ -23,7 +23,7 @@ struct KernelParams {
     u_star: f32, air_density: f32, fluid_threshold: f32, feedback_tau_scale: f32,
     feedback_alpha: f32, ln_z0: f32,
     roll_length: f32, inv_tan_repose: f32, ejecta_energy: f32, rebound_lateral_spread: f32,
-    quanta_per_grain: u32,
+    quanta_per_grain: u32, open_edges: u32, inflow_per_step: f32,
     // Initial wind ratios; the live ones are in the stats buffer (S_RATIO).
     wind_ratio: array<f32, 32>,
 }
@@ -38,6 +38,7 @@ const AIRBORNE: u32 = 1u;
 const RESTING: u32 = 2u;
 const TAG_SKIP: u32 = 0x40000000u;
 const TAG_BIRTH: u32 = 0x80000000u;
+const TAG_INFLOW: u32 = 0x20000000u;
 
 // Counter indices (64-bit, lo/hi words) — same order as `Counters` in passes.rs.
 const C_LAUNCHES: u32 = 0u;
@@ -57,7 +58,12 @@ const C_PLANT_TRAPS: u32 = 13u;
 const C_EJECTA_REQUESTED: u32 = 14u;
 const C_EJECTIONS: u32 = 15u;
 const C_EJECTA_DROPPED: u32 = 16u;
-const N_COUNTERS: u32 = 17u;
+const C_INFLOW: u32 = 17u;
+const C_OUTFLOW: u32 = 18u;
+const N_COUNTERS: u32 = 19u;
+// The 64-bit index (add64) of counter i: the first 17 lead the buffer, the open-edge pair
+// sits after the sculpt words (passes::GPU_COUNTER_INDEX).
+fn counter_index(i: u32) -> u32 { return select(i, i + 69u, i >= 17u); }
 // State words after the counters (gpu.rs has the same layout).
 const S_STEP: u32 = 34u;
 const S_DIRTY: u32 = 35u;
@@ -127,11 +133,12 @@ override DRAG_TABLE: u32 = 1u;
 override SPLASH_MODEL: u32 = 1u;
 override VEGETATION: u32 = 0u;
 override FEEDBACK: u32 = 1u;
+override OPEN_EDGES: u32 = 0u;
 
 const DRAG_TABLE_LEN: u32 = 4096u;
 const DRAG_TABLE_DRE: f32 = 0.25;
 
-var<workgroup> wg_count: array<atomic<u32>, 17>;
+var<workgroup> wg_count: array<atomic<u32>, 19>;
 var<workgroup> wg_drag: array<atomic<i32>, 32>;
 
 // ---------- shared helpers (twins of rng.rs / kernel.rs / passes.rs) ----------
@@ -210,6 +217,21 @@ fn wrap(x: f32, len: f32) -> f32 {
     return w;
 }
 
+// passes::fold / offset / outside / edge_index: periodic or open edges.
+fn fold(x: f32, len: f32) -> f32 {
+    if (OPEN_EDGES == 1u) { return x; }
+    return wrap(x, len);
+}
+
+fn outside(p: vec3<f32>) -> bool {
+    return !(p.x >= 0.0 && p.x < k.domain_x && p.y >= 0.0 && p.y < k.domain_y);
+}
+
+fn edge_index(i: i32, n: i32) -> i32 {
+    if (OPEN_EDGES == 1u) { return clamp(i, 0, n - 1); }
+    return wrap_index(i, n);
+}
+
 // kernel::WindEnv
 struct WindEnv { z_bed: f32, factor: f32, z0: f32, ln_z0: f32 }
 
@@ -223,6 +245,11 @@ fn env_of(i: u32) -> WindEnv {
 
 fn min_image(d: f32, len: f32) -> f32 {
     return d - floor(d / len + 0.5) * len;
+}
+
+fn offset(d: f32, len: f32) -> f32 {
+    if (OPEN_EDGES == 1u) { return d; }
+    return min_image(d, len);
 }
 
 fn is_trunk(i: u32) -> bool {
@@ -354,10 +381,11 @@ fn surface_grad(x: f32, y: f32) -> vec3<f32> {
     let h = i32(k.height);
     // Periodic neighbours without integer division (a CPU driver runs vector `%` lane by
     // lane): the grain is wrapped into the domain, so ix, iy lie in [-1, w - 1], [-1, h - 1].
-    let x0 = wrap_index(i32(ix), w);
-    let y0 = wrap_index(i32(iy), h);
-    let x1 = wrap_index(x0 + 1, w);
-    let y1 = wrap_index(y0 + 1, h);
+    // Open edges clamp (zero gradient beyond the edge).
+    let x0 = edge_index(i32(ix), w);
+    let y0 = edge_index(i32(iy), h);
+    let x1 = edge_index(i32(ix) + 1, w);
+    let y1 = edge_index(i32(iy) + 1, h);
     let z00 = surface_m(u32(y0 * w + x0));
     let z10 = surface_m(u32(y0 * w + x1));
     let z01 = surface_m(u32(y1 * w + x0));
@@ -425,7 +453,7 @@ fn roll_downslope(p: vec3<f32>, gx: f32, gy: f32) -> vec3<f32> {
     if (k.roll_length > 0.0 && s2 > 0.0) {
         let s = sqrt(s2);
         let r = k.roll_length * min(s * k.inv_tan_repose, 1.0) / s;
-        return vec3<f32>(wrap(p.x - gx * r, k.domain_x), wrap(p.y - gy * r, k.domain_y), p.z);
+        return vec3<f32>(fold(p.x - gx * r, k.domain_x), fold(p.y - gy * r, k.domain_y), p.z);
     }
     return p;
 }
@@ -527,12 +555,54 @@ fn launch_one(step: u32, g: u32, cell: u32, nslots: u32, ejectum: bool, at: vec2
     return LAUNCH_DONE;
 }
 
+// passes::inflow_count: incoming grains this step (open edges), stochastic rounding.
+fn inflow_count(step: u32) -> u32 {
+    if (!(k.inflow_per_step > 0.0)) { return 0u; }
+    let n = floor(k.inflow_per_step);
+    let u = unit_open0(hash4(k.seed, step, 0x1AF10E57u, TAG_INFLOW));
+    return u32(n) + select(0u, 1u, u <= k.inflow_per_step - n);
+}
+
+// passes::inflow_point
+fn inflow_point(r_edge: f32, r_along: f32) -> vec2<f32> {
+    let ax = abs(k.wind_dir_x) * k.domain_y;
+    let ay = abs(k.wind_dir_y) * k.domain_x;
+    let along = (r_along - 0.5) * 0.998 + 0.5;
+    let inset = 0.001 * k.cell_size;
+    if (r_edge * (ax + ay) < ax) {
+        return vec2<f32>(select(k.domain_x - inset, inset, k.wind_dir_x > 0.0), along * k.domain_y);
+    }
+    return vec2<f32>(along * k.domain_x, select(k.domain_y - inset, inset, k.wind_dir_y > 0.0));
+}
+
+// passes::inflow_one: a grain coming in across an open upwind edge (false: no free slot).
+fn inflow_one(step: u32, g: u32, nslots: u32) -> bool {
+    let attempt = g_attempts;
+    g_attempts += 1u;
+    let key = hash4(k.seed, step, g, TAG_BIRTH | attempt);
+    loop {
+        if (g_slot >= nslots) { break; }
+        if (particles[g + g_slot * k.group_count].flags == FREE) { break; }
+        g_slot += 1u;
+    }
+    if (g_slot >= nslots) { return false; }
+    let s = g + g_slot * k.group_count;
+    g_slot += 1u;
+    let xy = inflow_point(unit_open0(hash4(key, 0u, 0u, 0u)), unit_open0(hash4(key, 1u, 0u, 0u)));
+    let z = surface_m(cell_of(vec3<f32>(xy, 0.0)));
+    let v = launch_velocity(k.launch_speed, unit_open0(hash4(key, 2u, 0u, 0u)), unit_open0(hash4(key, 3u, 0u, 0u)));
+    particles[s] = Particle(vec3<f32>(xy, z), AIRBORNE, v, key);
+    append_active(s);
+    return true;
+}
+
 // Counts of one entrain thread, summed per workgroup, then added once per workgroup instead
 // of a global 64-bit atomic per launch (no measurable change on lavapipe's two threads; a
 // GPU's thousands of threads serialise on one word).
 var<private> e_launches: u32;
 var<private> e_throttled: u32;
 var<private> e_ejections: u32;
+var<private> e_inflow: u32;
 
 fn count_launch(r: u32) {
     if (r == LAUNCH_DONE) { e_launches += 1u; }
@@ -546,7 +616,12 @@ fn entrain(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     e_launches = 0u;
     e_throttled = 0u;
     e_ejections = 0u;
+    e_inflow = 0u;
     if (g < k.group_count) { entrain_group(g); }
+    if (e_inflow > 0u) {
+        atomicAdd(&wg_count[C_INFLOW], e_inflow);
+        atomicStore(&stats[S_DIRTY], 1u);
+    }
     if (e_launches > 0u) {
         atomicAdd(&wg_count[C_LAUNCHES], e_launches);
         atomicStore(&stats[S_DIRTY], 1u);
@@ -555,7 +630,7 @@ fn entrain(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     if (e_ejections > 0u) { atomicAdd(&wg_count[C_EJECTIONS], e_ejections); }
     workgroupBarrier();
     if (lid < N_COUNTERS) {
-        add64(lid, atomicLoad(&wg_count[lid]));
+        add64(counter_index(lid), atomicLoad(&wg_count[lid]));
     }
 }
 
@@ -565,8 +640,9 @@ fn entrain_group(g: u32) {
     if (FEEDBACK == 1u && atomicLoad(&stats[S_GATE]) == 0u) { launch_prob = 0.0; }
     let wind = launch_prob > 0.0 && k.launch_speed >= k.rest_speed;
     let eject = SPLASH_MODEL == 1u;
-    if (!wind && !eject) { return; }
     let step = atomicLoad(&stats[S_STEP]);
+    let inflow = inflow_count(step);
+    if (!wind && !eject && inflow == 0u) { return; }
     let gc = k.group_count;
     let ncells = (k.cell_count - g + gc - 1u) / gc;
     var nslots = 0u;
@@ -594,6 +670,9 @@ fn entrain_group(g: u32) {
             // Per cell in 64 bits: a full pool can drop more than a u32 workgroup sum holds.
             add64(C_EJECTA_DROPPED, want - done);
         }
+    }
+    for (var j = g; j < inflow; j += gc) {
+        if (inflow_one(step, g, nslots)) { e_inflow += 1u; } else { e_throttled += 1u; }
     }
     if (!wind) { return; }
     let n_full = u32(floor(launch_prob));
@@ -698,15 +777,15 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
                 let bin = feedback_bin(0.5 * (p0.z + p1.z) - zc0);
                 atomicAdd(&wg_drag[bin], i32(clamp(floor(dv * 1.0e6 + 0.5), -2.0e7, 2.0e7)));
             }
-            var w1 = vec3<f32>(wrap(p1.x, k.domain_x), wrap(p1.y, k.domain_y), p1.z);
+            var w1 = vec3<f32>(fold(p1.x, k.domain_x), fold(p1.y, k.domain_y), p1.z);
             var trapped = false;
             if (VEGETATION == 1u) {
                 let cw = cell_of(w1);
                 let pid = plant_of_cell[cw];
                 if (pid >= 0) {
                     let pl = plants[u32(pid)];
-                    let ox = min_image(w1.x - pl.x, k.domain_x);
-                    let oy = min_image(w1.y - pl.y, k.domain_y);
+                    let ox = offset(w1.x - pl.x, k.domain_x);
+                    let oy = offset(w1.y - pl.y, k.domain_y);
                     let dist = sqrt(ox * ox + oy * oy);
                     if (dist < pl.radius && p1.z < surface_m(cw) + pl.height) {
                         if (pl.kind == 0u) {
@@ -724,7 +803,7 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
                                 v1.y = ty * k.tangential_restitution - vn * k.normal_restitution * ny;
                             }
                             atomicAdd(&wg_count[C_PLANT_COLLISIONS], 1u);
-                            w1 = vec3<f32>(wrap(p1.x, k.domain_x), wrap(p1.y, k.domain_y), p1.z);
+                            w1 = vec3<f32>(fold(p1.x, k.domain_x), fold(p1.y, k.domain_y), p1.z);
                         } else {
                             let s_len = length(p1 - p0);
                             if (grain_draw(part.key, step, 3u) <= 1.0 - exp(-pl.trap_per_m * s_len)) {
@@ -746,12 +825,15 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
             if (landed && f < 1.0) {
                 p1 = p0 + (p1 - p0) * f;
                 v1 = v0 + (v1 - v0) * f;
-                w1 = vec3<f32>(wrap(p1.x, k.domain_x), wrap(p1.y, k.domain_y), p1.z);
+                w1 = vec3<f32>(fold(p1.x, k.domain_x), fold(p1.y, k.domain_y), p1.z);
             }
             add_flux(p0, p1);
+            // Flew out across an open edge: gone, counted (its flux inside is counted above).
+            let gone = OPEN_EDGES == 1u && outside(p1);
+            if (gone) { atomicAdd(&wg_count[C_OUTFLOW], 1u); }
             p1 = w1;
             var flags = AIRBORNE;
-            if (landed) {
+            if (landed && !gone) {
                 let xy1 = cell_xy(p1);
                 let c1 = u32(xy1.y) * k.width + u32(xy1.x);
                 let sg = surface_grad(p1.x, p1.y);
@@ -846,6 +928,7 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
                     }
                 }
             }
+            if (gone) { flags = FREE; }
             part.pos = p1;
             part.vel = v1;
             part.flags = flags;
@@ -874,7 +957,7 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     if (fate == AIRBORNE) { lists[(cur ^ 1u) * k.capacity + base.x + slot_in_wg] = s; }
     if (fate == RESTING) { lists[2u * k.capacity + base.y + slot_in_wg] = s; }
     if (lid < N_COUNTERS) {
-        add64(lid, atomicLoad(&wg_count[lid]));
+        add64(counter_index(lid), atomicLoad(&wg_count[lid]));
     }
     if (FEEDBACK == 1u && lid < FB_BINS) {
         add_signed64(S_DRAG + 2u * lid, atomicLoad(&wg_drag[lid]));
@@ -929,6 +1012,7 @@ fn collapse_flux(@builtin(global_invocation_id) gid: vec3<u32>) {
     var net = 0;
     for (var n = 0; n < 8; n += 1) {
         let o = offs[n];
+        if (OPEN_EDGES == 1u && (x + o.x < 0 || x + o.x >= w || y + o.y < 0 || y + o.y >= h)) { continue; }
         let jx = wrap_index(x + o.x, w);
         let jy = wrap_index(y + o.y, h);
         let j = u32(jy * w + jx);

@@ -1,0 +1,143 @@
+//! Open edges (issue 13 item 4): grains that fly out are gone, an upwind inflow comes in,
+//! avalanches stop at the edge, and every quantum is accounted for:
+//! bed + airborne = initial + inflow − outflow.
+
+use super::flat_bed;
+use aeolian_model::*;
+
+fn open(w: u32, h: u32, u: f64, dir: f64, inflow: f64) -> SandParams {
+    let mut p = SandParams { width: w, height: h, friction_velocity_m_s: u, wind_direction_deg: dir, max_particles: 32768, ..Default::default() };
+    p.advanced.edges = Edges::Open;
+    p.advanced.inflow_flux_kg_m_s = inflow;
+    p
+}
+
+/// Mean sand change (quanta per cell) of the columns with x in [x0, x1).
+fn column_change(before: &SandBed, after: &SandBed, x0: u32, x1: u32) -> f64 {
+    let (w, h) = (before.width, before.height);
+    let mut sum = 0i64;
+    for y in 0..h {
+        for x in x0..x1 {
+            let i = (y * w + x) as usize;
+            sum += (after.sand_q[i] - before.sand_q[i]) as i64;
+        }
+    }
+    sum as f64 / ((x1 - x0) * h) as f64
+}
+
+#[test]
+fn open_edges_account_for_every_quantum_in_any_wind() {
+    for (dir, inflow) in [(0.0, 0.01), (37.0, 0.01), (90.0, 0.003), (180.0, 0.0), (251.0, 0.02)] {
+        let p = open(48, 32, 0.4, dir, inflow);
+        let bed = flat_bed(48, 32, 20_000, 3);
+        let run = || {
+            let mut sim = CpuSimulation::new(&p, bed.clone()).unwrap();
+            for _ in 0..6 {
+                sim.run_steps(100);
+                assert_eq!(sim.total_sand() as i64, bed.total_sand() as i64 + sim.net_inflow(), "wind {dir}°: sand not accounted at step {}", sim.step);
+                assert_eq!(sim.nonfinite_now(), 0);
+            }
+            sim
+        };
+        let a = run();
+        assert!(a.counters.outflow > 100, "wind {dir}°: nothing left the field: {:?}", a.counters);
+        if inflow > 0.0 {
+            // The count per step is the expected number with stochastic rounding of its fraction.
+            let expected = p.inflow_grains_per_step() * 600.0;
+            let got = (a.counters.inflow + a.counters.throttled) as f64;
+            assert!((got - expected).abs() < 4.0 * expected.sqrt() + 1.0, "wind {dir}°: {got} incoming vs {expected:.0} expected");
+        } else {
+            assert_eq!(a.counters.inflow, 0);
+        }
+        let b = run();
+        assert_eq!(a.bed, b.bed, "wind {dir}°: not deterministic");
+        assert_eq!(a.counters, b.counters);
+    }
+}
+
+/// With no inflow the flux grows from zero at the upwind edge (the saturation length), so it
+/// is lower near the upwind edge than downwind, and the upwind strip loses sand.
+#[test]
+fn without_inflow_the_flux_grows_from_the_upwind_edge() {
+    let mut p = open(200, 12, 0.4, 0.0, 0.0);
+    p.advanced.sand_quantum_m = 4e-6;
+    let bed = flat_bed(200, 12, 5_000, 5);
+    let mut sim = CpuSimulation::new(&p, bed.clone()).unwrap();
+    sim.run_steps(1000);
+    let mut prof = analysis::flux_profile::FluxProfile::new(sim.kernel(), 0.1);
+    for _ in 0..150 {
+        sim.run_steps(10);
+        prof.sample(&sim.particles);
+    }
+    let q = prof.flux(p.quantum_mass_kg());
+    let first = q[0].1;
+    let last = q[q.len() / 2..].iter().map(|v| v.1).sum::<f64>() / (q.len() - q.len() / 2) as f64;
+    let up = column_change(&bed, &sim.bed, 0, 20);
+    println!("q first 10 cm {first:.2e}, downwind half {last:.2e} kg/m/s; upwind strip {up:.1} quanta/cell; outflow {}", sim.counters.outflow);
+    assert!(last > 0.0 && first < 0.5 * last, "flux does not grow downwind: {q:?}");
+    assert!(sim.net_inflow() < 0, "sand must leave");
+    assert_eq!(sim.total_sand() as i64, bed.total_sand() as i64 + sim.net_inflow());
+}
+
+/// The same field, periodic and open: a periodic field loses nothing and its upwind columns
+/// erode no more than the rest (no edge); the open one loses sand at the upwind edge.
+#[test]
+fn periodic_fields_have_no_upwind_edge() {
+    let mut p = open(96, 16, 0.4, 0.0, 0.0);
+    p.advanced.edges = Edges::Periodic;
+    let bed = flat_bed(96, 16, 20_000, 5);
+    let mut sim = CpuSimulation::new(&p, bed.clone()).unwrap();
+    sim.run_steps(1500);
+    assert_eq!((sim.counters.inflow, sim.counters.outflow), (0, 0));
+    assert_eq!(sim.total_sand(), bed.total_sand());
+    let up = column_change(&bed, &sim.bed, 0, 16);
+    let down = column_change(&bed, &sim.bed, 48, 96);
+    assert!((up - down).abs() < 20.0, "periodic: upwind {up} vs downwind {down}");
+}
+
+#[test]
+fn avalanches_stop_at_an_open_edge() {
+    let mut p = open(24, 8, 0.0, 0.0, 0.0);
+    p.advanced.collapse_interval_steps = 1;
+    p.advanced.collapse_iterations = 8;
+    let mut bed = SandBed::uniform(24, 8, 1000);
+    for y in 0..8 {
+        bed.sand_q[y * 24] = 400_000;
+    }
+    let mut sim = CpuSimulation::new(&p, bed.clone()).unwrap();
+    sim.relax(500);
+    assert_eq!(sim.bed.total_sand(), bed.total_sand());
+    assert_eq!(sim.bed.sand_q[23], 1000, "sand crossed the open edge");
+    assert!(sim.bed.sand_q[1] > 1000, "the pile did not spread inward");
+    // Periodic: the same pile spreads across the edge too.
+    p.advanced.edges = Edges::Periodic;
+    let mut sim = CpuSimulation::new(&p, bed.clone()).unwrap();
+    sim.relax(500);
+    assert!(sim.bed.sand_q[23] > 1000);
+}
+
+#[test]
+fn inflow_needs_open_edges() {
+    let mut p = open(8, 8, 0.4, 0.0, 0.01);
+    p.advanced.edges = Edges::Periodic;
+    assert_eq!(p.validate().unwrap_err().field, "advanced.inflow_flux_kg_m_s");
+    p.advanced.edges = Edges::Open;
+    p.advanced.inflow_flux_kg_m_s = -1.0;
+    assert_eq!(p.validate().unwrap_err().field, "advanced.inflow_flux_kg_m_s");
+}
+
+/// A plant upwind of an open field, outside it, still shelters the cells in its wake; on a
+/// periodic field the same position wraps into the field.
+#[test]
+fn a_plant_beyond_an_open_edge_shelters_the_field() {
+    let p = open(64, 32, 0.4, 0.0, 0.0);
+    let tussock = PlantSpec { kind: PlantKind::Porous, position_m: (-0.1, 0.16), height_m: 0.1, breadth_m: 0.08, porosity: 0.3, drag_coefficient: None };
+    let f = vegetation::bake(&p, std::slice::from_ref(&tussock)).unwrap();
+    let row = 16 * 64;
+    assert!(f.cells[row + 5][0] < 0.95, "no wake inside the field: {}", f.cells[row + 5][0]);
+    assert!(f.plant_of_cell.iter().all(|&c| c < 0), "the footprint lies outside");
+    let mut q = p.clone();
+    q.advanced.edges = Edges::Periodic;
+    let g = vegetation::bake(&q, &[tussock]).unwrap();
+    assert!(g.plant_of_cell.iter().any(|&c| c >= 0), "periodic: the plant wraps in");
+}
