@@ -48,7 +48,7 @@ fn flight_speed(integ: Integrator) -> f64 {
     let (mut p, mut v) = ([0.0f32, 0.0, 0.01], [2.0f32, 0.0, 0.5]);
     let t = Instant::now();
     for _ in 0..n {
-        (p, v) = kernel::flight_step(&k, p, v, &WindEnv::bare(&k, 0.0), 0.004);
+        (p, v) = kernel::flight_step(&k, &k.wind_ratio, p, v, &WindEnv::bare(&k, 0.0), 0.004);
         if p[2] <= 0.0 || !p[2].is_finite() {
             p = [0.0, 0.0, 0.01];
             v = [2.0, 0.0, 0.5];

@@ -249,6 +249,8 @@ fn random_valid_scenes_conserve_on_gpu() {
             p.advanced.inflow_flux_kg_m_s = [0.0, 0.002, 0.05][(r(18) * 3.0) as usize];
         }
         let spread = if open { (-0.2, 1.4) } else { (0.0, 1.0) };
+        // Mean-field or tiled wind feedback (tiles down to a few cells).
+        p.advanced.feedback_tile_m = [0.0, 0.0, 0.03, 0.25][(r(19) * 4.0) as usize];
         let dom = (w as f64 * p.cell_size_m, h as f64 * p.cell_size_m);
         let at = |u: f64, len: f64| (spread.0 + u * spread.1) * len;
         let plants: Vec<PlantSpec> = (0..(r(12) * 3.0) as u32)
@@ -260,9 +262,10 @@ fn random_valid_scenes_conserve_on_gpu() {
     }
 }
 
-/// Open edges (issue 13 item 4) against the CPU twin: the same inflow (its count per step is
-/// one shared draw, so without throttling it is identical), outflow and flux within the
-/// statistics, exact sand accounting, avalanches that stop at the edge bit for bit.
+/// Open edges (issue 13 item 4) with tiled wind feedback (item 1) against the CPU twin: the
+/// same inflow (its count per step is one shared draw, so without throttling it is
+/// identical), outflow and flux within the statistics, exact sand accounting, avalanches that
+/// stop at the edge bit for bit.
 fn open_edges_match_cpu() {
     for (dir, inflow) in [(0.0, 0.01), (213.0, 0.004), (90.0, 0.0)] {
         let mut p = small(80, 40, 0.4);
@@ -270,6 +273,7 @@ fn open_edges_match_cpu() {
         p.wind_direction_deg = dir;
         p.advanced.edges = Edges::Open;
         p.advanced.inflow_flux_kg_m_s = inflow;
+        p.advanced.feedback_tile_m = 0.25; // 4 × 2 feedback tiles
         let bed = rough_bed(80, 40, 20_000, 100, 6);
         let steps = 1200;
         let g = gpu_run(&p, &bed, steps, 100);

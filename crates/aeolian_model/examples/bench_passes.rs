@@ -20,7 +20,7 @@ fn main() {
     let n = 5_000_000;
     let t = Instant::now();
     for _ in 0..n {
-        (p, v) = kernel::flight_step(&k, p, v, &kernel::WindEnv::bare(&k, 0.0), k.dt);
+        (p, v) = kernel::flight_step(&k, &k.wind_ratio, p, v, &kernel::WindEnv::bare(&k, 0.0), k.dt);
         if p[2] < 0.0 {
             p[2] = 0.01;
             v = [2.0, 0.0, 0.5];
@@ -70,7 +70,7 @@ fn main() {
     let mut c = Counters::default();
     for i in 0..reps {
         let mut q = parts.clone();
-        let r = passes::advance(&k, sim.step + i, &sim.bed, None, &mut q);
+        let r = passes::advance(&k, sim.step + i, &sim.bed, None, &sim.feedback.wind_ratio, &mut q);
         c.particle_steps += r.counters.particle_steps;
         if i == reps - 1 {
             parts = q;
@@ -85,7 +85,7 @@ fn main() {
     let mut pool = sim.particles.clone();
     let mut pending = vec![0u32; k.cell_count as usize];
     for i in 0..reps {
-        passes::entrain(&k, sim.step + i, &mut bed, &mut pool, &mut pending, None, &mut c);
+        passes::entrain(&k, sim.step + i, &mut bed, &mut pool, &mut pending, None, &sim.feedback, &mut c);
     }
     let s = t.elapsed().as_secs_f64();
     println!("entrain:                  {:7.1} µs per step ({:.0} M cells/s)", s / reps as f64 * 1e6, k.cell_count as f64 * reps as f64 / s / 1e6);

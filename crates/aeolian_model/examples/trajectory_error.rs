@@ -9,7 +9,7 @@ fn hop(k: &KernelParams, d: f32, v0: f32, dt: f32) -> f32 {
     let a = 40f32.to_radians();
     let (mut p, mut v) = ([0.0f32, 0.0, d], [v0 * a.cos(), 0.0, v0 * a.sin()]);
     for _ in 0..10_000_000 {
-        let (p1, v1) = kernel::flight_step(k, p, v, &kernel::WindEnv::bare(k, 0.0), dt);
+        let (p1, v1) = kernel::flight_step(k, &k.wind_ratio, p, v, &kernel::WindEnv::bare(k, 0.0), dt);
         if !(p1[2] > d) && v1[2] < 0.0 {
             let f = (p[2] - d) / (p[2] - p1[2]);
             return p[0] + f * (p1[0] - p[0]);

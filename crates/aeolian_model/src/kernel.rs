@@ -100,8 +100,14 @@ pub struct KernelParams {
     pub open_edges: u32,
     /// Expected incoming grains per step across the upwind edges (open edges; 0 = none).
     pub inflow_per_step: f32,
-    /// Wind-speed ratio U_fed/U_undisturbed at the profile heights z_j = FEEDBACK_Z_MIN_M ×
-    /// FEEDBACK_BIN_RATIO^j (1 everywhere without feedback); updated every step.
+    /// Wind-feedback tiles along x and y (1 × 1: the field's mean), and tiles per metre.
+    pub fb_tiles_x: u32,
+    pub fb_tiles_y: u32,
+    pub fb_scale_x: f32,
+    pub fb_scale_y: f32,
+    /// Initial wind-speed ratio U_fed/U_undisturbed at the profile heights z_j =
+    /// FEEDBACK_Z_MIN_M × FEEDBACK_BIN_RATIO^j (1). The live ratios are per feedback tile
+    /// (`feedback::FeedbackState::wind_ratio`; the GPU's stats buffer).
     pub wind_ratio: [f32; FEEDBACK_BINS],
 }
 
@@ -140,28 +146,69 @@ pub fn feedback_bin(z: f32) -> usize {
     (floor(t) as usize).min(FEEDBACK_BINS - 1)
 }
 
-/// The wind-speed ratio at height `z`, interpolated linearly in ln z between the edges.
-#[inline]
-pub fn wind_ratio_at(k: &KernelParams, z: f32) -> f32 {
-    if z <= FEEDBACK_Z_MIN_M {
-        return k.wind_ratio[0];
-    }
-    wind_ratio_at_ln(k, z.ln())
+/// Where a point sits among the wind-feedback tiles: the four tiles around it (periodic
+/// wrap, or clamped at open edges) and their bilinear weights between tile centres.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FeedbackAt {
+    pub tile: [u32; 4],
+    pub w: [f32; 4],
 }
 
-/// [`wind_ratio_at`] from ln z (for z above the first edge).
+impl FeedbackAt {
+    /// The one tile of a mean-field feedback.
+    pub const SINGLE: Self = Self { tile: [0; 4], w: [1.0, 0.0, 0.0, 0.0] };
+}
+
 #[inline]
-pub fn wind_ratio_at_ln(k: &KernelParams, ln_z: f32) -> f32 {
+fn tile_index(k: &KernelParams, i: i32, n: i32) -> u32 {
+    (if k.open_edges == 1 { i.clamp(0, n - 1) } else { crate::passes::wrap_index(i, n) }) as u32
+}
+
+/// [`FeedbackAt`] of the horizontal point (x, y) (inside the field).
+#[inline]
+pub fn feedback_at(k: &KernelParams, x: f32, y: f32) -> FeedbackAt {
+    if k.fb_tiles_x * k.fb_tiles_y == 1 {
+        return FeedbackAt::SINGLE;
+    }
+    let (nx, ny) = (k.fb_tiles_x as i32, k.fb_tiles_y as i32);
+    let fx = x * k.fb_scale_x - 0.5;
+    let fy = y * k.fb_scale_y - 0.5;
+    let (ix, iy) = (floor(fx), floor(fy));
+    let (tx, ty) = (fx - ix, fy - iy);
+    let (ix, iy) = (ix as i32, iy as i32);
+    let (x0, x1) = (tile_index(k, ix, nx), tile_index(k, ix + 1, nx));
+    let (y0, y1) = (tile_index(k, iy, ny) * nx as u32, tile_index(k, iy + 1, ny) * nx as u32);
+    FeedbackAt { tile: [y0 + x0, y0 + x1, y1 + x0, y1 + x1], w: [(1.0 - tx) * (1.0 - ty), tx * (1.0 - ty), (1.0 - tx) * ty, tx * ty] }
+}
+
+/// The tile a point lies in (where a grain's drag is counted).
+#[inline]
+pub fn feedback_tile(k: &KernelParams, x: f32, y: f32) -> usize {
+    let tx = floor(x * k.fb_scale_x).clamp(0.0, (k.fb_tiles_x - 1) as f32) as u32;
+    let ty = floor(y * k.fb_scale_y).clamp(0.0, (k.fb_tiles_y - 1) as f32) as u32;
+    (ty * k.fb_tiles_x + tx) as usize
+}
+
+/// The wind-speed ratio at ln z for a grain at `fa`, from the per-tile ratio table `ratios`
+/// (tile t's bins at t × FEEDBACK_BINS): linear in ln z between the bin edges, bilinear
+/// between tile centres.
+#[inline]
+pub fn wind_ratio_at_ln(ratios: &[f32], fa: &FeedbackAt, ln_z: f32) -> f32 {
     let t = (ln_z - FEEDBACK_Z_MIN_M.ln()) * (1.0 / FEEDBACK_BIN_RATIO.ln());
-    if t <= 0.0 {
-        return k.wind_ratio[0];
+    let (i, f) = if t <= 0.0 {
+        (0, 0.0)
+    } else {
+        let j = floor(t);
+        if j >= (FEEDBACK_BINS - 1) as f32 { (FEEDBACK_BINS - 1, 0.0) } else { (j as usize, t - j) }
+    };
+    let at = |tile: u32| {
+        let b = tile as usize * FEEDBACK_BINS + i;
+        if f == 0.0 { ratios[b] } else { ratios[b] + f * (ratios[b + 1] - ratios[b]) }
+    };
+    if ratios.len() == FEEDBACK_BINS {
+        return at(0);
     }
-    let j = floor(t);
-    if j >= (FEEDBACK_BINS - 1) as f32 {
-        return k.wind_ratio[FEEDBACK_BINS - 1];
-    }
-    let i = j as usize;
-    k.wind_ratio[i] + (t - j) * (k.wind_ratio[i + 1] - k.wind_ratio[i])
+    at(fa.tile[0]) * fa.w[0] + at(fa.tile[1]) * fa.w[1] + at(fa.tile[2]) * fa.w[2] + at(fa.tile[3]) * fa.w[3]
 }
 
 /// Entries and spacing of the drag table f(Re) = C_D(Re)·Re (Cheng), Re in [0, 1023.75].
@@ -265,7 +312,8 @@ impl KernelParams {
             u_star: p.friction_velocity_m_s as f32,
             air_density: m.air_density_kg_m3 as f32,
             fluid_threshold: p.threshold() as f32,
-            feedback_tau_scale: (p.quantum_mass_kg() * 1.0e-6
+            // Per tile: the tile's area is the field's over the tile count.
+            feedback_tau_scale: (p.quantum_mass_kg() * 1.0e-6 * (p.feedback_tiles().0 * p.feedback_tiles().1) as f64
                 / (p.dt_s * p.width as f64 * p.height as f64 * p.cell_size_m * p.cell_size_m)) as f32,
             feedback_alpha: (p.dt_s / a.feedback_relaxation_s).min(1.0) as f32,
             ln_z0: (p.z0() as f32).ln(),
@@ -278,6 +326,10 @@ impl KernelParams {
             },
             rebound_lateral_spread: a.rebound_lateral_spread_deg.to_radians() as f32,
             quanta_per_grain: a.morphological_acceleration,
+            fb_tiles_x: p.feedback_tiles().0,
+            fb_tiles_y: p.feedback_tiles().1,
+            fb_scale_x: (p.feedback_tiles().0 as f64 / (p.width as f64 * p.cell_size_m)) as f32,
+            fb_scale_y: (p.feedback_tiles().1 as f64 / (p.height as f64 * p.cell_size_m)) as f32,
             open_edges: u32::from(a.edges == crate::params::Edges::Open),
             inflow_per_step: p.inflow_grains_per_step().min(1.0e9) as f32,
             wind_ratio: [1.0; FEEDBACK_BINS],
@@ -323,28 +375,36 @@ pub struct WindEnv {
     pub z0: f32,
     /// ln z0.
     pub ln_z0: f32,
+    /// Where the grain is among the feedback tiles.
+    pub fb: FeedbackAt,
 }
 
 impl WindEnv {
     /// Uniform wind over a bed at `z_bed`.
     pub fn bare(k: &KernelParams, z_bed: f32) -> Self {
-        Self { z_bed, factor: 1.0, z0: k.z0, ln_z0: k.ln_z0 }
+        Self { z_bed, factor: 1.0, z0: k.z0, ln_z0: k.ln_z0, fb: FeedbackAt::SINGLE }
     }
 
     /// The wind over a bed at `z_bed` with a local speed factor and roughness length.
     pub fn local(z_bed: f32, factor: f32, z0: f32) -> Self {
-        Self { z_bed, factor, z0, ln_z0: z0.ln() }
+        Self { z_bed, factor, z0, ln_z0: z0.ln(), fb: FeedbackAt::SINGLE }
+    }
+
+    /// The same air at a place among the feedback tiles.
+    pub fn at(self, fb: FeedbackAt) -> Self {
+        Self { fb, ..self }
     }
 }
 
 /// Log-profile wind speed at height `z` above the bed; zero at and below z0. One log serves
-/// the profile and the feedback ratio.
+/// the profile and the feedback ratio (`ratios`: the per-tile table, see
+/// [`wind_ratio_at_ln`]).
 #[inline]
-pub fn wind_speed(k: &KernelParams, env: &WindEnv, z: f32) -> f32 {
+pub fn wind_speed(k: &KernelParams, ratios: &[f32], env: &WindEnv, z: f32) -> f32 {
     if z > env.z0 {
         let ln_z = z.ln();
         let u = env.factor * k.u_star_over_kappa * (ln_z - env.ln_z0);
-        if k.feedback == 1 { u * wind_ratio_at_ln(k, ln_z) } else { u }
+        if k.feedback == 1 { u * wind_ratio_at_ln(ratios, &env.fb, ln_z) } else { u }
     } else {
         0.0
     }
@@ -352,8 +412,8 @@ pub fn wind_speed(k: &KernelParams, env: &WindEnv, z: f32) -> f32 {
 
 /// Wind vector at height `z` above the bed (horizontal, along the wind direction).
 #[inline]
-pub fn wind_at(k: &KernelParams, env: &WindEnv, z: f32) -> V3 {
-    let u = wind_speed(k, env, z);
+pub fn wind_at(k: &KernelParams, ratios: &[f32], env: &WindEnv, z: f32) -> V3 {
+    let u = wind_speed(k, ratios, env, z);
     [u * k.wind_dir_x, u * k.wind_dir_y, 0.0]
 }
 
@@ -410,17 +470,17 @@ pub fn phi_psi(x: f32) -> (f32, f32) {
 
 /// Advances one grain by `dt` in the air `env` (the wind is measured from `env.z_bed`).
 /// Returns the new position and velocity.
-pub fn flight_step(k: &KernelParams, p: V3, v: V3, env: &WindEnv, dt: f32) -> (V3, V3) {
+pub fn flight_step(k: &KernelParams, ratios: &[f32], p: V3, v: V3, env: &WindEnv, dt: f32) -> (V3, V3) {
     let z_bed = env.z_bed;
     match k.integrator {
         0 => {
             // Paper eq. 3a/3b.
-            let a = accel(k, v, wind_at(k, env, p[2] - z_bed));
+            let a = accel(k, v, wind_at(k, ratios, env, p[2] - z_bed));
             let v1 = add(v, scale(a, dt));
             (add(p, scale(v1, dt)), v1)
         }
         2 => {
-            let f = |pp: V3, vv: V3| accel(k, vv, wind_at(k, env, pp[2] - z_bed));
+            let f = |pp: V3, vv: V3| accel(k, vv, wind_at(k, ratios, env, pp[2] - z_bed));
             let a1 = f(p, v);
             let (p2, v2) = (add(p, scale(v, 0.5 * dt)), add(v, scale(a1, 0.5 * dt)));
             let a2 = f(p2, v2);
@@ -436,7 +496,7 @@ pub fn flight_step(k: &KernelParams, p: V3, v: V3, env: &WindEnv, dt: f32) -> (V
             // Exponential step: wind frozen at the predicted mid-step height, drag rate frozen
             // at the current relative speed; exact solution of dv/dt = (U − v)/τ + g.
             let z_mid = p[2] - z_bed + 0.5 * v[2] * dt;
-            let u = wind_at(k, env, z_mid);
+            let u = wind_at(k, ratios, env, z_mid);
             let rate = drag_rate(k, length(sub(u, v)));
             let x = rate * dt;
             let (phi, psi) = phi_psi(x);
@@ -473,7 +533,7 @@ pub fn reference_hop(k: &KernelParams, d: f32, v0: f32, dt: f32) -> Option<[f64;
     let (mut p, mut v) = ([0.0f32, 0.0, d], [v0 * a.cos(), 0.0, v0 * a.sin()]);
     let (mut t, mut peak) = (0.0f64, d);
     loop {
-        let (p1, v1) = flight_step(k, p, v, &WindEnv::bare(k, 0.0), dt);
+        let (p1, v1) = flight_step(k, &k.wind_ratio, p, v, &WindEnv::bare(k, 0.0), dt);
         if !p1.iter().chain(v1.iter()).all(|x| x.is_finite()) || t > 10.0 {
             return None;
         }
@@ -508,7 +568,7 @@ mod tests {
                 let k = params(d, 0.0, integ);
                 let (mut p, mut v) = ([0.0f32, 0.0, 100.0], [0.0f32; 3]);
                 for _ in 0..1000 {
-                    (p, v) = flight_step(&k, p, v, &WindEnv::bare(&k, 0.0), 1e-3);
+                    (p, v) = flight_step(&k, &k.wind_ratio, p, v, &WindEnv::bare(&k, 0.0), 1e-3);
                 }
                 let s = length(v);
                 assert!((s - ws).abs() / ws < 0.02, "{integ:?} d={d}: {s} vs {ws}");
@@ -537,7 +597,7 @@ mod tests {
         for dt in [1e-5f32, 1e-3, 0.1, 1.0, 10.0] {
             let (mut p, mut v) = ([0.0f32, 0.0, 0.01], [50.0f32, 0.0, 20.0]);
             for _ in 0..100 {
-                (p, v) = flight_step(&k, p, v, &WindEnv::bare(&k, 0.0), dt);
+                (p, v) = flight_step(&k, &k.wind_ratio, p, v, &WindEnv::bare(&k, 0.0), dt);
                 assert!(p.iter().chain(v.iter()).all(|x| x.is_finite()), "dt={dt}");
                 // Never faster than the wind plus free fall over the step allows.
                 assert!(length(v) < 1e4);

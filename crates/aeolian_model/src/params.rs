@@ -138,6 +138,13 @@ pub struct AdvancedParams {
     pub wind_feedback: bool,
     /// Time constant over which the feedback's grain-borne stress is averaged, s.
     pub feedback_relaxation_s: f64,
+    /// Side of the wind-feedback tiles, m: the feedback is resolved per tile (at most 16 per
+    /// axis; bilinear between tile centres), so sheltered and open sand, and a flux growing
+    /// from an open edge, each brake their own wind. 0 (the default) = one tile, the field's
+    /// mean. Set it (0.25 m) on fields with open edges: with the mean field a flux growing
+    /// from an open edge never saturates (docs/validation.md, "Saturation length"). Not the
+    /// default yet: it weakens the lee deposit behind a tussock (docs/validation.md).
+    pub feedback_tile_m: f64,
     /// Run the collapse every this many steps (1 = every step).
     pub collapse_interval_steps: u32,
     /// Collapse iterations each time it runs.
@@ -189,6 +196,7 @@ impl Default for AdvancedParams {
             morphological_acceleration: 1,
             wind_feedback: true,
             feedback_relaxation_s: 0.1,
+            feedback_tile_m: 0.0,
             collapse_interval_steps: 10,
             collapse_iterations: 1,
             entrain_groups: 4096,
@@ -324,6 +332,7 @@ impl SandParams {
         check_range("advanced.rebound_lateral_spread_deg", a.rebound_lateral_spread_deg, 0.0, false, 180.0)?;
         check_range("advanced.rest_roll_length_grains", a.rest_roll_length_grains, 0.0, false, 1.0e4)?;
         check_range("advanced.feedback_relaxation_s", a.feedback_relaxation_s, 0.0, true, 1.0e3)?;
+        check_range("advanced.feedback_tile_m", a.feedback_tile_m, 0.0, false, 1.0e6)?;
         if a.morphological_acceleration == 0 || a.morphological_acceleration > 1000 {
             return Err(err("advanced.morphological_acceleration", format!("must be in [1, 1000], got {}", a.morphological_acceleration)));
         }
@@ -391,6 +400,17 @@ impl SandParams {
         let (lx, ly) = (self.width as f64 * self.cell_size_m, self.height as f64 * self.cell_size_m);
         let across = ly * dir.cos().abs() + lx * dir.sin().abs();
         self.advanced.inflow_flux_kg_m_s * across * self.dt_s / self.quantum_mass_kg()
+    }
+
+    /// Wind-feedback tiles along x and y: ⌈side / feedback_tile_m⌉, 1 to 16 (1 × 1 with the
+    /// feedback off or `feedback_tile_m` = 0).
+    pub fn feedback_tiles(&self) -> (u32, u32) {
+        let a = &self.advanced;
+        if !a.wind_feedback || !(a.feedback_tile_m > 0.0) {
+            return (1, 1);
+        }
+        let n = |cells: u32| ((cells as f64 * self.cell_size_m / a.feedback_tile_m).ceil() as u32).clamp(1, crate::feedback::MAX_TILES_PER_AXIS);
+        (n(self.width), n(self.height))
     }
 
     /// Effective number of entrainment groups: never more than cells or pool slots.

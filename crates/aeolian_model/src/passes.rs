@@ -4,6 +4,7 @@
 //! and the same counter-based random numbers.
 
 use crate::bed::SandBed;
+use crate::feedback::FeedbackState;
 use crate::kernel::{self, KernelParams, WindEnv, V3, COLLAPSE_DEN, COLLAPSE_W_AXIS, COLLAPSE_W_DIAG};
 use crate::vegetation::WindField;
 use crate::rng::{hash4, unit_open0};
@@ -445,14 +446,15 @@ pub const IMPACT_POINT_UNITS: f32 = 1024.0;
 /// weighted sums of the impact points' x and y within the cell (in 1/1024 cell), so ejecta
 /// leave from where the grains hit, not from anywhere in the cell. Returns true if any
 /// grain launched.
-pub fn entrain(k: &KernelParams, step: u32, bed: &mut SandBed, parts: &mut [Particle], pending: &mut [u32], veg: Option<&WindField>, c: &mut Counters) -> bool {
+#[allow(clippy::too_many_arguments)]
+pub fn entrain(k: &KernelParams, step: u32, bed: &mut SandBed, parts: &mut [Particle], pending: &mut [u32], veg: Option<&WindField>, fb: &FeedbackState, c: &mut Counters) -> bool {
     let wind = k.launch_prob > 0.0 && k.launch_speed >= k.rest_speed;
     let eject = k.splash_model == 1 && pending[..k.cell_count as usize].iter().any(|&n| n > 0);
     let inflow = inflow_count(k, step);
     if !wind && !eject && inflow == 0 {
         return false;
     }
-    let mut view = GroupView { bed, parts, pending, veg: veg.filter(|_| k.vegetation == 1) };
+    let mut view = GroupView { bed, parts, pending, veg: veg.filter(|_| k.vegetation == 1), fb };
     // Sequential: measured faster than a rayon split (96 vs 164 µs per Demo-1 step), since a
     // group's work is one or two hashes.
     let mut any = false;
@@ -480,6 +482,19 @@ struct GroupView<'a> {
     parts: &'a mut [Particle],
     pending: &'a mut [u32],
     veg: Option<&'a WindField>,
+    fb: &'a FeedbackState,
+}
+
+/// With tiled wind feedback, whether `cell` may launch aerodynamically: the bed fluid shear
+/// between tile centres, at the cell centre, exceeds the fluid threshold. (One tile: the
+/// field's gate, applied as a zero launch rate.)
+#[inline]
+fn launch_gate_open(k: &KernelParams, fb: &FeedbackState, cell: usize) -> bool {
+    if k.feedback != 1 || k.fb_tiles_x * k.fb_tiles_y == 1 {
+        return true;
+    }
+    let (cx, cy) = ((cell as u32 % k.width) as f32, (cell as u32 / k.width) as f32);
+    fb.launch_open_at(k, (cx + 0.5) * k.cell_size, (cy + 0.5) * k.cell_size)
 }
 
 /// Why a launch did or did not happen.
@@ -559,6 +574,9 @@ fn entrain_group(k: &KernelParams, step: u32, g: u32, view: &mut GroupView, ejec
             let cell = (g + i * gc) as usize;
             let n = n_full.min(k.max_launches_per_cell);
             c.throttled += (n_full - n) as u64;
+            if !launch_gate_open(k, view.fb, cell) {
+                continue;
+            }
             for _ in 0..n {
                 let r = launch_one(k, step, g, cell, nslots, &mut st, view, None);
                 any |= count(r, c);
@@ -576,6 +594,9 @@ fn entrain_group(k: &KernelParams, step: u32, g: u32, view: &mut GroupView, ejec
                 break;
             }
             let cell = (g + i as u32 * gc) as usize;
+            if !launch_gate_open(k, view.fb, cell) {
+                continue;
+            }
             let r = launch_one(k, step, g, cell, nslots, &mut st, view, None);
             any |= count(r, c);
         }
@@ -609,7 +630,9 @@ fn launch_one(k: &KernelParams, step: u32, g: u32, cell: usize, nslots: u32, st:
         if r(4) > ratio {
             return Launch::None;
         }
-        speed = k.launch_speed_factor * kernel::wind_speed(k, &WindEnv::local(0.0, factor, z0), k.reference_height);
+        let (cx, cy) = ((cell as u32 % k.width) as f32, (cell as u32 / k.width) as f32);
+        let fa = kernel::feedback_at(k, (cx + 0.5) * k.cell_size, (cy + 0.5) * k.cell_size);
+        speed = k.launch_speed_factor * kernel::wind_speed(k, &view.fb.wind_ratio, &WindEnv::local(0.0, factor, z0).at(fa), k.reference_height);
         if !(speed >= k.rest_speed) {
             return Launch::None;
         }
@@ -676,7 +699,7 @@ fn inflow_one(k: &KernelParams, step: u32, g: u32, nslots: u32, st: &mut GroupSt
 }
 
 /// What one [`advance`] produced besides the moved grains.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug)]
 pub struct AdvanceOutput {
     pub counters: Counters,
     /// Slots that came to rest, for [`deposit`].
@@ -685,12 +708,19 @@ pub struct AdvanceOutput {
     /// splash), for the next [`entrain`].
     pub ejecta: Vec<(u32, u32, u32, u32)>,
     /// Σ over grains of the downwind velocity gained in flight this step (drag), in
-    /// [`kernel::drag_units`], by the grain's height bin ([`kernel::feedback_bin`]): the
-    /// momentum the grains took from the wind, per grain mass. Integer, so sums are exact.
-    pub drag_dv: [i64; kernel::FEEDBACK_BINS],
+    /// [`kernel::drag_units`], by the grain's feedback tile and height bin
+    /// (tile × FEEDBACK_BINS + [`kernel::feedback_bin`]): the momentum the grains took from
+    /// the wind, per grain mass. Integer, so sums are exact.
+    pub drag_dv: Vec<i64>,
 }
 
 impl AdvanceOutput {
+    /// Nothing yet, with drag sums for the feedback tiles of `k`.
+    pub fn new(k: &KernelParams) -> Self {
+        let n = (k.fb_tiles_x * k.fb_tiles_y) as usize * kernel::FEEDBACK_BINS;
+        Self { counters: Counters::default(), resting: Vec::new(), ejecta: Vec::new(), drag_dv: vec![0; n] }
+    }
+
     /// Adds the ejecta requests into the per-cell pending counts (order-independent sums,
     /// as the GPU's atomics).
     pub fn add_ejecta_to(&self, pending: &mut [u32]) {
@@ -705,17 +735,17 @@ impl AdvanceOutput {
 
 /// Flight, landing, rebound/splash for every airborne grain (parallel over slots; reads the
 /// bed only).
-pub fn advance(k: &KernelParams, step: u32, bed: &SandBed, veg: Option<&WindField>, parts: &mut [Particle]) -> AdvanceOutput {
+pub fn advance(k: &KernelParams, step: u32, bed: &SandBed, veg: Option<&WindField>, ratios: &[f32], parts: &mut [Particle]) -> AdvanceOutput {
     let veg = veg.filter(|_| k.vegetation == 1);
     const CHUNK: usize = 4096;
     parts
         .par_chunks_mut(CHUNK)
         .enumerate()
         .map(|(ci, chunk)| {
-            let mut out = AdvanceOutput::default();
+            let mut out = AdvanceOutput::new(k);
             for (o, p) in chunk.iter_mut().enumerate() {
                 if p.flags == AIRBORNE {
-                    let (e, dv, bin) = advance_one(k, step, bed, veg, p, &mut out.counters);
+                    let (e, dv, bin) = advance_one(k, step, bed, veg, ratios, p, &mut out.counters);
                     if let Some(e) = e {
                         out.ejecta.push(e);
                     }
@@ -727,7 +757,7 @@ pub fn advance(k: &KernelParams, step: u32, bed: &SandBed, veg: Option<&WindFiel
             }
             out
         })
-        .reduce(AdvanceOutput::default, |mut a, b| {
+        .reduce(|| AdvanceOutput::new(k), |mut a, b| {
             a.counters.add(&b.counters);
             a.resting.extend(b.resting);
             a.ejecta.extend(b.ejecta);
@@ -743,13 +773,15 @@ pub fn advance(k: &KernelParams, step: u32, bed: &SandBed, veg: Option<&WindFiel
 /// A step that ends below the bed is cut at the crossing (linear interpolation within the
 /// step), so where a grain lands does not depend on dt to first order. Returns the
 /// (cell, count) of ejecta the landing asks for, if any, and the downwind velocity the grain
-/// gained in flight (drag only, before any impact), m s⁻¹, with the height bin it was at.
-pub fn advance_one(k: &KernelParams, step: u32, bed: &SandBed, veg: Option<&WindField>, p: &mut Particle, c: &mut Counters) -> (Option<(u32, u32, u32, u32)>, f32, usize) {
+/// gained in flight (drag only, before any impact), m s⁻¹, with the feedback tile and height
+/// bin it was at (tile × FEEDBACK_BINS + bin). `ratios`: the feedback's per-tile wind ratios.
+pub fn advance_one(k: &KernelParams, step: u32, bed: &SandBed, veg: Option<&WindField>, ratios: &[f32], p: &mut Particle, c: &mut Counters) -> (Option<(u32, u32, u32, u32)>, f32, usize) {
     c.particle_steps += 1;
     let (p0, v0) = (p.pos, p.vel);
     let c0 = cell_of(k, p0);
     let zc0 = surface_m(k, bed, c0);
-    let (mut p1, mut v1) = kernel::flight_step(k, p0, v0, &env_of(k, bed, veg, c0), k.dt);
+    let env = env_of(k, bed, veg, c0).at(kernel::feedback_at(k, p0[0], p0[1]));
+    let (mut p1, mut v1) = kernel::flight_step(k, ratios, p0, v0, &env, k.dt);
     if !p1.iter().chain(v1.iter()).all(|x| x.is_finite()) {
         // Keep the sand: rest where the grain last was.
         c.nonfinite += 1;
@@ -757,7 +789,7 @@ pub fn advance_one(k: &KernelParams, step: u32, bed: &SandBed, veg: Option<&Wind
         return (None, 0.0, 0);
     }
     let drag_dv = (v1[0] - v0[0]) * k.wind_dir_x + (v1[1] - v0[1]) * k.wind_dir_y;
-    let bin = kernel::feedback_bin(0.5 * (p0[2] + p1[2]) - zc0);
+    let bin = kernel::feedback_tile(k, p0[0], p0[1]) * kernel::FEEDBACK_BINS + kernel::feedback_bin(0.5 * (p0[2] + p1[2]) - zc0);
     let mut w1 = [fold(k, p1[0], k.domain_x), fold(k, p1[1], k.domain_y), p1[2]];
     if let Some(f) = veg {
         let cw = cell_of(k, w1);

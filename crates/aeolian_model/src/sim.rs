@@ -2,6 +2,7 @@
 //! and the CPU backend that steps the CPU twins.
 
 use crate::bed::SandBed;
+pub use crate::feedback::FeedbackState;
 use crate::kernel::{self, KernelParams};
 use crate::params::{ParamError, SandParams};
 use crate::passes::{self, Counters, Impact, Particle};
@@ -87,7 +88,7 @@ pub fn transport_length(k: &KernelParams, chains: u32) -> f64 {
         let (mut p, mut v) = ([0.0f32; 3], passes::launch_velocity(k, k.launch_speed, r(2), r(3)));
         let mut step = 0u32;
         loop {
-            let (mut p1, mut v1) = kernel::flight_step(k, p, v, &kernel::WindEnv::bare(k, 0.0), k.dt);
+            let (mut p1, mut v1) = kernel::flight_step(k, &k.wind_ratio, p, v, &kernel::WindEnv::bare(k, 0.0), k.dt);
             if !p1.iter().chain(v1.iter()).all(|x| x.is_finite()) {
                 break;
             }
@@ -119,54 +120,6 @@ pub fn transport_length(k: &KernelParams, chains: u32) -> f64 {
     total / chains.max(1) as f64
 }
 
-/// Owen's wind feedback, mean field over the domain (Anderson & Haff 1991; Kok & Renno 2009
-/// resolve it in height the same way): grains in height bin i take momentum from the air at
-/// the rate τ_i (Pa, averaged over `feedback_relaxation_s`); the fluid stress across height
-/// z is τ_f(z) = ρa u*² − Σ_{bins at and above z} τ_i, and the wind is integrated up from the
-/// bed with dU/dz = √(τ_f/ρa)/(κ z). Grains then fly in U_undisturbed(z) × ratio(z).
-/// Aerodynamic entrainment stops while the bed's fluid shear is below the fluid threshold.
-/// f32 maths in the order of the WGSL `end_step` twin.
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct FeedbackState {
-    /// Smoothed grain-borne stress per height bin, Pa.
-    pub tau_bins: [f32; kernel::FEEDBACK_BINS],
-    /// Fluid shear velocity at the bed, m s⁻¹ (u* when no grains fly).
-    pub bed_shear_velocity_m_s: f32,
-    /// Aerodynamic launches allowed (bed fluid shear above the fluid threshold).
-    pub open: bool,
-}
-
-impl FeedbackState {
-    /// Folds one step's drag sums into the averages and rewrites the kernel's wind ratios.
-    pub fn step(&mut self, k: &mut KernelParams, drag: &[i64; kernel::FEEDBACK_BINS]) {
-        for (t, &d) in self.tau_bins.iter_mut().zip(drag) {
-            // The GPU reads the sum as (hi, lo) words: f32(i32(hi)) × 2³² + f32(lo).
-            let (hi, lo) = ((d >> 32) as i32, d as u32);
-            let sum = hi as f32 * 4_294_967_296.0 + lo as f32;
-            *t += k.feedback_alpha * (sum * k.feedback_tau_scale - *t);
-        }
-        let tau = k.air_density * k.u_star * k.u_star;
-        let kappa = physics::KARMAN as f32;
-        let mut above = 0.0f32;
-        let mut uf = [0.0f32; kernel::FEEDBACK_BINS];
-        for i in (0..kernel::FEEDBACK_BINS).rev() {
-            above += self.tau_bins[i].max(0.0);
-            uf[i] = ((tau - above).max(1.0e-6 * tau) / k.air_density).sqrt();
-        }
-        self.bed_shear_velocity_m_s = uf[0];
-        let ln_r = kernel::FEEDBACK_BIN_RATIO.ln();
-        let mut z = kernel::FEEDBACK_Z_MIN_M;
-        let mut u = if z > k.z0 { (uf[0] / kappa) * (z / k.z0).ln() } else { 0.0 };
-        for (i, &ufi) in uf.iter().enumerate() {
-            let base = if z > k.z0 { (k.u_star / kappa) * (z / k.z0).ln() } else { 0.0 };
-            k.wind_ratio[i] = if base > 0.0 { u / base } else { ufi / k.u_star.max(1.0e-12) };
-            u += (ufi / kappa) * ln_r;
-            z *= kernel::FEEDBACK_BIN_RATIO;
-        }
-        self.open = uf[0] > k.fluid_threshold;
-    }
-}
-
 /// The CPU backend: the same passes as the GPU, on both cores where it pays.
 pub struct CpuSimulation {
     pub setup: RunSetup,
@@ -177,7 +130,7 @@ pub struct CpuSimulation {
     pub step: u32,
     /// Baked plants (None without plants; see [`CpuSimulation::set_plants`]).
     pub vegetation: Option<WindField>,
-    /// Wind feedback state (grain-borne stress per height bin).
+    /// Wind feedback state (grain-borne stress per tile and height bin).
     pub feedback: FeedbackState,
     /// Ejecta asked for by the last step's impacts, per cell, then the ejecta-weighted sums of
     /// their impact points (x, then y) in 1/1024 cell (literature splash; three blocks).
@@ -190,7 +143,8 @@ impl CpuSimulation {
     pub fn new(params: &SandParams, bed: SandBed) -> Result<Self, ParamError> {
         let setup = RunSetup::new(params, &bed)?;
         let cap = params.max_particles as usize;
-        Ok(Self { setup, bed, particles: vec![Particle::default(); cap], counters: Counters::default(), step: 0, vegetation: None, feedback: FeedbackState::default(), pending_ejecta: vec![0; 3 * params.cell_count()], collapse_dirty: true, delta: Vec::new() })
+        let feedback = FeedbackState::new(&setup.kernel);
+        Ok(Self { setup, bed, particles: vec![Particle::default(); cap], counters: Counters::default(), step: 0, vegetation: None, feedback, pending_ejecta: vec![0; 3 * params.cell_count()], collapse_dirty: true, delta: Vec::new() })
     }
 
     /// Validates and bakes `plants` into the wind field; an empty or inert list removes it.
@@ -200,6 +154,7 @@ impl CpuSimulation {
         }
         self.vegetation = vegetation::bake(&self.setup.params, plants);
         apply_vegetation(&mut self.setup.kernel, self.vegetation.as_ref());
+        self.feedback.tile_factor = crate::feedback::tile_wind_factors(&self.setup.kernel, self.vegetation.as_ref());
         self.collapse_dirty = true;
         Ok(())
     }
@@ -240,12 +195,12 @@ impl CpuSimulation {
         let iters = self.setup.params.advanced.collapse_iterations;
         for _ in 0..n {
             let s = self.step;
-            if passes::entrain(&k, s, &mut self.bed, &mut self.particles, &mut self.pending_ejecta, self.vegetation.as_ref(), &mut self.counters) {
+            if passes::entrain(&k, s, &mut self.bed, &mut self.particles, &mut self.pending_ejecta, self.vegetation.as_ref(), &self.feedback, &mut self.counters) {
                 self.collapse_dirty = true;
             }
-            let mut drag = [0i64; kernel::FEEDBACK_BINS];
+            let mut drag = Vec::new();
             if self.counters.airborne() > 0 {
-                let out = passes::advance(&k, s, &self.bed, self.vegetation.as_ref(), &mut self.particles);
+                let out = passes::advance(&k, s, &self.bed, self.vegetation.as_ref(), &self.feedback.wind_ratio, &mut self.particles);
                 self.counters.add(&out.counters);
                 out.add_ejecta_to(&mut self.pending_ejecta);
                 drag = out.drag_dv;
@@ -271,13 +226,21 @@ impl CpuSimulation {
         }
     }
 
-    /// Owen's wind feedback: see [`FeedbackState`].
-    fn feedback(&mut self, drag: &[i64; kernel::FEEDBACK_BINS]) {
+    /// Owen's wind feedback: see [`FeedbackState`]. `drag` is empty after a step without
+    /// grains in flight.
+    fn feedback(&mut self, drag: &[i64]) {
         let k = &mut self.setup.kernel;
         if k.feedback != 1 {
             self.feedback.bed_shear_velocity_m_s = k.u_star;
             return;
         }
+        let zeros;
+        let drag = if drag.is_empty() {
+            zeros = vec![0i64; self.feedback.tau_bins.len() * kernel::FEEDBACK_BINS];
+            &zeros[..]
+        } else {
+            drag
+        };
         self.feedback.step(k, drag);
         k.launch_prob = if self.feedback.open { self.setup.calibration.launch_prob as f32 } else { 0.0 };
     }

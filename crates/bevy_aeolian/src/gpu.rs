@@ -68,7 +68,18 @@ const FEEDBACK_BINS: usize = aeolian_model::kernel::FEEDBACK_BINS;
 const S_SCULPT: usize = S_RATIO + FEEDBACK_BINS;
 /// The open-edge counters (inflow, outflow: 64-bit lo/hi), `passes::GPU_COUNTER_INDEX` 17–18.
 const S_OPEN: usize = S_SCULPT + 4;
-pub const STATS_WORDS: usize = S_OPEN + 4;
+/// The tiled wind feedback (`FB_*` in the shader), room for every tile count a field may have
+/// (so a live retune can change it): per tile and bin the drag sums (i64 lo/hi), the
+/// smoothed stresses and the wind ratios (f32 bits), then per tile the bed shear (f32 bits).
+/// Words 40..168 (the one-tile feedback before issue 13) are unused.
+const S_FB: usize = S_OPEN + 4;
+const FB_MAX_TILES: usize = aeolian_model::feedback::MAX_TILES;
+const FB_RATIO: usize = S_FB + 96 * FB_MAX_TILES;
+const FB_SHEAR: usize = S_FB + 128 * FB_MAX_TILES;
+/// Per tile, the mean baked wind factor (f32 bits; `feedback::tile_wind_factors`).
+const FB_FACTOR: usize = S_FB + 129 * FB_MAX_TILES;
+pub const STATS_WORDS: usize = S_FB + 130 * FB_MAX_TILES;
+const _: () = assert!(S_FB == 176 && FB_RATIO == 24752 && FB_SHEAR == 32944 && FB_FACTOR == 33200, "the shader's FB_* constants");
 const _: () = assert!(S_DIRTY < S_GATE, "counters overlap the feedback words");
 const _: () = assert!(2 * GPU_COUNTER_INDEX[16] + 2 == S_STEP && 2 * GPU_COUNTER_INDEX[17] == S_OPEN && 2 * GPU_COUNTER_INDEX[18] == S_OPEN + 2 && COUNTER_COUNT == 19, "stats layout");
 
@@ -232,8 +243,12 @@ impl GpuSandEngine {
         stats_init[S_DIRTY] = 1;
         stats_init[S_GATE] = 1;
         stats_init[S_BED_SHEAR] = k.u_star.to_bits();
-        for (i, r) in k.wind_ratio.iter().enumerate() {
-            stats_init[S_RATIO + i] = r.to_bits();
+        for t in 0..FB_MAX_TILES {
+            for (i, r) in k.wind_ratio.iter().enumerate() {
+                stats_init[FB_RATIO + t * FEEDBACK_BINS + i] = r.to_bits();
+            }
+            stats_init[FB_SHEAR + t] = k.u_star.to_bits();
+            stats_init[FB_FACTOR + t] = 1.0f32.to_bits();
         }
         let stats = init("aeolian stats", bytemuck::cast_slice(&stats_init), storage);
         let ejecta = init("aeolian pending ejecta", bytemuck::cast_slice(&vec![0u32; 3 * n as usize]), BufferUsages::STORAGE);
@@ -395,6 +410,8 @@ impl GpuSandEngine {
             queue.write_buffer(&self.plants, 0, bytemuck::cast_slice(&f.plants));
         }
         queue.write_buffer(&self.kernel_buf, 0, bytemuck::bytes_of(&self.setup.kernel));
+        let factors = aeolian_model::feedback::tile_wind_factors(&self.setup.kernel, field);
+        queue.write_buffer(&self.stats, (FB_FACTOR * 4) as u64, bytemuck::cast_slice(&factors));
         self.pipelines = self.shader.pipelines(device, Modes::of(&self.setup.kernel));
         // The wind-factor channel of the render field changed.
         self.heights_dirty = true;
@@ -660,14 +677,14 @@ pub fn decode_stats(bytes: &[u8], step: u64) -> GpuStats {
 /// code; as constants, those branches fold away when the pipeline is built (measured on
 /// lavapipe: advance −40 %, identical results).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Modes([u32; 7]);
+pub struct Modes([u32; 8]);
 
 impl Modes {
     /// The `override` names in `sand.wgsl`, in the order of the array.
-    pub const NAMES: [&'static str; 7] = ["INTEGRATOR", "DRAG_LAW", "DRAG_TABLE", "SPLASH_MODEL", "VEGETATION", "FEEDBACK", "OPEN_EDGES"];
+    pub const NAMES: [&'static str; 8] = ["INTEGRATOR", "DRAG_LAW", "DRAG_TABLE", "SPLASH_MODEL", "VEGETATION", "FEEDBACK", "OPEN_EDGES", "FB_TILED"];
 
     pub fn of(k: &KernelParams) -> Self {
-        Self([k.integrator, k.drag_law, k.use_drag_table, k.splash_model, k.vegetation, k.feedback, k.open_edges])
+        Self([k.integrator, k.drag_law, k.use_drag_table, k.splash_model, k.vegetation, k.feedback, k.open_edges, u32::from(k.fb_tiles_x * k.fb_tiles_y > 1)])
     }
 }
 

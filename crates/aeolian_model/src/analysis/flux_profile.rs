@@ -64,30 +64,57 @@ impl FluxProfile {
     }
 }
 
-/// Least-squares fit of q(x) = q_sat (1 − e^{−x/L}) (Sauermann et al. 2001's relaxation from
-/// zero flux): for each trial L (geometric grid, 1 mm – 100 m, 0.5 % steps) q_sat is linear,
-/// so the best pair is found exactly on the grid. Returns (q_sat, L, rms residual / q_sat).
-pub fn fit_saturation(profile: &[(f64, f64)]) -> (f64, f64, f64) {
-    let mut best = (0.0, 0.0, f64::INFINITY);
+/// The fitted relaxation of a flux profile towards saturation.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Relaxation {
+    /// Saturated flux, kg m⁻¹ s⁻¹.
+    pub q_sat: f64,
+    /// Flux at x = 0 (the inflow), kg m⁻¹ s⁻¹.
+    pub q0: f64,
+    /// Saturation length L, m.
+    pub length_m: f64,
+    /// rms residual / q_sat.
+    pub rms: f64,
+}
+
+/// Least-squares fit of q(x) = q_sat − (q_sat − q0) e^{−x/L} (the continuum models' relaxation
+/// ∂q/∂x = (q_sat − q)/L, Sauermann et al. 2001): for each trial L (geometric grid, 1 mm –
+/// 100 m, 0.5 % steps) the model is linear in (q_sat, q_sat − q0), so the best triple is found
+/// exactly on the grid.
+pub fn fit_relaxation(profile: &[(f64, f64)]) -> Relaxation {
+    let n = profile.len() as f64;
+    let mut best = Relaxation { q_sat: 0.0, q0: 0.0, length_m: 0.0, rms: f64::INFINITY };
+    let mut best_res = f64::INFINITY;
     let mut l = 1.0e-3;
     while l < 100.0 {
-        let (mut fq, mut ff) = (0.0, 0.0);
+        // q = a + b e, e = e^{−x/L}: normal equations of the two-parameter linear fit.
+        let (mut se, mut see, mut sq, mut sqe) = (0.0, 0.0, 0.0, 0.0);
         for &(x, q) in profile {
-            let f = 1.0 - (-x / l).exp();
-            fq += f * q;
-            ff += f * f;
+            let e = (-x / l).exp();
+            se += e;
+            see += e * e;
+            sq += q;
+            sqe += q * e;
         }
-        if ff > 0.0 {
-            let qs = fq / ff;
-            let res: f64 = profile.iter().map(|&(x, q)| (q - qs * (1.0 - (-x / l).exp())).powi(2)).sum();
-            if res < best.2 {
-                best = (qs, l, res);
+        let det = n * see - se * se;
+        if det.abs() > 1e-12 {
+            let b = (n * sqe - se * sq) / det;
+            let a = (sq - b * se) / n;
+            let res: f64 = profile.iter().map(|&(x, q)| (q - a - b * (-x / l).exp()).powi(2)).sum();
+            if res < best_res {
+                best_res = res;
+                best = Relaxation { q_sat: a, q0: a + b, length_m: l, rms: 0.0 };
             }
         }
         l *= 1.005;
     }
-    let rms = (best.2 / profile.len().max(1) as f64).sqrt();
-    (best.0, best.1, if best.0 > 0.0 { rms / best.0 } else { f64::INFINITY })
+    best.rms = if best.q_sat > 0.0 { (best_res / n.max(1.0)).sqrt() / best.q_sat } else { f64::INFINITY };
+    best
+}
+
+/// The first strip centre at which the flux reaches `fraction` of `q_sat` (None: never).
+pub fn fetch_to(profile: &[(f64, f64)], q_sat: f64, fraction: f64) -> Option<f64> {
+    profile.iter().find(|p| p.1 >= fraction * q_sat).map(|p| p.0)
 }
 
 #[cfg(test)]
@@ -96,13 +123,21 @@ mod tests {
 
     #[test]
     fn fit_recovers_a_known_saturation_length() {
-        let profile: Vec<(f64, f64)> = (0..80).map(|i| {
-            let x = 0.025 + i as f64 * 0.05;
-            (x, 0.02 * (1.0 - (-x / 0.7).exp()) * (1.0 + 0.02 * ((i * 7919) % 13) as f64 / 13.0 - 0.01))
-        }).collect();
-        let (qs, l, rms) = fit_saturation(&profile);
-        assert!((qs / 0.02 - 1.0).abs() < 0.02, "{qs}");
-        assert!((l / 0.7 - 1.0).abs() < 0.05, "{l}");
-        assert!(rms < 0.02);
+        for q0 in [0.0, 0.01] {
+            let profile: Vec<(f64, f64)> = (0..80)
+                .map(|i| {
+                    let x = 0.025 + i as f64 * 0.05;
+                    (x, (0.02 - (0.02 - q0) * (-x / 0.7).exp()) * (1.0 + 0.02 * ((i * 7919) % 13) as f64 / 13.0 - 0.01))
+                })
+                .collect();
+            let r = fit_relaxation(&profile);
+            assert!((r.q_sat / 0.02 - 1.0).abs() < 0.02, "{r:?}");
+            assert!((r.q0 - q0).abs() < 0.001, "{r:?}");
+            assert!((r.length_m / 0.7 - 1.0).abs() < 0.08, "{r:?}");
+            assert!(r.rms < 0.02);
+            // 90 % of saturation where (0.02 − q0) e^{−x/0.7} = 0.002.
+            let x90 = 0.7 * ((0.02 - q0) / 0.002f64).ln();
+            assert!(fetch_to(&profile, 0.02, 0.9).is_some_and(|x| (x - x90).abs() < 0.1), "{x90}");
+        }
     }
 }

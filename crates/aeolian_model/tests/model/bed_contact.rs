@@ -24,11 +24,11 @@ fn a_long_step_cannot_fly_through_a_one_cell_crest() {
     }
     // 2 mm up, four cells per step along +x: the end point (x ≈ 12.5 cells) is above the bed.
     let start = Particle { pos: [8.5 * dx, 2.0 * dx, 2e-3], flags: AIRBORNE, vel: [4.0 * dx / k.dt, 0.0, 0.0], key: 7 };
-    let end = kernel::flight_step(&k, start.pos, start.vel, &kernel::WindEnv::bare(&k, 0.0), k.dt).0;
+    let end = kernel::flight_step(&k, &k.wind_ratio, start.pos, start.vel, &kernel::WindEnv::bare(&k, 0.0), k.dt).0;
     assert!(end[0] > 12.0 * dx && end[2] > passes::surface_bilinear(&k, &bed, end[0], end[1]), "the test's premise: {end:?}");
     let mut p = start;
     let mut c = Counters::default();
-    passes::advance_one(&k, 0, &bed, None, &mut p, &mut c);
+    passes::advance_one(&k, 0, &bed, None, &k.wind_ratio, &mut p, &mut c);
     assert_eq!(c.impacts, 1, "the grain met the crest: {p:?}");
     assert!(p.pos[0] > 9.5 * dx && p.pos[0] < 10.5 * dx, "landed on the crest's upwind face: {p:?}");
     // The crossing lies on the bed it hit.
@@ -59,7 +59,7 @@ fn mean_roll_cells(roll_grains: f64) -> f64 {
         let from = passes::cell_of(&k, p.pos) as u32 % w;
         let mut c = Counters::default();
         for s in 0..50 {
-            passes::advance_one(&k, s, &bed, None, &mut p, &mut c);
+            passes::advance_one(&k, s, &bed, None, &k.wind_ratio, &mut p, &mut c);
             if p.flags == RESTING {
                 break;
             }
@@ -91,14 +91,14 @@ fn ejecta_leave_from_the_impact_point() {
     let mut parts = vec![Particle::default(); 4096];
     let v = [4.0f32, 0.0, -1.0];
     parts[0] = Particle { pos: [hit[0] - v[0] * 1e-4, hit[1], bed.surface_q(0) as f32 * k.quantum_m - v[2] * 1e-4], flags: AIRBORNE, vel: v, key: 3 };
-    let out = passes::advance(&k, 0, &bed, None, &mut parts);
+    let out = passes::advance(&k, 0, &bed, None, &k.wind_ratio, &mut parts);
     let asked: u32 = out.ejecta.iter().map(|e| e.1).sum();
     assert!(asked >= 1, "{out:?}");
     let mut pending = vec![0u32; 3 * 256];
     out.add_ejecta_to(&mut pending);
     parts[0] = Particle::default();
     let mut c = Counters::default();
-    passes::entrain(&k, 1, &mut bed, &mut parts, &mut pending, None, &mut c);
+    passes::entrain(&k, 1, &mut bed, &mut parts, &mut pending, None, &aeolian_model::feedback::FeedbackState::new(&k), &mut c);
     assert_eq!(c.ejections, asked as u64);
     for p in parts.iter().filter(|p| p.flags == AIRBORNE) {
         assert!((p.pos[0] - hit[0]).abs() < dx / 512.0 && (p.pos[1] - hit[1]).abs() < dx / 512.0, "ejectum at {:?}, impact at {hit:?}", p.pos);

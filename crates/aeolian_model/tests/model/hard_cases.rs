@@ -227,6 +227,7 @@ fn open_edges_with_plants_at_and_across_the_edges() {
         p.wind_direction_deg = dir;
         p.advanced.edges = Edges::Open;
         p.advanced.inflow_flux_kg_m_s = 0.02;
+        p.advanced.feedback_tile_m = 0.1;
         let lx = 0.40;
         let edge_plants = [
             plant(PlantKind::Trunk, 0.0, 0.12, 0.3, 0.06, 0.0),
@@ -247,7 +248,7 @@ fn open_edges_with_plants_at_and_across_the_edges() {
 }
 
 /// Property test: random valid scenes (grid, wind, grain, dt, pool, splash mode, plants, roll,
-/// rebound spread, time-lapse, open edges with inflow) all conserve sand exactly (bed +
+/// rebound spread, time-lapse, open edges with inflow, tiled feedback) all conserve sand exactly (bed +
 /// airborne = initial + inflow − outflow) and stay finite.
 #[test]
 fn random_valid_scenes_conserve_and_stay_finite() {
@@ -278,6 +279,8 @@ fn random_valid_scenes_conserve_and_stay_finite() {
             p.advanced.inflow_flux_kg_m_s = [0.0, 0.002, 0.05][(r(18) * 3.0) as usize];
         }
         let spread = if open { (-0.2, 1.4) } else { (0.0, 1.0) };
+        // Mean-field or tiled wind feedback (tiles down to a few cells).
+        p.advanced.feedback_tile_m = [0.0, 0.0, 0.03, 0.25][(r(19) * 4.0) as usize];
         let domain = (w as f64 * p.cell_size_m, h as f64 * p.cell_size_m);
         let at = |u: f64, len: f64| (spread.0 + u * spread.1) * len;
         let plants: Vec<PlantSpec> = (0..(r(12) * 4.0) as u32)

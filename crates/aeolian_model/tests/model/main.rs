@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 
 mod bed_contact;
 mod hard_cases;
+mod local_feedback;
 mod open_edges;
 mod ripples;
 mod time_lapse;

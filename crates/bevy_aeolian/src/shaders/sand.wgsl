@@ -24,7 +24,8 @@ struct KernelParams {
     feedback_alpha: f32, ln_z0: f32,
     roll_length: f32, inv_tan_repose: f32, ejecta_energy: f32, rebound_lateral_spread: f32,
     quanta_per_grain: u32, open_edges: u32, inflow_per_step: f32,
-    // Initial wind ratios; the live ones are in the stats buffer (S_RATIO).
+    fb_tiles_x: u32, fb_tiles_y: u32, fb_scale_x: f32, fb_scale_y: f32,
+    // Initial wind ratios; the live ones are per feedback tile in the stats buffer (FBW_RATIO).
     wind_ratio: array<f32, 32>,
 }
 
@@ -67,13 +68,20 @@ fn counter_index(i: u32) -> u32 { return select(i, i + 69u, i >= 17u); }
 // State words after the counters (gpu.rs has the same layout).
 const S_STEP: u32 = 34u;
 const S_DIRTY: u32 = 35u;
-// Wind feedback: aerodynamic launch gate, bed fluid shear velocity (f32 bits), then the
-// per-bin drag sums (i64 as lo/hi words), smoothed stresses and wind ratios (f32 bits).
+// Wind feedback: aerodynamic launch gate (some tile open), mean bed fluid shear velocity
+// (f32 bits). Words 40..168 held the one-tile feedback before it was tiled; unused.
 const S_GATE: u32 = 36u;
 const S_BED_SHEAR: u32 = 37u;
-const S_DRAG: u32 = 40u;
-const S_TAU: u32 = 104u;
-const S_RATIO: u32 = 136u;
+// The tiled feedback (feedback::FeedbackState; gpu.rs has the same layout), room for
+// FB_MAX_TILES tiles: per tile and bin the drag sums (i64 lo/hi), smoothed stresses and wind
+// ratios (f32 bits), then per tile the bed fluid shear velocity (f32 bits).
+const FB_MAX_TILES: u32 = 256u;
+const S_FB: u32 = 176u;
+const FBW_DRAG: u32 = 176u;
+const FBW_TAU: u32 = 16560u;   // S_FB + 64 × FB_MAX_TILES
+const FBW_RATIO: u32 = 24752u; // S_FB + 96 × FB_MAX_TILES
+const FBW_SHEAR: u32 = 32944u; // S_FB + 128 × FB_MAX_TILES
+const FBW_FACTOR: u32 = 33200u; // S_FB + 129 × FB_MAX_TILES: per tile, the mean baked wind factor
 // Sand added / removed by sculpting: 64-bit counters (add64 index → words 168..172).
 const C_SCULPT_ADDED: u32 = 84u;
 const C_SCULPT_REMOVED: u32 = 85u;
@@ -134,6 +142,8 @@ override SPLASH_MODEL: u32 = 1u;
 override VEGETATION: u32 = 0u;
 override FEEDBACK: u32 = 1u;
 override OPEN_EDGES: u32 = 0u;
+// 1 when the wind feedback has more than one tile.
+override FB_TILED: u32 = 0u;
 
 const DRAG_TABLE_LEN: u32 = 4096u;
 const DRAG_TABLE_DRE: f32 = 0.25;
@@ -232,15 +242,51 @@ fn edge_index(i: i32, n: i32) -> i32 {
     return wrap_index(i, n);
 }
 
+// kernel::FeedbackAt: the four feedback tiles around a point and their bilinear weights.
+struct FbAt { tile: vec4<u32>, w: vec4<f32> }
+
+fn fb_single() -> FbAt { return FbAt(vec4<u32>(0u), vec4<f32>(1.0, 0.0, 0.0, 0.0)); }
+
+fn tile_index(i: i32, n: i32) -> u32 {
+    if (OPEN_EDGES == 1u) { return u32(clamp(i, 0, n - 1)); }
+    return u32(wrap_index(i, n));
+}
+
+// kernel::feedback_at
+fn feedback_at(x: f32, y: f32) -> FbAt {
+    if (FB_TILED == 0u) { return fb_single(); }
+    let nx = i32(k.fb_tiles_x);
+    let ny = i32(k.fb_tiles_y);
+    let fx = x * k.fb_scale_x - 0.5;
+    let fy = y * k.fb_scale_y - 0.5;
+    let ix = floor(fx);
+    let iy = floor(fy);
+    let tx = fx - ix;
+    let ty = fy - iy;
+    let x0 = tile_index(i32(ix), nx);
+    let x1 = tile_index(i32(ix) + 1, nx);
+    let y0 = tile_index(i32(iy), ny) * k.fb_tiles_x;
+    let y1 = tile_index(i32(iy) + 1, ny) * k.fb_tiles_x;
+    return FbAt(vec4<u32>(y0 + x0, y0 + x1, y1 + x0, y1 + x1),
+                vec4<f32>((1.0 - tx) * (1.0 - ty), tx * (1.0 - ty), (1.0 - tx) * ty, tx * ty));
+}
+
+// kernel::feedback_tile
+fn feedback_tile(x: f32, y: f32) -> u32 {
+    let tx = u32(clamp(floor(x * k.fb_scale_x), 0.0, f32(k.fb_tiles_x - 1u)));
+    let ty = u32(clamp(floor(y * k.fb_scale_y), 0.0, f32(k.fb_tiles_y - 1u)));
+    return ty * k.fb_tiles_x + tx;
+}
+
 // kernel::WindEnv
-struct WindEnv { z_bed: f32, factor: f32, z0: f32, ln_z0: f32 }
+struct WindEnv { z_bed: f32, factor: f32, z0: f32, ln_z0: f32, fb: FbAt }
 
 fn env_of(i: u32) -> WindEnv {
     if (VEGETATION == 1u) {
         let c = wind_cells[i];
-        return WindEnv(surface_m(i), c.x, c.y, log(c.y));
+        return WindEnv(surface_m(i), c.x, c.y, log(c.y), fb_single());
     }
-    return WindEnv(surface_m(i), 1.0, k.z0, k.ln_z0);
+    return WindEnv(surface_m(i), 1.0, k.z0, k.ln_z0, fb_single());
 }
 
 fn min_image(d: f32, len: f32) -> f32 {
@@ -264,25 +310,51 @@ fn feedback_bin(z: f32) -> u32 {
 }
 
 fn ratio_word(i: u32) -> f32 {
-    return bitcast<f32>(atomicLoad(&stats[S_RATIO + i]));
+    return bitcast<f32>(atomicLoad(&stats[FBW_RATIO + i]));
 }
 
-// kernel::wind_ratio_at_ln
-fn wind_ratio_at_ln(ln_z: f32) -> f32 {
+// The ratio of tile `tile` at bin i, linear by f towards bin i + 1.
+fn tile_ratio(tile: u32, i: u32, f: f32) -> f32 {
+    let b = tile * FB_BINS + i;
+    let a = ratio_word(b);
+    if (f == 0.0) { return a; }
+    return a + f * (ratio_word(b + 1u) - a);
+}
+
+// kernel::wind_ratio_at_ln: linear in ln z between bin edges, bilinear between tiles.
+fn wind_ratio_at_ln(fb: FbAt, ln_z: f32) -> f32 {
     let t = (ln_z - log(FB_Z_MIN)) * (1.0 / log(FB_RATIO));
-    if (t <= 0.0) { return ratio_word(0u); }
-    let j = floor(t);
-    if (j >= f32(FB_BINS - 1u)) { return ratio_word(FB_BINS - 1u); }
-    let i = u32(j);
-    let a = ratio_word(i);
-    return a + (t - j) * (ratio_word(i + 1u) - a);
+    var i = 0u;
+    var f = 0.0;
+    if (t > 0.0) {
+        let j = floor(t);
+        if (j >= f32(FB_BINS - 1u)) { i = FB_BINS - 1u; } else { i = u32(j); f = t - j; }
+    }
+    if (FB_TILED == 0u) { return tile_ratio(0u, i, f); }
+    return tile_ratio(fb.tile.x, i, f) * fb.w.x + tile_ratio(fb.tile.y, i, f) * fb.w.y
+         + tile_ratio(fb.tile.z, i, f) * fb.w.z + tile_ratio(fb.tile.w, i, f) * fb.w.w;
+}
+
+// feedback::FeedbackState::bed_shear_at
+fn bed_shear_at(fb: FbAt) -> f32 {
+    let b = vec4<f32>(bitcast<f32>(atomicLoad(&stats[FBW_SHEAR + fb.tile.x])), bitcast<f32>(atomicLoad(&stats[FBW_SHEAR + fb.tile.y])),
+                      bitcast<f32>(atomicLoad(&stats[FBW_SHEAR + fb.tile.z])), bitcast<f32>(atomicLoad(&stats[FBW_SHEAR + fb.tile.w])));
+    return b.x * fb.w.x + b.y * fb.w.y + b.z * fb.w.z + b.w * fb.w.w;
+}
+
+// passes::launch_gate_open: with tiled feedback, whether a cell may launch aerodynamically.
+fn launch_gate_open(cell: u32) -> bool {
+    if (FEEDBACK != 1u || FB_TILED == 0u) { return true; }
+    let cx = f32(cell % k.width);
+    let cy = f32(cell / k.width);
+    return bed_shear_at(feedback_at((cx + 0.5) * k.cell_size, (cy + 0.5) * k.cell_size)) > k.fluid_threshold;
 }
 
 fn wind_speed(env: WindEnv, z: f32) -> f32 {
     if (z > env.z0) {
         let ln_z = log(z);
         let u = env.factor * k.u_star_over_kappa * (ln_z - env.ln_z0);
-        if (FEEDBACK == 1u) { return u * wind_ratio_at_ln(ln_z); }
+        if (FEEDBACK == 1u) { return u * wind_ratio_at_ln(env.fb, ln_z); }
         return u;
     }
     return 0.0;
@@ -516,7 +588,8 @@ fn launch_one(step: u32, g: u32, cell: u32, nslots: u32, ejectum: bool, at: vec2
     if (VEGETATION == 1u && !ejectum) {
         let c = wind_cells[cell];
         if (unit_open0(hash4(key, 4u, 0u, 0u)) > c.z) { return LAUNCH_NONE; }
-        speed = k.launch_speed_factor * wind_speed(WindEnv(0.0, c.x, c.y, log(c.y)), k.reference_height);
+        let fa = feedback_at((f32(cell % k.width) + 0.5) * k.cell_size, (f32(cell / k.width) + 0.5) * k.cell_size);
+        speed = k.launch_speed_factor * wind_speed(WindEnv(0.0, c.x, c.y, log(c.y), fa), k.reference_height);
         if (!(speed >= k.rest_speed)) { return LAUNCH_NONE; }
     }
     loop {
@@ -682,6 +755,7 @@ fn entrain_group(g: u32) {
         for (var i = 0u; i < ncells; i += 1u) {
             let cell = g + i * gc;
             add64(C_THROTTLED, n_full - n); // beyond the per-cell cap (hard inputs): 64-bit
+            if (!launch_gate_open(cell)) { continue; }
             for (var j = 0u; j < n; j += 1u) {
                 count_launch(launch_one(step, g, cell, nslots, false, vec2<u32>(0u)));
             }
@@ -695,7 +769,9 @@ fn entrain_group(g: u32) {
             e += 1u;
             i += 1.0 + floor(log(u) / k.skip_log);
             if (!(i < f32(ncells))) { break; }
-            count_launch(launch_one(step, g, g + u32(i) * gc, nslots, false, vec2<u32>(0u)));
+            let cell = g + u32(i) * gc;
+            if (!launch_gate_open(cell)) { continue; }
+            count_launch(launch_one(step, g, cell, nslots, false, vec2<u32>(0u)));
         }
     }
 }
@@ -765,7 +841,9 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
         let v0 = part.vel;
         let c0 = cell_of(p0);
         let zc0 = surface_m(c0);
-        let st = flight_step(p0, v0, env_of(c0), k.dt);
+        var env = env_of(c0);
+        env.fb = feedback_at(p0.x, p0.y);
+        let st = flight_step(p0, v0, env, k.dt);
         var p1 = st.p;
         var v1 = st.v;
         if (!(is_finite3(p1) && is_finite3(v1))) {
@@ -775,7 +853,13 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
             if (FEEDBACK == 1u) {
                 let dv = (v1.x - v0.x) * k.wind_dir_x + (v1.y - v0.y) * k.wind_dir_y;
                 let bin = feedback_bin(0.5 * (p0.z + p1.z) - zc0);
-                atomicAdd(&wg_drag[bin], i32(clamp(floor(dv * 1.0e6 + 0.5), -2.0e7, 2.0e7)));
+                let units = i32(clamp(floor(dv * 1.0e6 + 0.5), -2.0e7, 2.0e7));
+                if (FB_TILED == 0u) {
+                    atomicAdd(&wg_drag[bin], units);
+                } else {
+                    // Tiles: a workgroup's grains fly over many tiles, so each adds its own.
+                    add_signed64(FBW_DRAG + 2u * (feedback_tile(p0.x, p0.y) * FB_BINS + bin), units);
+                }
             }
             var w1 = vec3<f32>(fold(p1.x, k.domain_x), fold(p1.y, k.domain_y), p1.z);
             var trapped = false;
@@ -960,7 +1044,7 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
         add64(counter_index(lid), atomicLoad(&wg_count[lid]));
     }
     if (FEEDBACK == 1u && lid < FB_BINS) {
-        add_signed64(S_DRAG + 2u * lid, atomicLoad(&wg_drag[lid]));
+        add_signed64(FBW_DRAG + 2u * lid, atomicLoad(&wg_drag[lid]));
     }
 }
 
@@ -1064,55 +1148,76 @@ fn collapse_gate() {
     collapse_args[2] = 1u;
 }
 
-// Ends a step; with the wind feedback on, folds the step's drag sums into the smoothed
-// stresses and rewrites the wind ratios and the launch gate (sim::FeedbackState::step).
-@compute @workgroup_size(1)
-fn end_step() {
-    atomicAdd(&stats[S_STEP], 1u);
-    // If advance ran, the list it flew is spent and the other one (the grains still flying)
-    // is the next step's; otherwise the grains in flight stay where they are.
-    if (atomicExchange(&list_counts[LIST_ADVANCED], 0u) == 1u) {
-        let cur = list_cur();
-        atomicStore(&list_counts[cur], 0u);
-        atomicStore(&list_counts[LIST_REST], 0u);
-        atomicStore(&list_counts[LIST_CUR], cur ^ 1u);
+// Ends a step; with the wind feedback on, folds the step's drag sums into each tile's
+// smoothed stresses and rewrites its wind ratios and bed shear, then the field's launch gate
+// (some tile open) and mean bed shear (feedback::FeedbackState::step). One workgroup; thread
+// lid handles tiles lid, lid + 64, ...
+var<workgroup> wg_shear: array<f32, 64>;
+var<workgroup> wg_open: atomic<u32>;
+
+@compute @workgroup_size(64)
+fn end_step(@builtin(local_invocation_index) lid: u32) {
+    if (lid == 0u) {
+        atomicAdd(&stats[S_STEP], 1u);
+        // If advance ran, the list it flew is spent and the other one (the grains still
+        // flying) is the next step's; otherwise the grains in flight stay where they are.
+        if (atomicExchange(&list_counts[LIST_ADVANCED], 0u) == 1u) {
+            let cur = list_cur();
+            atomicStore(&list_counts[cur], 0u);
+            atomicStore(&list_counts[LIST_REST], 0u);
+            atomicStore(&list_counts[LIST_CUR], cur ^ 1u);
+        }
     }
     if (FEEDBACK != 1u) { return; }
-    var tau_b: array<f32, 32>;
-    for (var i = 0u; i < FB_BINS; i += 1u) {
-        let lo = atomicExchange(&stats[S_DRAG + 2u * i], 0u);
-        let hi = atomicExchange(&stats[S_DRAG + 2u * i + 1u], 0u);
-        let sum = f32(bitcast<i32>(hi)) * 4294967296.0 + f32(lo);
-        var t = bitcast<f32>(atomicLoad(&stats[S_TAU + i]));
-        t += k.feedback_alpha * (sum * k.feedback_tau_scale - t);
-        atomicStore(&stats[S_TAU + i], bitcast<u32>(t));
-        tau_b[i] = t;
-    }
-    let tau = k.air_density * k.u_star * k.u_star;
-    var above = 0.0;
-    var uf: array<f32, 32>;
-    for (var j = 0; j < 32; j += 1) {
-        let i = 31 - j;
-        above += max(tau_b[i], 0.0);
-        uf[i] = sqrt(max(tau - above, 1.0e-6 * tau) / k.air_density);
-    }
-    atomicStore(&stats[S_BED_SHEAR], bitcast<u32>(uf[0]));
+    let tiles = k.fb_tiles_x * k.fb_tiles_y;
     let ln_r = log(FB_RATIO);
-    var z = FB_Z_MIN;
-    var u = 0.0;
-    if (z > k.z0) { u = (uf[0] / KARMAN) * log(z / k.z0); }
-    for (var i = 0u; i < FB_BINS; i += 1u) {
-        var base = 0.0;
-        if (z > k.z0) { base = (k.u_star / KARMAN) * log(z / k.z0); }
-        var r = uf[i] / max(k.u_star, 1.0e-12);
-        if (base > 0.0) { r = u / base; }
-        atomicStore(&stats[S_RATIO + i], bitcast<u32>(r));
-        u += (uf[i] / KARMAN) * ln_r;
-        z *= FB_RATIO;
+    var shear_sum = 0.0;
+    for (var tile = lid; tile < tiles; tile += 64u) {
+        // A sheltered tile's air carries ρa (f u*)² (f: its mean baked wind factor).
+        let us = bitcast<f32>(atomicLoad(&stats[FBW_FACTOR + tile])) * k.u_star;
+        let tau = k.air_density * us * us;
+        var tau_b: array<f32, 32>;
+        for (var i = 0u; i < FB_BINS; i += 1u) {
+            let w = FBW_DRAG + 2u * (tile * FB_BINS + i);
+            let lo = atomicExchange(&stats[w], 0u);
+            let hi = atomicExchange(&stats[w + 1u], 0u);
+            let sum = f32(bitcast<i32>(hi)) * 4294967296.0 + f32(lo);
+            var t = bitcast<f32>(atomicLoad(&stats[FBW_TAU + tile * FB_BINS + i]));
+            t += k.feedback_alpha * (sum * k.feedback_tau_scale - t);
+            atomicStore(&stats[FBW_TAU + tile * FB_BINS + i], bitcast<u32>(t));
+            tau_b[i] = t;
+        }
+        var above = 0.0;
+        var uf: array<f32, 32>;
+        for (var j = 0; j < 32; j += 1) {
+            let i = 31 - j;
+            above += max(tau_b[i], 0.0);
+            uf[i] = sqrt(max(tau - above, 1.0e-6 * tau) / k.air_density);
+        }
+        atomicStore(&stats[FBW_SHEAR + tile], bitcast<u32>(uf[0]));
+        shear_sum += uf[0];
+        if (uf[0] > k.fluid_threshold) { atomicStore(&wg_open, 1u); }
+        var z = FB_Z_MIN;
+        var u = 0.0;
+        if (z > k.z0) { u = (uf[0] / KARMAN) * log(z / k.z0); }
+        for (var i = 0u; i < FB_BINS; i += 1u) {
+            var base = 0.0;
+            if (z > k.z0) { base = (us / KARMAN) * log(z / k.z0); }
+            var r = uf[i] / max(us, 1.0e-12);
+            if (base > 0.0) { r = u / base; }
+            atomicStore(&stats[FBW_RATIO + tile * FB_BINS + i], bitcast<u32>(r));
+            u += (uf[i] / KARMAN) * ln_r;
+            z *= FB_RATIO;
+        }
     }
-    var open = 0u;
-    if (uf[0] > k.fluid_threshold) { open = 1u; }
-    atomicStore(&stats[S_GATE], open);
+    wg_shear[lid] = shear_sum;
+    workgroupBarrier();
+    if (lid == 0u) {
+        var total = 0.0;
+        for (var t = 0u; t < 64u; t += 1u) { total += wg_shear[t]; }
+        atomicStore(&stats[S_BED_SHEAR], bitcast<u32>(total / f32(tiles)));
+        atomicStore(&stats[S_GATE], atomicLoad(&wg_open));
+    }
 }
 
 // The render field: surface (m), sand depth (m), wind-speed factor and the surface change
