@@ -72,15 +72,23 @@ pub fn window_weight(dist: f64, radius: f64) -> f64 {
     t * t
 }
 
+/// How much of λ acts as a cover (for Lettau's z0 and Raupach's drag partition): none below
+/// λ_min (isolated plants act through their wakes; counting their drag again as a cover
+/// would double count it), all of it above 2 λ_min, a smoothstep between.
+pub fn cover_weight(lambda: f64) -> f64 {
+    let t = ((lambda - LETTAU_LAMBDA_MIN) / LETTAU_LAMBDA_MIN).clamp(0.0, 1.0);
+    t * t * (3.0 - 2.0 * t)
+}
+
 /// The local roughness length: bare sand below λ_min, Lettau's 0.5 h̄ λ (λ ≤ λ_max) above
 /// 2 λ_min, blended in ln z0 between (the wind is logarithmic in z0).
 pub fn cover_z0(z0_bare: f64, hbar: f64, lambda: f64) -> f64 {
-    let t = ((lambda - LETTAU_LAMBDA_MIN) / LETTAU_LAMBDA_MIN).clamp(0.0, 1.0);
-    if t <= 0.0 {
+    let s = cover_weight(lambda);
+    if s <= 0.0 {
         return z0_bare;
     }
     let lettau = z0_bare.max(0.5 * hbar * lambda.min(LETTAU_LAMBDA_MAX));
-    (z0_bare.ln() + t * t * (3.0 - 2.0 * t) * (lettau.ln() - z0_bare.ln())).exp()
+    (z0_bare.ln() + s * (lettau.ln() - z0_bare.ln())).exp()
 }
 /// Lettau's z0 = 0.5 h λ is valid only for sparse cover: λ is capped here (REFERENCE item 5).
 pub const LETTAU_LAMBDA_MAX: f64 = 0.1;
@@ -195,6 +203,20 @@ pub fn threshold_multiplier(lambda: f64) -> f64 {
     ((1.0 - m * sigma * lambda).max(1e-3) * (1.0 + m * beta * lambda)).sqrt()
 }
 
+/// Bagnold's law (the paper's) has no threshold term: cut at the threshold, the local launch
+/// ratio would step from (u*t/u*)³ of the open field's to 0 along the wake contour where the
+/// wind factor crosses u*t/u* (the Demo 3 renders showed that contour as a line in the bed).
+/// So the ratio is tapered with Owen's threshold factor 1 − u*t²/u*² (REFERENCE item 2),
+/// normalised at the open field's u* and u*t: open sand keeps ratio 1 (the calibrated flux is
+/// unchanged) and the ratio falls continuously to 0 at the local threshold. The other laws
+/// already vanish continuously there (factor 1).
+pub fn threshold_taper(law: physics::FluxLaw, u_loc: f64, ut_loc: f64, u_open: f64, ut_open: f64) -> f64 {
+    if law != physics::FluxLaw::Bagnold || !(u_loc > ut_loc) || !(u_open > ut_open) {
+        return 1.0;
+    }
+    (1.0 - (ut_loc / u_loc).powi(2)) / (1.0 - (ut_open / u_open).powi(2))
+}
+
 /// Bakes the field for `plants` over the grid of `p`. Plants must be valid
 /// ([`PlantSpec::validate`]); inert plants are skipped. Returns `None` if no plant is left.
 pub fn bake(p: &SandParams, plants: &[PlantSpec]) -> Option<WindField> {
@@ -290,11 +312,13 @@ pub fn bake(p: &SandParams, plants: &[PlantSpec]) -> Option<WindField> {
             let lambda = frontal[i] / window_area;
             let z0 = if frontal[i] > 0.0 { cover_z0(z0_bare, frontal_h[i] / frontal[i], lambda) } else { z0_bare };
             let u_loc = p.friction_velocity_m_s * factor[i];
-            let ut_loc = ut * threshold_multiplier(lambda.min(LETTAU_LAMBDA_MAX));
+            // The drag partition acts for a cover, not for isolated plants (their wakes do).
+            let ut_loc = ut * threshold_multiplier((cover_weight(lambda) * lambda).min(LETTAU_LAMBDA_MAX));
             let ratio = if flags[i] & CELL_TRUNK != 0 || u_loc <= ut_loc || q_ref <= 0.0 {
                 0.0
             } else {
-                (physics::saturated_flux(p.advanced.flux_law, u_loc, ut_loc, p.grain_diameter_m, m) / q_ref).clamp(0.0, 1.0)
+                let q = physics::saturated_flux(p.advanced.flux_law, u_loc, ut_loc, p.grain_diameter_m, m);
+                (q / q_ref * threshold_taper(p.advanced.flux_law, u_loc, ut_loc, p.friction_velocity_m_s, ut)).clamp(0.0, 1.0)
             };
             [factor[i] as f32, z0 as f32, ratio as f32, f32::from_bits(flags[i])]
         })
@@ -369,9 +393,10 @@ mod tests {
 
     /// No steps from the bake (issue 13 item 3). A step between neighbouring cells keeps its
     /// size when the grid is refined; a continuous field's jumps halve. So, beyond 5 plant
-    /// heights from every stem, the largest neighbour jump of the wind factor and of ln z0 at
-    /// 5 mm cells must be at most 0.65 × that at 1 cm (plus 1e-3), and below 0.06 / 0.14 at
-    /// 1 cm — for the Demo 3 and Demo 4 plants and a random cover, in three wind directions.
+    /// heights from every stem, the largest neighbour jump of the wind factor, of ln z0 and of
+    /// the launch ratio at 5 mm cells must be at most 0.65 × that at 1 cm (plus 1e-3), the
+    /// first two below 0.06 / 0.14 at 1 cm — for the Demo 3 and Demo 4 plants and a random
+    /// cover, in three wind directions, Bagnold's law, u* = 0.2 and 0.3 m/s.
     /// The old top-hat window with a hard λ_min switch stepped z0 by ×60 at its disc edge
     /// (ln z0 jump 4.1 at any resolution).
     #[test]
@@ -384,9 +409,10 @@ mod tests {
                 (r(0) * 2.56, r(1) * 2.56, 0.05 + 0.1 * r(2), 0.04 + 0.08 * r(3))
             })
             .collect();
-        let jumps = |plants: &[PlantSpec], n: usize, dir: f64| -> (f64, f64) {
+        let jumps = |plants: &[PlantSpec], n: usize, dir: f64, u: f64| -> (f64, f64, f64) {
             let dx = 2.56 / n as f64;
-            let p = SandParams { width: n as u32, height: n as u32, cell_size_m: dx, wind_direction_deg: dir, ..Default::default() };
+            let mut p = SandParams { width: n as u32, height: n as u32, cell_size_m: dx, wind_direction_deg: dir, friction_velocity_m_s: u, ..Default::default() };
+            p.advanced.flux_law = crate::physics::FluxLaw::Bagnold;
             let f = bake(&p, plants).unwrap();
             let far = |cx: usize, cy: usize| {
                 plants.iter().all(|s| {
@@ -395,7 +421,7 @@ mod tests {
                     (ox * ox + oy * oy).sqrt() > 5.0 * s.height_m
                 })
             };
-            let (mut jf, mut jz) = (0.0f64, 0.0f64);
+            let (mut jf, mut jz, mut jr) = (0.0f64, 0.0f64, 0.0f64);
             for cy in 0..n {
                 for cx in 0..n {
                     let (nx, ny) = ((cx + 1) % n, (cy + 1) % n);
@@ -406,21 +432,24 @@ mod tests {
                     for b in [f.cells[cy * n + nx], f.cells[ny * n + cx]] {
                         jf = jf.max((a[0] - b[0]).abs() as f64);
                         jz = jz.max((a[1].ln() - b[1].ln()).abs() as f64);
+                        jr = jr.max((a[2] - b[2]).abs() as f64);
                     }
                 }
             }
-            (jf, jz)
+            (jf, jz, jr)
         };
         for (name, set) in [("demo3", &demo3[..]), ("demo4", &demo4[..]), ("random", &random[..])] {
             let plants: Vec<PlantSpec> = set
                 .iter()
                 .map(|&(x, y, h, b)| PlantSpec { kind: PlantKind::Porous, position_m: (x, y), height_m: h, breadth_m: b, porosity: 0.5, drag_coefficient: Some(0.7) })
                 .collect();
-            for dir in [0.0, 30.0, 200.0] {
-                let (cf, cz) = jumps(&plants, 256, dir);
-                let (ff, fz) = jumps(&plants, 512, dir);
+            // u* = 0.2 m/s (Demo 3's) puts the threshold contour of the launch ratio in the far wake.
+            for (dir, u) in [(0.0, 0.2), (30.0, 0.3), (200.0, 0.2)] {
+                let (cf, cz, cr) = jumps(&plants, 256, dir, u);
+                let (ff, fz, fr) = jumps(&plants, 512, dir, u);
                 assert!(cf < 0.06 && cz < 0.14, "{name}, wind {dir}°: jump at 1 cm: factor {cf:.4}, ln z0 {cz:.3}");
                 assert!(ff <= 0.65 * cf + 1e-3 && fz <= 0.65 * cz + 1e-3, "{name}, wind {dir}°: jumps do not shrink with the cell: factor {cf:.4} → {ff:.4}, ln z0 {cz:.4} → {fz:.4}");
+                assert!(fr <= 0.65 * cr + 1e-3, "{name}, wind {dir}°, u* {u}: launch-ratio jumps do not shrink with the cell: {cr:.4} → {fr:.4}");
             }
         }
     }

@@ -152,6 +152,7 @@ struct Pipelines {
     collapse_flux: ComputePipeline,
     collapse_apply: ComputePipeline,
     end_step: ComputePipeline,
+    end_idle_steps: ComputePipeline,
     write_heights: ComputePipeline,
     sculpt: ComputePipeline,
 }
@@ -462,13 +463,29 @@ impl GpuSandEngine {
         }
         let mut pass = encoder.begin_compute_pass(&ComputePassDescriptor { label: Some("aeolian steps"), timestamp_writes: None });
         pass.set_bind_group(0, &self.main_group, &[]);
-        for _ in profiled..n {
+        let mut left = n - profiled;
+        while left > 0 {
+            if !saltation {
+                // Idle: the steps up to the next collapse step only end themselves, so one
+                // `end_idle_steps` dispatch ends them all (the same sequence of end-step bodies).
+                let interval = self.setup.params.advanced.collapse_interval_steps as u64;
+                let to_collapse = interval - self.steps_recorded % interval;
+                let run = (to_collapse - 1).min(left as u64).min(65_535) as u32; // workgroup-count limit
+                if run > 1 {
+                    pass.set_pipeline(&self.pipelines.end_idle_steps);
+                    pass.dispatch_workgroups(run, 1, 1);
+                    self.steps_recorded += run as u64;
+                    left -= run;
+                    continue;
+                }
+            }
             for kind in StepPass::ALL {
                 if Self::pass_runs(&self.setup, self.steps_recorded, kind, saltation) {
                     Self::dispatch_pass(&self.pipelines, &self.setup, &self.args_group, [&self.collapse_args, &self.list_args], &mut pass, kind);
                 }
             }
             self.steps_recorded += 1;
+            left -= 1;
         }
     }
 
@@ -724,6 +741,7 @@ impl ShaderSet {
             collapse_flux: make("collapse_flux", main),
             collapse_apply: make("collapse_apply", main),
             end_step: make("end_step", main),
+            end_idle_steps: make("end_idle_steps", main),
             write_heights: make("write_heights", main),
             sculpt: make("sculpt", main),
         };

@@ -23,7 +23,7 @@ pub mod render;
 pub use aeolian_model;
 
 pub mod prelude {
-    pub use crate::plugin::{AeolianPlugin, Plant, Sand, SandClock, SandPacing, SandPassProfile, SandField, SandHeights, SandReadbackRequest, SandStats, SandStatus, SandTextures, SandVegetation};
+    pub use crate::plugin::{AeolianPlugin, Plant, Sand, SandClock, SandPacing, SandPassProfile, SandField, SandHeights, SandReadbackRequest, SandStats, SandStatus, SandSystems, SandTextures, SandVegetation};
     pub use crate::render::{PlantStyle, SandMaterial, SandOverlay, SandParticleMaterial, SandRenderPlugin, SandRenderSettings, SandSurface, SandTerrainExt};
     pub use aeolian_model::{PlantKind, PlantSpec};
     pub use aeolian_model::{SandBed, SandParams, Scene};

@@ -400,6 +400,30 @@ pub struct RenderSandState {
     retune_generation: u32,
 }
 
+/// The plugin's main-world systems, so a game can order its own around them, e.g.
+/// `app.add_systems(Update, read_sand.after(SandSystems::Readback))` or
+/// `app.add_systems(PostUpdate, move_plants.before(SandSystems::Bake))`. Each frame, in order:
+/// `Readback` (PreUpdate) → the game's Update → `Prepare` → `Bake` → `Step` (PostUpdate, after
+/// transform propagation) → the render world records this frame's steps (`RenderGraph`).
+/// A game may configure the sets further (`app.configure_sets(PostUpdate, SandSystems::Step.after(my_set))`).
+#[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum SandSystems {
+    /// PreUpdate: what earlier frames' GPU work produced arrives — [`SandStats`],
+    /// [`SandStatus`], [`SandHeights`]. Read them after this set.
+    Readback,
+    /// PostUpdate: a new or changed [`SandField`] is validated and started, a [`SandRetune`]
+    /// applied. Change either before this set.
+    Prepare,
+    /// PostUpdate: [`Plant`] entities added, changed, moved or removed since the last frame
+    /// are re-baked into the wind field. Move plants before this set.
+    Bake,
+    /// PostUpdate: the clock turns this frame's time into steps ([`SandClock`],
+    /// `Time<Sand>`), which the render graph records this frame. Change the clock before it.
+    Step,
+    /// Update (`SandRenderPlugin`): terrain, streak and plant visuals follow the field.
+    Draw,
+}
+
 impl Plugin for AeolianPlugin {
     fn build(&self, app: &mut App) {
         let (tx, rx) = channel();
@@ -416,8 +440,9 @@ impl Plugin for AeolianPlugin {
             .init_resource::<SandRetune>()
             .init_resource::<SandPassProfile>()
             .insert_resource(SandInbox(Mutex::new(rx)))
-            .add_systems(PreUpdate, receive_results)
-            .add_systems(PostUpdate, (start_field, retune_field, bake_plants, drive_clock).chain().after(TransformSystems::Propagate));
+            .configure_sets(PostUpdate, (SandSystems::Prepare, SandSystems::Bake, SandSystems::Step).chain().after(TransformSystems::Propagate))
+            .add_systems(PreUpdate, receive_results.in_set(SandSystems::Readback))
+            .add_systems(PostUpdate, ((start_field, retune_field).chain().in_set(SandSystems::Prepare), bake_plants.in_set(SandSystems::Bake), drive_clock.in_set(SandSystems::Step)));
         let Some(render_app) = app.get_sub_app_mut(RenderApp) else {
             warn!("bevy_aeolian: no RenderApp (rendering disabled); the GPU simulation will not run");
             return;
@@ -730,5 +755,35 @@ fn run_sand_passes(
 fn request_maps(state: Res<RenderSandState>) {
     if let Some(engine) = state.engine.as_ref() {
         engine.request_maps();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Resource, Default)]
+    struct Order(Vec<&'static str>);
+
+    fn probe(name: &'static str) -> impl FnMut(ResMut<Order>) {
+        move |mut o: ResMut<Order>| o.0.push(name)
+    }
+
+    /// The public sets run in their documented order, and a game's systems ordered against
+    /// them land where it asked (here without a GPU: the plugin then only warns).
+    #[test]
+    fn sand_system_sets_run_in_their_documented_order() {
+        let mut app = App::new();
+        app.add_plugins((MinimalPlugins, AeolianPlugin)).init_resource::<Order>();
+        app.add_systems(PreUpdate, (probe("readback").in_set(SandSystems::Readback), probe("after readback").after(SandSystems::Readback)));
+        app.add_systems(Update, probe("update"));
+        app.add_systems(PostUpdate, (
+            probe("step").in_set(SandSystems::Step),
+            probe("bake").in_set(SandSystems::Bake),
+            probe("prepare").in_set(SandSystems::Prepare),
+            probe("between").after(SandSystems::Prepare).before(SandSystems::Bake),
+        ));
+        app.update();
+        assert_eq!(app.world().resource::<Order>().0, ["readback", "after readback", "update", "prepare", "between", "bake", "step"]);
     }
 }

@@ -151,7 +151,7 @@ impl Plugin for SandRenderPlugin {
             .init_resource::<SandSurface>()
             .init_resource::<SandRoughness>()
             .add_systems(Startup, plants::init_plant_assets)
-            .add_systems(Update, (spawn_field_entities, sync_meshes, update_roughness, update_surface, sync_materials, update_bounds, plants::sync_plant_visuals).chain());
+            .add_systems(Update, (spawn_field_entities, sync_meshes, update_roughness, update_surface, sync_materials, update_bounds, plants::sync_plant_visuals).chain().in_set(crate::plugin::SandSystems::Draw));
     }
 }
 

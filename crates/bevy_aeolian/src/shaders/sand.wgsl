@@ -1157,7 +1157,27 @@ var<workgroup> wg_open: atomic<u32>;
 
 @compute @workgroup_size(64)
 fn end_step(@builtin(local_invocation_index) lid: u32) {
+    end_one_step(lid);
+}
+
+// Several steps of a field with nothing in flight and no launches (gpu::record_steps batches
+// them between collapse steps): the number of steps is the dispatch's workgroup count, and
+// workgroup 0 ends them one after the other — the same sequence of end_step bodies, one
+// dispatch instead of one per step (an idle field's cost is its dispatches).
+@compute @workgroup_size(64)
+fn end_idle_steps(@builtin(local_invocation_index) lid: u32, @builtin(workgroup_id) wid: vec3<u32>,
+                  @builtin(num_workgroups) nwg: vec3<u32>) {
+    if (wid.x != 0u || wid.y != 0u) { return; }
+    for (var i = 0u; i < nwg.x; i += 1u) {
+        end_one_step(lid);
+        workgroupBarrier();
+        storageBarrier();
+    }
+}
+
+fn end_one_step(lid: u32) {
     if (lid == 0u) {
+        atomicStore(&wg_open, 0u);
         atomicAdd(&stats[S_STEP], 1u);
         // If advance ran, the list it flew is spent and the other one (the grains still
         // flying) is the next step's; otherwise the grains in flight stay where they are.
@@ -1168,6 +1188,7 @@ fn end_step(@builtin(local_invocation_index) lid: u32) {
             atomicStore(&list_counts[LIST_CUR], cur ^ 1u);
         }
     }
+    workgroupBarrier(); // wg_open is reset before any tile sets it
     if (FEEDBACK != 1u) { return; }
     let tiles = k.fb_tiles_x * k.fb_tiles_y;
     let ln_r = log(FB_RATIO);
