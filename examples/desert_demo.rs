@@ -1,5 +1,5 @@
 //! The desert demo: the paper's scenes (Demo 1 ripples, Demo 2 stronger wind, Demo 3 sand
-//! shadow, Demo 4 vegetation cover, trunk and tussock) simulated on the GPU and drawn with
+//! shadow, Demo 4 vegetation cover, trunk and tussock; 6: an open patch) simulated on the GPU and drawn with
 //! the sand terrain material, grain streaks and plant visuals.
 //!
 //! ```text
@@ -8,7 +8,7 @@
 //! cargo run --release --example desert_demo -- --headless --scene demo1 --seconds 60 --screenshot out/demo1.png
 //! ```
 //!
-//! Window keys: F2 editor (plants, wind, sculpting, files; see docs/editor.md), 1–5 scene, Space pause, N single step, + / − speed, P particles, O overlay,
+//! Window keys: F2 editor (plants, wind, sculpting, files; see docs/editor.md), 1–6 scene, Space pause, N single step, + / − speed, P particles, O overlay,
 //! V plant visuals, H height exaggeration, R reset; left drag orbit, right drag pan, wheel zoom.
 
 use aeolian_model::{scene, Scene};
@@ -24,13 +24,14 @@ use bevy_egui::{egui, EguiContexts, EguiPlugin, EguiPrimaryContextPass};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-/// The scenes, keys 1–5.
-const SCENES: [(&str, &str); 5] = [
+/// The scenes, keys 1–6.
+const SCENES: [(&str, &str); 6] = [
     ("demo1", "demo1_ripples.ron"),
     ("demo2", "demo2_strong_wind.ron"),
     ("demo3", "demo3_sand_shadow.ron"),
     ("demo4", "demo4_vegetation_cover.ron"),
     ("trunk", "trunk_and_tussock.ron"),
+    ("open", "open_patch.ron"),
 ];
 
 /// Grazing light across the crests (the wind blows along +x, ripple crests run along z).
@@ -40,7 +41,7 @@ const SUN_AZIMUTH_DEG: f32 = 0.0;
 const VERTICAL_SCALE: f32 = 3.0;
 const SKY: Color = Color::srgb(0.62, 0.74, 0.88);
 
-const USAGE: &str = "usage: desert_demo [--scene demo1|demo2|demo3|demo4|trunk|1-5|PATH] [--substeps N] [--size WxH] [--mesh-segments N]
+const USAGE: &str = "usage: desert_demo [--scene demo1|demo2|demo3|demo4|trunk|open|1-6|PATH] [--substeps N] [--size WxH] [--mesh-segments N]
                    [--fast-lighting | --pbr-lighting] [--no-particles] [--no-shadows] [--no-terrain]
                    [--headless [--cpu-seconds C] --seconds S --screenshot PATH] [--frames N (window: quit after N frames)]
   --vertical-scale V: height exaggeration (default 3: ripples are ~2 mm high)
@@ -482,7 +483,7 @@ fn keys(world: &mut World) {
         return;
     }
     let input = world.resource::<ButtonInput<KeyCode>>().clone();
-    let scene_keys = [KeyCode::Digit1, KeyCode::Digit2, KeyCode::Digit3, KeyCode::Digit4, KeyCode::Digit5];
+    let scene_keys = [KeyCode::Digit1, KeyCode::Digit2, KeyCode::Digit3, KeyCode::Digit4, KeyCode::Digit5, KeyCode::Digit6];
     if let Some(i) = scene_keys.iter().position(|k| input.just_pressed(*k)) {
         switch_scene(world, i);
         return;
@@ -618,7 +619,7 @@ fn status_line(mut contexts: EguiContexts, demo: Res<Demo>, stats: Res<SandStats
                 st.counters.throttled,
                 settings.overlay.name()
             ));
-            ui.label("F2 editor · 1–5 scene · Space pause · N step · +/− speed · P particles · O overlay · V plants · H height ×1/3/10 · R reset · drag/wheel camera");
+            ui.label("F2 editor · 1–6 scene · Space pause · N step · +/− speed · P particles · O overlay · V plants · H height ×1/3/10 · R reset · drag/wheel camera");
         });
     });
     Ok(())

@@ -1,7 +1,8 @@
 //! Sand shadow behind a tussock: runs a scene with plants on the CPU and reports, for each
 //! porous plant, the lee deposit along its centre line and the shadow length in plant
 //! heights (the distance downwind of the canopy over which the mean deposit, in a strip one
-//! breadth wide, exceeds the open-field mean by more than a quarter of its peak lee excess).
+//! breadth wide and averaged over 5 cm along the wind, exceeds the open-field mean by more
+//! than a quarter of its peak lee excess).
 //! `cargo run --release -p aeolian_model --example sand_shadow -- assets/scenes/trunk_and_tussock.ron [seconds]`
 
 use aeolian_model::*;
@@ -42,12 +43,21 @@ fn main() -> Result<(), String> {
             }
             profile.push((along, sum / n as f64 - open));
         }
-        // Outside the canopy only (grains trapped inside it pile up there).
+        // Outside the canopy only (grains trapped inside it pile up there). The profile is
+        // averaged over a centred 5 cm window first, so one dip in the cell-scale texture
+        // (a ripple trough) does not end the shadow.
         let start = (0.5 * pl.breadth_m / dx).ceil() as usize;
-        let peak = profile.iter().skip(start).map(|p| p.1).fold(f64::MIN, f64::max);
-        let len = profile.iter().skip(start).take_while(|p| p.1 > 0.25 * peak).last().map_or(0.0, |p| p.0);
-        println!("porous plant at {:?}, h = {} m: peak lee excess {:.3} mm, shadow length {:.2} m = {:.1} plant heights", pl.position_m, pl.height_m, peak, len, len / pl.height_m);
-        let samples: Vec<String> = profile.iter().step_by(5).take(12).map(|(a, d)| format!("{a:.2} m: {d:+.3}")).collect();
+        let half = ((0.025 / dx).round() as usize).max(0);
+        let smooth: Vec<(f64, f64)> = (0..profile.len())
+            .map(|i| {
+                let (a, b) = (i.saturating_sub(half), (i + half + 1).min(profile.len()));
+                (profile[i].0, profile[a..b].iter().map(|p| p.1).sum::<f64>() / (b - a) as f64)
+            })
+            .collect();
+        let peak = smooth.iter().skip(start).map(|p| p.1).fold(f64::MIN, f64::max);
+        let len = smooth.iter().skip(start).take_while(|p| p.1 > 0.25 * peak).last().map_or(0.0, |p| p.0);
+        println!("porous plant at {:?}, h = {} m: peak lee excess {:.3} mm (5 cm mean), shadow length {:.2} m = {:.1} plant heights", pl.position_m, pl.height_m, peak, len, len / pl.height_m);
+        let samples: Vec<String> = profile.iter().step_by(5).take(20).map(|(a, d)| format!("{a:.2} m: {d:+.3}")).collect();
         println!("  lee excess deposit (mm) by distance: {}", samples.join(", "));
     }
     Ok(())
