@@ -159,11 +159,6 @@ impl FeedbackAt {
     pub const SINGLE: Self = Self { tile: [0; 4], w: [1.0, 0.0, 0.0, 0.0] };
 }
 
-#[inline]
-fn tile_index(k: &KernelParams, i: i32, n: i32) -> u32 {
-    (if k.open_edges == 1 { i.clamp(0, n - 1) } else { crate::passes::wrap_index(i, n) }) as u32
-}
-
 /// [`FeedbackAt`] of the horizontal point (x, y) (inside the field).
 #[inline]
 pub fn feedback_at(k: &KernelParams, x: f32, y: f32) -> FeedbackAt {
@@ -176,8 +171,9 @@ pub fn feedback_at(k: &KernelParams, x: f32, y: f32) -> FeedbackAt {
     let (ix, iy) = (floor(fx), floor(fy));
     let (tx, ty) = (fx - ix, fy - iy);
     let (ix, iy) = (ix as i32, iy as i32);
-    let (x0, x1) = (tile_index(k, ix, nx), tile_index(k, ix + 1, nx));
-    let (y0, y1) = (tile_index(k, iy, ny) * nx as u32, tile_index(k, iy + 1, ny) * nx as u32);
+    let tile = |i: i32, n: i32| crate::passes::edge_index(k, i, n) as u32; // the bed's edge rule
+    let (x0, x1) = (tile(ix, nx), tile(ix + 1, nx));
+    let (y0, y1) = (tile(iy, ny) * nx as u32, tile(iy + 1, ny) * nx as u32);
     FeedbackAt { tile: [y0 + x0, y0 + x1, y1 + x0, y1 + x1], w: [(1.0 - tx) * (1.0 - ty), tx * (1.0 - ty), (1.0 - tx) * ty, tx * ty] }
 }
 

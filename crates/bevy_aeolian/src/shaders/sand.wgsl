@@ -247,11 +247,6 @@ struct FbAt { tile: vec4<u32>, w: vec4<f32> }
 
 fn fb_single() -> FbAt { return FbAt(vec4<u32>(0u), vec4<f32>(1.0, 0.0, 0.0, 0.0)); }
 
-fn tile_index(i: i32, n: i32) -> u32 {
-    if (OPEN_EDGES == 1u) { return u32(clamp(i, 0, n - 1)); }
-    return u32(wrap_index(i, n));
-}
-
 // kernel::feedback_at
 fn feedback_at(x: f32, y: f32) -> FbAt {
     if (FB_TILED == 0u) { return fb_single(); }
@@ -263,10 +258,10 @@ fn feedback_at(x: f32, y: f32) -> FbAt {
     let iy = floor(fy);
     let tx = fx - ix;
     let ty = fy - iy;
-    let x0 = tile_index(i32(ix), nx);
-    let x1 = tile_index(i32(ix) + 1, nx);
-    let y0 = tile_index(i32(iy), ny) * k.fb_tiles_x;
-    let y1 = tile_index(i32(iy) + 1, ny) * k.fb_tiles_x;
+    let x0 = u32(edge_index(i32(ix), nx));
+    let x1 = u32(edge_index(i32(ix) + 1, nx));
+    let y0 = u32(edge_index(i32(iy), ny)) * k.fb_tiles_x;
+    let y1 = u32(edge_index(i32(iy) + 1, ny)) * k.fb_tiles_x;
     return FbAt(vec4<u32>(y0 + x0, y0 + x1, y1 + x0, y1 + x1),
                 vec4<f32>((1.0 - tx) * (1.0 - ty), tx * (1.0 - ty), (1.0 - tx) * ty, tx * ty));
 }
