@@ -80,8 +80,9 @@ fn main() -> Result<(), String> {
     if let Some((w, h, img)) = scene::side_by_side(&shades, 8) {
         write_png8(&out.join("series.png"), w, h, &img)?;
     }
-    if sim.total_sand() != initial {
-        return Err(format!("sand not conserved: {initial} → {} quanta", sim.total_sand()));
+    // Open edges: initial + inflow − outflow.
+    if sim.total_sand() as i64 != initial as i64 + sim.net_inflow() {
+        return Err(format!("sand not conserved: {initial} {:+} (net inflow) → {} quanta", sim.net_inflow(), sim.total_sand()));
     }
     if let Some(name) = save {
         let bed = sim.bed_with_grains_landed();

@@ -464,6 +464,12 @@ pub fn entrain(k: &KernelParams, step: u32, bed: &mut SandBed, parts: &mut [Part
     any
 }
 
+/// The group that takes incoming grain 0 this step (see [`entrain_group`]).
+#[inline]
+pub fn inflow_offset(k: &KernelParams, step: u32) -> u32 {
+    hash4(k.seed, step, 0x1AF1_0E58, TAG_INFLOW) % k.group_count
+}
+
 /// Grains coming in across the upwind edges this step (open edges): `inflow_per_step` with
 /// stochastic rounding of its fraction (one draw per step, the same on both backends).
 #[inline]
@@ -542,7 +548,11 @@ fn entrain_group(k: &KernelParams, step: u32, g: u32, view: &mut GroupView, ejec
             any |= done > 0;
         }
     }
-    let mut j = g;
+    // Incoming grain j goes to group (j + offset) mod G, the offset drawn per step: every group
+    // takes its share of the inflow in turn (grain j to group j alone would keep groups 0 … N−1
+    // — the cells of every 16th row near the edge on a 256-wide grid — short of free slots, and
+    // their cells would launch less: measured as lines in the bed).
+    let mut j = if inflow > 0 { (g + gc - inflow_offset(k, step)) % gc } else { 0 };
     while j < inflow {
         match inflow_one(k, step, g, nslots, &mut st, view) {
             Launch::Done => {

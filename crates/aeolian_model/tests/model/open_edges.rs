@@ -141,3 +141,32 @@ fn a_plant_beyond_an_open_edge_shelters_the_field() {
     let g = vegetation::bake(&q, &[tussock]).unwrap();
     assert!(g.plant_of_cell.iter().any(|&c| c >= 0), "periodic: the plant wraps in");
 }
+
+/// The inflow is shared by every entrainment group in turn. On a 256-wide grid group g owns
+/// the cells of column g mod 256 in every 16th row; handing incoming grain j always to group j
+/// kept groups 0 … N−1 short of slots: most of the inflow was throttled (15 % came in, here)
+/// and the rows y ≡ 0 (mod 16) near the edge launched less and stood out as lines (the
+/// open-patch render). Now ≥ 90 % of the set inflow comes in, and those rows' mean change
+/// differs from the other rows' by less than 3.5 standard errors.
+#[test]
+fn inflow_leaves_no_row_pattern_near_the_edge() {
+    let mut p = open(256, 64, 0.3, 0.0, 0.01);
+    p.advanced.sand_quantum_m = 8e-6;
+    p.max_particles = 131072; // 32 slots per group, as in the open-patch scene
+    let bed = SandBed::uniform(256, 64, 2500);
+    let mut sim = CpuSimulation::new(&p, bed.clone()).unwrap();
+    sim.run_steps(4000);
+    let row = |y: u32| (0..60).map(|x| (sim.bed.sand_q[(y * 256 + x) as usize] - bed.sand_q[(y * 256 + x) as usize]) as f64).sum::<f64>() / 60.0;
+    let rows: Vec<f64> = (0..64).map(row).collect();
+    let a: Vec<f64> = (0..64).filter(|y| y % 16 == 0).map(|y| rows[y]).collect();
+    let b: Vec<f64> = (0..64).filter(|y| y % 16 != 0).map(|y| rows[y]).collect();
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let (ma, mb) = (mean(&a), mean(&b));
+    let sd = (b.iter().map(|r| (r - mb).powi(2)).sum::<f64>() / (b.len() - 1) as f64).sqrt();
+    let z = (ma - mb) / (sd * (1.0 / a.len() as f64 + 1.0 / b.len() as f64).sqrt());
+    println!("rows ≡ 0 mod 16: {ma:.1} quanta, others {mb:.1} ± {sd:.1}: z = {z:.1}; inflow {} throttled {}", sim.counters.inflow, sim.counters.throttled);
+    assert!(z.abs() < 3.5, "rows owned by the first groups differ: z = {z:.1}");
+    let expected = p.inflow_grains_per_step() * 4000.0;
+    assert!(sim.counters.inflow as f64 >= 0.9 * expected, "{} of {expected:.0} incoming grains came in", sim.counters.inflow);
+    assert_eq!(sim.total_sand() as i64, bed.total_sand() as i64 + sim.net_inflow());
+}

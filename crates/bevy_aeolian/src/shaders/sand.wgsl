@@ -739,8 +739,12 @@ fn entrain_group(g: u32) {
             add64(C_EJECTA_DROPPED, want - done);
         }
     }
-    for (var j = g; j < inflow; j += gc) {
-        if (inflow_one(step, g, nslots)) { e_inflow += 1u; } else { e_throttled += 1u; }
+    // passes::entrain_group: grain j goes to group (j + offset) mod G, the offset drawn per step.
+    if (inflow > 0u) {
+        let off = hash4(k.seed, step, 0x1AF10E58u, TAG_INFLOW) % gc;
+        for (var j = (g + gc - off) % gc; j < inflow; j += gc) {
+            if (inflow_one(step, g, nslots)) { e_inflow += 1u; } else { e_throttled += 1u; }
+        }
     }
     if (!wind) { return; }
     let n_full = u32(floor(launch_prob));
