@@ -79,6 +79,10 @@ const FB_SHEAR: usize = S_FB + 128 * FB_MAX_TILES;
 /// Per tile, the mean baked wind factor (f32 bits; `feedback::tile_wind_factors`).
 const FB_FACTOR: usize = S_FB + 129 * FB_MAX_TILES;
 pub const STATS_WORDS: usize = S_FB + 130 * FB_MAX_TILES;
+/// The words the CPU reads back each frame ([`decode_stats`]: counters, step, bed shear,
+/// sculpt and open-edge counters): the feedback tiles' 130 KB stay on the GPU.
+pub const STATS_READBACK_WORDS: usize = S_FB;
+const _: () = assert!(S_SCULPT + 4 <= STATS_READBACK_WORDS && S_OPEN + 4 <= STATS_READBACK_WORDS, "decoded words lie in the read-back part");
 const _: () = assert!(S_FB == 176 && FB_RATIO == 24752 && FB_SHEAR == 32944 && FB_FACTOR == 33200, "the shader's FB_* constants");
 const _: () = assert!(S_DIRTY < S_GATE, "counters overlap the feedback words");
 const _: () = assert!(2 * GPU_COUNTER_INDEX[16] + 2 == S_STEP && 2 * GPU_COUNTER_INDEX[17] == S_OPEN && 2 * GPU_COUNTER_INDEX[18] == S_OPEN + 2 && COUNTER_COUNT == 19, "stats layout");
@@ -316,7 +320,7 @@ impl GpuSandEngine {
         let mut shader = ShaderSet { module, main_layout: main_pl, gate_layout: gate_pl, built: Vec::new() };
         let pipelines = shader.pipelines(device, Modes::of(&k));
         Self {
-            stats_staging: Staging::new(device, "aeolian stats staging", (STATS_WORDS * 4) as u64),
+            stats_staging: Staging::new(device, "aeolian stats staging", (STATS_READBACK_WORDS * 4) as u64),
             sand_staging: Staging::new(device, "aeolian sand staging", n * 4),
             setup,
             sand,
