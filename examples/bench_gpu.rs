@@ -105,17 +105,17 @@ fn saltation(app: &mut App, p: &SandParams, bed: &SandBed, spin: u64, steps: u64
     let ps = (c1.particle_steps - c0.particle_steps) as f64;
     let mut times = None;
     if profile {
-        app.world_mut().resource_mut::<SandPassProfile>().enabled = true;
+        headless::field_component_mut::<SandPassProfile>(app).expect("a sand field").enabled = true;
         headless::run_steps(app, 200, |_| {})?;
         for _ in 0..4 {
             headless::frame(app);
         }
-        let prof = app.world().resource::<SandPassProfile>().clone();
+        let prof = headless::field_component::<SandPassProfile>(app).expect("a sand field").clone();
         times = if prof.supported == Some(true) { Some(prof.times) } else { None };
         if times.is_none() {
             println!("  (no timestamp queries on this adapter: per-pass times not measured)");
         }
-        app.world_mut().resource_mut::<SandPassProfile>().enabled = false;
+        headless::field_component_mut::<SandPassProfile>(app).expect("a sand field").enabled = false;
     }
     Ok(Saltation { rate: ps / s, ms_per_step: s * 1e3 / steps as f64, airborne: ps / steps as f64, times })
 }

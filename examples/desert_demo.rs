@@ -392,7 +392,6 @@ fn run_window(args: &Args) -> Result<(), String> {
     .add_plugins(SandEditorPlugin)
     .insert_resource(ClearColor(SKY))
     .insert_resource(SandRenderSettings { vertical_scale: args.vertical_scale, ..default() })
-    .insert_resource(loaded.field.clone())
     .insert_resource(Demo { scene, loaded, frame_ms: 0.0, flux: FluxWindow::default(), quit_after: args.frames, frames: 0, window_screenshot: args.window_screenshot.clone(), profile_applied: false, profile_density: 1.0, substeps_arg: args.substeps, size_arg: args.size, time_lapse: args.time_lapse })
     .add_systems(Startup, setup_window_scene)
     .add_systems(Update, (apply_profile, keys, orbit_controls, track_stats, quit_after_frames))
@@ -406,6 +405,7 @@ fn run_window(args: &Args) -> Result<(), String> {
 
 fn setup_window_scene(world: &mut World) {
     let demo = world.remove_resource::<Demo>().expect("demo state");
+    world.spawn((demo.loaded.field.clone(), Transform::IDENTITY));
     editor::replace_plants(world, &demo.loaded.plants);
     world.insert_resource(EditorScene { name: demo.loaded.name.clone(), duration_s: demo.loaded.duration_s });
     world.spawn(render::sun(SUN_ELEVATION_DEG, SUN_AZIMUTH_DEG, 15_000.0));
@@ -459,8 +459,8 @@ fn switch_scene(world: &mut World, index: usize) {
     let path = scenes_dir().join(SCENES[index].1);
     match load_scene(&path, world.resource::<Demo>().time_lapse) {
         Ok(loaded) => {
+            set_field(world, loaded.field.clone());
             editor::replace_plants(world, &loaded.plants);
-            world.insert_resource(loaded.field.clone());
             world.insert_resource(EditorScene { name: loaded.name.clone(), duration_s: loaded.duration_s });
             let orbit = OrbitCamera::framing(&loaded.field);
             let cams: Vec<Entity> = world.query_filtered::<Entity, With<OrbitCamera>>().iter(world).collect();
@@ -478,6 +478,18 @@ fn switch_scene(world: &mut World, index: usize) {
     }
 }
 
+/// Restarts the demo's field with `field` (the one field entity).
+fn set_field(world: &mut World, field: SandField) {
+    match editor::edited_field(world) {
+        Some(e) => {
+            world.entity_mut(e).insert(field);
+        }
+        None => {
+            world.spawn((field, Transform::IDENTITY));
+        }
+    }
+}
+
 fn keys(world: &mut World) {
     if world.get_resource::<bevy_egui::input::EguiWantsInput>().is_some_and(|w| w.wants_any_keyboard_input()) {
         return;
@@ -491,8 +503,8 @@ fn keys(world: &mut World) {
     if input.just_pressed(KeyCode::KeyR) {
         let field = world.resource::<Demo>().loaded.field.clone();
         let plants = world.resource::<Demo>().loaded.plants.clone();
+        set_field(world, field);
         editor::replace_plants(world, &plants);
-        world.insert_resource(field);
         world.resource_mut::<Demo>().flux = FluxWindow::default();
     }
     let mut clock = world.resource_mut::<SandClock>();
@@ -564,7 +576,8 @@ fn orbit_controls(
     }
 }
 
-fn track_stats(time: Res<Time>, stats: Res<SandStats>, mut demo: ResMut<Demo>) {
+fn track_stats(time: Res<Time>, fields: Query<&SandStats>, mut demo: ResMut<Demo>) {
+    let Some(stats) = fields.iter().next() else { return };
     let ms = time.delta_secs_f64() * 1e3;
     demo.frame_ms = if demo.frame_ms == 0.0 { ms } else { 0.9 * demo.frame_ms + 0.1 * ms };
     let c = stats.stats.counters;
@@ -586,11 +599,12 @@ fn quit_after_frames(mut demo: ResMut<Demo>, mut exit: MessageWriter<AppExit>, m
     }
 }
 
-fn status_line(mut contexts: EguiContexts, demo: Res<Demo>, stats: Res<SandStats>, clock: Res<SandClock>, sand_time: Res<Time<Sand>>, status: Res<SandStatus>, settings: Res<SandRenderSettings>) -> Result {
+fn status_line(mut contexts: EguiContexts, demo: Res<Demo>, fields: Query<(&SandStats, &SandStatus)>, clock: Res<SandClock>, sand_time: Res<Time<Sand>>, settings: Res<SandRenderSettings>) -> Result {
+    let Some((stats, status)) = fields.iter().next() else { return Ok(()) };
     let ctx = contexts.ctx_mut()?;
     let st = &stats.stats;
     let sim_s = st.step as f64 * demo.loaded.dt_s;
-    let state = match &*status {
+    let state = match status {
         SandStatus::Running { .. } if clock.paused => "paused".to_string(),
         // The honest readout: sand seconds per wall second over the last 2 s, against the
         // speed asked for, with the cap and the steps dropped because of it.

@@ -47,7 +47,7 @@ pub fn placement_lands_on_the_displaced_bump() {
     };
     let cursor = camera.world_to_viewport(&gt, top).expect("bump in view");
     let ray = camera.viewport_to_world(&gt, cursor).unwrap();
-    let hit = editor::pick_surface(app.world().resource::<SandSurface>(), 1.0, ray).expect("ray hits the field");
+    let hit = editor::pick_surface(headless::field_component::<SandSurface>(&app).expect("a sand field"), 1.0, ray).expect("ray hits the field");
     let preset = PlantPreset::palette()[0].clone();
     let id = editor::place_plant(app.world_mut(), &preset, hit.x, hit.z).unwrap();
     headless::frame(&mut app);
@@ -59,7 +59,7 @@ pub fn placement_lands_on_the_displaced_bump() {
     assert!((at - top).length() < 0.002, "plant {at} not on the bump top {top}");
     assert!((flat - top).xz().length() > 0.03, "test does not separate the displaced surface from the flat mesh");
     let spec = app.world().get::<Plant>(e).unwrap().spec(at);
-    let veg = app.world().resource::<SandVegetation>();
+    let veg = headless::field_component::<SandVegetation>(&app).expect("a sand field");
     assert_eq!(veg.plants, vec![spec], "the placed plant is in the baked field");
 }
 
@@ -95,21 +95,21 @@ pub fn save_load_round_trip_is_exact() {
     let msg = app.world_mut().resource_mut::<EditorFiles>().last.take().unwrap();
     println!("    {}", msg.as_ref().unwrap_or_else(|e| panic!("{e}")));
     let saved_bed = editor::current_bed(app.world()).unwrap();
-    let saved_params = app.world().resource::<SandField>().params.clone();
+    let saved_params = headless::field_component::<SandField>(&app).expect("a sand field").params.clone();
     let mut saved_plants: Vec<PlantSpec> = app.world_mut().query::<(&Plant, &Transform)>().iter(app.world()).map(|(p, t)| p.spec(t.translation)).collect();
     saved_plants.sort_by(|x, y| x.position_m.partial_cmp(&y.position_m).unwrap());
-    assert!(saved_bed != app.world().resource::<SandField>().initial_bed, "the bed should have changed before saving");
+    assert!(saved_bed != headless::field_component::<SandField>(&app).expect("a sand field").initial_bed, "the bed should have changed before saving");
 
     let mut app2 = editor_app();
     editor::load_scene(app2.world_mut(), &path).unwrap();
     for _ in 0..3 {
         headless::frame(&mut app2);
     }
-    assert!(matches!(*app2.world().resource::<SandStatus>(), SandStatus::Running { .. }));
+    assert!(matches!(*headless::field_component::<SandStatus>(&app2).expect("a sand field"), SandStatus::Running { .. }));
     let loaded_heights = headless::read_heights(&mut app2).unwrap();
     assert_eq!(loaded_heights, saved_bed.sand_q, "sand differs after load");
-    assert_eq!(app2.world().resource::<SandField>().initial_bed.bedrock_q, saved_bed.bedrock_q);
-    assert_eq!(app2.world().resource::<SandField>().params, saved_params, "parameters differ after load");
+    assert_eq!(headless::field_component::<SandField>(&app2).expect("a sand field").initial_bed.bedrock_q, saved_bed.bedrock_q);
+    assert_eq!(headless::field_component::<SandField>(&app2).expect("a sand field").params, saved_params, "parameters differ after load");
     let mut loaded_plants: Vec<PlantSpec> = app2.world_mut().query::<(&Plant, &Transform)>().iter(app2.world()).map(|(p, t)| p.spec(t.translation)).collect();
     loaded_plants.sort_by(|x, y| x.position_m.partial_cmp(&y.position_m).unwrap());
     assert_eq!(loaded_plants, saved_plants, "plants differ after load");
@@ -117,7 +117,7 @@ pub fn save_load_round_trip_is_exact() {
 }
 
 fn wind_bits(app: &App) -> Vec<u32> {
-    let veg = app.world().resource::<SandVegetation>();
+    let veg = headless::field_component::<SandVegetation>(&app).expect("a sand field");
     veg.field.as_ref().map(|f| f.cells.iter().flat_map(|c| c.iter().map(|v| v.to_bits())).collect()).unwrap_or_default()
 }
 
@@ -222,8 +222,8 @@ pub fn live_retune_keeps_the_field() {
     calm.friction_velocity_m_s = 0.0;
     editor::tune(app.world_mut(), calm.clone()).unwrap();
     headless::frame(&mut app);
-    assert_eq!(app.world().resource::<SandRetune>().result, Some(Ok(())));
-    assert_eq!(app.world().resource::<SandField>().params, calm);
+    assert_eq!(headless::field_component::<SandRetune>(&app).expect("a sand field").result, Some(Ok(())));
+    assert_eq!(headless::field_component::<SandField>(&app).expect("a sand field").params, calm);
     headless::run_steps(&mut app, 5, |_| {}).unwrap();
     let a0 = aero(&app);
     headless::run_steps(&mut app, 200, |_| {}).unwrap();
@@ -240,7 +240,7 @@ pub fn live_retune_keeps_the_field() {
     bigger.max_particles *= 2;
     editor::tune(app.world_mut(), bigger).unwrap();
     headless::frame(&mut app);
-    match app.world().resource::<SandRetune>().result.clone() {
+    match headless::field_component::<SandRetune>(&app).expect("a sand field").result.clone() {
         Some(Err(e)) => assert_eq!(e.field, "max_particles"),
         other => panic!("a particle-budget change must be refused live, got {other:?}"),
     }

@@ -11,6 +11,7 @@ use bevy_aeolian::plugin::{SandField, SandStatus};
 use std::time::Instant;
 
 mod editor;
+mod fields;
 mod render;
 
 struct GpuRun {
@@ -447,7 +448,7 @@ fn plants_update_live_and_only_on_change() {
     let mut app = headless::build_app(&HeadlessOptions { substeps_per_frame: 50, log: false, ..Default::default() }).unwrap_or_else(|e| panic!("{e}"));
     let p = SandParams { width: 64, height: 32, cell_size_m: 0.02, friction_velocity_m_s: 0.45, max_particles: 16384, ..Default::default() };
     assert!(matches!(headless::start(&mut app, SandField { params: p, initial_bed: rough_bed(64, 32, 30_000, 100, 4) }), SandStatus::Running { .. }));
-    let generation = |app: &bevy::app::App| app.world().resource::<SandVegetation>().generation;
+    let generation = |app: &bevy::app::App| headless::field_component::<SandVegetation>(&app).expect("a sand field").generation;
     let g0 = generation(&app);
     headless::run_steps(&mut app, 200, |_| {}).unwrap();
     assert_eq!(generation(&app), g0, "re-baked with no plant change");
@@ -455,7 +456,7 @@ fn plants_update_live_and_only_on_change() {
     let e = app.world_mut().spawn((plant, at)).id();
     headless::frame(&mut app);
     assert_eq!(generation(&app), g0 + 1);
-    assert!(app.world().resource::<SandVegetation>().field.is_some());
+    assert!(headless::field_component::<SandVegetation>(&app).expect("a sand field").field.is_some());
     headless::run_steps(&mut app, 400, |_| {}).unwrap();
     let hits = headless::stats(&app).stats.counters.plant_collisions;
     assert!(hits > 0, "the new trunk is never hit");
@@ -465,7 +466,7 @@ fn plants_update_live_and_only_on_change() {
     app.world_mut().despawn(e);
     headless::frame(&mut app);
     assert_eq!(generation(&app), g0 + 3);
-    assert!(app.world().resource::<SandVegetation>().field.is_none());
+    assert!(headless::field_component::<SandVegetation>(&app).expect("a sand field").field.is_none());
     headless::run_steps(&mut app, 5, |_| {}).unwrap();
     let before = headless::stats(&app).stats.counters.plant_collisions;
     headless::run_steps(&mut app, 300, |_| {}).unwrap();
@@ -543,7 +544,8 @@ fn clock_follows_time_at_any_frame_rate() {
 }
 
 fn main() {
-    let tests: [(&str, fn()); 22] = [
+    let tests: [(&str, fn()); 23] = [
+        ("fields_are_entities_with_transforms", fields::fields_are_entities_with_transforms),
         ("ripple_mechanics_match_cpu", ripple_mechanics_match_cpu),
         ("clock_follows_time_at_any_frame_rate", clock_follows_time_at_any_frame_rate),
         ("live_retune_keeps_the_field", editor::live_retune_keeps_the_field),

@@ -106,45 +106,84 @@ pub fn frame(app: &mut App) {
     let _ = app.world().resource::<RenderDevice>().poll(PollType::wait_indefinitely());
 }
 
+/// The app's sand field entity: the lowest one if there are several (`None` before any).
+pub fn field_entity(app: &App) -> Option<Entity> {
+    fields(app).first().copied()
+}
+
+/// Every sand field entity of the app, in entity order.
+pub fn fields(app: &App) -> Vec<Entity> {
+    let mut v: Vec<Entity> = app.world().iter_entities().filter(|e| e.contains::<SandField>()).map(|e| e.id()).collect();
+    v.sort();
+    v
+}
+
 /// Starts `field` and runs frames until the render world has built its engine (or the field
-/// was refused). Returns the status.
+/// was refused). Returns the status. With a field already in the app it replaces that
+/// field's settings and bed (a restart); otherwise it spawns one at the origin.
 pub fn start(app: &mut App, field: SandField) -> SandStatus {
-    app.insert_resource(field);
+    let e = match field_entity(app) {
+        Some(e) => {
+            app.world_mut().entity_mut(e).insert(field);
+            e
+        }
+        None => spawn_field(app, field, Transform::IDENTITY),
+    };
     for _ in 0..3 {
         frame(app);
     }
-    app.world().resource::<SandStatus>().clone()
+    status_of(app, e)
 }
 
-/// Spawns one plant entity per spec.
+/// Spawns `field` placed by `at` (no frames run) and returns its entity.
+pub fn spawn_field(app: &mut App, field: SandField, at: Transform) -> Entity {
+    app.world_mut().spawn((field, at)).id()
+}
+
+/// The status of field `e` (Idle if it has none).
+pub fn status_of(app: &App, e: Entity) -> SandStatus {
+    app.world().get::<SandStatus>(e).cloned().unwrap_or_default()
+}
+
+/// Spawns one plant entity per spec (placed in world coordinates: on a field at the origin
+/// they are its field coordinates).
 pub fn spawn_plants(app: &mut App, plants: &[PlantSpec]) {
     for s in plants {
         app.world_mut().spawn(Plant::from_spec(s));
     }
 }
 
-/// Runs exactly `n` more steps and waits until their stats have been read back.
-/// `progress` is called once per frame with the steps done so far.
+/// Runs exactly `n` more steps and waits until their stats have been read back, on every
+/// field of the app. `progress` is called once per frame with the steps done so far (by
+/// the slowest field).
 pub fn run_steps(app: &mut App, n: u64, mut progress: impl FnMut(u64)) -> Result<(), String> {
-    let target = app.world().resource::<SandStats>().stats.step + n + pending(app);
+    let fields = fields(app);
+    if fields.is_empty() {
+        return Err("no sand field in the app".into());
+    }
+    let done = |app: &App| fields.iter().map(|e| app.world().get::<SandStats>(*e).map_or(0, |s| s.stats.step)).min().unwrap_or(0);
+    let target = done(app) + n + pending(app);
     app.world_mut().resource_mut::<SandClock>().remaining_steps = Some(n);
     let (mut idle_frames, mut last) = (0, u64::MAX);
     loop {
         frame(app);
-        let done = app.world().resource::<SandStats>().stats.step;
-        progress(done);
-        if done >= target {
+        let now = done(app);
+        progress(now);
+        if now >= target {
             return Ok(());
         }
         // Stats arrive a frame or two after their steps; hundreds of frames without any
         // means the GPU work fails (a device or validation error, logged by Bevy).
-        idle_frames = if done == last { idle_frames + 1 } else { 0 };
-        last = done;
+        idle_frames = if now == last { idle_frames + 1 } else { 0 };
+        last = now;
         if idle_frames > 500 {
-            return Err(format!("GPU simulation made no progress in 500 frames (stuck at step {done} of {target}); run with AEOLIAN_DEBUG_LOG=1 for the renderer's errors"));
+            return Err(format!("GPU simulation made no progress in 500 frames (stuck at step {now} of {target}); run with AEOLIAN_DEBUG_LOG=1 for the renderer's errors"));
         }
-        if !matches!(*app.world().resource::<SandStatus>(), SandStatus::Running { .. }) {
-            return Err(format!("simulation not running: {:?}", app.world().resource::<SandStatus>()));
+        for e in &fields {
+            let status = status_of(app, *e);
+            if !matches!(status, SandStatus::Running { .. }) {
+                return Err(format!("simulation of field {e} not running: {status:?}"));
+            }
         }
     }
 }
@@ -153,23 +192,34 @@ fn pending(app: &App) -> u64 {
     app.world().resource::<SandClock>().remaining_steps.unwrap_or(0)
 }
 
-/// Reads the bed back (sand quanta per cell) at the current step.
+/// Reads the bed of the app's field back (sand quanta per cell) at the current step.
 pub fn read_heights(app: &mut App) -> Result<Vec<i32>, String> {
-    let step = app.world().resource::<SandStats>().stats.step;
-    app.world_mut().resource_mut::<SandReadbackRequest>().heights = true;
+    let e = field_entity(app).ok_or("no sand field in the app")?;
+    read_heights_of(app, e)
+}
+
+/// Reads the bed of field `e` back (sand quanta per cell) at its current step.
+pub fn read_heights_of(app: &mut App, e: Entity) -> Result<Vec<i32>, String> {
+    let step = app.world().get::<SandStats>(e).ok_or("not a sand field")?.stats.step;
+    app.world_mut().get_mut::<SandReadbackRequest>(e).ok_or("not a sand field")?.heights = true;
     for _ in 0..64 {
         frame(app);
-        let h = app.world().resource::<SandHeights>();
-        if !app.world().resource::<SandReadbackRequest>().heights && h.step >= step {
+        let (Some(h), Some(r)) = (app.world().get::<SandHeights>(e), app.world().get::<SandReadbackRequest>(e)) else { break };
+        if !r.heights && h.step >= step {
             return Ok(h.sand_q.clone());
         }
     }
     Err("height readback did not arrive".into())
 }
 
-/// Latest stats.
+/// Latest stats of the app's field (defaults before there is one).
 pub fn stats(app: &App) -> SandStats {
-    app.world().resource::<SandStats>().clone()
+    field_entity(app).map(|e| stats_of(app, e)).unwrap_or_default()
+}
+
+/// Latest stats of field `e`.
+pub fn stats_of(app: &App, e: Entity) -> SandStats {
+    app.world().get::<SandStats>(e).cloned().unwrap_or_default()
 }
 
 /// A new sRGB image a camera can render into (`RenderTarget::Image(handle.into())`).
@@ -215,4 +265,15 @@ pub fn frames_until(app: &mut App, max_frames: u32, mut ready: impl FnMut(&App) 
         frame(app);
     }
     ready(app)
+}
+
+/// A component of the app's field (the lowest one), e.g. its `SandVegetation`.
+pub fn field_component<T: Component>(app: &App) -> Option<&T> {
+    app.world().get::<T>(field_entity(app)?)
+}
+
+/// A component of the app's field (the lowest one), to change it.
+pub fn field_component_mut<T: Component<Mutability = bevy::ecs::component::Mutable>>(app: &mut App) -> Option<Mut<'_, T>> {
+    let e = field_entity(app)?;
+    app.world_mut().get_mut::<T>(e)
 }

@@ -6,14 +6,19 @@
 //! draws the field (terrain material, grain streaks, plant visuals); [`editor`] is the
 //! in-game editor (its egui windows behind the `editor` feature).
 //!
+//! A field is an entity: its [`plugin::SandField`] component holds the settings and the
+//! initial bed, its `Transform` places it in the world, and its status, stats and readbacks
+//! are components beside them. Any number of fields can run in one world.
+//!
 //! ```text
 //! let scene = aeolian_model::Scene::load(Path::new("assets/scenes/demo1_ripples.ron"))?;
-//! App::new()
-//!     .add_plugins((DefaultPlugins, AeolianPlugin, SandRenderPlugin))
-//!     .insert_resource(SandField::from_scene(&scene, Path::new("assets/scenes"))?)
-//!     .run();
+//! let mut app = App::new();
+//! app.add_plugins((DefaultPlugins, AeolianPlugin, SandRenderPlugin));
+//! app.world_mut().spawn((SandField::from_scene(&scene, Path::new("assets/scenes"))?, Transform::IDENTITY));
+//! app.run();
 //! ```
 
+pub mod clock;
 pub mod editor;
 pub mod gpu;
 pub mod headless;
@@ -23,7 +28,7 @@ pub mod render;
 pub use aeolian_model;
 
 pub mod prelude {
-    pub use crate::plugin::{AeolianPlugin, Plant, Sand, SandClock, SandPacing, SandPassProfile, SandField, SandHeights, SandReadbackRequest, SandStats, SandStatus, SandSystems, SandTextures, SandVegetation};
+    pub use crate::plugin::{AeolianPlugin, FieldFrame, Plant, Sand, SandClock, SandFieldTime, SandPacing, SandPassProfile, SandField, SandHeights, SandReadbackRequest, SandRetune, SandSculpt, SandStats, SandStatus, SandSystems, SandTextures, SandVegetation};
     pub use crate::render::{PlantStyle, SandMaterial, SandOverlay, SandParticleMaterial, SandRenderPlugin, SandRenderSettings, SandSurface, SandTerrainExt};
     pub use aeolian_model::{PlantKind, PlantSpec};
     pub use aeolian_model::{SandBed, SandParams, Scene};

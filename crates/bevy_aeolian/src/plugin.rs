@@ -1,22 +1,30 @@
-//! The Bevy plugin: main-world resources (field, clock, status, results), extraction, and the
-//! render-world systems that own the [`GpuSandEngine`].
+//! The Bevy plugin: the field entities and their components (settings, status, results),
+//! extraction, and the render-world systems that own one [`GpuSandEngine`] per field.
+//!
+//! A field is an entity with a [`SandField`] and a `Transform`: field metres (x, y) lie in
+//! the entity's local X and Z, heights along its local Y (translation, rotation about the up
+//! axis and uniform scale; [`FieldFrame`]). Any number of fields can run in one world, each
+//! with its own engine, status, stats and readbacks (components on the field entity).
 //!
 //! Data flow per frame:
-//! 1. main world: [`SandField`] changes are validated (errors logged, field named, nothing
-//!    starts); the [`SandClock`] turns time into a whole number of steps → [`SandControl`];
-//! 2. extract: [`SandControl`] is copied into the render world (always, so a paused clock
-//!    really runs zero steps);
-//! 3. render world `PrepareResources`: (re)build the engine when the field changed; collect
-//!    finished readbacks and send them to the main world;
-//! 4. `RenderGraph`, before `camera_driver`: record the steps, the height texture, and the
-//!    readback copies into the frame's command encoder;
+//! 1. main world: new or changed [`SandField`]s are validated (errors logged, field named,
+//!    nothing starts); the [`SandClock`] turns time into a whole number of steps per field →
+//!    each field's [`SandControl`];
+//! 2. extract: every field's [`SandControl`] is copied into the render world (always, so a
+//!    paused clock really runs zero steps); fields that are gone drop their engine;
+//! 3. render world `PrepareResources`: (re)build an engine when its field changed; collect
+//!    finished readbacks and send them, tagged with the field entity, to the main world;
+//! 4. `RenderGraph`, before `camera_driver`: record each field's steps, height texture and
+//!    readback copies into the frame's command encoder (fields in entity order);
 //! 5. `Cleanup`: request the maps of the copies just submitted.
 
+pub use crate::clock::{Sand, SandClock, SandFieldTime, SandPacing, DEFAULT_MAX_STEPS_PER_FRAME};
 use crate::gpu::{decode_stats, particle_bytes, GpuSandEngine, GpuStats, PassTimes, FIELD_FORMAT};
 use aeolian_model::vegetation::{self, PlantKind, PlantSpec, WindField};
 use aeolian_model::{ParamError, RunSetup, SandBed, SandParams, Scene, SceneError};
 use bevy::transform::TransformSystems;
 use bevy::core_pipeline::schedule::camera_driver;
+use bevy::math::Affine3A;
 use bevy::prelude::*;
 use bevy::render::renderer::{RenderAdapterInfo, RenderContext, RenderDevice, RenderGraph, RenderGraphSystems, RenderQueue};
 use bevy::asset::RenderAssetUsages;
@@ -25,18 +33,25 @@ use bevy::render::render_resource::{BufferId, Extent3d, PollType, TextureDimensi
 use bevy::render::storage::{GpuShaderBuffer, ShaderBuffer};
 use bevy::render::texture::GpuImage;
 use bevy::render::{Extract, ExtractSchedule, Render, RenderApp, RenderSystems};
+use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 use std::sync::mpsc::{channel, Receiver, Sender};
 use std::sync::{Arc, Mutex};
 
-/// Adds the GPU sand simulation. Insert a [`SandField`] to start one.
+/// Adds the GPU sand simulation. Spawn an entity with a [`SandField`] to start one.
 pub struct AeolianPlugin;
 
-/// A sand field to simulate: parameters plus its initial bed. Inserting or changing it
-/// (re)starts the simulation from that bed.
-#[derive(Resource, Clone, Debug)]
+/// A sand field to simulate: parameters plus its initial bed, on an entity whose `Transform`
+/// places it in the world ([`FieldFrame`]). Inserting or changing the component (re)starts
+/// that field from its bed; despawning the entity stops it and frees its GPU buffers. The
+/// field's status, stats, readbacks, sculpt queue and vegetation are components on the
+/// same entity, added with it.
+#[derive(Component, Clone, Debug)]
+#[require(Transform, Visibility, SandStatus, SandStats, SandHeights, SandReadbackRequest, SandTextures, SandVegetation, SandSculpt, SandRetune, SandPassProfile, SandFieldTime, SandControl)]
 pub struct SandField {
+    /// Settings of the simulation (grid, grains, wind, time step, modes).
     pub params: SandParams,
+    /// The bed the field starts from (and restarts from when the component changes).
     pub initial_bed: SandBed,
 }
 
@@ -45,18 +60,81 @@ impl SandField {
     pub fn from_scene(scene: &Scene, base_dir: &Path) -> Result<Self, SceneError> {
         Ok(Self { params: scene.params(), initial_bed: scene.build_bed(base_dir)? })
     }
+
+    /// Size of the field in field metres (x, y).
+    pub fn size_m(&self) -> Vec2 {
+        Vec2::new(self.params.width as f32, self.params.height as f32) * self.params.cell_size_m as f32
+    }
 }
 
-/// A plant on the sand field, positioned by the entity's `GlobalTransform`: world X and Z
-/// are the field's x and y (metres from the corner of cell (0, 0)); Y is up. Adding,
-/// moving, editing or removing one re-bakes the wind field for the next frame; nothing is
-/// re-baked while no plant changes. An invalid plant (porosity outside [0, 1], negative or
-/// non-finite sizes) is logged with its field and left out; it never stops the simulation.
+/// A field's place in the world: field point (x, y) at height z is the entity-local point
+/// (x, z, y) — local X and Z span the field from the corner of cell (0, 0), local Y is up.
+/// World ↔ field conversions go through the field's `GlobalTransform` (translation,
+/// rotation about the up axis, uniform scale: one field metre is `scale` world metres).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FieldFrame {
+    /// Field-local → world.
+    pub world_from_field: Affine3A,
+    /// World → field-local.
+    pub field_from_world: Affine3A,
+    /// Field size in field metres (x, y).
+    pub size_m: Vec2,
+}
+
+impl FieldFrame {
+    /// The frame of `field` placed by `at`.
+    pub fn new(field: &SandField, at: &GlobalTransform) -> Self {
+        let world_from_field = at.affine();
+        Self { world_from_field, field_from_world: world_from_field.inverse(), size_m: field.size_m() }
+    }
+
+    /// A world point in field-local coordinates (x, height, y).
+    pub fn to_field(&self, world: Vec3) -> Vec3 {
+        self.field_from_world.transform_point3(world)
+    }
+
+    /// A field-local point (x, height, y) in the world.
+    pub fn to_world(&self, local: Vec3) -> Vec3 {
+        self.world_from_field.transform_point3(local)
+    }
+
+    /// A field-local direction in the world (not normalised: scaled with the field).
+    pub fn direction_to_world(&self, local: Vec3) -> Vec3 {
+        self.world_from_field.transform_vector3(local)
+    }
+
+    /// A world direction in field-local coordinates.
+    pub fn direction_to_field(&self, world: Vec3) -> Vec3 {
+        self.field_from_world.transform_vector3(world)
+    }
+
+    /// How far (field metres, in the ground plane) a field-local point lies outside the
+    /// footprint; 0 inside.
+    pub fn distance_outside(&self, local: Vec3) -> f32 {
+        let dx = (-local.x).max(local.x - self.size_m.x).max(0.0);
+        let dz = (-local.z).max(local.z - self.size_m.y).max(0.0);
+        Vec2::new(dx, dz).length()
+    }
+}
+
+/// A plant on a sand field. Which field: the field entity it is a child of (its own
+/// `Transform` is then its place in field metres, exactly), otherwise the field whose
+/// footprint its `GlobalTransform` stands in (the nearest footprint if none: a plant just
+/// outside an open field still shelters it). Heights and breadths are field metres (a child
+/// of a field scaled 2× is drawn twice as large). Positions resolve to 1 µm in field
+/// coordinates, so where a field stands does not change its bake by float rounding. Adding,
+/// moving, editing or removing a plant re-bakes its field's wind for the next frame;
+/// nothing is re-baked while no plant changes. An invalid plant (porosity outside [0, 1],
+/// negative or non-finite sizes) is logged with its field and left out; it never stops the
+/// simulation.
 #[derive(Component, Clone, Debug, PartialEq)]
 #[require(Transform, Visibility)]
 pub struct Plant {
+    /// Porous (shrub, grass) or solid trunk.
     pub kind: PlantKind,
+    /// Height, field metres.
     pub height_m: f64,
+    /// Breadth (crown or trunk diameter), field metres.
     pub breadth_m: f64,
     /// Optical porosity β in [0, 1].
     pub porosity: f64,
@@ -64,12 +142,17 @@ pub struct Plant {
     pub drag_coefficient: Option<f64>,
 }
 
+/// Field coordinates resolve to 1 µm (see [`Plant`]).
+fn round_um(x: f32) -> f64 {
+    (x as f64 * 1.0e6).round() / 1.0e6
+}
+
 impl Plant {
-    /// The plant's spec at world position `at`.
+    /// The plant's spec at field-local point `at` (x, height, y).
     pub fn spec(&self, at: Vec3) -> PlantSpec {
         PlantSpec {
             kind: self.kind,
-            position_m: (at.x as f64, at.z as f64),
+            position_m: (round_um(at.x), round_um(at.z)),
             height_m: self.height_m,
             breadth_m: self.breadth_m,
             porosity: self.porosity,
@@ -77,7 +160,8 @@ impl Plant {
         }
     }
 
-    /// The component and transform that stand for `spec`.
+    /// The component and field-local transform that stand for `spec` (spawn it as a child
+    /// of the field, or at the identity field, as is).
     pub fn from_spec(spec: &PlantSpec) -> (Plant, Transform) {
         (
             Plant { kind: spec.kind, height_m: spec.height_m, breadth_m: spec.breadth_m, porosity: spec.porosity, drag_coefficient: spec.drag_coefficient },
@@ -86,11 +170,15 @@ impl Plant {
     }
 }
 
-/// The baked wind field of the current plants (main world copy, for tools and overlays).
-#[derive(Resource, Clone, Debug, Default)]
+/// The baked wind field of a field's current plants (main-world copy, for tools, queries
+/// and overlays).
+#[derive(Component, Clone, Debug, Default)]
 pub struct SandVegetation {
+    /// Bumped on every bake.
     pub generation: u32,
+    /// The bake (None: no live plant).
     pub field: Option<Arc<WindField>>,
+    /// The plants in it, in field coordinates.
     pub plants: Vec<PlantSpec>,
     /// Plants left out, with the reason.
     pub rejected: Vec<ParamError>,
@@ -98,153 +186,10 @@ pub struct SandVegetation {
     pub bake_seconds: f64,
 }
 
-/// How the [`SandClock`] turns frames into steps.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum SandPacing {
-    /// Steps follow `Time<Virtual>` scaled by [`SandClock::time_scale`]: the clock adds each
-    /// frame's virtual delta and runs the whole steps of the field's `dt_s` that it holds, at
-    /// most `max_steps_per_frame`; a backlog beyond that is dropped and counted
-    /// ([`SandClock::dropped_steps`]), never run late. Pausing `Time<Virtual>` pauses the sand.
-    /// The same wall time gives the same number of steps at any frame rate.
-    RealTime { max_steps_per_frame: u32 },
-    /// `substeps_per_frame × time_scale` steps every frame, whatever the frame took: exact step
-    /// counts for headless runs, tests and benchmarks.
-    StepsPerFrame,
-}
-
-/// The simulation clock. The default follows real (virtual) time; headless apps step a fixed
-/// number of steps per frame.
-#[derive(Resource, Clone, Debug)]
-pub struct SandClock {
-    pub paused: bool,
-    pub pacing: SandPacing,
-    /// Steps per frame at `time_scale` 1 under [`SandPacing::StepsPerFrame`].
-    pub substeps_per_frame: u32,
-    /// Simulated seconds per virtual second (real time) or multiplier of the steps per frame.
-    pub time_scale: f64,
-    /// When set, stop after this many more steps (headless runs and tests).
-    pub remaining_steps: Option<u64>,
-    /// Under [`SandPacing::RealTime`]: adapt `max_steps_per_frame` so that frames take about
-    /// this long (seconds of real time; the cap shrinks when frames run over, grows while
-    /// steps are being dropped and frames are short). None: the cap stays as set.
-    pub frame_budget_s: Option<f64>,
-    /// Steps the real-time clock wanted but did not run (cap reached), since the app started.
-    pub dropped_steps: u64,
-    single_steps: u32,
-    accumulator: f64,
-}
-
-/// Default cap on steps per frame under real-time pacing: 8 steps of 5 ms is 40 ms of sand
-/// per frame, real time at 25 frames per second and more.
-pub const DEFAULT_MAX_STEPS_PER_FRAME: u32 = 8;
-
-impl Default for SandClock {
-    fn default() -> Self {
-        Self {
-            paused: false,
-            pacing: SandPacing::RealTime { max_steps_per_frame: DEFAULT_MAX_STEPS_PER_FRAME },
-            substeps_per_frame: DEFAULT_MAX_STEPS_PER_FRAME,
-            time_scale: 1.0,
-            remaining_steps: None,
-            frame_budget_s: None,
-            dropped_steps: 0,
-            single_steps: 0,
-            accumulator: 0.0,
-        }
-    }
-}
-
-impl SandClock {
-    /// A clock that runs `n` steps per frame (see [`SandPacing::StepsPerFrame`]).
-    pub fn steps_per_frame(n: u32) -> Self {
-        Self { pacing: SandPacing::StepsPerFrame, substeps_per_frame: n, ..default() }
-    }
-
-    /// A real-time clock capped at `max_steps_per_frame`, adapting the cap to `frame_budget_s`
-    /// when given (see [`Self::frame_budget_s`]).
-    pub fn real_time(max_steps_per_frame: u32, frame_budget_s: Option<f64>) -> Self {
-        Self { pacing: SandPacing::RealTime { max_steps_per_frame }, frame_budget_s, ..default() }
-    }
-
-    /// Runs exactly one step on the next frame, paused or not.
-    pub fn single_step(&mut self) {
-        self.single_steps += 1;
-    }
-
-    /// The steps per frame the clock may run now: the cap under real time, the fixed count
-    /// otherwise.
-    pub fn steps_cap(&self) -> u32 {
-        match self.pacing {
-            SandPacing::RealTime { max_steps_per_frame } => max_steps_per_frame,
-            SandPacing::StepsPerFrame => self.substeps_per_frame,
-        }
-    }
-
-    /// Steps for a frame whose virtual time advanced by `virtual_delta_s`, for a field with
-    /// steps of `dt_s`.
-    pub fn take_steps(&mut self, virtual_delta_s: f64, dt_s: f64) -> u32 {
-        let mut n = self.single_steps;
-        self.single_steps = 0;
-        if !self.paused && self.time_scale.is_finite() && self.time_scale > 0.0 {
-            let want = match self.pacing {
-                SandPacing::StepsPerFrame => self.substeps_per_frame as f64 * self.time_scale,
-                SandPacing::RealTime { .. } if dt_s > 0.0 && virtual_delta_s.is_finite() => virtual_delta_s.max(0.0) * self.time_scale / dt_s,
-                SandPacing::RealTime { .. } => 0.0,
-            };
-            self.accumulator += want;
-            let whole = self.accumulator.floor().min(1.0e9);
-            self.accumulator -= whole;
-            let mut whole = whole as u64;
-            if let SandPacing::RealTime { max_steps_per_frame } = self.pacing {
-                if whole > max_steps_per_frame as u64 {
-                    self.dropped_steps += whole - max_steps_per_frame as u64;
-                    whole = max_steps_per_frame as u64;
-                }
-            }
-            n = n.saturating_add(whole.min(u32::MAX as u64) as u32);
-        }
-        if let Some(rem) = self.remaining_steps.as_mut() {
-            let take = (n as u64).min(*rem);
-            *rem -= take;
-            n = take as u32;
-        }
-        n
-    }
-
-    /// Under real-time pacing with a [`Self::frame_budget_s`]: moves the cap towards the
-    /// budget after a frame of `frame_s` real seconds — one step fewer (a quarter fewer for
-    /// large caps) when the frame ran over, one more while steps are being dropped and the
-    /// frame was under it. The cap settles where the frame time crosses the budget.
-    pub fn adapt_to_frame_time(&mut self, frame_s: f64, dropping: bool) {
-        let (Some(budget), SandPacing::RealTime { max_steps_per_frame }) = (self.frame_budget_s, &mut self.pacing) else { return };
-        if !(frame_s.is_finite() && budget > 0.0) {
-            return;
-        }
-        if frame_s > budget {
-            *max_steps_per_frame = max_steps_per_frame.saturating_sub((*max_steps_per_frame / 4).max(1)).max(1);
-        } else if dropping {
-            *max_steps_per_frame = max_steps_per_frame.saturating_add(1).min(100_000);
-        }
-    }
-}
-
-/// Simulated sand time, as a `Time<Sand>` resource: it advances by the steps recorded each
-/// frame (steps × `dt_s`), so `elapsed()` is the simulated time of the running field and
-/// `delta()` the sand time of the last frame. Restarts at zero with each new field.
-#[derive(Clone, Copy, Debug, Default)]
-pub struct Sand {
-    /// Steps recorded since the field started.
-    pub steps: u64,
-    /// Sand seconds per real second over the last ~2 s of frames (the honest speed readout).
-    pub speed: f64,
-    window_sand_s: f64,
-    window_real_s: f64,
-}
-
 /// Whether the simulation runs, and why not if it does not.
-#[derive(Resource, Clone, Debug, Default, PartialEq)]
+#[derive(Component, Clone, Debug, Default, PartialEq)]
 pub enum SandStatus {
-    /// No [`SandField`] yet.
+    /// Not started yet (the field entity was added this frame).
     #[default]
     Idle,
     /// The field was refused; nothing runs until it is fixed.
@@ -253,7 +198,7 @@ pub enum SandStatus {
 }
 
 /// Latest GPU counters (a frame or two behind the GPU).
-#[derive(Resource, Clone, Debug, Default)]
+#[derive(Component, Clone, Debug, Default)]
 pub struct SandStats {
     pub generation: u32,
     pub stats: GpuStats,
@@ -274,7 +219,7 @@ impl SandStats {
 }
 
 /// Latest sand heights read back from the GPU, on request ([`SandReadbackRequest`]).
-#[derive(Resource, Clone, Debug, Default)]
+#[derive(Component, Clone, Debug, Default)]
 pub struct SandHeights {
     pub generation: u32,
     /// Steps done when the copy was taken.
@@ -284,7 +229,7 @@ pub struct SandHeights {
 }
 
 /// Set `heights = true` to read the bed back; it is cleared when [`SandHeights`] arrives.
-#[derive(Resource, Clone, Debug, Default)]
+#[derive(Component, Clone, Debug, Default)]
 pub struct SandReadbackRequest {
     pub heights: bool,
 }
@@ -294,7 +239,7 @@ pub struct SandReadbackRequest {
 /// m; one texel per cell, read with `textureLoad`) and a copy of the particle pool
 /// (`aeolian_model::passes::Particle` array). New handles are made whenever a field starts.
 /// The render world copies into them on the GPU when they change; nothing goes through the CPU.
-#[derive(Resource, Clone, Debug, Default)]
+#[derive(Component, Clone, Debug, Default)]
 pub struct SandTextures {
     /// The [`SandStatus::Running`] generation these belong to (0: none yet).
     pub generation: u32,
@@ -312,7 +257,7 @@ pub struct SandTextures {
 }
 
 /// What the render world should do this frame (copied over every frame by extraction).
-#[derive(Resource, Clone, Debug, Default)]
+#[derive(Component, Clone, Debug, Default)]
 pub struct SandControl {
     pub generation: u32,
     pub start: Option<Arc<(RunSetup, SandBed)>>,
@@ -335,7 +280,7 @@ pub struct SandControl {
 /// repose angle, flux and threshold laws, splash and drag settings apply at once; settings
 /// that size or seed the buffers (grid, cell size, time step, particle budget, seed, sand
 /// quantum) are refused with the reason (they need a restart: change [`SandField`]).
-#[derive(Resource, Clone, Debug, Default)]
+#[derive(Component, Clone, Debug, Default)]
 pub struct SandRetune {
     pub request: Option<SandParams>,
     pub result: Option<Result<(), ParamError>>,
@@ -361,7 +306,7 @@ pub fn restart_needed(old: &SandParams, new: &SandParams) -> Option<ParamError> 
 /// next frame's steps; what was really added and removed is counted in
 /// [`GpuStats::sculpt_added`] / [`GpuStats::sculpt_removed`], so the sand balance
 /// [`SandStats::expected_sand`] stays exact.
-#[derive(Resource, Clone, Debug, Default)]
+#[derive(Component, Clone, Debug, Default)]
 pub struct SandSculpt {
     pub pending: Vec<(u32, i32)>,
 }
@@ -370,7 +315,7 @@ pub struct SandSculpt {
 /// `enabled`; `supported` says whether the adapter can (it needs `TIMESTAMP_QUERY`), and
 /// `times` accumulates over the sampled steps (the first 64 steps of each frame, one compute
 /// pass per pass kind) of the running field since profiling was turned on.
-#[derive(Resource, Clone, Debug, Default)]
+#[derive(Component, Clone, Debug, Default)]
 pub struct SandPassProfile {
     pub enabled: bool,
     pub supported: Option<bool>,
@@ -378,27 +323,40 @@ pub struct SandPassProfile {
 }
 
 enum SandMessage {
-    Stats { generation: u32, stats: GpuStats, adapter: String },
-    PassTimes { generation: u32, supported: bool, times: PassTimes },
-    Heights { generation: u32, step: u64, sand_q: Vec<i32> },
+    Stats { field: Entity, generation: u32, stats: GpuStats, adapter: String },
+    PassTimes { field: Entity, generation: u32, supported: bool, times: PassTimes },
+    Heights { field: Entity, generation: u32, step: u64, sand_q: Vec<i32> },
 }
 
 #[derive(Resource)]
 struct SandInbox(Mutex<Receiver<SandMessage>>);
 
-/// Render-world state: the engine of the current field.
-#[derive(Resource)]
+/// Render-world state of one field: its engine and what was last copied where.
 pub struct RenderSandState {
+    /// The engine (None while the field is refused).
     pub engine: Option<GpuSandEngine>,
+    /// The [`SandControl::generation`] the engine was built for.
     pub generation: u32,
     vegetation_generation: u32,
-    sender: Sender<SandMessage>,
     /// Field image texture the render field was last copied into.
     field_target: Option<TextureId>,
     /// Particle buffer the pool was last copied into.
     particles_target: Option<BufferId>,
     retune_generation: u32,
 }
+
+/// Render-world state of every field, keyed by the main-world field entity (entity order
+/// is the order in which the fields' passes are recorded).
+#[derive(Resource)]
+pub struct RenderSandFields {
+    /// One entry per field entity seen in the last extraction.
+    pub fields: BTreeMap<Entity, RenderSandState>,
+    sender: Sender<SandMessage>,
+}
+
+/// Every field's [`SandControl`] of this frame, extracted into the render world.
+#[derive(Resource, Clone, Debug, Default)]
+pub struct ExtractedSandFields(pub Vec<(Entity, SandControl)>);
 
 /// The plugin's main-world systems, so a game can order its own around them, e.g.
 /// `app.add_systems(Update, read_sand.after(SandSystems::Readback))` or
@@ -429,224 +387,281 @@ impl Plugin for AeolianPlugin {
         let (tx, rx) = channel();
         app.init_resource::<SandClock>()
             .init_resource::<Time<Sand>>()
-            .init_resource::<SandStatus>()
-            .init_resource::<SandStats>()
-            .init_resource::<SandHeights>()
-            .init_resource::<SandReadbackRequest>()
-            .init_resource::<SandControl>()
-            .init_resource::<SandVegetation>()
-            .init_resource::<SandTextures>()
-            .init_resource::<SandSculpt>()
-            .init_resource::<SandRetune>()
-            .init_resource::<SandPassProfile>()
+            .register_type::<SandClock>()
+            .register_type::<SandFieldTime>()
             .insert_resource(SandInbox(Mutex::new(rx)))
             .configure_sets(PostUpdate, (SandSystems::Prepare, SandSystems::Bake, SandSystems::Step).chain().after(TransformSystems::Propagate))
             .add_systems(PreUpdate, receive_results.in_set(SandSystems::Readback))
-            .add_systems(PostUpdate, ((start_field, retune_field).chain().in_set(SandSystems::Prepare), bake_plants.in_set(SandSystems::Bake), drive_clock.in_set(SandSystems::Step)));
+            .add_systems(PostUpdate, ((start_fields, retune_fields).chain().in_set(SandSystems::Prepare), bake_plants.in_set(SandSystems::Bake), drive_clock.in_set(SandSystems::Step)));
         let Some(render_app) = app.get_sub_app_mut(RenderApp) else {
             warn!("bevy_aeolian: no RenderApp (rendering disabled); the GPU simulation will not run");
             return;
         };
         render_app
-            .insert_resource(RenderSandState { engine: None, generation: 0, vegetation_generation: 0, sender: tx, field_target: None, particles_target: None, retune_generation: 0 })
-            .init_resource::<SandControl>()
-            .add_systems(ExtractSchedule, extract_control)
-            .add_systems(Render, prepare_engine.in_set(RenderSystems::PrepareResources))
+            .insert_resource(RenderSandFields { fields: BTreeMap::new(), sender: tx })
+            .init_resource::<ExtractedSandFields>()
+            .add_systems(ExtractSchedule, extract_fields)
+            .add_systems(Render, prepare_engines.in_set(RenderSystems::PrepareResources))
             .add_systems(Render, request_maps.in_set(RenderSystems::Cleanup))
             .add_systems(RenderGraph, run_sand_passes.in_set(RenderGraphSystems::Render).before(camera_driver));
     }
 }
 
-/// Validates a new or changed [`SandField`] and hands it to the render world.
-fn start_field(
-    field: Option<Res<SandField>>,
-    mut status: ResMut<SandStatus>,
-    mut control: ResMut<SandControl>,
-    mut stats: ResMut<SandStats>,
-    mut textures: ResMut<SandTextures>,
-    images: Option<ResMut<Assets<Image>>>,
-    buffers: Option<ResMut<Assets<ShaderBuffer>>>,
+/// Validates new or changed [`SandField`]s and hands them to the render world.
+#[allow(clippy::type_complexity)]
+fn start_fields(
+    mut fields: Query<(Entity, Ref<SandField>, &mut SandStatus, &mut SandControl, &mut SandStats, &mut SandTextures), Changed<SandField>>,
+    mut images: Option<ResMut<Assets<Image>>>,
+    mut buffers: Option<ResMut<Assets<ShaderBuffer>>>,
     device: Option<Res<RenderDevice>>,
 ) {
-    let Some(field) = field else { return };
-    if !field.is_changed() {
-        return;
-    }
-    let setup = RunSetup::new(&field.params, &field.initial_bed).and_then(|s| match device.as_ref() {
-        Some(d) => crate::gpu::check_limits(&d.limits(), &s.kernel).map(|()| s),
-        None => Ok(s),
-    });
-    match setup {
-        Err(e) => {
-            error!("bevy_aeolian: sand field refused, {e}");
-            *status = SandStatus::Invalid(e);
-            control.start = None;
-            control.generation += 1;
-        }
-        Ok(setup) => {
-            control.generation += 1;
-            *stats = SandStats { generation: control.generation, initial_sand: field.initial_bed.total_sand(), setup: Some(setup.clone()), ..default() };
-            if let (Some(mut images), Some(mut buffers)) = (images, buffers) {
-                let (w, h, capacity) = (setup.kernel.width, setup.kernel.height, setup.kernel.capacity);
-                images.remove(&textures.field);
-                buffers.remove(&textures.particles);
-                let image = Image::new_uninit(Extent3d { width: w, height: h, depth_or_array_layers: 1 }, TextureDimension::D2, FIELD_FORMAT, RenderAssetUsages::RENDER_WORLD);
-                *textures = SandTextures {
-                    generation: control.generation,
-                    field: images.add(image),
-                    particles: buffers.add(ShaderBuffer::with_size(particle_bytes(capacity) as usize, RenderAssetUsages::RENDER_WORLD)),
-                    width: w,
-                    height: h,
-                    cell_size_m: setup.kernel.cell_size,
-                    capacity,
-                    copy_particles: textures.copy_particles,
-                };
+    for (entity, field, mut status, mut control, mut stats, mut textures) in &mut fields {
+        let setup = RunSetup::new(&field.params, &field.initial_bed).and_then(|s| match device.as_ref() {
+            Some(d) => crate::gpu::check_limits(&d.limits(), &s.kernel).map(|()| s),
+            None => Ok(s),
+        });
+        match setup {
+            Err(e) => {
+                error!("bevy_aeolian: sand field {entity} refused, {e}");
+                *status = SandStatus::Invalid(e);
+                control.start = None;
+                control.generation += 1;
             }
-            control.start = Some(Arc::new((setup, field.initial_bed.clone())));
-            *status = SandStatus::Running { generation: control.generation };
+            Ok(setup) => {
+                control.generation += 1;
+                *stats = SandStats { generation: control.generation, initial_sand: field.initial_bed.total_sand(), setup: Some(setup.clone()), ..default() };
+                if let (Some(images), Some(buffers)) = (images.as_mut(), buffers.as_mut()) {
+                    let (w, h, capacity) = (setup.kernel.width, setup.kernel.height, setup.kernel.capacity);
+                    images.remove(&textures.field);
+                    buffers.remove(&textures.particles);
+                    let image = Image::new_uninit(Extent3d { width: w, height: h, depth_or_array_layers: 1 }, TextureDimension::D2, FIELD_FORMAT, RenderAssetUsages::RENDER_WORLD);
+                    *textures = SandTextures {
+                        generation: control.generation,
+                        field: images.add(image),
+                        particles: buffers.add(ShaderBuffer::with_size(particle_bytes(capacity) as usize, RenderAssetUsages::RENDER_WORLD)),
+                        width: w,
+                        height: h,
+                        cell_size_m: setup.kernel.cell_size,
+                        capacity,
+                        copy_particles: textures.copy_particles,
+                    };
+                }
+                control.start = Some(Arc::new((setup, field.initial_bed.clone())));
+                *status = SandStatus::Running { generation: control.generation };
+            }
         }
     }
 }
 
-/// Applies a [`SandRetune`] request to the running field.
-fn retune_field(mut retune: ResMut<SandRetune>, field: Option<ResMut<SandField>>, status: Res<SandStatus>, mut control: ResMut<SandControl>, mut stats: ResMut<SandStats>) {
-    // Look before taking: a mutable access would mark the resource changed every frame.
-    if retune.request.is_none() {
-        return;
-    }
-    let Some(new) = retune.request.take() else { return };
-    let Some(mut field) = field else {
-        retune.result = Some(Err(ParamError { field: "field".into(), message: "no sand field is running".into() }));
-        return;
-    };
-    if !matches!(*status, SandStatus::Running { .. }) {
-        retune.result = Some(Err(ParamError { field: "field".into(), message: "the field is not running".into() }));
-        return;
-    }
-    if let Some(e) = restart_needed(&field.params, &new) {
-        retune.result = Some(Err(e));
-        return;
-    }
-    match RunSetup::new(&new, &field.initial_bed) {
-        Err(e) => retune.result = Some(Err(e)),
-        Ok(setup) => {
-            // Not a restart: the bed and the grains in the air stay.
-            field.bypass_change_detection().params = new;
-            stats.setup = Some(setup.clone());
-            control.retune = Some(Arc::new(setup));
-            control.retune_generation += 1;
-            retune.generation += 1;
-            retune.result = Some(Ok(()));
+/// Applies each field's [`SandRetune`] request.
+fn retune_fields(mut fields: Query<(&mut SandRetune, &mut SandField, &SandStatus, &mut SandControl, &mut SandStats)>) {
+    for (mut retune, mut field, status, mut control, mut stats) in &mut fields {
+        // Look before taking: a mutable access would mark the component changed every frame.
+        if retune.request.is_none() {
+            continue;
+        }
+        let Some(new) = retune.request.take() else { continue };
+        if !matches!(*status, SandStatus::Running { .. }) {
+            retune.result = Some(Err(ParamError { field: "field".into(), message: "the field is not running".into() }));
+            continue;
+        }
+        if let Some(e) = restart_needed(&field.params, &new) {
+            retune.result = Some(Err(e));
+            continue;
+        }
+        match RunSetup::new(&new, &field.initial_bed) {
+            Err(e) => retune.result = Some(Err(e)),
+            Ok(setup) => {
+                // Not a restart: the bed and the grains in the air stay.
+                field.bypass_change_detection().params = new;
+                stats.setup = Some(setup.clone());
+                control.retune = Some(Arc::new(setup));
+                control.retune_generation += 1;
+                retune.generation += 1;
+                retune.result = Some(Ok(()));
+            }
         }
     }
 }
 
-/// Re-bakes the wind field when a plant was added, changed, moved or removed, the field
-/// restarted, or its settings changed live.
+/// The field a plant belongs to and its field-local place (see [`Plant`]): a child of a
+/// field uses its own `Transform`; any other plant the field whose footprint contains it,
+/// else the nearest (ties and overlaps: the lowest entity). `frames` in entity order.
+pub fn plant_place(frames: &[(Entity, FieldFrame)], local: &Transform, global: &GlobalTransform, parent: Option<&ChildOf>) -> Option<(Entity, Vec3)> {
+    if let Some(p) = parent.map(|c| c.parent()).filter(|p| frames.iter().any(|(e, _)| e == p)) {
+        return Some((p, local.translation));
+    }
+    let world = global.translation();
+    frames
+        .iter()
+        .map(|(e, f)| (*e, f.to_field(world), f.distance_outside(f.to_field(world))))
+        .min_by(|a, b| a.2.total_cmp(&b.2).then(a.0.cmp(&b.0)))
+        .map(|(e, at, _)| (e, at))
+}
+
+/// Every plant's spec, grouped by the field it belongs to ([`plant_place`]).
+pub fn assign_plants<'a>(
+    frames: &[(Entity, FieldFrame)],
+    plants: impl Iterator<Item = (&'a Plant, &'a Transform, &'a GlobalTransform, Option<&'a ChildOf>)>,
+) -> HashMap<Entity, Vec<PlantSpec>> {
+    let mut out: HashMap<Entity, Vec<PlantSpec>> = HashMap::new();
+    for (plant, local, global, parent) in plants {
+        if let Some((e, at)) = plant_place(frames, local, global, parent) {
+            out.entry(e).or_default().push(plant.spec(at));
+        }
+    }
+    // A fixed order (the query's order depends on spawn history): the bake sums the plants'
+    // wakes in this order, so equal plant sets give bit-identical wind fields.
+    for specs in out.values_mut() {
+        specs.sort_by(|a, b| {
+            (a.position_m.0, a.position_m.1, a.height_m, a.breadth_m, a.porosity)
+                .partial_cmp(&(b.position_m.0, b.position_m.1, b.height_m, b.breadth_m, b.porosity))
+                .unwrap_or(std::cmp::Ordering::Equal)
+        });
+    }
+    out
+}
+
+/// Re-bakes a field's wind when one of its plants was added, changed, moved or removed,
+/// the field restarted or moved, or its settings changed live.
+#[allow(clippy::type_complexity)]
 fn bake_plants(
-    retune: Res<SandRetune>,
-    field: Option<Res<SandField>>,
-    status: Res<SandStatus>,
-    changed: Query<(), (With<Plant>, Or<(Changed<Plant>, Changed<GlobalTransform>)>)>,
+    mut fields: Query<(Entity, Ref<SandField>, Ref<GlobalTransform>, &SandStatus, &SandRetune, &mut SandVegetation, &mut SandControl)>,
+    changed: Query<(), (With<Plant>, Or<(Changed<Plant>, Changed<GlobalTransform>, Changed<ChildOf>)>)>,
     mut removed: RemovedComponents<Plant>,
-    plants: Query<(&Plant, &GlobalTransform)>,
-    mut veg: ResMut<SandVegetation>,
-    mut control: ResMut<SandControl>,
-    mut seen_retune: Local<u32>,
+    plants: Query<(&Plant, &Transform, &GlobalTransform, Option<&ChildOf>)>,
+    mut seen_retune: Local<HashMap<Entity, u32>>,
 ) {
     let any_removed = removed.read().count() > 0;
-    let Some(field) = field else { return };
-    let retuned = retune.generation != *seen_retune;
-    *seen_retune = retune.generation;
-    let restarted = field.is_changed() || retuned;
-    if !(restarted || any_removed || !changed.is_empty()) || !matches!(*status, SandStatus::Running { .. }) {
-        return;
-    }
-    let t = std::time::Instant::now();
-    let mut specs = Vec::new();
-    let mut rejected = Vec::new();
-    for (i, (plant, at)) in plants.iter().enumerate() {
-        let spec = plant.spec(at.translation());
-        match spec.validate(i) {
-            Ok(()) => specs.push(spec),
-            Err(e) => {
-                error!("bevy_aeolian: plant left out, {e}");
-                rejected.push(e);
-            }
+    let plants_changed = any_removed || !changed.is_empty();
+    let mut restarted = Vec::new();
+    for (e, field, at, _, retune, _, _) in &fields {
+        let retuned = seen_retune.insert(e, retune.generation) != Some(retune.generation);
+        if field.is_changed() || retuned || at.is_changed() {
+            restarted.push(e);
         }
     }
-    let baked = vegetation::bake(&field.params, &specs).map(Arc::new);
-    veg.generation += 1;
-    veg.field = baked.clone();
-    veg.plants = specs;
-    veg.rejected = rejected;
-    veg.bake_seconds = t.elapsed().as_secs_f64();
-    control.vegetation_generation = veg.generation;
-    control.vegetation = baked;
+    if !plants_changed && restarted.is_empty() {
+        return;
+    }
+    let mut frames: Vec<(Entity, FieldFrame)> = fields.iter().map(|(e, f, at, ..)| (e, FieldFrame::new(&f, &at))).collect();
+    frames.sort_by_key(|(e, _)| *e);
+    let mut assigned = assign_plants(&frames, plants.iter());
+    seen_retune.retain(|e, _| frames.iter().any(|(f, _)| f == e));
+    for (e, field, _, status, _, mut veg, mut control) in &mut fields {
+        let specs = assigned.remove(&e).unwrap_or_default();
+        let mine_changed = restarted.contains(&e) || specs != veg.plants || veg.generation == 0;
+        if !mine_changed || !matches!(*status, SandStatus::Running { .. }) {
+            continue;
+        }
+        let t = std::time::Instant::now();
+        let mut live = Vec::new();
+        let mut rejected = Vec::new();
+        for (i, spec) in specs.iter().enumerate() {
+            match spec.validate(i) {
+                Ok(()) => live.push(spec.clone()),
+                Err(err) => {
+                    error!("bevy_aeolian: plant left out of sand field {e}, {err}");
+                    rejected.push(err);
+                }
+            }
+        }
+        let baked = vegetation::bake(&field.params, &live).map(Arc::new);
+        veg.generation += 1;
+        veg.field = baked.clone();
+        // All assigned plants (valid or not), so an unchanged set does not re-bake.
+        veg.plants = specs;
+        veg.rejected = rejected;
+        veg.bake_seconds = t.elapsed().as_secs_f64();
+        control.vegetation_generation = veg.generation;
+        control.vegetation = baked;
+    }
 }
 
+/// Turns this frame's time into steps for every field (one [`SandClock`], one remainder per
+/// field) and fills each field's [`SandControl`].
+#[allow(clippy::type_complexity)]
 fn drive_clock(
     mut clock: ResMut<SandClock>,
     virt: Res<Time<Virtual>>,
     real: Res<Time<Real>>,
-    field: Option<Res<SandField>>,
     mut sand_time: ResMut<Time<Sand>>,
-    mut control: ResMut<SandControl>,
-    status: Res<SandStatus>,
-    req: Res<SandReadbackRequest>,
-    textures: Res<SandTextures>,
-    mut sculpt: ResMut<SandSculpt>,
-    profile: Res<SandPassProfile>,
+    mut primary: Local<Option<Entity>>,
+    mut fields: Query<(Entity, Ref<SandField>, &SandStatus, &SandReadbackRequest, Ref<SandTextures>, &mut SandSculpt, &SandPassProfile, &mut SandFieldTime, &mut SandControl)>,
 ) {
-    control.profile = profile.enabled;
-    control.sculpt = None;
-    if !sculpt.pending.is_empty() {
-        let merged = aeolian_model::sculpt::merge_deltas(&sculpt.pending);
-        sculpt.pending.clear();
-        if matches!(*status, SandStatus::Running { .. }) {
-            control.sculpt = Some(Arc::new(merged));
-        }
-    }
-    let running = matches!(*status, SandStatus::Running { .. });
-    let dt_s = field.as_ref().map_or(0.0, |f| f.params.dt_s);
-    if field.as_ref().is_some_and(|f| f.is_changed()) {
+    let single = clock.begin_frame();
+    let dropped_before = clock.dropped_steps;
+    let mut most = 0;
+    // `Time<Sand>` follows the lowest running field.
+    let first = fields.iter().filter(|f| matches!(f.2, SandStatus::Running { .. })).map(|f| f.0).min();
+    if first != *primary {
+        *primary = first;
         *sand_time = Time::default();
     }
-    let dropped_before = clock.dropped_steps;
-    let n = if running { clock.take_steps(virt.delta_secs_f64(), dt_s) } else { 0 };
+    for (e, field, status, req, textures, mut sculpt, profile, mut time, mut control) in &mut fields {
+        control.profile = profile.enabled;
+        control.sculpt = None;
+        let running = matches!(*status, SandStatus::Running { .. });
+        if !sculpt.pending.is_empty() {
+            let merged = aeolian_model::sculpt::merge_deltas(&sculpt.pending);
+            sculpt.pending.clear();
+            if running {
+                control.sculpt = Some(Arc::new(merged));
+            }
+        }
+        let dt_s = field.params.dt_s;
+        if field.is_changed() {
+            *time = SandFieldTime::default();
+            if Some(e) == first {
+                *sand_time = Time::default();
+            }
+        }
+        let n = if running {
+            let mut acc = *time.accumulator();
+            let n = clock.steps_for(&mut acc, single, virt.delta_secs_f64(), dt_s);
+            *time.accumulator() = acc;
+            n
+        } else {
+            0
+        };
+        most = most.max(n);
+        time.advance(n, dt_s, real.delta_secs_f64());
+        control.steps_this_frame = n;
+        if Some(e) == first {
+            sand_time.advance_by(std::time::Duration::from_secs_f64(n as f64 * dt_s));
+            let ctx = sand_time.context_mut();
+            ctx.steps = time.steps;
+            ctx.speed = time.speed;
+        }
+        control.want_heights = req.heights;
+        if textures.is_changed() {
+            control.textures = (*textures).clone();
+        }
+    }
+    clock.end_frame(most);
     let dropping = clock.dropped_steps > dropped_before;
     clock.adapt_to_frame_time(real.delta_secs_f64(), dropping);
-    control.steps_this_frame = n;
-    let sand_dt = n as f64 * dt_s;
-    sand_time.advance_by(std::time::Duration::from_secs_f64(sand_dt));
-    let ctx = sand_time.context_mut();
-    ctx.steps += n as u64;
-    ctx.window_sand_s += sand_dt;
-    ctx.window_real_s += real.delta_secs_f64();
-    if ctx.window_real_s >= 2.0 {
-        ctx.speed = ctx.window_sand_s / ctx.window_real_s;
-        ctx.window_sand_s = 0.0;
-        ctx.window_real_s = 0.0;
-    }
-    control.want_heights = req.heights;
-    if textures.is_changed() {
-        control.textures = textures.clone();
-    }
 }
 
-fn receive_results(inbox: Res<SandInbox>, mut stats: ResMut<SandStats>, mut heights: ResMut<SandHeights>, mut req: ResMut<SandReadbackRequest>, control: Res<SandControl>, mut profile: ResMut<SandPassProfile>) {
+#[allow(clippy::type_complexity)]
+fn receive_results(inbox: Res<SandInbox>, mut fields: Query<(&SandControl, &mut SandStats, &mut SandHeights, &mut SandReadbackRequest, &mut SandPassProfile)>) {
     let rx = inbox.0.lock().unwrap_or_else(|p| p.into_inner());
     while let Ok(msg) = rx.try_recv() {
+        let field = match &msg {
+            SandMessage::Stats { field, .. } | SandMessage::Heights { field, .. } | SandMessage::PassTimes { field, .. } => *field,
+        };
+        // A field despawned since its copy was taken: nothing to deliver to.
+        let Ok((control, mut stats, mut heights, mut req, mut profile)) = fields.get_mut(field) else { continue };
         match msg {
-            SandMessage::Stats { generation, stats: s, adapter } if generation == control.generation => {
+            SandMessage::Stats { generation, stats: s, adapter, .. } if generation == control.generation => {
                 stats.stats = s;
                 stats.adapter = adapter;
             }
-            SandMessage::Heights { generation, step, sand_q } if generation == control.generation => {
+            SandMessage::Heights { generation, step, sand_q, .. } if generation == control.generation => {
                 *heights = SandHeights { generation, step, sand_q };
                 req.heights = false;
             }
-            SandMessage::PassTimes { generation, supported, times } if generation == control.generation => {
+            SandMessage::PassTimes { generation, supported, times, .. } if generation == control.generation => {
                 profile.supported = Some(supported);
                 if profile.times != times {
                     profile.times = times;
@@ -657,14 +672,27 @@ fn receive_results(inbox: Res<SandInbox>, mut stats: ResMut<SandStats>, mut heig
     }
 }
 
-fn extract_control(mut commands: Commands, control: Extract<Res<SandControl>>) {
-    commands.insert_resource(control.clone());
+fn extract_fields(mut extracted: ResMut<ExtractedSandFields>, fields: Extract<Query<(Entity, &SandControl)>>) {
+    extracted.0.clear();
+    extracted.0.extend(fields.iter().map(|(e, c)| (e, c.clone())));
+    extracted.0.sort_by_key(|(e, _)| *e);
 }
 
-fn prepare_engine(mut state: ResMut<RenderSandState>, control: Res<SandControl>, device: Res<RenderDevice>, queue: Res<RenderQueue>, adapter: Res<RenderAdapterInfo>) {
+fn prepare_engines(mut render: ResMut<RenderSandFields>, extracted: Res<ExtractedSandFields>, device: Res<RenderDevice>, queue: Res<RenderQueue>, adapter: Res<RenderAdapterInfo>) {
+    // Fields despawned in the main world free their GPU buffers here.
+    render.fields.retain(|e, _| extracted.0.iter().any(|(f, _)| f == e));
+    let _ = device.poll(PollType::Poll);
+    let RenderSandFields { fields, sender } = &mut *render;
+    for (entity, control) in &extracted.0 {
+        let state = fields.entry(*entity).or_insert_with(|| RenderSandState { engine: None, generation: 0, vegetation_generation: 0, field_target: None, particles_target: None, retune_generation: 0 });
+        prepare_engine(*entity, state, control, sender, &device, &queue, &adapter);
+    }
+}
+
+fn prepare_engine(field: Entity, state: &mut RenderSandState, control: &SandControl, sender: &Sender<SandMessage>, device: &RenderDevice, queue: &RenderQueue, adapter: &RenderAdapterInfo) {
     if control.generation != state.generation {
         state.generation = control.generation;
-        state.engine = control.start.as_ref().map(|s| GpuSandEngine::new(&device, s.0.clone(), &s.1));
+        state.engine = control.start.as_ref().map(|s| GpuSandEngine::new(device, s.0.clone(), &s.1));
         state.vegetation_generation = 0;
         state.field_target = None;
         state.particles_target = None;
@@ -673,7 +701,7 @@ fn prepare_engine(mut state: ResMut<RenderSandState>, control: Res<SandControl>,
     if control.retune_generation != state.retune_generation {
         state.retune_generation = control.retune_generation;
         if let (Some(engine), Some(setup)) = (state.engine.as_mut(), control.retune.as_ref()) {
-            engine.retune(&device, &queue, (**setup).clone());
+            engine.retune(device, queue, (**setup).clone());
             // The baked plants go back in on top (the main world re-bakes on every retune).
             state.vegetation_generation = 0;
         }
@@ -681,80 +709,83 @@ fn prepare_engine(mut state: ResMut<RenderSandState>, control: Res<SandControl>,
     if control.vegetation_generation != state.vegetation_generation {
         state.vegetation_generation = control.vegetation_generation;
         if let Some(engine) = state.engine.as_mut() {
-            engine.set_vegetation(&device, &queue, control.vegetation.as_deref());
+            engine.set_vegetation(device, queue, control.vegetation.as_deref());
         }
     }
-    let _ = device.poll(PollType::Poll);
     let generation = state.generation;
-    let RenderSandState { engine, sender, .. } = &mut *state;
-    if let Some(engine) = engine.as_mut() {
-        let supported = engine.set_profiling(&device, &queue, control.profile);
-        if control.profile {
-            let times = engine.pass_times().unwrap_or_default();
-            let _ = sender.send(SandMessage::PassTimes { generation, supported, times });
-        }
-        if let Some(bytes) = engine.stats_staging.take() {
-            let stats = decode_stats(&bytes, engine.stats_staging.step);
-            engine.saw_stats(&stats);
-            let _ = sender.send(SandMessage::Stats { generation, stats, adapter: adapter.0.name.clone() });
-        }
-        if let Some(bytes) = engine.sand_staging.take() {
-            let sand_q = bytemuck::cast_slice(&bytes).to_vec();
-            let _ = sender.send(SandMessage::Heights { generation, step: engine.sand_staging.step, sand_q });
-        }
+    let Some(engine) = state.engine.as_mut() else { return };
+    let supported = engine.set_profiling(device, queue, control.profile);
+    if control.profile {
+        let times = engine.pass_times().unwrap_or_default();
+        let _ = sender.send(SandMessage::PassTimes { field, generation, supported, times });
+    }
+    if let Some(bytes) = engine.stats_staging.take() {
+        let stats = decode_stats(&bytes, engine.stats_staging.step);
+        engine.saw_stats(&stats);
+        let _ = sender.send(SandMessage::Stats { field, generation, stats, adapter: adapter.0.name.clone() });
+    }
+    if let Some(bytes) = engine.sand_staging.take() {
+        let sand_q = bytemuck::cast_slice(&bytes).to_vec();
+        let _ = sender.send(SandMessage::Heights { field, generation, step: engine.sand_staging.step, sand_q });
     }
 }
 
-/// The compute passes, recorded into the frame's encoder before any camera renders.
+/// The compute passes of every field, recorded into the frame's encoder before any camera
+/// renders.
 fn run_sand_passes(
     mut ctx: RenderContext,
-    mut state: ResMut<RenderSandState>,
-    control: Res<SandControl>,
+    mut render: ResMut<RenderSandFields>,
+    extracted: Res<ExtractedSandFields>,
     queue: Res<RenderQueue>,
     images: Res<RenderAssets<GpuImage>>,
     buffers: Res<RenderAssets<GpuShaderBuffer>>,
 ) {
-    let generation = state.generation;
-    let RenderSandState { engine, field_target, particles_target, .. } = &mut *state;
-    let Some(engine) = engine.as_mut() else { return };
-    let encoder = ctx.command_encoder();
-    // Below threshold with nothing in flight, the saltation passes are never dispatched.
-    let saltation = engine.saltation_needed();
-    if let Some(list) = control.sculpt.as_ref() {
-        engine.record_sculpt(encoder, &queue, list);
-    }
-    engine.record_steps(encoder, control.steps_this_frame, saltation);
-    let wrote = engine.record_write_heights(encoder, &queue);
-    // Copies for materials, once the main world's assets of this generation are on the GPU.
-    let t = &control.textures;
-    if t.generation == generation {
-        let k = &engine.setup.kernel;
-        if let Some(image) = images.get(&t.field) {
-            let fits = image.texture_descriptor.size.width == k.width && image.texture_descriptor.size.height == k.height && image.texture_descriptor.format == FIELD_FORMAT;
-            if fits && (wrote || *field_target != Some(image.texture.id())) {
-                engine.copy_field_to(encoder, &image.texture);
-                *field_target = Some(image.texture.id());
-            }
+    for (entity, control) in &extracted.0 {
+        let Some(state) = render.fields.get_mut(entity) else { continue };
+        let generation = state.generation;
+        let RenderSandState { engine, field_target, particles_target, .. } = state;
+        let Some(engine) = engine.as_mut() else { continue };
+        let encoder = ctx.command_encoder();
+        // Below threshold with nothing in flight, the saltation passes are never dispatched.
+        let saltation = engine.saltation_needed();
+        if let Some(list) = control.sculpt.as_ref() {
+            engine.record_sculpt(encoder, &queue, list);
         }
-        // The pool only changes when steps run (a paused field costs no copy).
-        if t.copy_particles {
-            if let Some(buffer) = buffers.get(&t.particles) {
-                let fresh = *particles_target != Some(buffer.buffer.id());
-                if buffer.buffer.size() >= engine.particle_bytes() && (control.steps_this_frame > 0 || fresh) {
-                    engine.copy_particles_to(encoder, &buffer.buffer);
-                    *particles_target = Some(buffer.buffer.id());
+        engine.record_steps(encoder, control.steps_this_frame, saltation);
+        let wrote = engine.record_write_heights(encoder, &queue);
+        // Copies for materials, once the main world's assets of this generation are on the GPU.
+        let t = &control.textures;
+        if t.generation == generation {
+            let k = &engine.setup.kernel;
+            if let Some(image) = images.get(&t.field) {
+                let fits = image.texture_descriptor.size.width == k.width && image.texture_descriptor.size.height == k.height && image.texture_descriptor.format == FIELD_FORMAT;
+                if fits && (wrote || *field_target != Some(image.texture.id())) {
+                    engine.copy_field_to(encoder, &image.texture);
+                    *field_target = Some(image.texture.id());
                 }
             }
-        } else {
-            *particles_target = None;
+            // The pool only changes when steps run (a paused field costs no copy).
+            if t.copy_particles {
+                if let Some(buffer) = buffers.get(&t.particles) {
+                    let fresh = *particles_target != Some(buffer.buffer.id());
+                    if buffer.buffer.size() >= engine.particle_bytes() && (control.steps_this_frame > 0 || fresh) {
+                        engine.copy_particles_to(encoder, &buffer.buffer);
+                        *particles_target = Some(buffer.buffer.id());
+                    }
+                }
+            } else {
+                *particles_target = None;
+            }
         }
+        engine.record_readback(encoder, control.want_heights);
     }
-    engine.record_readback(encoder, control.want_heights);
 }
 
-fn request_maps(state: Res<RenderSandState>) {
-    if let Some(engine) = state.engine.as_ref() {
-        engine.request_maps();
+fn request_maps(render: Res<RenderSandFields>) {
+    for state in render.fields.values() {
+        if let Some(engine) = state.engine.as_ref() {
+            engine.request_maps();
+        }
     }
 }
 

@@ -1,5 +1,7 @@
 //! The editor's core, without any UI: plant placement on the displaced sand surface,
 //! undoable edits (place, move, edit, delete, sculpt), scene save/load and height export.
+//! It edits one field, [`edited_field`] (the one marked [`SandEditorTarget`], else the
+//! lowest field entity), in that field's coordinates; plants it places are children of it.
 //! [`SandEditorCorePlugin`] installs it; the egui editor ([`ui::SandEditorPlugin`], feature
 //! `editor`) drives it from windows, mouse and keys. Everything here takes a `&mut World`,
 //! so tools and tests can call the same paths the UI does.
@@ -7,7 +9,7 @@
 #[cfg(feature = "editor")]
 pub mod ui;
 
-use crate::plugin::{Plant, SandField, SandHeights, SandReadbackRequest, SandRetune, SandSculpt, SandStats};
+use crate::plugin::{plant_place, FieldFrame, Plant, SandField, SandHeights, SandReadbackRequest, SandRetune, SandSculpt, SandStats};
 use crate::render::{PlantStyle, SandRenderSettings, SandSurface};
 use aeolian_model::scene::{write_bed_file, write_height_png};
 use aeolian_model::sculpt::{brush_delta, Brush};
@@ -22,6 +24,43 @@ impl Plugin for SandEditorCorePlugin {
     fn build(&self, app: &mut App) {
         app.init_resource::<EditorHistory>().init_resource::<EditorFiles>().init_resource::<EditorScene>().add_systems(Update, finish_save);
     }
+}
+
+/// Marks the field the editor edits (without one: the lowest field entity).
+#[derive(Component, Clone, Copy, Debug, Default)]
+pub struct SandEditorTarget;
+
+/// The field the editor works on: the one marked [`SandEditorTarget`], else the lowest
+/// field entity. `None` without any field.
+pub fn edited_field(world: &World) -> Option<Entity> {
+    let mut fields: Vec<(bool, Entity)> = world.iter_entities().filter(|e| e.contains::<SandField>()).map(|e| (!e.contains::<SandEditorTarget>(), e.id())).collect();
+    fields.sort();
+    fields.first().map(|(_, e)| *e)
+}
+
+/// A component of the edited field.
+fn of_field<T: Component>(world: &World) -> Option<&T> {
+    world.get::<T>(edited_field(world)?)
+}
+
+/// The frame of every field, in entity order (for [`plant_place`]).
+fn field_frames(world: &World) -> Vec<(Entity, FieldFrame)> {
+    let mut v: Vec<(Entity, FieldFrame)> = world
+        .iter_entities()
+        .filter_map(|e| Some((e.id(), FieldFrame::new(e.get::<SandField>()?, e.get::<GlobalTransform>()?))))
+        .collect();
+    v.sort_by_key(|(e, _)| *e);
+    v
+}
+
+/// The plants of field `field`, with their specs in its coordinates.
+pub fn field_plants(world: &mut World, field: Entity) -> Vec<(Entity, PlantSpec)> {
+    let frames = field_frames(world);
+    world
+        .query::<(Entity, &Plant, &Transform, &GlobalTransform, Option<&ChildOf>)>()
+        .iter(world)
+        .filter_map(|(e, p, t, g, c)| plant_place(&frames, t, g, c).filter(|(f, _)| *f == field).map(|(_, at)| (e, p.spec(at))))
+        .collect()
 }
 
 /// Stable id of a plant placed or loaded through the editor (entities change on undo/redo).
@@ -102,29 +141,44 @@ pub const NO_EDITOR_CORE: &str = "the editor core is not installed (add SandEdit
 /// The error of an editor call that needs the sand plugin's resources ([`crate::plugin::AeolianPlugin`]).
 pub const NO_SAND_PLUGIN: &str = "the sand simulation plugin is not installed (add AeolianPlugin)";
 
+/// The error of an editor call that needs a field when none exists.
+pub const NO_FIELD: &str = "no sand field is running";
+
 /// Entity of the plant with `id`.
 pub fn find_plant(world: &mut World, id: PlantId) -> Option<Entity> {
     world.query::<(Entity, &PlantId)>().iter(world).find(|(_, p)| **p == id).map(|(e, _)| e)
 }
 
-/// The spec of a plant entity (its `Transform` gives the position).
+/// The spec of a plant entity in its field's coordinates (a plant of the edited field: its
+/// `Transform` within the field).
 pub fn plant_spec(world: &World, e: Entity) -> Option<PlantSpec> {
     let p = world.get::<Plant>(e)?;
     let t = world.get::<Transform>(e)?;
-    Some(p.spec(t.translation))
+    let g = world.get::<GlobalTransform>(e).copied().unwrap_or_else(|| GlobalTransform::from(*t));
+    match plant_place(&field_frames(world), t, &g, world.get::<ChildOf>(e)) {
+        Some((_, at)) => Some(p.spec(at)),
+        None => Some(p.spec(t.translation)),
+    }
 }
 
+/// The displaced surface height at field point (x, z) of the edited field.
 fn ground_y(world: &World, x: f32, z: f32) -> f32 {
     let vs = world.get_resource::<SandRenderSettings>().map(|s| s.vertical_scale).unwrap_or(1.0);
-    world.get_resource::<SandSurface>().and_then(|s| s.height_at(x, z)).unwrap_or(0.0) * vs
+    of_field::<SandSurface>(world).and_then(|s| s.height_at(x, z)).unwrap_or(0.0) * vs
 }
 
+/// Spawns a plant of the edited field, as its child (field coordinates); a free plant at
+/// those coordinates when no field exists yet.
 fn spawn_plant(world: &mut World, id: PlantId, spec: &PlantSpec, style: Option<PlantStyle>) -> Entity {
     let (plant, mut tf) = Plant::from_spec(spec);
     tf.translation.y = ground_y(world, tf.translation.x, tf.translation.z);
+    let field = edited_field(world);
     let mut e = world.spawn((plant, tf, id));
     if let Some(s) = style {
         e.insert(s);
+    }
+    if let Some(f) = field {
+        e.insert(ChildOf(f));
     }
     e.id()
 }
@@ -151,6 +205,10 @@ pub fn apply_edit(world: &mut World, edit: Edit) -> Result<Edit, String> {
             let old = plant_spec(world, e).ok_or("plant without spec")?;
             let (plant, mut tf) = Plant::from_spec(&spec);
             tf.translation.y = ground_y(world, tf.translation.x, tf.translation.z);
+            // Editor plants are children of their field: its coordinates are their Transform.
+            if let Some(f) = edited_field(world) {
+                world.entity_mut(e).insert(ChildOf(f));
+            }
             let mut ent = world.entity_mut(e);
             // plant_spec above found both components; a game may still have removed them since.
             *ent.get_mut::<Plant>().ok_or("plant entity lost its Plant component")? = plant;
@@ -159,7 +217,8 @@ pub fn apply_edit(world: &mut World, edit: Edit) -> Result<Edit, String> {
         }
         Edit::Sculpt { delta } => {
             let inverse: Vec<(u32, i32)> = delta.iter().map(|&(c, d)| (c, -d)).collect();
-            world.get_resource_mut::<SandSculpt>().ok_or(NO_SAND_PLUGIN)?.pending.extend_from_slice(&delta);
+            let field = edited_field(world).ok_or(NO_FIELD)?;
+            world.get_mut::<SandSculpt>(field).ok_or(NO_SAND_PLUGIN)?.pending.extend_from_slice(&delta);
             Ok(Edit::Sculpt { delta: inverse })
         }
     }
@@ -224,22 +283,35 @@ pub fn place_plant(world: &mut World, preset: &PlantPreset, x: f32, z: f32) -> R
     Ok(id)
 }
 
-/// The editor plant nearest to field point (x, z) within `radius_m` (or its own breadth).
+/// The editor plant of the edited field nearest to field point (x, z) within `radius_m`
+/// (or its own breadth).
 pub fn plant_near(world: &mut World, x: f32, z: f32, radius_m: f32) -> Option<(Entity, PlantId)> {
+    let field = edited_field(world)?;
     let mut best = None;
     let mut best_d = f32::INFINITY;
-    for (e, id, p, t) in world.query::<(Entity, &PlantId, &Plant, &Transform)>().iter(world) {
-        let d = Vec2::new(t.translation.x - x, t.translation.z - z).length();
-        if d <= radius_m.max(p.breadth_m as f32 * 0.5) && d < best_d {
+    for (e, spec) in field_plants(world, field) {
+        let Some(id) = world.get::<PlantId>(e).copied() else { continue };
+        let d = Vec2::new(spec.position_m.0 as f32 - x, spec.position_m.1 as f32 - z).length();
+        if d <= radius_m.max(spec.breadth_m as f32 * 0.5) && d < best_d {
             best_d = d;
-            best = Some((e, *id));
+            best = Some((e, id));
         }
     }
     best
 }
 
-/// Where `ray` first meets the displaced sand surface (heights × `vertical_scale`, field
-/// coordinates = world x, z), by marching half-cell steps over the domain and bisecting the
+/// Where a world `ray` first meets the edited field's displaced surface, in that field's
+/// coordinates (x, height, y) ([`pick_surface`] in the field's frame).
+pub fn pick_field(world: &World, ray: Ray3d) -> Option<Vec3> {
+    let field = edited_field(world)?;
+    let (frame, surface) = crate::render::field_surface(world, field)?;
+    let vs = world.get_resource::<SandRenderSettings>().map(|s| s.vertical_scale).unwrap_or(1.0);
+    let dir = Dir3::new(frame.direction_to_field(ray.direction.as_vec3())).ok()?;
+    pick_surface(surface, vs, Ray3d { origin: frame.to_field(ray.origin), direction: dir })
+}
+
+/// Where `ray` (in field coordinates: x, height, y) first meets the displaced sand surface
+/// (heights × `vertical_scale`), by marching half-cell steps over the domain and bisecting the
 /// crossing. `None` if it misses the field.
 pub fn pick_surface(surface: &SandSurface, vertical_scale: f32, ray: Ray3d) -> Option<Vec3> {
     if surface.surface_m.is_empty() {
@@ -298,9 +370,9 @@ pub fn pick_surface(surface: &SandSurface, vertical_scale: f32, ray: Ray3d) -> O
 
 /// The current bed as the CPU knows it: the last readback (or the initial bed).
 pub fn current_bed(world: &World) -> Option<SandBed> {
-    let field = world.get_resource::<SandField>()?;
-    let h = world.get_resource::<SandHeights>()?;
-    let stats = world.get_resource::<SandStats>()?;
+    let field = of_field::<SandField>(world)?;
+    let h = of_field::<SandHeights>(world)?;
+    let stats = of_field::<SandStats>(world)?;
     let mut bed = field.initial_bed.clone();
     if h.generation == stats.generation && h.sand_q.len() == bed.cell_count() {
         bed.sand_q = h.sand_q.clone();
@@ -312,8 +384,8 @@ pub fn current_bed(world: &World) -> Option<SandBed> {
 /// add, negative: to remove). The GPU applies it on the next frame and counts what it really
 /// added and removed (`SandStats::stats.sculpt_added` / `sculpt_removed`).
 pub fn sculpt(world: &mut World, brush: &Brush) -> Result<i64, String> {
-    let bed = current_bed(world).ok_or("no sand field is running")?;
-    let p = &world.resource::<SandField>().params;
+    let bed = current_bed(world).ok_or(NO_FIELD)?;
+    let p = &of_field::<SandField>(world).ok_or(NO_FIELD)?.params;
     let delta = brush_delta(&bed, p.cell_size_m, p.advanced.sand_quantum_m, brush);
     let requested = delta.iter().map(|&(_, d)| d as i64).sum();
     if !delta.is_empty() {
@@ -329,18 +401,20 @@ pub fn request_save(world: &mut World, path: &Path) -> Result<(), String> {
     if world.get_resource::<EditorFiles>().is_none() {
         return Err(NO_EDITOR_CORE.into());
     }
-    let stats = world.get_resource::<SandStats>().ok_or(NO_SAND_PLUGIN)?;
+    let field = edited_field(world).ok_or(NO_FIELD)?;
+    let stats = world.get::<SandStats>(field).ok_or(NO_SAND_PLUGIN)?;
     let (step, generation) = (stats.stats.step, stats.generation);
-    world.get_resource_mut::<SandReadbackRequest>().ok_or(NO_SAND_PLUGIN)?.heights = true;
+    world.get_mut::<SandReadbackRequest>(field).ok_or(NO_SAND_PLUGIN)?.heights = true;
     world.resource_mut::<EditorFiles>().pending_save = Some((path.to_path_buf(), step, generation));
     Ok(())
 }
 
 /// The scene of the running field with `bed` and the current plants.
 pub fn scene_snapshot(world: &mut World, bed_file: &str) -> Option<Scene> {
-    let p: SandParams = world.get_resource::<SandField>()?.params.clone();
+    let field = edited_field(world)?;
+    let p: SandParams = world.get::<SandField>(field)?.params.clone();
     let info = world.get_resource::<EditorScene>().cloned().unwrap_or_default();
-    let mut plants: Vec<(u64, PlantSpec)> = world.query::<(Entity, Option<&PlantId>, &Plant, &Transform)>().iter(world).map(|(e, id, pl, t)| (id.map(|i| i.0).unwrap_or(e.to_bits()), pl.spec(t.translation))).collect();
+    let mut plants: Vec<(u64, PlantSpec)> = field_plants(world, field).into_iter().map(|(e, spec)| (world.get::<PlantId>(e).map(|i| i.0).unwrap_or(e.to_bits()), spec)).collect();
     plants.sort_by_key(|(id, _)| *id);
     Some(Scene {
         name: info.name,
@@ -375,29 +449,33 @@ pub fn write_scene(path: &Path, scene: &Scene, bed: &SandBed) -> Result<(), Stri
 
 fn finish_save(world: &mut World) {
     let Some((path, step, generation)) = world.resource::<EditorFiles>().pending_save.clone() else { return };
-    let h = world.resource::<SandHeights>();
-    if h.generation != generation || h.step < step || world.resource::<SandReadbackRequest>().heights {
+    let (Some(h), Some(req), Some(stats)) = (of_field::<SandHeights>(world), of_field::<SandReadbackRequest>(world), of_field::<SandStats>(world)) else { return };
+    if h.generation != generation || h.step < step || req.heights {
         return;
     }
-    let airborne = world.resource::<SandStats>().stats.counters.airborne();
+    let (airborne, saved_step) = (stats.stats.counters.airborne(), h.step);
     let result = (|| {
         let bed = current_bed(world).ok_or("no sand field")?;
         let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("scene");
         let bed_name = format!("{stem}.bed");
         let scene = scene_snapshot(world, &bed_name).ok_or("no sand field")?;
         write_scene(&path, &scene, &bed)?;
-        Ok::<_, String>(format!("saved {} ({} plants, step {}; {airborne} grains in flight not saved)", path.display(), scene.plants.len(), world.resource::<SandHeights>().step))
+        Ok::<_, String>(format!("saved {} ({} plants, step {}; {airborne} grains in flight not saved)", path.display(), scene.plants.len(), saved_step))
     })();
     let mut files = world.resource_mut::<EditorFiles>();
     files.pending_save = None;
     files.last = Some(result);
 }
 
-/// Removes every plant and spawns `plants` instead (a scene change or reset). With the
-/// editor core installed they get editor ids and the history is cleared (its edits refer to
-/// the old plants).
+/// Removes the edited field's plants (every plant when there is no field) and spawns
+/// `plants` instead, as children of the field (a scene change or reset). With the editor
+/// core installed they get editor ids and the history is cleared (its edits refer to the
+/// old plants).
 pub fn replace_plants(world: &mut World, plants: &[PlantSpec]) {
-    let old: Vec<Entity> = world.query_filtered::<Entity, With<Plant>>().iter(world).collect();
+    let old: Vec<Entity> = match edited_field(world) {
+        Some(f) => field_plants(world, f).into_iter().map(|(e, _)| e).collect(),
+        None => world.query_filtered::<Entity, With<Plant>>().iter(world).collect(),
+    };
     for e in old {
         world.despawn(e);
     }
@@ -411,17 +489,30 @@ pub fn replace_plants(world: &mut World, plants: &[PlantSpec]) {
             spawn_plant(world, id, spec, None);
         } else {
             let (plant, tf) = Plant::from_spec(spec);
-            world.spawn((plant, tf));
+            let field = edited_field(world);
+            let mut e = world.spawn((plant, tf));
+            if let Some(f) = field {
+                e.insert(ChildOf(f));
+            }
         }
     }
 }
 
-/// Loads a scene file: restarts the field from it, replaces the plants, clears the history.
+/// Loads a scene file: restarts the edited field from it (or spawns a field at the origin),
+/// replaces its plants, clears the history.
 pub fn load_scene(world: &mut World, path: &Path) -> Result<(), String> {
     let sc = Scene::load(path).map_err(|e| e.to_string())?;
     let base = path.parent().unwrap_or(Path::new("."));
     let field = SandField::from_scene(&sc, base).map_err(|e| e.to_string())?;
-    world.insert_resource(field);
+    match edited_field(world) {
+        Some(e) => {
+            world.entity_mut(e).insert(field);
+        }
+        None => {
+            world.spawn((field, Transform::IDENTITY));
+        }
+    }
+
     replace_plants(world, &sc.plants);
     world.insert_resource(EditorScene { name: sc.name.clone(), duration_s: sc.duration_s });
     Ok(())
@@ -429,8 +520,8 @@ pub fn load_scene(world: &mut World, path: &Path) -> Result<(), String> {
 
 /// Writes the last read-back heights as a 16-bit PNG; returns the height range (m).
 pub fn export_heights(world: &World, path: &Path) -> Result<(f64, f64), String> {
-    let bed = current_bed(world).ok_or("no sand field is running")?;
-    let q = world.resource::<SandField>().params.advanced.sand_quantum_m;
+    let bed = current_bed(world).ok_or(NO_FIELD)?;
+    let q = of_field::<SandField>(world).ok_or(NO_FIELD)?.params.advanced.sand_quantum_m;
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
     }
@@ -441,7 +532,8 @@ pub fn export_heights(world: &World, path: &Path) -> Result<(f64, f64), String> 
 /// `SandRetune::result` after the next update.
 pub fn tune(world: &mut World, params: SandParams) -> Result<(), String> {
     params.validate().map_err(|e| e.to_string())?;
-    world.get_resource_mut::<SandRetune>().ok_or(NO_SAND_PLUGIN)?.request = Some(params);
+    let field = edited_field(world).ok_or(NO_FIELD)?;
+    world.get_mut::<SandRetune>(field).ok_or(NO_SAND_PLUGIN)?.request = Some(params);
     Ok(())
 }
 
@@ -461,14 +553,14 @@ mod tests {
         assert_eq!(record_applied(&mut world, Edit::Despawn { id: PlantId(1) }), Err(NO_EDITOR_CORE.to_string()));
         assert!(!undo(&mut world) && !redo(&mut world));
         assert_eq!(request_save(&mut world, Path::new("x.ron")), Err(NO_EDITOR_CORE.to_string()));
-        assert_eq!(tune(&mut world, SandParams::default()), Err(NO_SAND_PLUGIN.to_string()));
+        assert_eq!(tune(&mut world, SandParams::default()), Err(NO_FIELD.to_string()));
         let brush = Brush { mode: aeolian_model::sculpt::BrushMode::Raise, center_m: (0.0, 0.0), radius_m: 0.1, amount_m: 1e-3 };
         assert!(sculpt(&mut world, &brush).is_err());
         assert!(export_heights(&world, Path::new("h.png")).is_err());
         assert!(scene_snapshot(&mut world, "b.bed").is_none());
         // With the history but without the sand plugin, a sculpt edit says which is missing.
         world.insert_resource(EditorHistory::default());
-        assert_eq!(apply_edit(&mut world, Edit::Sculpt { delta: vec![(0, 1)] }).err(), Some(NO_SAND_PLUGIN.to_string()));
+        assert_eq!(apply_edit(&mut world, Edit::Sculpt { delta: vec![(0, 1)] }).err(), Some(NO_FIELD.to_string()));
         // Plants still spawn and get ids.
         replace_plants(&mut world, &[preset.spec_at(0.2, 0.2)]);
         assert_eq!(world.query::<&PlantId>().iter(&world).count(), 1);

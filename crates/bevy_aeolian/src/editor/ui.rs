@@ -149,8 +149,8 @@ fn toggle_editor(keys: Res<ButtonInput<KeyCode>>, mut ui: ResMut<EditorUi>, want
 
 /// Flux history (for the plot) and the sand balance: bed (readback) + airborne − expected,
 /// from stats and heights taken at the same step.
-fn sample_numbers(stats: Res<SandStats>, heights: Res<SandHeights>, field: Option<Res<SandField>>, mut ui: ResMut<EditorUi>) {
-    let Some(field) = field else { return };
+fn sample_numbers(fields: Query<(Entity, Has<SandEditorTarget>, Ref<SandStats>, Ref<SandHeights>, &SandField)>, mut ui: ResMut<EditorUi>) {
+    let Some((_, _, stats, heights, field)) = fields.iter().min_by_key(|f| (!f.1, f.0)) else { return };
     let s = &stats.stats;
     if stats.is_changed() {
         let c = s.counters;
@@ -198,15 +198,14 @@ fn pointer_tools(world: &mut World) {
     }
     let buttons = world.resource::<ButtonInput<MouseButton>>().clone();
     let Some(ray) = cursor_ray(world) else { return };
-    let vs = world.resource::<SandRenderSettings>().vertical_scale;
-    let Some(hit) = pick_surface(world.resource::<SandSurface>(), vs, ray) else {
+    let Some(hit) = pick_field(world, ray) else {
         if buttons.just_released(MouseButton::Left) {
             world.resource_mut::<EditorUi>().actions.push(UiAction::EndDrag);
         }
         return;
     };
     let tool = world.resource::<EditorUi>().tool;
-    let cell = world.resource::<SandSurface>().cell_size_m;
+    let Some(cell) = edited_field(world).and_then(|f| world.get::<SandSurface>(f)).map(|s| s.cell_size_m) else { return };
     let mut acts = Vec::new();
     match tool {
         Tool::Plant => {
@@ -352,14 +351,16 @@ fn apply_actions(world: &mut World) {
                 }
             }
             UiAction::Reset => {
-                let Some(field) = world.get_resource::<SandField>().cloned() else { continue };
-                world.insert_resource(field);
+                let Some(e) = edited_field(world) else { continue };
+                let Some(field) = world.get::<SandField>(e).cloned() else { continue };
+                world.entity_mut(e).insert(field);
                 say(world, Ok("reset to the scene's initial bed (current settings)".into()));
             }
             UiAction::ResetWith(p) => {
-                let Some(mut field) = world.get_resource::<SandField>().cloned() else { continue };
+                let Some(e) = edited_field(world) else { continue };
+                let Some(mut field) = world.get::<SandField>(e).cloned() else { continue };
                 field.params = p;
-                world.insert_resource(field);
+                world.entity_mut(e).insert(field);
                 world.resource_mut::<EditorUi>().draft = None;
                 say(world, Ok("reset with the new settings".into()));
             }
@@ -397,7 +398,8 @@ fn apply_actions(world: &mut World) {
     if let Some(r) = saved {
         say(world, r);
     }
-    if let Some(r) = world.resource_mut::<SandRetune>().result.take() {
+    let retuned = edited_field(world).and_then(|e| world.get_mut::<SandRetune>(e)?.result.take());
+    if let Some(r) = retuned {
         match r {
             Ok(()) => {}
             Err(e) => say(world, Err(format!("refused: {e}"))),
@@ -417,9 +419,7 @@ fn num(ui: &mut egui::Ui, label: &str, v: &mut f64, speed: f64, range: std::ops:
 fn editor_windows(
     mut contexts: EguiContexts,
     mut ui_state: ResMut<EditorUi>,
-    field: Option<Res<SandField>>,
-    stats: Res<SandStats>,
-    status: Res<SandStatus>,
+    fields: Query<(Entity, Has<SandEditorTarget>, &SandField, &SandStats, &SandStatus)>,
     mut clock: ResMut<SandClock>,
     mut settings: ResMut<SandRenderSettings>,
     time: Res<Time>,
@@ -429,6 +429,11 @@ fn editor_windows(
     if !ui_state.open {
         return Ok(());
     }
+    let edited = fields.iter().min_by_key(|f| (!f.1, f.0));
+    let field = edited.map(|f| f.2);
+    let default_stats = SandStats::default();
+    let stats = edited.map_or(&default_stats, |f| f.3);
+    let status = edited.map_or(SandStatus::Idle, |f| f.4.clone());
     let ctx = contexts.ctx_mut()?;
     let st = &mut *ui_state;
     // Left column: plants, wind; right column: views, files (fits a 960 × 540 window collapsed).
@@ -592,7 +597,7 @@ fn editor_windows(
         ui.separator();
         let s = &stats.stats;
         let dt = field.as_ref().map(|f| f.params.dt_s).unwrap_or(0.0);
-        ui.label(format!("frame {:.1} ms · t = {:.1} s · {:?}", time.delta_secs_f64() * 1e3, s.step as f64 * dt, *status));
+        ui.label(format!("frame {:.1} ms · t = {:.1} s · {:?}", time.delta_secs_f64() * 1e3, s.step as f64 * dt, status));
         ui.label(format!("airborne {} · throttled launches {}", s.counters.airborne(), s.counters.throttled));
         ui.label(format!("sand {} quanta expected (sculpt +{} −{})", stats.expected_sand(), s.sculpt_added, s.sculpt_removed));
         match st.sand_drift {
@@ -652,18 +657,27 @@ fn editor_windows(
 }
 
 /// Wind arrow, and the selected plant's footprint and wake outline, drawn over the scene.
-fn scene_overlay(mut contexts: EguiContexts, ui_state: Res<EditorUi>, field: Option<Res<SandField>>, veg: Res<SandVegetation>, surface: Res<SandSurface>, settings: Res<SandRenderSettings>, cams: Query<(&Camera, &GlobalTransform)>, plants: Query<(&PlantId, &Plant, &Transform)>) -> Result {
+#[allow(clippy::type_complexity)]
+fn scene_overlay(
+    mut contexts: EguiContexts,
+    ui_state: Res<EditorUi>,
+    fields: Query<(Entity, Has<SandEditorTarget>, &SandField, &GlobalTransform, &SandVegetation, &SandSurface)>,
+    settings: Res<SandRenderSettings>,
+    cams: Query<(&Camera, &GlobalTransform)>,
+    plants: Query<(&PlantId, &Plant, &Transform)>,
+) -> Result {
     if !ui_state.open {
         return Ok(());
     }
-    let Some(field) = field else { return Ok(()) };
+    let Some((_, _, field, field_at, veg, surface)) = fields.iter().min_by_key(|f| (!f.1, f.0)) else { return Ok(()) };
+    let frame = crate::plugin::FieldFrame::new(field, field_at);
     let Some((cam, gt)) = cams.iter().filter(|(c, _)| c.is_active).max_by_key(|(c, _)| c.order) else { return Ok(()) };
     let ctx = contexts.ctx_mut()?;
     let painter = ctx.layer_painter(egui::LayerId::new(egui::Order::Background, egui::Id::new("aeolian scene overlay")));
     let vs = settings.vertical_scale;
     let at = |x: f32, z: f32| -> Option<egui::Pos2> {
         let y = surface.height_at(x, z).unwrap_or(0.0) * vs;
-        cam.world_to_viewport(gt, Vec3::new(x, y, z)).ok().map(|p| egui::pos2(p.x, p.y))
+        cam.world_to_viewport(gt, frame.to_world(Vec3::new(x, y, z))).ok().map(|p| egui::pos2(p.x, p.y))
     };
     let p = &field.params;
     let dir = (p.wind_direction_deg as f32).to_radians();

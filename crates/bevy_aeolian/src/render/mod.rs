@@ -2,16 +2,18 @@
 //! ([`particles`]) and plant visuals ([`plants`]). Separate from the simulation plugin: a
 //! game can simulate without drawing, or draw with its own meshes and the public materials.
 //!
-//! [`SandRenderPlugin`] spawns, for the running [`SandField`], one terrain entity and one
-//! streak entity, keeps their materials in step with [`SandRenderSettings`], and keeps a CPU
-//! copy of the bed ([`SandSurface`], read back every few frames) for culling bounds, plant
-//! bases and picking. Heights never travel to the CPU for drawing.
+//! [`SandRenderPlugin`] spawns, for every running [`SandField`], one terrain entity and one
+//! streak entity as children of the field entity (so they follow its transform), keeps their
+//! materials in step with [`SandRenderSettings`], and keeps a CPU copy of each bed
+//! ([`SandSurface`] on the field entity, read back every few frames) for culling bounds,
+//! plant bases and picking. Heights never travel to the CPU for drawing.
 
 pub mod particles;
 pub mod plants;
 pub mod terrain;
 
-use crate::plugin::{SandField, SandHeights, SandReadbackRequest, SandStats, SandTextures, SandVegetation};
+use crate::plugin::{FieldFrame, SandField, SandHeights, SandReadbackRequest, SandStats, SandTextures, SandVegetation};
+use std::collections::HashMap;
 use bevy::asset::RenderAssetUsages;
 use bevy::render::render_resource::{Extent3d, TextureDimension, TextureFormat};
 use bevy::asset::embedded_asset;
@@ -70,10 +72,10 @@ impl Default for SandRenderSettings {
     }
 }
 
-/// The CPU copy of the sand surface (m, bedrock + sand), from the initial bed and then from
-/// periodic readbacks: a few frames behind the GPU. Used for culling bounds, plant bases and
-/// picking on the displaced surface.
-#[derive(Resource, Clone, Debug, Default)]
+/// The CPU copy of a field's sand surface (field metres, bedrock + sand), on the field
+/// entity: from the initial bed and then from periodic readbacks, a few frames behind the
+/// GPU. Used for culling bounds, plant bases and picking on the displaced surface.
+#[derive(Component, Clone, Debug, Default)]
 pub struct SandSurface {
     pub generation: u32,
     /// Simulation step of the copy.
@@ -99,7 +101,7 @@ impl SandSurface {
         self.surface_m[(j.rem_euclid(h) * w + i.rem_euclid(w)) as usize]
     }
 
-    /// Surface height at field point (x, z) in metres, bilinear between cell centres and
+    /// Surface height at field point (x, z) in field metres, bilinear between cell centres and
     /// periodic (the terrain shader's and `passes::surface_bilinear`'s rule). `None` before a
     /// field runs.
     pub fn height_at(&self, x: f32, z: f32) -> Option<f32> {
@@ -122,17 +124,22 @@ impl SandSurface {
     }
 }
 
-/// The terrain entity spawned for the running field; `segments` is what its mesh was built
-/// with (zero before the first build).
+/// The terrain entity spawned for a running field (a child of the field entity); `segments`
+/// is what its mesh was built with (zero before the first build).
 #[derive(Component, Clone, Copy, Debug)]
 pub struct SandTerrain {
+    /// The field entity it draws.
+    pub field: Entity,
     pub generation: u32,
     pub segments: UVec2,
 }
 
-/// The streak entity spawned for the running field; `slots` is what its mesh covers.
+/// The streak entity spawned for a running field (a child of it); `slots` is what its mesh
+/// covers.
 #[derive(Component, Clone, Copy, Debug)]
 pub struct SandStreaks {
+    /// The field entity whose grains it draws.
+    pub field: Entity,
     pub generation: u32,
     pub slots: u32,
 }
@@ -148,185 +155,197 @@ impl Plugin for SandRenderPlugin {
         embedded_asset!(app, "particles.wgsl");
         app.add_plugins((MaterialPlugin::<SandMaterial>::default(), MaterialPlugin::<SandParticleMaterial>::default()))
             .init_resource::<SandRenderSettings>()
-            .init_resource::<SandSurface>()
-            .init_resource::<SandRoughness>()
+            .register_required_components::<SandField, SandSurface>()
+            .register_required_components::<SandField, SandRoughness>()
             .add_systems(Startup, plants::init_plant_assets)
             .add_systems(Update, (spawn_field_entities, sync_meshes, update_roughness, update_surface, sync_materials, update_bounds, plants::sync_plant_visuals).chain().in_set(crate::plugin::SandSystems::Draw));
     }
 }
 
-/// The roughness image of the current vegetation bake (z0 per cell, R32Float).
-#[derive(Resource, Clone, Debug, Default)]
+/// The roughness image of a field's current vegetation bake (z0 per cell, R32Float), on the
+/// field entity.
+#[derive(Component, Clone, Debug, Default)]
 pub struct SandRoughness {
     pub image: Handle<Image>,
 }
 
 /// Uploads z0 per cell after each bake (the plants' cover roughness, else the bed's z0).
-fn update_roughness(veg: Res<SandVegetation>, field: Option<Res<SandField>>, textures: Res<SandTextures>, mut rough: ResMut<SandRoughness>, mut images: ResMut<Assets<Image>>) {
-    let Some(field) = field else { return };
-    if !(veg.is_changed() || textures.is_changed()) {
-        return;
+fn update_roughness(mut fields: Query<(&SandField, Ref<SandVegetation>, Ref<SandTextures>, &mut SandRoughness)>, mut images: ResMut<Assets<Image>>) {
+    for (field, veg, textures, mut rough) in &mut fields {
+        if !(veg.is_changed() || textures.is_changed()) {
+            continue;
+        }
+        let p = &field.params;
+        let n = p.cell_count();
+        let z0_bed = p.roughness_length_m.unwrap_or(p.grain_diameter_m / 30.0) as f32;
+        let values: Vec<f32> = match veg.field.as_ref() {
+            Some(f) if f.cells.len() == n => f.cells.iter().map(|c| c[1]).collect(),
+            _ => vec![z0_bed; n],
+        };
+        images.remove(&rough.image);
+        let image = Image::new(
+            Extent3d { width: p.width, height: p.height, depth_or_array_layers: 1 },
+            TextureDimension::D2,
+            bytemuck::cast_slice(&values).to_vec(),
+            TextureFormat::R32Float,
+            RenderAssetUsages::RENDER_WORLD,
+        );
+        rough.image = images.add(image);
     }
-    let p = &field.params;
-    let n = p.cell_count();
-    let z0_bed = p.roughness_length_m.unwrap_or(p.grain_diameter_m / 30.0) as f32;
-    let values: Vec<f32> = match veg.field.as_ref() {
-        Some(f) if f.cells.len() == n => f.cells.iter().map(|c| c[1]).collect(),
-        _ => vec![z0_bed; n],
-    };
-    images.remove(&rough.image);
-    let image = Image::new(
-        Extent3d { width: p.width, height: p.height, depth_or_array_layers: 1 },
-        TextureDimension::D2,
-        bytemuck::cast_slice(&values).to_vec(),
-        TextureFormat::R32Float,
-        RenderAssetUsages::RENDER_WORLD,
-    );
-    rough.image = images.add(image);
 }
 
-/// Despawns the entities of a previous field and spawns terrain and streaks for a new one.
+/// Despawns the entities of a field's previous run and spawns terrain and streaks for a new
+/// one, as children of the field entity.
 #[allow(clippy::too_many_arguments)]
 fn spawn_field_entities(
     mut commands: Commands,
-    mut textures: ResMut<SandTextures>,
+    mut fields: Query<(Entity, &mut SandTextures)>,
     settings: Res<SandRenderSettings>,
     old_terrain: Query<(Entity, &SandTerrain)>,
     old_streaks: Query<(Entity, &SandStreaks)>,
     mut terrain_materials: ResMut<Assets<SandMaterial>>,
     mut particle_materials: ResMut<Assets<SandParticleMaterial>>,
 ) {
-    if textures.copy_particles != settings.particles {
-        textures.copy_particles = settings.particles;
-    }
-    let generation = textures.generation;
-    if generation == 0 || !(textures.is_changed() || settings.is_changed()) {
-        return;
-    }
     let want_terrain = settings.terrain;
+    // Entities of fields that are gone, or of an earlier run of a field.
+    let current = |field: Entity| fields.get(field).ok().map(|(_, t)| t.generation);
     for (e, t) in &old_terrain {
-        if t.generation != generation || !want_terrain {
+        if current(t.field) != Some(t.generation) || !want_terrain {
             commands.entity(e).despawn();
         }
     }
     for (e, s) in &old_streaks {
-        if s.generation != generation || !want_terrain {
+        if current(s.field) != Some(s.generation) || !want_terrain {
             commands.entity(e).despawn();
         }
     }
-    if !want_terrain || old_terrain.iter().any(|(_, t)| t.generation == generation) {
-        return;
+    for (field, mut textures) in &mut fields {
+        if textures.copy_particles != settings.particles {
+            textures.copy_particles = settings.particles;
+        }
+        let generation = textures.generation;
+        if generation == 0 || !(textures.is_changed() || settings.is_changed()) {
+            continue;
+        }
+        if !want_terrain || old_terrain.iter().any(|(_, t)| t.field == field && t.generation == generation) {
+            continue;
+        }
+        let cells = UVec2::new(textures.width, textures.height);
+        let size = cells.as_vec2() * textures.cell_size_m;
+        let ext = SandTerrainExt::new(textures.field.clone(), cells, textures.cell_size_m);
+        let material = terrain_materials.add(SandMaterial { base: sand_base_material(), extension: ext });
+        commands.spawn((
+            Name::new("sand terrain"),
+            SandTerrain { field, generation, segments: UVec2::ZERO },
+            ChildOf(field),
+            // Built by `sync_meshes`.
+            Mesh3d(Handle::default()),
+            MeshMaterial3d(material),
+            Transform::IDENTITY,
+            NoAutoAabb,
+            Aabb::from_min_max(Vec3::new(0.0, -1.0, 0.0), Vec3::new(size.x, 1.0, size.y)),
+        ));
+        let look = SandParticleUniform { cells, cell_size_m: textures.cell_size_m, ..settings.particle_look };
+        let material = particle_materials.add(SandParticleMaterial { params: look, particles: textures.particles.clone(), field: textures.field.clone() });
+        commands.spawn((
+            Name::new("sand streaks"),
+            SandStreaks { field, generation, slots: 0 },
+            ChildOf(field),
+            Mesh3d(Handle::default()),
+            MeshMaterial3d(material),
+            Transform::IDENTITY,
+            NoFrustumCulling,
+            NotShadowCaster,
+            if settings.particles { Visibility::Inherited } else { Visibility::Hidden },
+        ));
     }
-    let cells = UVec2::new(textures.width, textures.height);
-    let size = cells.as_vec2() * textures.cell_size_m;
-    let ext = SandTerrainExt::new(textures.field.clone(), cells, textures.cell_size_m);
-    let material = terrain_materials.add(SandMaterial { base: sand_base_material(), extension: ext });
-    commands.spawn((
-        Name::new("sand terrain"),
-        SandTerrain { generation, segments: UVec2::ZERO },
-        // Built by `sync_meshes`.
-        Mesh3d(Handle::default()),
-        MeshMaterial3d(material),
-        Transform::IDENTITY,
-        NoAutoAabb,
-        Aabb::from_min_max(Vec3::new(0.0, -1.0, 0.0), Vec3::new(size.x, 1.0, size.y)),
-    ));
-    let look = SandParticleUniform { cells, cell_size_m: textures.cell_size_m, ..settings.particle_look };
-    let material = particle_materials.add(SandParticleMaterial { params: look, particles: textures.particles.clone(), field: textures.field.clone() });
-    commands.spawn((
-        Name::new("sand streaks"),
-        SandStreaks { generation, slots: 0 },
-        Mesh3d(Handle::default()),
-        MeshMaterial3d(material),
-        Transform::IDENTITY,
-        NoFrustumCulling,
-        NotShadowCaster,
-        if settings.particles { Visibility::Inherited } else { Visibility::Hidden },
-    ));
 }
 
-/// Keeps [`SandSurface`] current: the initial bed when a field starts, then a readback every
-/// `surface_readback_frames` frames — only while the bed can have changed (steps ran or sand
-/// was sculpted since the last request), so a paused field costs no copies.
-#[allow(clippy::too_many_arguments)]
+/// Keeps each field's [`SandSurface`] current: the initial bed when the field starts, then a
+/// readback every `surface_readback_frames` frames — only while the bed can have changed
+/// (steps ran or sand was sculpted since the last request), so a paused field costs no copies.
+#[allow(clippy::type_complexity)]
 fn update_surface(
-    field: Option<Res<SandField>>,
-    textures: Res<SandTextures>,
-    heights: Res<SandHeights>,
-    stats: Res<SandStats>,
+    mut fields: Query<(Entity, &SandField, &SandTextures, Ref<SandHeights>, &SandStats, &mut SandReadbackRequest, &mut SandSurface)>,
     settings: Res<SandRenderSettings>,
-    mut request: ResMut<SandReadbackRequest>,
-    mut surface: ResMut<SandSurface>,
-    mut last: Local<(u32, (u64, u64, u64))>,
+    mut last: Local<HashMap<Entity, (u32, (u64, u64, u64))>>,
 ) {
-    let Some(field) = field else { return };
-    let p = &field.params;
-    let bed = &field.initial_bed;
-    let quantum = p.advanced.sand_quantum_m;
-    if textures.generation != surface.generation && textures.generation != 0 {
-        *surface = SandSurface::from_quanta(textures.generation, 0, bed, &bed.sand_q, quantum, p.cell_size_m);
-    }
-    if heights.is_changed() && heights.generation == surface.generation && heights.sand_q.len() == bed.cell_count() {
-        *surface = SandSurface::from_quanta(heights.generation, heights.step, bed, &heights.sand_q, quantum, p.cell_size_m);
-    }
-    let st = &stats.stats;
-    let bed_state = (st.step, st.sculpt_added, st.sculpt_removed);
-    last.0 += 1;
-    if settings.surface_readback_frames > 0 && last.0 >= settings.surface_readback_frames && bed_state != last.1 {
-        last.0 = 0;
-        last.1 = bed_state;
-        request.heights = true;
+    last.retain(|e, _| fields.contains(*e));
+    for (entity, field, textures, heights, stats, mut request, mut surface) in &mut fields {
+        let p = &field.params;
+        let bed = &field.initial_bed;
+        let quantum = p.advanced.sand_quantum_m;
+        if textures.generation != surface.generation && textures.generation != 0 {
+            *surface = SandSurface::from_quanta(textures.generation, 0, bed, &bed.sand_q, quantum, p.cell_size_m);
+        }
+        if heights.is_changed() && heights.generation == surface.generation && heights.sand_q.len() == bed.cell_count() {
+            *surface = SandSurface::from_quanta(heights.generation, heights.step, bed, &heights.sand_q, quantum, p.cell_size_m);
+        }
+        let st = &stats.stats;
+        let bed_state = (st.step, st.sculpt_added, st.sculpt_removed);
+        let last = last.entry(entity).or_default();
+        last.0 += 1;
+        if settings.surface_readback_frames > 0 && last.0 >= settings.surface_readback_frames && bed_state != last.1 {
+            last.0 = 0;
+            last.1 = bed_state;
+            request.heights = true;
+        }
     }
 }
 
-/// Pushes settings and the field image into every material that follows them.
+/// Pushes settings and the field images into every material that follows them (a material
+/// follows the field whose image it binds).
+#[allow(clippy::type_complexity)]
 fn sync_materials(
     settings: Res<SandRenderSettings>,
-    textures: Res<SandTextures>,
-    rough: Res<SandRoughness>,
-    surface: Res<SandSurface>,
+    fields: Query<(Ref<SandTextures>, Ref<SandRoughness>, Ref<SandSurface>)>,
     mut terrain_materials: ResMut<Assets<SandMaterial>>,
     mut particle_materials: ResMut<Assets<SandParticleMaterial>>,
     mut streaks: Query<&mut Visibility, With<SandStreaks>>,
 ) {
-    let range_changed = surface.is_changed() && settings.overlay_range_m.is_none() && settings.overlay != SandOverlay::None;
-    if !(settings.is_changed() || textures.is_changed() || rough.is_changed() || range_changed) || textures.generation == 0 {
-        return;
-    }
-    let cells = UVec2::new(textures.width, textures.height);
-    let vs = settings.vertical_scale;
-    let relief = (surface.max_m - surface.min_m).max(1.0e-4);
-    let auto = Vec2::new(surface.min_m, surface.min_m + relief);
-    let range = match settings.overlay {
-        SandOverlay::ErosionDeposition => Vec2::new(0.0, settings.change_range_m),
-        SandOverlay::DebugWorldHeight => settings.overlay_range_m.unwrap_or(auto * vs),
-        _ => settings.overlay_range_m.unwrap_or(auto),
-    };
-    let ids: Vec<AssetId<SandMaterial>> = terrain_materials.iter().filter(|(_, m)| m.extension.follow_settings).map(|(id, _)| id).collect();
-    for id in ids {
-        if let Some(mut m) = terrain_materials.get_mut(id) {
-            m.extension.params = SandTerrainUniform {
-                cells,
-                cell_size_m: textures.cell_size_m,
-                vertical_scale: vs,
-                overlay: settings.overlay.code(),
-                overlay_strength: settings.overlay_strength,
-                overlay_range: range,
-                fragment_normals: (terrain_segments(&textures, &settings) != cells) as u32,
-                ..settings.terrain_look
-            };
-            m.extension.field = textures.field.clone();
-            m.extension.roughness = rough.image.clone();
+    let mut any = false;
+    for (textures, rough, surface) in &fields {
+        let range_changed = surface.is_changed() && settings.overlay_range_m.is_none() && settings.overlay != SandOverlay::None;
+        if !(settings.is_changed() || textures.is_changed() || rough.is_changed() || range_changed) || textures.generation == 0 {
+            continue;
+        }
+        any = true;
+        let cells = UVec2::new(textures.width, textures.height);
+        let vs = settings.vertical_scale;
+        let relief = (surface.max_m - surface.min_m).max(1.0e-4);
+        let auto = Vec2::new(surface.min_m, surface.min_m + relief);
+        let range = match settings.overlay {
+            SandOverlay::ErosionDeposition => Vec2::new(0.0, settings.change_range_m),
+            SandOverlay::DebugWorldHeight => settings.overlay_range_m.unwrap_or(auto * vs),
+            _ => settings.overlay_range_m.unwrap_or(auto),
+        };
+        let ids: Vec<AssetId<SandMaterial>> = terrain_materials.iter().filter(|(_, m)| m.extension.follow_settings && m.extension.field == textures.field).map(|(id, _)| id).collect();
+        for id in ids {
+            if let Some(mut m) = terrain_materials.get_mut(id) {
+                m.extension.params = SandTerrainUniform {
+                    cells,
+                    cell_size_m: textures.cell_size_m,
+                    vertical_scale: vs,
+                    overlay: settings.overlay.code(),
+                    overlay_strength: settings.overlay_strength,
+                    overlay_range: range,
+                    fragment_normals: (terrain_segments(&textures, &settings) != cells) as u32,
+                    ..settings.terrain_look
+                };
+                m.extension.roughness = rough.image.clone();
+            }
+        }
+        let ids: Vec<AssetId<SandParticleMaterial>> = particle_materials.iter().filter(|(_, m)| m.field == textures.field).map(|(id, _)| id).collect();
+        for id in ids {
+            if let Some(mut m) = particle_materials.get_mut(id) {
+                m.params = SandParticleUniform { cells, cell_size_m: textures.cell_size_m, vertical_scale: vs, ..settings.particle_look };
+            }
         }
     }
-    let ids: Vec<AssetId<SandParticleMaterial>> = particle_materials.iter().map(|(id, _)| id).collect();
-    for id in ids {
-        if let Some(mut m) = particle_materials.get_mut(id) {
-            m.params = SandParticleUniform { cells, cell_size_m: textures.cell_size_m, vertical_scale: vs, ..settings.particle_look };
+    if any || settings.is_changed() {
+        for mut v in &mut streaks {
+            *v = if settings.particles { Visibility::Inherited } else { Visibility::Hidden };
         }
-    }
-    for mut v in &mut streaks {
-        *v = if settings.particles { Visibility::Inherited } else { Visibility::Hidden };
     }
 }
 
@@ -336,13 +355,14 @@ fn sync_materials(
 /// discarding slots in the shader).
 fn sync_meshes(
     settings: Res<SandRenderSettings>,
-    textures: Res<SandTextures>,
+    fields: Query<&SandTextures>,
     mut meshes: ResMut<Assets<Mesh>>,
     mut terrain: Query<(&mut SandTerrain, &mut Mesh3d), Without<SandStreaks>>,
     mut streaks: Query<(&mut SandStreaks, &mut Mesh3d), Without<SandTerrain>>,
 ) {
-    let segments = terrain_segments(&textures, &settings);
     for (mut t, mut m) in &mut terrain {
+        let Ok(textures) = fields.get(t.field) else { continue };
+        let segments = terrain_segments(textures, &settings);
         if t.segments != segments {
             let size = UVec2::new(textures.width, textures.height).as_vec2() * textures.cell_size_m;
             meshes.remove(&m.0);
@@ -350,8 +370,9 @@ fn sync_meshes(
             t.segments = segments;
         }
     }
-    let slots = particles::drawn_slots(textures.capacity, settings.particle_look.density);
     for (mut s, mut m) in &mut streaks {
+        let Ok(textures) = fields.get(s.field) else { continue };
+        let slots = particles::drawn_slots(textures.capacity, settings.particle_look.density);
         if s.slots != slots {
             meshes.remove(&m.0);
             m.0 = meshes.add(particles::streak_mesh(slots));
@@ -360,18 +381,26 @@ fn sync_meshes(
     }
 }
 
-/// Culling bounds of the terrain: the bed's current range (scaled) with a margin of half its
-/// relief plus 20 cells, so growth between readbacks stays inside.
-fn update_bounds(surface: Res<SandSurface>, settings: Res<SandRenderSettings>, mut terrain: Query<&mut Aabb, With<SandTerrain>>) {
-    if !(surface.is_changed() || settings.is_changed()) || surface.surface_m.is_empty() {
-        return;
-    }
-    let vs = settings.vertical_scale;
-    let margin = 0.5 * (surface.max_m - surface.min_m) * vs + 20.0 * surface.cell_size_m;
-    let size = surface.size_m();
-    for mut aabb in &mut terrain {
+/// Culling bounds of each terrain: its bed's current range (scaled) with a margin of half
+/// its relief plus 20 cells, so growth between readbacks stays inside.
+fn update_bounds(fields: Query<Ref<SandSurface>>, settings: Res<SandRenderSettings>, mut terrain: Query<(&SandTerrain, &mut Aabb)>) {
+    for (t, mut aabb) in &mut terrain {
+        let Ok(surface) = fields.get(t.field) else { continue };
+        if !(surface.is_changed() || settings.is_changed()) || surface.surface_m.is_empty() {
+            continue;
+        }
+        let vs = settings.vertical_scale;
+        let margin = 0.5 * (surface.max_m - surface.min_m) * vs + 20.0 * surface.cell_size_m;
+        let size = surface.size_m();
         *aabb = Aabb::from_min_max(Vec3::new(0.0, surface.min_m * vs - margin, 0.0), Vec3::new(size.x, surface.max_m * vs + margin, size.y));
     }
+}
+
+/// The field frame and surface of `field`, for tools that convert world points.
+pub fn field_surface<'a>(world: &'a World, field: Entity) -> Option<(FieldFrame, &'a SandSurface)> {
+    let f = world.get::<SandField>(field)?;
+    let at = world.get::<GlobalTransform>(field)?;
+    Some((FieldFrame::new(f, at), world.get::<SandSurface>(field)?))
 }
 
 /// A sun for sand: a shadowing directional light at `elevation_deg` above the horizon,

@@ -1,9 +1,10 @@
 //! Plant visuals: a light mesh per plant entity (grass tussock, shrub, tree trunk, cactus),
 //! a child of the [`Plant`] entity, scaled to its height and breadth and standing on the
-//! sand surface under it (from [`super::SandSurface`], the CPU copy of the bed).
+//! sand surface under it (from [`super::SandSurface`], the CPU copy of its field's bed),
+//! scaled with its field.
 
 use super::{SandRenderSettings, SandSurface};
-use crate::plugin::Plant;
+use crate::plugin::{plant_place, FieldFrame, Plant, SandField};
 use aeolian_model::PlantKind;
 use bevy::prelude::*;
 
@@ -71,11 +72,13 @@ fn style_index(s: PlantStyle) -> usize {
     PlantStyle::ALL.iter().position(|x| *x == s).unwrap_or(0)
 }
 
-/// The visual's local transform under a plant at world `at` on `surface`.
-fn visual_transform(p: &Plant, at: Vec3, surface: &SandSurface, vertical_scale: f32) -> Transform {
+/// The visual's transform under a plant standing at field-local `at` on `surface`, relative
+/// to the plant entity at `plant_at`: on the surface, sized in field metres.
+fn visual_transform(p: &Plant, at: Vec3, frame: &FieldFrame, plant_at: &GlobalTransform, surface: &SandSurface, vertical_scale: f32) -> Transform {
     let ground = surface.height_at(at.x, at.z).unwrap_or(0.0) * vertical_scale;
     let (h, b) = (p.height_m.max(0.0) as f32, p.breadth_m.max(0.0) as f32);
-    Transform::from_xyz(0.0, ground - at.y, 0.0).with_scale(Vec3::new(b.max(1e-4), h.max(1e-4), b.max(1e-4)))
+    let in_field = Transform::from_xyz(at.x, ground, at.z).with_scale(Vec3::new(b.max(1e-4), h.max(1e-4), b.max(1e-4)));
+    GlobalTransform::from(frame.world_from_field * in_field.compute_affine()).reparented_to(plant_at)
 }
 
 /// Adds, restyles, rescales and re-grounds plant visuals; hides them when switched off.
@@ -84,19 +87,23 @@ pub(crate) fn sync_plant_visuals(
     mut commands: Commands,
     assets: Option<Res<PlantAssets>>,
     settings: Res<SandRenderSettings>,
-    surface: Res<SandSurface>,
-    plants: Query<(Entity, &Plant, &GlobalTransform, Option<&PlantStyle>, Option<&Children>)>,
+    fields: Query<(Entity, &SandField, &GlobalTransform, Ref<SandSurface>)>,
+    plants: Query<(Entity, &Plant, &Transform, &GlobalTransform, Option<&ChildOf>, Option<&PlantStyle>, Option<&Children>)>,
     changed: Query<(), Or<(Changed<Plant>, Changed<PlantStyle>, Changed<GlobalTransform>)>>,
-    mut visuals: Query<(&PlantVisual, &mut Transform, &mut Visibility)>,
+    mut visuals: Query<(&PlantVisual, &mut Transform, &mut Visibility), Without<Plant>>,
 ) {
     let Some(assets) = assets else { return };
-    let refresh_all = surface.is_changed() || settings.is_changed();
-    for (entity, plant, at, style, children) in &plants {
+    let mut frames: Vec<(Entity, FieldFrame)> = fields.iter().map(|(e, f, at, _)| (e, FieldFrame::new(f, at))).collect();
+    frames.sort_by_key(|(e, _)| *e);
+    let refresh_all = settings.is_changed() || fields.iter().any(|f| f.3.is_changed());
+    for (entity, plant, local, at, parent, style, children) in &plants {
         if !refresh_all && !changed.contains(entity) && children.is_some_and(|c| c.iter().any(|c| visuals.contains(c))) {
             continue;
         }
+        let Some((field, place)) = plant_place(&frames, local, at, parent) else { continue };
+        let (Some((_, frame)), Ok((_, _, _, surface))) = (frames.iter().find(|(e, _)| *e == field), fields.get(field)) else { continue };
         let style = style.copied().unwrap_or_else(|| PlantStyle::for_plant(plant));
-        let tf = visual_transform(plant, at.translation(), &surface, settings.vertical_scale);
+        let tf = visual_transform(plant, place, frame, at, &surface, settings.vertical_scale);
         let vis = if settings.plant_visuals { Visibility::Inherited } else { Visibility::Hidden };
         let mut found = false;
         for child in children.into_iter().flat_map(|c| c.iter()) {
