@@ -63,3 +63,115 @@ pub fn fields_are_entities_with_transforms() {
     headless::run_steps(&mut app, 50, |_| {}).unwrap();
     assert_eq!(headless::fields(&app), vec![b]);
 }
+
+/// `SandQuery` on a moved, rotated (30°) and scaled (1.5×) field with a plant, wind feedback
+/// and grains flying: heights, sand depths and normals at world points agree with the
+/// read-back bed through the CPU twin's surface rule within one quantum; the copy it reads
+/// is at most two frames old while the sand runs; the wind points along the field's wind in
+/// the world, is slowed by the grains (feedback) most near the bed, and in the plant's lee;
+/// outside the footprint
+/// there is no answer. No drawing plugin in the app.
+pub fn sand_query_matches_the_bed() {
+    use bevy::ecs::system::RunSystemOnce;
+    use bevy_aeolian::query::{SandQuery, SandQueryCache};
+    let (w, h) = (48, 40);
+    let mut p = small(w, h, 0.45);
+    p.max_particles = 16384;
+    p.wind_direction_deg = 20.0;
+    let mut bed = rough_bed(w, h, 20_000, 60, 11);
+    let ramp = (0.05 * p.cell_size_m / p.advanced.sand_quantum_m).round() as i32; // slope 0.05 along x
+    for (i, s) in bed.sand_q.iter_mut().enumerate() {
+        *s += (i as u32 % w) as i32 * ramp;
+    }
+    let substeps = 20;
+    let mut app = headless::build_app(&HeadlessOptions { substeps_per_frame: substeps, ..Default::default() }).unwrap_or_else(|e| panic!("{e}"));
+    let at = Transform::from_xyz(2.0, 1.0, -1.0).with_rotation(Quat::from_rotation_y(30f32.to_radians())).with_scale(Vec3::splat(1.5));
+    let field = SandField { params: p.clone(), initial_bed: bed.clone() };
+    let frame = FieldFrame::new(&field, &at.into());
+    let e = headless::spawn_field(&mut app, field, at);
+    let tussock = plant(PlantKind::Porous, 0.12, 0.2, 0.08, 0.08, 0.3);
+    let (pl, local) = Plant::from_spec(&tussock);
+    app.world_mut().spawn((pl, local, ChildOf(e)));
+    for _ in 0..3 {
+        headless::frame(&mut app);
+    }
+    assert!(matches!(headless::status_of(&app, e), SandStatus::Running { .. }));
+    let sample = |app: &mut bevy::app::App, pt: Vec3| app.world_mut().run_system_once(move |q: SandQuery| q.sample(pt)).expect("query runs");
+    // Running: a query keeps the copy fresh.
+    headless::run_steps(&mut app, 400, |_| {}).unwrap();
+    app.world_mut().resource_mut::<bevy_aeolian::plugin::SandClock>().remaining_steps = None;
+    let mut worst = 0;
+    for n in 0..10 {
+        assert!(sample(&mut app, frame.to_world(Vec3::new(0.2, 0.0, 0.2))).is_some());
+        headless::frame(&mut app);
+        let steps = app.world().get::<bevy_aeolian::plugin::SandFieldTime>(e).unwrap().steps;
+        let copy = app.world().get::<SandQueryCache>(e).unwrap().step;
+        // The first query of a field nobody asked about answers from its last copy (its
+        // `step` says how old) and starts the readbacks; from the third frame on, fresh.
+        if n >= 2 {
+            worst = worst.max(steps - copy);
+        }
+    }
+    println!("    copy at most {worst} steps ({:.1} frames) behind while running", worst as f64 / substeps as f64);
+    assert!(worst <= 2 * substeps as u64, "the bed copy is {worst} steps old");
+    // Paused: the copy equals the bed.
+    app.world_mut().resource_mut::<bevy_aeolian::plugin::SandClock>().remaining_steps = Some(0);
+    for _ in 0..3 {
+        headless::frame(&mut app);
+    }
+    let st = headless::stats_of(&app, e);
+    let k = st.setup.as_ref().unwrap().kernel;
+    assert!(st.stats.counters.airborne() > 100, "grains should be flying: {}", st.stats.counters.airborne());
+    let mut gpu_bed = bed.clone();
+    gpu_bed.sand_q = headless::read_heights_of(&mut app, e).unwrap();
+    headless::frame(&mut app);
+    let q = k.quantum_m * 1.5;
+    for j in 0..9 {
+        for i in 0..11 {
+            let (x, y) = (0.02 + 0.043 * i as f32, 0.01 + 0.047 * j as f32);
+            let s = sample(&mut app, frame.to_world(Vec3::new(x, 0.3, y))).expect("a point of the field");
+            assert_eq!(s.field, e);
+            assert!((s.field_point - Vec3::new(x, 0.3, y)).length() < 1e-5, "world → field → world");
+            // The point as the query resolved it (the bilinear gradient jumps across the
+            // lines through cell centres, so a round-off there picks the other side).
+            let (x, y) = (s.field_point.x, s.field_point.z);
+            let (zs, gx, gy) = passes::surface_grad(&k, &gpu_bed, x, y);
+            let want = frame.to_world(Vec3::new(x, zs, y)).y;
+            assert!((s.surface.y - want).abs() <= q, "height at ({x}, {y}): {} vs {want}", s.surface.y);
+            // Flat bedrock at 0: the sand depth is the surface height.
+            assert!((s.sand_depth_m - zs * 1.5).abs() <= q, "sand depth at ({x}, {y}): {} vs {}", s.sand_depth_m, zs * 1.5);
+            let n = frame.direction_to_world(Vec3::new(-gx, 1.0, -gy)).normalize();
+            assert!(s.normal.dot(n) > 0.9999, "normal at ({x}, {y})");
+        }
+    }
+    // The ramp tilts the normal against world x rotated by 30°.
+    let n = sample(&mut app, frame.to_world(Vec3::new(0.3, 0.0, 0.3))).unwrap().normal;
+    let downhill = frame.direction_to_world(Vec3::new(-1.0, 0.0, 0.0)).normalize();
+    assert!(n.dot(downhill) > 0.03, "the normal leans downhill (slope 0.05): {n:?}");
+    // Wind: along the field's wind in the world; feedback and plant shelter lower it.
+    // Field m/s at height z above the bed the grains measure from (a field metre is 1.5 m).
+    let wind_at = |app: &mut bevy::app::App, x: f32, y: f32, z: f32| {
+        let zb = passes::env_of(&k, &gpu_bed, None, passes::cell_of(&k, [x, y, 0.0])).z_bed;
+        sample(app, frame.to_world(Vec3::new(x, zb + z, y))).unwrap().wind / 1.5
+    };
+    let dir = (p.wind_direction_deg as f32).to_radians();
+    let along = frame.direction_to_world(Vec3::new(dir.cos(), 0.0, dir.sin())).normalize();
+    let u_open_low = wind_at(&mut app, 0.4, 0.05, 0.01);
+    let u_open_high = wind_at(&mut app, 0.4, 0.05, 0.3);
+    assert!(u_open_low.normalize().dot(along) > 0.999, "wind direction {u_open_low:?} vs {along:?}");
+    let z0 = k.z0 as f64;
+    let log = |z: f64| aeolian_model::physics::log_wind(p.friction_velocity_m_s, z0, z) as f32;
+    println!("    wind at 1 cm {:.3} m/s (log profile {:.3}), at 30 cm {:.3} ({:.3})", u_open_low.length(), log(0.01), u_open_high.length(), log(0.3));
+    assert!(u_open_low.length() < 0.97 * log(0.01), "the grains should slow the near-bed wind");
+    assert!(u_open_high.length() / log(0.3) > u_open_low.length() / log(0.01), "the grains' deficit is largest near the bed");
+    // 1.5 plant heights downwind of the tussock at half its height, against a spot upwind
+    // (on this 48 cm periodic field a wake reaches at most half the width downwind).
+    let (px, py) = (0.12, 0.2);
+    let lee = wind_at(&mut app, px + dir.cos() * 0.12, py + dir.sin() * 0.12, 0.04).length();
+    let upwind = wind_at(&mut app, px - dir.cos() * 0.08, py - dir.sin() * 0.08, 0.04).length();
+    println!("    plant lee {lee:.3} m/s vs upwind {upwind:.3} m/s at 4 cm");
+    assert!(lee < 0.9 * upwind, "the plant's lee should be sheltered");
+    // Outside the footprint: nothing.
+    assert!(sample(&mut app, frame.to_world(Vec3::new(-0.05, 0.0, 0.2))).is_none());
+    assert!(sample(&mut app, frame.to_world(Vec3::new(0.2, 0.0, 0.41))).is_none());
+}

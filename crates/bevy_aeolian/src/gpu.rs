@@ -80,7 +80,9 @@ const FB_SHEAR: usize = S_FB + 128 * FB_MAX_TILES;
 const FB_FACTOR: usize = S_FB + 129 * FB_MAX_TILES;
 pub const STATS_WORDS: usize = S_FB + 130 * FB_MAX_TILES;
 /// The words the CPU reads back each frame ([`decode_stats`]: counters, step, bed shear,
-/// sculpt and open-edge counters): the feedback tiles' 130 KB stay on the GPU.
+/// sculpt and open-edge counters), followed in the staging buffer by the wind-ratio table
+/// of the field's feedback tiles ([`decode_wind_ratio`]; 128 B per tile): the rest of the
+/// feedback tiles' 130 KB stays on the GPU.
 pub const STATS_READBACK_WORDS: usize = S_FB;
 const _: () = assert!(S_SCULPT + 4 <= STATS_READBACK_WORDS && S_OPEN + 4 <= STATS_READBACK_WORDS, "decoded words lie in the read-back part");
 const _: () = assert!(S_FB == 176 && FB_RATIO == 24752 && FB_SHEAR == 32944 && FB_FACTOR == 33200, "the shader's FB_* constants");
@@ -203,6 +205,8 @@ pub struct GpuSandEngine {
     /// Sculpt requests of this frame, (cell, quanta); room for one per cell.
     sculpt_list: Buffer,
     pub stats_staging: Staging,
+    /// Feedback tiles whose wind ratios the stats copy in flight holds.
+    pub stats_copy_tiles: usize,
     pub sand_staging: Staging,
     /// Steps recorded so far (the CPU mirror of the GPU step word).
     pub steps_recorded: u64,
@@ -320,7 +324,8 @@ impl GpuSandEngine {
         let mut shader = ShaderSet { module, main_layout: main_pl, gate_layout: gate_pl, built: Vec::new() };
         let pipelines = shader.pipelines(device, Modes::of(&k));
         Self {
-            stats_staging: Staging::new(device, "aeolian stats staging", (STATS_READBACK_WORDS * 4) as u64),
+            stats_staging: Staging::new(device, "aeolian stats staging", ((STATS_READBACK_WORDS + FEEDBACK_BINS * FB_MAX_TILES) * 4) as u64),
+            stats_copy_tiles: 1,
             sand_staging: Staging::new(device, "aeolian sand staging", n * 4),
             setup,
             sand,
@@ -630,7 +635,12 @@ impl GpuSandEngine {
     /// idle; a busy one is simply tried again next frame.
     pub fn record_readback(&mut self, encoder: &mut CommandEncoder, heights: bool) {
         if self.stats_staging.is_idle() {
-            encoder.copy_buffer_to_buffer(&self.stats, 0, &self.stats_staging.buffer, 0, self.stats_staging.size);
+            let head = (STATS_READBACK_WORDS * 4) as u64;
+            encoder.copy_buffer_to_buffer(&self.stats, 0, &self.stats_staging.buffer, 0, head);
+            let k = &self.setup.kernel;
+            let tiles = ((k.fb_tiles_x * k.fb_tiles_y) as usize).clamp(1, FB_MAX_TILES);
+            encoder.copy_buffer_to_buffer(&self.stats, (FB_RATIO * 4) as u64, &self.stats_staging.buffer, head, (tiles * FEEDBACK_BINS * 4) as u64);
+            self.stats_copy_tiles = tiles;
             self.stats_staging.state.store(COPIED, Ordering::Release);
             self.stats_staging.step = self.steps_recorded;
         }
@@ -678,17 +688,31 @@ pub struct GpuStats {
     pub sculpt_removed: u64,
 }
 
-pub fn decode_stats(bytes: &[u8], step: u64) -> GpuStats {
-    let words: &[u32] = bytemuck::cast_slice(bytes);
+/// The stats of a staging copy, or `None` if the bytes are too few to be one (data from the
+/// GPU is never trusted to have its size).
+pub fn decode_stats(bytes: &[u8], step: u64) -> Option<GpuStats> {
+    if bytes.len() < STATS_READBACK_WORDS * 4 {
+        return None;
+    }
+    let words: &[u32] = bytemuck::try_cast_slice(&bytes[..STATS_READBACK_WORDS * 4]).ok()?;
     let w64 = |i: usize| words[i] as u64 | (words[i + 1] as u64) << 32;
-    GpuStats {
+    Some(GpuStats {
         counters: Counters::from_gpu_words(words),
         gpu_step: words[S_STEP],
         step,
         bed_shear_velocity_m_s: f32::from_bits(words[S_BED_SHEAR]),
         sculpt_added: w64(S_SCULPT),
         sculpt_removed: w64(S_SCULPT + 2),
-    }
+    })
+}
+
+/// The wind-speed ratio table of a staging copy: `tiles` × `FEEDBACK_BINS` ratios
+/// (`feedback::FeedbackState::wind_ratio` layout), or `None` if the bytes are too few.
+pub fn decode_wind_ratio(bytes: &[u8], tiles: usize) -> Option<Vec<f32>> {
+    let start = STATS_READBACK_WORDS * 4;
+    let end = start + tiles * FEEDBACK_BINS * 4;
+    let words: &[u32] = bytemuck::try_cast_slice(bytes.get(start..end)?).ok()?;
+    Some(words.iter().map(|w| f32::from_bits(*w)).collect())
 }
 
 /// The kernel's mode switches, compiled into the pipelines as WGSL `override` constants (the

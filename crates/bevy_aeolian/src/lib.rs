@@ -23,12 +23,14 @@ pub mod editor;
 pub mod gpu;
 pub mod headless;
 pub mod plugin;
+pub mod query;
 pub mod render;
 
 pub use aeolian_model;
 
 pub mod prelude {
     pub use crate::plugin::{AeolianPlugin, FieldFrame, Plant, Sand, SandClock, SandFieldTime, SandPacing, SandPassProfile, SandField, SandHeights, SandReadbackRequest, SandRetune, SandSculpt, SandStats, SandStatus, SandSystems, SandTextures, SandVegetation};
+    pub use crate::query::{SandQuery, SandSample};
     pub use crate::render::{PlantStyle, SandMaterial, SandOverlay, SandParticleMaterial, SandRenderPlugin, SandRenderSettings, SandSurface, SandTerrainExt};
     pub use aeolian_model::{PlantKind, PlantSpec};
     pub use aeolian_model::{SandBed, SandParams, Scene};

@@ -19,7 +19,7 @@
 //! 5. `Cleanup`: request the maps of the copies just submitted.
 
 pub use crate::clock::{Sand, SandClock, SandFieldTime, SandPacing, DEFAULT_MAX_STEPS_PER_FRAME};
-use crate::gpu::{decode_stats, particle_bytes, GpuSandEngine, GpuStats, PassTimes, FIELD_FORMAT};
+use crate::gpu::{decode_stats, decode_wind_ratio, particle_bytes, GpuSandEngine, GpuStats, PassTimes, FIELD_FORMAT};
 use aeolian_model::vegetation::{self, PlantKind, PlantSpec, WindField};
 use aeolian_model::{ParamError, RunSetup, SandBed, SandParams, Scene, SceneError};
 use bevy::transform::TransformSystems;
@@ -47,7 +47,7 @@ pub struct AeolianPlugin;
 /// field's status, stats, readbacks, sculpt queue and vegetation are components on the
 /// same entity, added with it.
 #[derive(Component, Clone, Debug)]
-#[require(Transform, Visibility, SandStatus, SandStats, SandHeights, SandReadbackRequest, SandTextures, SandVegetation, SandSculpt, SandRetune, SandPassProfile, SandFieldTime, SandControl)]
+#[require(Transform, Visibility, SandStatus, SandStats, SandHeights, SandReadbackRequest, SandTextures, SandVegetation, SandSculpt, SandRetune, SandPassProfile, SandFieldTime, SandControl, crate::query::SandQueryCache)]
 pub struct SandField {
     /// Settings of the simulation (grid, grains, wind, time step, modes).
     pub params: SandParams,
@@ -208,6 +208,10 @@ pub struct SandStats {
     pub initial_sand: u64,
     /// The setup (calibration, kernel constants) of the running field.
     pub setup: Option<RunSetup>,
+    /// Wind-speed ratios U_fed/U_undisturbed of the wind feedback, per feedback tile and
+    /// height bin (`feedback::FeedbackState::wind_ratio` layout; empty before the first
+    /// readback), as of these stats.
+    pub wind_ratio: Arc<Vec<f32>>,
 }
 
 impl SandStats {
@@ -323,7 +327,7 @@ pub struct SandPassProfile {
 }
 
 enum SandMessage {
-    Stats { field: Entity, generation: u32, stats: GpuStats, adapter: String },
+    Stats { field: Entity, generation: u32, stats: GpuStats, wind_ratio: Arc<Vec<f32>>, adapter: String },
     PassTimes { field: Entity, generation: u32, supported: bool, times: PassTimes },
     Heights { field: Entity, generation: u32, step: u64, sand_q: Vec<i32> },
 }
@@ -391,8 +395,9 @@ impl Plugin for AeolianPlugin {
             .register_type::<SandFieldTime>()
             .insert_resource(SandInbox(Mutex::new(rx)))
             .configure_sets(PostUpdate, (SandSystems::Prepare, SandSystems::Bake, SandSystems::Step).chain().after(TransformSystems::Propagate))
-            .add_systems(PreUpdate, receive_results.in_set(SandSystems::Readback))
-            .add_systems(PostUpdate, ((start_fields, retune_fields).chain().in_set(SandSystems::Prepare), bake_plants.in_set(SandSystems::Bake), drive_clock.in_set(SandSystems::Step)));
+            .init_resource::<crate::query::SandQueryFrame>()
+            .add_systems(PreUpdate, (receive_results, crate::query::update_query_cache).chain().in_set(SandSystems::Readback))
+            .add_systems(PostUpdate, ((start_fields, retune_fields, crate::query::request_query_readbacks).chain().in_set(SandSystems::Prepare), bake_plants.in_set(SandSystems::Bake), drive_clock.in_set(SandSystems::Step)));
         let Some(render_app) = app.get_sub_app_mut(RenderApp) else {
             warn!("bevy_aeolian: no RenderApp (rendering disabled); the GPU simulation will not run");
             return;
@@ -653,8 +658,9 @@ fn receive_results(inbox: Res<SandInbox>, mut fields: Query<(&SandControl, &mut 
         // A field despawned since its copy was taken: nothing to deliver to.
         let Ok((control, mut stats, mut heights, mut req, mut profile)) = fields.get_mut(field) else { continue };
         match msg {
-            SandMessage::Stats { generation, stats: s, adapter, .. } if generation == control.generation => {
+            SandMessage::Stats { generation, stats: s, wind_ratio, adapter, .. } if generation == control.generation => {
                 stats.stats = s;
+                stats.wind_ratio = wind_ratio;
                 stats.adapter = adapter;
             }
             SandMessage::Heights { generation, step, sand_q, .. } if generation == control.generation => {
@@ -720,13 +726,20 @@ fn prepare_engine(field: Entity, state: &mut RenderSandState, control: &SandCont
         let _ = sender.send(SandMessage::PassTimes { field, generation, supported, times });
     }
     if let Some(bytes) = engine.stats_staging.take() {
-        let stats = decode_stats(&bytes, engine.stats_staging.step);
-        engine.saw_stats(&stats);
-        let _ = sender.send(SandMessage::Stats { field, generation, stats, adapter: adapter.0.name.clone() });
+        // A copy of the wrong size (never expected) is dropped, not trusted.
+        if let (Some(stats), Some(ratio)) = (decode_stats(&bytes, engine.stats_staging.step), decode_wind_ratio(&bytes, engine.stats_copy_tiles)) {
+            engine.saw_stats(&stats);
+            let _ = sender.send(SandMessage::Stats { field, generation, stats, wind_ratio: Arc::new(ratio), adapter: adapter.0.name.clone() });
+        }
     }
     if let Some(bytes) = engine.sand_staging.take() {
-        let sand_q = bytemuck::cast_slice(&bytes).to_vec();
-        let _ = sender.send(SandMessage::Heights { field, generation, step: engine.sand_staging.step, sand_q });
+        let cells = engine.setup.kernel.width as usize * engine.setup.kernel.height as usize;
+        match bytemuck::try_cast_slice::<u8, i32>(&bytes) {
+            Ok(sand_q) if sand_q.len() == cells => {
+                let _ = sender.send(SandMessage::Heights { field, generation, step: engine.sand_staging.step, sand_q: sand_q.to_vec() });
+            }
+            _ => {}
+        }
     }
 }
 

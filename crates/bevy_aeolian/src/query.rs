@@ -1,0 +1,184 @@
+//! Gameplay queries at world points: how high the sand is, which way it slopes, how deep it
+//! is, how strong the wind blows ([`SandQuery`]). No drawing plugin needed.
+//!
+//! The GPU owns the bed; a query reads the field's latest CPU copy ([`SandQueryCache`]),
+//! using the kernels' own rules (`aeolian_model::passes::surface_grad`, `env_of`,
+//! `kernel::wind_at`), so an answer is what the grains see. A field that was queried in the
+//! last [`QUERY_READBACK_FRAMES`] frames reads its bed back every frame: the copy is then at
+//! most two frames old (one more with pipelined rendering); a field nobody queries costs no
+//! readback. Point-wise readbacks (only the cells asked for) are not implemented: a field's
+//! whole bed (4 bytes per cell) is copied.
+
+use crate::plugin::{FieldFrame, SandField, SandHeights, SandReadbackRequest, SandStats, SandVegetation};
+use aeolian_model::{kernel, passes, SandBed};
+use bevy::ecs::system::SystemParam;
+use bevy::prelude::*;
+use std::sync::atomic::{AtomicU32, Ordering};
+
+/// Frames a field keeps reading its bed back every frame after it was last queried.
+pub const QUERY_READBACK_FRAMES: u32 = 30;
+
+/// Per field (added with [`SandField`]): the bed [`SandQuery`] reads — the initial bed, then
+/// each readback — and when a query last looked at the field.
+#[derive(Component, Debug, Default)]
+pub struct SandQueryCache {
+    /// The bed as of `step` (None until the field starts).
+    pub bed: Option<SandBed>,
+    /// Steps of the field when the copy was taken.
+    pub step: u64,
+    generation: u32,
+    /// Frame (+1) of the last query; 0: never. Atomic so that [`SandQuery`] reads only.
+    last_used: AtomicU32,
+}
+
+/// Frames counted by the query systems (for [`QUERY_READBACK_FRAMES`]).
+#[derive(Resource, Debug, Default)]
+pub struct SandQueryFrame(pub u32);
+
+/// What a query found at a world point.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SandSample {
+    /// The field whose footprint holds the point (the lowest entity where fields overlap).
+    pub field: Entity,
+    /// The point in field coordinates: x, height, y (field metres; see [`FieldFrame`]).
+    pub field_point: Vec3,
+    /// The world point of the sand surface above or below the point.
+    pub surface: Vec3,
+    /// Upward unit normal of the surface, world frame.
+    pub normal: Dir3,
+    /// Sand above the bedrock there, world metres.
+    pub sand_depth_m: f32,
+    /// The wind the grains fly in at the point (world m/s; zero at and below the roughness
+    /// height): the log profile with the plants' wind factor and roughness and the
+    /// grain-borne feedback of the last stats.
+    pub wind: Vec3,
+    /// The field's steps when its bed copy was taken.
+    pub step: u64,
+}
+
+/// Gameplay queries on every field: `height_at`, `normal_at`, `sand_depth_at`, `wind_at` or
+/// all at once with `sample`, at world points. `None` outside every field's footprint and
+/// before a field runs.
+///
+/// ```text
+/// fn footsteps(sand: SandQuery, players: Query<&Transform, With<Player>>) {
+///     for t in &players {
+///         if let Some(h) = sand.height_at(t.translation) { /* stand on h */ }
+///     }
+/// }
+/// ```
+#[derive(SystemParam)]
+pub struct SandQuery<'w, 's> {
+    fields: Query<'w, 's, (Entity, &'static SandField, &'static GlobalTransform, &'static SandQueryCache, &'static SandStats, &'static SandVegetation)>,
+    frame: Res<'w, SandQueryFrame>,
+}
+
+impl SandQuery<'_, '_> {
+    /// Everything at `world` (see [`SandSample`]).
+    pub fn sample(&self, world: Vec3) -> Option<SandSample> {
+        let mut best: Option<(Entity, FieldFrame, Vec3)> = None;
+        for (e, field, at, ..) in &self.fields {
+            let frame = FieldFrame::new(field, at);
+            let local = frame.to_field(world);
+            if frame.distance_outside(local) == 0.0 && local.is_finite() && best.is_none_or(|b| e < b.0) {
+                best = Some((e, frame, local));
+            }
+        }
+        let (e, frame, local) = best?;
+        let (_, _, _, cache, stats, veg) = self.fields.get(e).ok()?;
+        cache.last_used.store(self.frame.0.wrapping_add(1), Ordering::Relaxed);
+        let bed = cache.bed.as_ref()?;
+        // The setup's constants, with the plants switched on as the engine does when it
+        // uploads a bake.
+        let mut k = stats.setup.as_ref()?.kernel;
+        k.vegetation = veg.field.is_some() as u32;
+        let k = &k;
+        let (x, y) = (local.x, local.z);
+        let (zs, gx, gy) = passes::surface_grad(k, bed, x, y);
+        let normal = Dir3::new(frame.direction_to_world(Vec3::new(-gx, 1.0, -gy))).ok()?;
+        let depth = sand_bilinear(k, bed, x, y) * k.quantum_m;
+        let scale = frame.direction_to_world(Vec3::X).length();
+        let i = passes::cell_of(k, [x, y, 0.0]);
+        let env = passes::env_of(k, bed, veg.field.as_deref(), i).at(kernel::feedback_at(k, x, y));
+        let ratios: &[f32] = if stats.wind_ratio.len() >= kernel::FEEDBACK_BINS { &stats.wind_ratio } else { &k.wind_ratio };
+        let u = kernel::wind_at(k, ratios, &env, local.y - env.z_bed);
+        Some(SandSample {
+            field: e,
+            field_point: local,
+            surface: frame.to_world(Vec3::new(x, zs, y)),
+            normal,
+            sand_depth_m: depth * scale,
+            wind: frame.direction_to_world(Vec3::new(u[0], 0.0, u[1])),
+            step: cache.step,
+        })
+    }
+
+    /// World height (y) of the sand surface above or below the world point's (x, z).
+    pub fn height_at(&self, world: Vec3) -> Option<f32> {
+        self.sample(world).map(|s| s.surface.y)
+    }
+
+    /// Upward unit normal of the sand surface at the world point, world frame.
+    pub fn normal_at(&self, world: Vec3) -> Option<Dir3> {
+        self.sample(world).map(|s| s.normal)
+    }
+
+    /// Sand above the bedrock at the world point, world metres.
+    pub fn sand_depth_at(&self, world: Vec3) -> Option<f32> {
+        self.sample(world).map(|s| s.sand_depth_m)
+    }
+
+    /// The wind at the world point (world m/s; see [`SandSample::wind`]).
+    pub fn wind_at(&self, world: Vec3) -> Option<Vec3> {
+        self.sample(world).map(|s| s.wind)
+    }
+}
+
+/// Sand depth (quanta) between cell centres, by the rule of `passes::surface_grad`.
+fn sand_bilinear(k: &kernel::KernelParams, bed: &SandBed, x: f32, y: f32) -> f32 {
+    let fx = x * k.inv_cell_size - 0.5;
+    let fy = y * k.inv_cell_size - 0.5;
+    let (ix, iy) = (kernel::floor(fx), kernel::floor(fy));
+    let (tx, ty) = (fx - ix, fy - iy);
+    let (w, h) = (k.width as i32, k.height as i32);
+    let (ix, iy) = (ix as i32, iy as i32);
+    let (x0, x1) = (passes::edge_index(k, ix, w), passes::edge_index(k, ix + 1, w));
+    let (y0, y1) = (passes::edge_index(k, iy, h), passes::edge_index(k, iy + 1, h));
+    let s = |cx: i32, cy: i32| bed.sand_q[(cy * w + cx) as usize] as f32;
+    let a = s(x0, y0) + tx * (s(x1, y0) - s(x0, y0));
+    let b = s(x0, y1) + tx * (s(x1, y1) - s(x0, y1));
+    a + ty * (b - a)
+}
+
+/// Keeps each field's [`SandQueryCache`] on the latest bed: the initial bed when the field
+/// (re)starts, then every height readback of the running generation.
+pub(crate) fn update_query_cache(mut fields: Query<(&SandField, &SandStats, Ref<SandHeights>, &mut SandQueryCache)>) {
+    for (field, stats, heights, mut cache) in &mut fields {
+        if stats.setup.is_none() {
+            continue;
+        }
+        if cache.generation != stats.generation || cache.bed.is_none() {
+            cache.generation = stats.generation;
+            cache.bed = Some(field.initial_bed.clone());
+            cache.step = 0;
+        }
+        if heights.is_changed() && heights.generation == stats.generation && heights.step >= cache.step {
+            if let Some(bed) = cache.bed.as_mut().filter(|b| b.sand_q.len() == heights.sand_q.len()) {
+                bed.sand_q.copy_from_slice(&heights.sand_q);
+                cache.step = heights.step;
+            }
+        }
+    }
+}
+
+/// Asks for a bed readback every frame on the fields queried in the last
+/// [`QUERY_READBACK_FRAMES`] frames.
+pub(crate) fn request_query_readbacks(mut frame: ResMut<SandQueryFrame>, mut fields: Query<(&SandQueryCache, &mut SandReadbackRequest)>) {
+    frame.0 = frame.0.wrapping_add(1);
+    for (cache, mut req) in &mut fields {
+        let used = cache.last_used.load(Ordering::Relaxed);
+        if used != 0 && frame.0.wrapping_sub(used) <= QUERY_READBACK_FRAMES && !req.heights {
+            req.heights = true;
+        }
+    }
+}
