@@ -175,3 +175,101 @@ pub fn sand_query_matches_the_bed() {
     assert!(sample(&mut app, frame.to_world(Vec3::new(-0.05, 0.0, 0.2))).is_none());
     assert!(sample(&mut app, frame.to_world(Vec3::new(0.2, 0.0, 0.41))).is_none());
 }
+
+#[derive(bevy::prelude::Resource, Default)]
+struct FieldEvents(Vec<bevy_aeolian::edits::SandFieldEvent>);
+
+fn collect_events(mut r: bevy::prelude::MessageReader<bevy_aeolian::edits::SandFieldEvent>, mut log: bevy::prelude::ResMut<FieldEvents>) {
+    log.0.extend(r.read().cloned());
+}
+
+/// `SandEdit` messages on a moved, rotated and scaled field: a crater, a footprint and a
+/// track in one frame, a second crater overlapping the first (deferred a frame), sand added
+/// and removed — the GPU bed equals the CPU twin (`edit::apply_moves`, `sculpt::apply_sculpt`)
+/// bit for bit on a still field, the stats count what moved, was added and removed, and
+/// with grains flying the balance bed + airborne = initial + added − removed holds exactly.
+/// An edit off every field is refused with a message; a field's start is announced.
+pub fn sand_edits_conserve_and_match_cpu() {
+    use aeolian_model::edit::{self as ed, EditGrid};
+    use aeolian_model::sculpt::{apply_sculpt, brush_delta, merge_deltas, Brush, BrushMode};
+    use bevy_aeolian::edits::{SandEdit, SandEditKind, SandFieldEvent};
+    let (w, h) = (64, 48);
+    let at = Transform::from_xyz(-1.0, 0.2, 3.0).with_rotation(Quat::from_rotation_y(-0.7)).with_scale(Vec3::splat(2.0));
+    for u_star in [0.1, 0.45] {
+        let mut p = small(w, h, u_star);
+        p.max_particles = 16384;
+        let bed = rough_bed(w, h, 4000, 300, 5);
+        let mut app = headless::build_app(&HeadlessOptions { substeps_per_frame: 20, ..Default::default() }).unwrap_or_else(|e| panic!("{e}"));
+        app.init_resource::<FieldEvents>().add_systems(bevy::prelude::Update, collect_events);
+        let field = SandField { params: p.clone(), initial_bed: bed.clone() };
+        let frame = FieldFrame::new(&field, &at.into());
+        let e = headless::spawn_field(&mut app, field, at);
+        for _ in 0..3 {
+            headless::frame(&mut app);
+        }
+        let world = |x: f32, y: f32| frame.to_world(Vec3::new(x, 0.0, y));
+        // Sizes in world metres: the field is scaled 2×.
+        let edits = [
+            SandEdit::crater(world(0.15, 0.15), 2.0 * 0.05, 2.0 * 0.005),
+            SandEdit::footprint(world(0.45, 0.12), 2.0 * 0.03, 2.0 * 0.002),
+            SandEdit::track(world(0.1, 0.36), world(0.5, 0.4), 2.0 * 0.02, 2.0 * 0.001),
+            SandEdit::crater(world(0.2, 0.17), 2.0 * 0.04, 2.0 * 0.004),
+            SandEdit { field: None, kind: SandEditKind::Add { center: world(0.55, 0.3), radius_m: 2.0 * 0.04, depth_m: 2.0 * 0.003 } },
+            SandEdit { field: Some(e), kind: SandEditKind::Remove { center: world(0.3, 0.3), radius_m: 2.0 * 0.03, depth_m: 2.0 * 0.02 } },
+            SandEdit::crater(Vec3::new(100.0, 0.0, 100.0), 0.1, 0.01),
+            SandEdit::crater(world(0.3, 0.2), f32::NAN, 0.01),
+        ];
+        for ed in edits {
+            app.world_mut().write_message(ed);
+        }
+        let st0 = headless::stats_of(&app, e);
+        headless::run_steps(&mut app, 100, |_| {}).unwrap();
+        let gpu = headless::read_heights_of(&mut app, e).unwrap();
+        let st = headless::stats_of(&app, e);
+        let log = &app.world().resource::<FieldEvents>().0;
+        assert!(log.iter().any(|m| matches!(m, SandFieldEvent::Started { field, .. } if *field == e)), "{log:?}");
+        assert_eq!(log.iter().filter(|m| matches!(m, SandFieldEvent::EditRefused { .. })).count(), 2, "{log:?}");
+        // The CPU twin: the same conversions, frame 1 = sculpt + the three disjoint moves,
+        // frame 2 = the overlapping crater.
+        let to_field = |v: Vec3| {
+            let l = frame.to_field(v);
+            (l.x as f64, l.z as f64)
+        };
+        // World sizes back to field metres as the plugin does (the transform's scale, in f32).
+        let scale = frame.direction_to_world(Vec3::X).length() as f64;
+        let s = |m: f32| (2.0 * m) as f64 / scale;
+        let grid = EditGrid::of(&p);
+        let m1 = ed::crater(&grid, to_field(world(0.15, 0.15)), s(0.05), s(0.005));
+        let m2 = ed::footprint(&grid, to_field(world(0.45, 0.12)), s(0.03), s(0.002));
+        let m3 = ed::track(&grid, to_field(world(0.1, 0.36)), to_field(world(0.5, 0.4)), s(0.02), s(0.001));
+        let m4 = ed::crater(&grid, to_field(world(0.2, 0.17)), s(0.04), s(0.004));
+        assert!(ed::moves_overlap(&m1, &m4) && !ed::moves_overlap(&m1, &m2) && !ed::moves_overlap(&m2, &m3));
+        let flat = SandBed::uniform(w, h, 0);
+        let q = p.advanced.sand_quantum_m;
+        let add = brush_delta(&flat, p.cell_size_m, q, &Brush { mode: BrushMode::Raise, center_m: to_field(world(0.55, 0.3)), radius_m: s(0.04), amount_m: s(0.003) });
+        let remove = brush_delta(&flat, p.cell_size_m, q, &Brush { mode: BrushMode::Lower, center_m: to_field(world(0.3, 0.3)), radius_m: s(0.03), amount_m: s(0.02) });
+        let sculpt = merge_deltas(&[add, remove].concat());
+        let m = st.setup.as_ref().unwrap().kernel.quanta_per_grain as i64;
+        let added = st.stats.sculpt_added - st0.stats.sculpt_added;
+        let removed = st.stats.sculpt_removed - st0.stats.sculpt_removed;
+        println!("    u* {u_star}: moved {} quanta, added {added}, removed {removed}", st.stats.edit_moved);
+        assert!(st.stats.edit_moved > 0 && added > 0 && removed > 0);
+        if u_star < 0.2 {
+            assert_eq!(st.stats.counters.launches, 0, "below threshold the field is still");
+            // Edits gentler than the angle of repose: no avalanche, so the twin needs none.
+            assert_eq!(st.stats.counters.collapse_moved, 0, "an edit was steeper than the repose angle");
+            let mut cpu = bed.clone();
+            let applied = apply_sculpt(&mut cpu, &sculpt);
+            let moved = ed::apply_moves(&mut cpu, &[m1, m2, m3]) + ed::apply_moves(&mut cpu, &[m4]);
+            assert_eq!((added, removed), (applied.added, applied.removed), "sculpt counts");
+            assert_eq!(st.stats.edit_moved, moved, "quanta moved");
+            assert!(gpu == cpu.sand_q, "GPU bed differs from the CPU twin in {} cells", gpu.iter().zip(&cpu.sand_q).filter(|(a, b)| a != b).count());
+        }
+        if u_star > 0.2 {
+            assert!(st.stats.counters.launches > 1000, "grains should fly: {:?}", st.stats.counters);
+        }
+        let airborne = st.stats.counters.airborne() as i64 * m;
+        let total: i64 = gpu.iter().map(|&v| v as i64).sum();
+        assert_eq!(total + airborne, bed.total_sand() as i64 + added as i64 - removed as i64, "u* {u_star}: sand balance");
+    }
+}

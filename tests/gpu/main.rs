@@ -544,7 +544,8 @@ fn clock_follows_time_at_any_frame_rate() {
 }
 
 fn main() {
-    let tests: [(&str, fn()); 24] = [
+    let tests: [(&str, fn()); 25] = [
+        ("sand_edits_conserve_and_match_cpu", fields::sand_edits_conserve_and_match_cpu),
         ("sand_query_matches_the_bed", fields::sand_query_matches_the_bed),
         ("fields_are_entities_with_transforms", fields::fields_are_entities_with_transforms),
         ("ripple_mechanics_match_cpu", ripple_mechanics_match_cpu),

@@ -5,6 +5,7 @@
 //! `RenderContext` encoder from a `RenderGraph` system, so the simulation is ordinary render
 //! work, submitted with the frame.
 
+use aeolian_model::edit::{SandMove, MAX_MOVES_PER_BATCH};
 use aeolian_model::passes::{Counters, Particle, COUNTER_COUNT, GPU_COUNTER_INDEX};
 use aeolian_model::vegetation::{GpuPlant, WindField};
 use aeolian_model::{KernelParams, RunSetup, SandBed};
@@ -64,6 +65,11 @@ const S_GATE: usize = 36;
 const S_BED_SHEAR: usize = 37;
 const S_RATIO: usize = 136;
 const FEEDBACK_BINS: usize = aeolian_model::kernel::FEEDBACK_BINS;
+/// Edits (`edit_take` / `edit_give`): per move of a frame the quanta given (32 words), then
+/// the moves' destination weights (32 words), then the quanta moved since the start (64-bit).
+const S_EDIT_GIVEN: usize = 40;
+const S_EDIT_MOVED: usize = 104;
+const _: () = assert!(S_EDIT_GIVEN + 2 * MAX_MOVES_PER_BATCH == S_EDIT_MOVED && S_EDIT_MOVED + 2 <= S_RATIO, "edit words (the shader's S_EDIT_*, C_EDIT_MOVED = 52)");
 /// Sculpted sand (64-bit lo/hi): added, then removed.
 const S_SCULPT: usize = S_RATIO + FEEDBACK_BINS;
 /// The open-edge counters (inflow, outflow: 64-bit lo/hi), `passes::GPU_COUNTER_INDEX` 17–18.
@@ -161,6 +167,8 @@ struct Pipelines {
     end_idle_steps: ComputePipeline,
     write_heights: ComputePipeline,
     sculpt: ComputePipeline,
+    edit_take: ComputePipeline,
+    edit_give: ComputePipeline,
 }
 
 /// All GPU state of one sand field.
@@ -281,7 +289,7 @@ impl GpuSandEngine {
         let render_params = init("aeolian render params", bytemuck::cast_slice(&[0.0f32; 4]), BufferUsages::STORAGE | BufferUsages::COPY_DST);
         let surface0: Vec<f32> = (0..bed.cell_count()).map(|i| bed.surface_q(i) as f32 * k.quantum_m).collect();
         let surface_ref = init("aeolian reference surface", bytemuck::cast_slice(&surface0), BufferUsages::STORAGE);
-        let sculpt_list = device.create_buffer(&BufferDescriptor { label: Some("aeolian sculpt list"), size: n.max(1) * 8, usage: BufferUsages::STORAGE | BufferUsages::COPY_DST, mapped_at_creation: false });
+        let sculpt_list = device.create_buffer(&BufferDescriptor { label: Some("aeolian edit list"), size: n.max(1) * 16, usage: BufferUsages::STORAGE | BufferUsages::COPY_DST, mapped_at_creation: false });
 
         let main_layout = device.create_bind_group_layout(
             "aeolian main layout",
@@ -592,23 +600,62 @@ impl GpuSandEngine {
         true
     }
 
-    /// Applies sculpt requests ((cell, quanta), one entry per cell, see
-    /// `aeolian_model::sculpt::apply_sculpt`) before this frame's steps; what was really added
-    /// and removed lands in the stats ([`GpuStats::sculpt_added`], [`GpuStats::sculpt_removed`]).
-    pub fn record_sculpt(&mut self, encoder: &mut CommandEncoder, queue: &RenderQueue, list: &[(u32, i32)]) {
+    /// Room in the edit list for one frame's sculpt entries and moves (one entry per cell).
+    pub fn edit_capacity(&self) -> usize {
+        self.setup.kernel.cell_count as usize
+    }
+
+    /// Applies this frame's bed edits before its steps: sculpt requests ((cell, quanta), one
+    /// entry per cell, see `aeolian_model::sculpt::apply_sculpt`), then conserving moves
+    /// (`aeolian_model::edit::apply_moves`: at most [`MAX_MOVES_PER_BATCH`], no shared source
+    /// cells, sources and destinations within [`Self::edit_capacity`] with the sculpt
+    /// entries; more is left out — the plugin defers it). What sculpting really added and
+    /// removed lands in the stats ([`GpuStats::sculpt_added`], [`GpuStats::sculpt_removed`]),
+    /// the quanta moved in [`GpuStats::edit_moved`].
+    pub fn record_edits(&mut self, encoder: &mut CommandEncoder, queue: &RenderQueue, sculpt: &[(u32, i32)], moves: &[SandMove]) {
         let n = self.setup.kernel.cell_count as usize;
-        let entries: Vec<[i32; 2]> = list.iter().filter(|e| (e.0 as usize) < n).take(n).map(|&(c, d)| [c as i32, d]).collect();
+        let mut entries: Vec<[i32; 4]> = sculpt.iter().filter(|e| (e.0 as usize) < n).take(n).map(|&(c, d)| [c as i32, d, 0, 0]).collect();
+        let ns = entries.len();
+        let moves: Vec<&SandMove> = moves.iter().filter(|m| !m.is_empty()).take(MAX_MOVES_PER_BATCH).collect();
+        let (mut sources, mut dests) = (Vec::new(), Vec::new());
+        let mut weights = [0u32; MAX_MOVES_PER_BATCH];
+        let mut used = ns;
+        for (g, m) in moves.iter().enumerate() {
+            if used + m.sources.len() + m.dests.len() > n {
+                break;
+            }
+            used += m.sources.len() + m.dests.len();
+            sources.extend(m.sources.iter().map(|&(c, want)| [c as i32, want.max(0), g as i32, 0]));
+            let mut cum = 0u32;
+            for &(c, w) in &m.dests {
+                dests.push([c as i32, w as i32, cum as i32, g as i32]);
+                cum += w;
+            }
+            weights[g] = cum;
+        }
+        let (nsrc, ndst) = (sources.len(), dests.len());
+        entries.extend(sources);
+        entries.extend(dests);
         if entries.is_empty() {
             return;
         }
         queue.write_buffer(&self.sculpt_list, 0, bytemuck::cast_slice(&entries));
-        queue.write_buffer(&self.render_params, 4, bytemuck::bytes_of(&(entries.len() as u32)));
+        let counts = [ns as u32, nsrc as u32, ndst as u32];
+        queue.write_buffer(&self.render_params, 4, bytemuck::cast_slice(&counts));
+        if nsrc > 0 {
+            let scratch: Vec<u32> = std::iter::repeat_n(0u32, MAX_MOVES_PER_BATCH).chain(weights).collect();
+            queue.write_buffer(&self.stats, (S_EDIT_GIVEN * 4) as u64, bytemuck::cast_slice(&scratch));
+        }
         self.heights_dirty = true;
-        let mut pass = encoder.begin_compute_pass(&ComputePassDescriptor { label: Some("aeolian sculpt"), timestamp_writes: None });
+        let mut pass = encoder.begin_compute_pass(&ComputePassDescriptor { label: Some("aeolian edits"), timestamp_writes: None });
         pass.set_bind_group(0, &self.main_group, &[]);
-        pass.set_pipeline(&self.pipelines.sculpt);
-        let (x, y) = dispatch_size(entries.len() as u32);
-        pass.dispatch_workgroups(x, y, 1);
+        for (pipeline, threads) in [(&self.pipelines.sculpt, ns), (&self.pipelines.edit_take, nsrc), (&self.pipelines.edit_give, ndst)] {
+            if threads > 0 {
+                pass.set_pipeline(pipeline);
+                let (x, y) = dispatch_size(threads as u32);
+                pass.dispatch_workgroups(x, y, 1);
+            }
+        }
     }
 
     /// Copies the render field into `target` (same size, [`FIELD_FORMAT`], `COPY_DST`).
@@ -686,6 +733,9 @@ pub struct GpuStats {
     /// Sand added and removed by sculpting since the field started, quanta.
     pub sculpt_added: u64,
     pub sculpt_removed: u64,
+    /// Sand moved by gameplay edits (craters, footprints, tracks) since the field started,
+    /// quanta (moved, not added: the balance does not change).
+    pub edit_moved: u64,
 }
 
 /// The stats of a staging copy, or `None` if the bytes are too few to be one (data from the
@@ -703,6 +753,7 @@ pub fn decode_stats(bytes: &[u8], step: u64) -> Option<GpuStats> {
         bed_shear_velocity_m_s: f32::from_bits(words[S_BED_SHEAR]),
         sculpt_added: w64(S_SCULPT),
         sculpt_removed: w64(S_SCULPT + 2),
+        edit_moved: w64(S_EDIT_MOVED),
     })
 }
 
@@ -772,6 +823,8 @@ impl ShaderSet {
             end_idle_steps: make("end_idle_steps", main),
             write_heights: make("write_heights", main),
             sculpt: make("sculpt", main),
+            edit_take: make("edit_take", main),
+            edit_give: make("edit_give", main),
         };
         self.built.push((modes, p.clone()));
         p

@@ -20,6 +20,7 @@
 
 pub mod clock;
 pub mod editor;
+pub mod edits;
 pub mod gpu;
 pub mod headless;
 pub mod plugin;
@@ -30,6 +31,7 @@ pub use aeolian_model;
 
 pub mod prelude {
     pub use crate::plugin::{AeolianPlugin, FieldFrame, Plant, Sand, SandClock, SandFieldTime, SandPacing, SandPassProfile, SandField, SandHeights, SandReadbackRequest, SandRetune, SandSculpt, SandStats, SandStatus, SandSystems, SandTextures, SandVegetation};
+    pub use crate::edits::{SandEdit, SandEditKind, SandFieldEvent};
     pub use crate::query::{SandQuery, SandSample};
     pub use crate::render::{PlantStyle, SandMaterial, SandOverlay, SandParticleMaterial, SandRenderPlugin, SandRenderSettings, SandSurface, SandTerrainExt};
     pub use aeolian_model::{PlantKind, PlantSpec};

@@ -47,7 +47,7 @@ pub struct AeolianPlugin;
 /// field's status, stats, readbacks, sculpt queue and vegetation are components on the
 /// same entity, added with it.
 #[derive(Component, Clone, Debug)]
-#[require(Transform, Visibility, SandStatus, SandStats, SandHeights, SandReadbackRequest, SandTextures, SandVegetation, SandSculpt, SandRetune, SandPassProfile, SandFieldTime, SandControl, crate::query::SandQueryCache)]
+#[require(Transform, Visibility, SandStatus, SandStats, SandHeights, SandReadbackRequest, SandTextures, SandVegetation, SandSculpt, SandRetune, SandPassProfile, SandFieldTime, SandControl, crate::query::SandQueryCache, crate::edits::SandEditQueue)]
 pub struct SandField {
     /// Settings of the simulation (grid, grains, wind, time step, modes).
     pub params: SandParams,
@@ -272,6 +272,8 @@ pub struct SandControl {
     pub textures: SandTextures,
     /// Sculpt requests to apply this frame (merged, one per cell).
     pub sculpt: Option<Arc<Vec<(u32, i32)>>>,
+    /// Conserving moves (craters, footprints, tracks) to apply this frame, after the sculpt.
+    pub moves: Option<Arc<Vec<aeolian_model::edit::SandMove>>>,
     /// Live settings change of the running field (see [`SandRetune`]).
     pub retune_generation: u32,
     pub retune: Option<Arc<RunSetup>>,
@@ -396,8 +398,10 @@ impl Plugin for AeolianPlugin {
             .insert_resource(SandInbox(Mutex::new(rx)))
             .configure_sets(PostUpdate, (SandSystems::Prepare, SandSystems::Bake, SandSystems::Step).chain().after(TransformSystems::Propagate))
             .init_resource::<crate::query::SandQueryFrame>()
+            .add_message::<crate::edits::SandEdit>()
+            .add_message::<crate::edits::SandFieldEvent>()
             .add_systems(PreUpdate, (receive_results, crate::query::update_query_cache).chain().in_set(SandSystems::Readback))
-            .add_systems(PostUpdate, ((start_fields, retune_fields, crate::query::request_query_readbacks).chain().in_set(SandSystems::Prepare), bake_plants.in_set(SandSystems::Bake), drive_clock.in_set(SandSystems::Step)));
+            .add_systems(PostUpdate, ((start_fields, retune_fields, crate::edits::queue_edits, crate::query::request_query_readbacks).chain().in_set(SandSystems::Prepare), bake_plants.in_set(SandSystems::Bake), drive_clock.in_set(SandSystems::Step)));
         let Some(render_app) = app.get_sub_app_mut(RenderApp) else {
             warn!("bevy_aeolian: no RenderApp (rendering disabled); the GPU simulation will not run");
             return;
@@ -419,7 +423,9 @@ fn start_fields(
     mut images: Option<ResMut<Assets<Image>>>,
     mut buffers: Option<ResMut<Assets<ShaderBuffer>>>,
     device: Option<Res<RenderDevice>>,
+    mut events: MessageWriter<crate::edits::SandFieldEvent>,
 ) {
+    use crate::edits::SandFieldEvent;
     for (entity, field, mut status, mut control, mut stats, mut textures) in &mut fields {
         let setup = RunSetup::new(&field.params, &field.initial_bed).and_then(|s| match device.as_ref() {
             Some(d) => crate::gpu::check_limits(&d.limits(), &s.kernel).map(|()| s),
@@ -428,6 +434,7 @@ fn start_fields(
         match setup {
             Err(e) => {
                 error!("bevy_aeolian: sand field {entity} refused, {e}");
+                events.write(SandFieldEvent::Refused { field: entity, error: e.clone() });
                 *status = SandStatus::Invalid(e);
                 control.start = None;
                 control.generation += 1;
@@ -453,6 +460,7 @@ fn start_fields(
                 }
                 control.start = Some(Arc::new((setup, field.initial_bed.clone())));
                 *status = SandStatus::Running { generation: control.generation };
+                events.write(SandFieldEvent::Started { field: entity, generation: control.generation });
             }
         }
     }
@@ -592,7 +600,7 @@ fn drive_clock(
     real: Res<Time<Real>>,
     mut sand_time: ResMut<Time<Sand>>,
     mut primary: Local<Option<Entity>>,
-    mut fields: Query<(Entity, Ref<SandField>, &SandStatus, &SandReadbackRequest, Ref<SandTextures>, &mut SandSculpt, &SandPassProfile, &mut SandFieldTime, &mut SandControl)>,
+    mut fields: Query<(Entity, Ref<SandField>, &SandStatus, &SandReadbackRequest, Ref<SandTextures>, &mut SandSculpt, &mut crate::edits::SandEditQueue, &SandPassProfile, &mut SandFieldTime, &mut SandControl)>,
 ) {
     let single = clock.begin_frame();
     let dropped_before = clock.dropped_steps;
@@ -603,15 +611,26 @@ fn drive_clock(
         *primary = first;
         *sand_time = Time::default();
     }
-    for (e, field, status, req, textures, mut sculpt, profile, mut time, mut control) in &mut fields {
+    for (e, field, status, req, textures, mut sculpt, mut queue, profile, mut time, mut control) in &mut fields {
         control.profile = profile.enabled;
         control.sculpt = None;
+        control.moves = None;
         let running = matches!(*status, SandStatus::Running { .. });
+        let mut room = field.params.cell_count();
         if !sculpt.pending.is_empty() {
             let merged = aeolian_model::sculpt::merge_deltas(&sculpt.pending);
             sculpt.pending.clear();
             if running {
+                room = room.saturating_sub(merged.len());
                 control.sculpt = Some(Arc::new(merged));
+            }
+        }
+        if !running {
+            queue.pending.clear();
+        } else if !queue.pending.is_empty() {
+            let batch = queue.take_batch(room);
+            if !batch.is_empty() {
+                control.moves = Some(Arc::new(batch));
             }
         }
         let dt_s = field.params.dt_s;
@@ -649,7 +668,7 @@ fn drive_clock(
 }
 
 #[allow(clippy::type_complexity)]
-fn receive_results(inbox: Res<SandInbox>, mut fields: Query<(&SandControl, &mut SandStats, &mut SandHeights, &mut SandReadbackRequest, &mut SandPassProfile)>) {
+fn receive_results(inbox: Res<SandInbox>, mut fields: Query<(&SandControl, &mut SandStats, &mut SandHeights, &mut SandReadbackRequest, &mut SandPassProfile)>, mut events: MessageWriter<crate::edits::SandFieldEvent>) {
     let rx = inbox.0.lock().unwrap_or_else(|p| p.into_inner());
     while let Ok(msg) = rx.try_recv() {
         let field = match &msg {
@@ -666,6 +685,7 @@ fn receive_results(inbox: Res<SandInbox>, mut fields: Query<(&SandControl, &mut 
             SandMessage::Heights { generation, step, sand_q, .. } if generation == control.generation => {
                 *heights = SandHeights { generation, step, sand_q };
                 req.heights = false;
+                events.write(crate::edits::SandFieldEvent::HeightsReady { field, step });
             }
             SandMessage::PassTimes { generation, supported, times, .. } if generation == control.generation => {
                 profile.supported = Some(supported);
@@ -761,8 +781,10 @@ fn run_sand_passes(
         let encoder = ctx.command_encoder();
         // Below threshold with nothing in flight, the saltation passes are never dispatched.
         let saltation = engine.saltation_needed();
-        if let Some(list) = control.sculpt.as_ref() {
-            engine.record_sculpt(encoder, &queue, list);
+        if control.sculpt.is_some() || control.moves.is_some() {
+            let sculpt = control.sculpt.as_deref().map_or(&[][..], |v| &v[..]);
+            let moves = control.moves.as_deref().map_or(&[][..], |v| &v[..]);
+            engine.record_edits(encoder, &queue, sculpt, moves);
         }
         engine.record_steps(encoder, control.steps_this_frame, saltation);
         let wrote = engine.record_write_heights(encoder, &queue);

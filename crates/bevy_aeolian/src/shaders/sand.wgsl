@@ -85,6 +85,12 @@ const FBW_FACTOR: u32 = 33200u; // S_FB + 129 × FB_MAX_TILES: per tile, the mea
 // Sand added / removed by sculpting: 64-bit counters (add64 index → words 168..172).
 const C_SCULPT_ADDED: u32 = 84u;
 const C_SCULPT_REMOVED: u32 = 85u;
+// Edits (aeolian_model::edit): per move of the frame, the quanta its sources gave (words
+// 40..72) and its total destination weight (72..104, written by the CPU); the 64-bit total
+// moved since the field started (counter 52 = words 104, 105).
+const S_EDIT_GIVEN: u32 = 40u;
+const S_EDIT_WEIGHT: u32 = 72u;
+const C_EDIT_MOVED: u32 = 52u;
 const MAX_COLUMN_QUANTA: i32 = 1073741824;
 const FB_BINS: u32 = 32u;
 const FB_Z_MIN: f32 = 2.0e-4;
@@ -121,8 +127,10 @@ const WG: u32 = 64u;
 // (1 − exp(−elapsed / τ)), and the reference surface itself (m).
 @group(0) @binding(12) var<storage, read> render_params: vec4<f32>;
 @group(0) @binding(13) var<storage, read_write> surface_ref: array<f32>;
-// sculpt only: (cell, requested change in quanta), render_params.y (as u32 bits) entries.
-@group(0) @binding(14) var<storage, read> sculpt_list: array<vec2<i32>>;
+// The frame's bed edits (render_params y, z, w: entry counts as u32 bits): [0, y) sculpt
+// (cell, requested change in quanta); [y, y + z) edit sources (cell, quanta wanted, move);
+// [y + z, y + z + w) edit destinations (cell, weight, weight of the move's earlier entries, move).
+@group(0) @binding(14) var<storage, read> sculpt_list: array<vec4<i32>>;
 // Active lists (see advance): two lists of slots in flight and one of resting slots, 3 × capacity.
 @group(0) @binding(15) var<storage, read_write> lists: array<u32>;
 // Lengths of the three lists, which of the two flight lists is this step's (LIST_CUR), and
@@ -1278,4 +1286,43 @@ fn sculpt(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
         atomicSub(&sand[i], take);
         add64(C_SCULPT_REMOVED, u32(take));
     }
+}
+
+// edit::apply_moves, first half: one thread per source cell (no cell is a source twice in a
+// frame) gives at most what it holds to its move's total.
+@compute @workgroup_size(64)
+fn edit_take(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let t = thread_index(gid, nwg);
+    if (t >= bitcast<u32>(render_params.z)) { return; }
+    let e = sculpt_list[bitcast<u32>(render_params.y) + t];
+    let i = u32(e.x);
+    if (i >= k.cell_count) { return; }
+    let take = clamp(e.y, 0, atomicLoad(&sand[i]));
+    atomicSub(&sand[i], take);
+    atomicAdd(&stats[S_EDIT_GIVEN + u32(e.z)], u32(take));
+}
+
+// edit::apply_moves, second half (edit::shares): one thread per destination takes
+// quotient × weight of its move's total, plus one quantum per weight unit of the remainder
+// that falls on it in list order.
+@compute @workgroup_size(64)
+fn edit_give(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let t = thread_index(gid, nwg);
+    if (t >= bitcast<u32>(render_params.w)) { return; }
+    let e = sculpt_list[bitcast<u32>(render_params.y) + bitcast<u32>(render_params.z) + t];
+    let i = u32(e.x);
+    if (i >= k.cell_count) { return; }
+    let g = u32(e.w);
+    let total = atomicLoad(&stats[S_EDIT_GIVEN + g]);
+    let w_all = atomicLoad(&stats[S_EDIT_WEIGHT + g]);
+    if (w_all == 0u) { return; }
+    let w = u32(e.y);
+    let cum = u32(e.z);
+    let q = total / w_all;
+    let r = total % w_all;
+    var extra = 0u;
+    if (r > cum) { extra = min(r - cum, w); }
+    let give = q * w + extra;
+    atomicAdd(&sand[i], i32(give));
+    add64(C_EDIT_MOVED, give);
 }
