@@ -273,3 +273,28 @@ pub fn sand_edits_conserve_and_match_cpu() {
         assert_eq!(total + airborne, bed.total_sand() as i64 + added as i64 - removed as i64, "u* {u_star}: sand balance");
     }
 }
+
+/// Scene files as assets: an embedded demo scene (`embedded://bevy_aeolian/scenes/…`) loads
+/// through the asset server, starts a field on the entity that asked for it with the
+/// file's settings, bed and plants (children of the field), equal to the same file read
+/// from disk.
+pub fn embedded_scene_assets_start_fields() {
+    use bevy::prelude::AssetServer;
+    use bevy_aeolian::scene_asset::{embedded_scene, SandScene, SandSceneField};
+    let mut app = headless::build_app(&HeadlessOptions::default()).unwrap_or_else(|e| panic!("{e}"));
+    for name in ["trunk_and_tussock.ron", "demo4_vegetation_cover.ron"] {
+        let handle: bevy::prelude::Handle<SandScene> = app.world().resource::<AssetServer>().load(embedded_scene(name));
+        let e = app.world_mut().spawn((SandSceneField(handle), Transform::from_xyz(10.0, 0.0, 0.0))).id();
+        let ok = headless::frames_until(&mut app, 200, |a| matches!(headless::status_of(a, e), SandStatus::Running { .. }));
+        assert!(ok, "{name}: {:?}", headless::status_of(&app, e));
+        let disk = Scene::load(std::path::Path::new("assets/scenes").join(name).as_path()).unwrap();
+        let want = SandField::from_scene(&disk, std::path::Path::new("assets/scenes")).unwrap();
+        let got = app.world().get::<SandField>(e).unwrap();
+        assert_eq!(got.params, want.params, "{name}: settings");
+        assert!(got.initial_bed == want.initial_bed, "{name}: bed");
+        headless::frame(&mut app);
+        let veg = app.world().get::<bevy_aeolian::plugin::SandVegetation>(e).unwrap();
+        assert_eq!(veg.plants.len(), disk.plants.len(), "{name}: plants");
+        assert!(app.world().get::<SandSceneField>(e).is_none());
+    }
+}

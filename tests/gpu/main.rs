@@ -544,7 +544,8 @@ fn clock_follows_time_at_any_frame_rate() {
 }
 
 fn main() {
-    let tests: [(&str, fn()); 25] = [
+    let tests: [(&str, fn()); 26] = [
+        ("embedded_scene_assets_start_fields", fields::embedded_scene_assets_start_fields),
         ("sand_edits_conserve_and_match_cpu", fields::sand_edits_conserve_and_match_cpu),
         ("sand_query_matches_the_bed", fields::sand_query_matches_the_bed),
         ("fields_are_entities_with_transforms", fields::fields_are_entities_with_transforms),

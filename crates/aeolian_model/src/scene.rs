@@ -151,18 +151,36 @@ impl Scene {
 
     /// Builds the initial bed. `base_dir` resolves a heightmap's relative path.
     pub fn build_bed(&self, base_dir: &Path) -> Result<SandBed, SceneError> {
+        self.build_bed_with(&mut |rel: &str| {
+            let full = base_dir.join(rel);
+            std::fs::read(&full).map(|b| (b, full.display().to_string())).map_err(|e| format!("cannot read {}: {e}", full.display()))
+        })
+    }
+
+    /// The file a terrain refers to (a heightmap or an exact bed), relative to the scene.
+    pub fn terrain_file(&self) -> Option<&str> {
+        match &self.terrain {
+            Terrain::Heightmap { path, .. } | Terrain::Bed { path } => Some(path),
+            _ => None,
+        }
+    }
+
+    /// Builds the initial bed, reading the terrain's file through `read` (relative path →
+    /// bytes and a name for messages): for scenes that come from an asset source, not the
+    /// file system.
+    pub fn build_bed_with(&self, read: &mut dyn FnMut(&str) -> Result<(Vec<u8>, String), String>) -> Result<SandBed, SceneError> {
         self.validate()?;
         let (w, h) = self.grid;
         let q = self.advanced.sand_quantum_m;
         let seed = crate::rng::fold_seed(self.seed);
         let noise = |i: u32| unit_open0(hash4(seed, 0x7e44_a1u32, i, 0)) as f64;
         if let Terrain::Bed { path } = &self.terrain {
-            let full = base_dir.join(path);
-            let bed = read_bed_file(&full).map_err(|m| invalid("terrain.path", m))?;
+            let (bytes, name) = read(path).map_err(|m| invalid("terrain.path", m))?;
+            let bed = parse_bed_bytes(&bytes, &name).map_err(|m| invalid("terrain.path", m))?;
             if (bed.width, bed.height) != (w, h) {
-                return Err(invalid("terrain.path", format!("{} is {}×{} but grid is {w}×{h}", full.display(), bed.width, bed.height)));
+                return Err(invalid("terrain.path", format!("{name} is {}×{} but grid is {w}×{h}", bed.width, bed.height)));
             }
-            bed.validate(w, h).map_err(|e| invalid("terrain.path", format!("{}: {e}", full.display())))?;
+            bed.validate(w, h).map_err(|e| invalid("terrain.path", format!("{name}: {e}")))?;
             return Ok(bed);
         }
         let mut surface: Vec<f64> = match &self.terrain {
@@ -173,10 +191,10 @@ impl Scene {
                 (0..w * h).map(|i| ((i % w) as f64 + 0.5) * self.cell_size_m * t + noise(i) * perturbation_m).collect()
             }
             Terrain::Heightmap { path, height_range_m } => {
-                let full = base_dir.join(path);
-                let (pw, ph, data) = read_png16(&full).map_err(|m| invalid("terrain.path", m))?;
+                let (bytes, name) = read(path).map_err(|m| invalid("terrain.path", m))?;
+                let (pw, ph, data) = decode_png16(&bytes, &name).map_err(|m| invalid("terrain.path", m))?;
                 if (pw, ph) != (w, h) {
-                    return Err(invalid("terrain.path", format!("{} is {pw}×{ph} but grid is {w}×{h}", full.display())));
+                    return Err(invalid("terrain.path", format!("{name} is {pw}×{ph} but grid is {w}×{h}")));
                 }
                 data.iter().map(|&v| v as f64 / 65535.0 * height_range_m).collect()
             }
@@ -212,14 +230,19 @@ pub fn write_bed_file(path: &Path, bed: &SandBed) -> Result<(), String> {
 /// Reads a file written by [`write_bed_file`].
 pub fn read_bed_file(path: &Path) -> Result<SandBed, String> {
     let bytes = std::fs::read(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    parse_bed_bytes(&bytes, &path.display().to_string())
+}
+
+/// A bed from the bytes of a file written by [`write_bed_file`] (`name` for messages).
+pub fn parse_bed_bytes(bytes: &[u8], name: &str) -> Result<SandBed, String> {
     if bytes.len() < 16 || &bytes[..8] != BED_MAGIC {
-        return Err(format!("{}: not a bed file (no AEOLBED1 header)", path.display()));
+        return Err(format!("{name}: not a bed file (no AEOLBED1 header)"));
     }
     let w = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
     let h = u32::from_le_bytes(bytes[12..16].try_into().expect("4 bytes"));
     let n = w as usize * h as usize;
     if w == 0 || h == 0 || bytes.len() != 16 + n * 8 {
-        return Err(format!("{}: {w}×{h} needs {} bytes, file has {}", path.display(), 16 + n * 8, bytes.len()));
+        return Err(format!("{name}: {w}×{h} needs {} bytes, file has {}", 16 + n * 8, bytes.len()));
     }
     let ints: Vec<i32> = bytes[16..].chunks_exact(4).map(|c| i32::from_le_bytes(c.try_into().expect("4 bytes"))).collect();
     Ok(SandBed { width: w, height: h, bedrock_q: ints[..n].to_vec(), sand_q: ints[n..].to_vec() })
@@ -227,19 +250,24 @@ pub fn read_bed_file(path: &Path) -> Result<SandBed, String> {
 
 /// Reads a 16-bit (or 8-bit, scaled) grayscale PNG: (width, height, row-major values).
 pub fn read_png16(path: &Path) -> Result<(u32, u32, Vec<u16>), String> {
-    let file = std::fs::File::open(path).map_err(|e| format!("cannot open {}: {e}", path.display()))?;
-    let mut dec = png::Decoder::new(std::io::BufReader::new(file));
+    let bytes = std::fs::read(path).map_err(|e| format!("cannot open {}: {e}", path.display()))?;
+    decode_png16(&bytes, &path.display().to_string())
+}
+
+/// [`read_png16`] from a PNG's bytes (`name` for messages).
+pub fn decode_png16(bytes: &[u8], name: &str) -> Result<(u32, u32, Vec<u16>), String> {
+    let mut dec = png::Decoder::new(std::io::Cursor::new(bytes));
     dec.set_transformations(png::Transformations::IDENTITY);
-    let mut reader = dec.read_info().map_err(|e| format!("{}: not a PNG: {e}", path.display()))?;
+    let mut reader = dec.read_info().map_err(|e| format!("{name}: not a PNG: {e}"))?;
     let mut buf = vec![0; reader.output_buffer_size().ok_or("PNG too large")?];
-    let info = reader.next_frame(&mut buf).map_err(|e| format!("{}: {e}", path.display()))?;
+    let info = reader.next_frame(&mut buf).map_err(|e| format!("{name}: {e}"))?;
     if info.color_type != png::ColorType::Grayscale {
-        return Err(format!("{}: must be grayscale, is {:?}", path.display(), info.color_type));
+        return Err(format!("{name}: must be grayscale, is {:?}", info.color_type));
     }
     let data = match info.bit_depth {
         png::BitDepth::Sixteen => buf[..info.buffer_size()].chunks_exact(2).map(|c| u16::from_be_bytes([c[0], c[1]])).collect(),
         png::BitDepth::Eight => buf[..info.buffer_size()].iter().map(|&v| v as u16 * 257).collect(),
-        d => return Err(format!("{}: bit depth {d:?} not supported (use 8 or 16)", path.display())),
+        d => return Err(format!("{name}: bit depth {d:?} not supported (use 8 or 16)")),
     };
     Ok((info.width, info.height, data))
 }

@@ -26,6 +26,7 @@ pub mod headless;
 pub mod plugin;
 pub mod query;
 pub mod render;
+pub mod scene_asset;
 
 pub use aeolian_model;
 
@@ -33,6 +34,7 @@ pub mod prelude {
     pub use crate::plugin::{AeolianPlugin, FieldFrame, Plant, Sand, SandClock, SandFieldTime, SandPacing, SandPassProfile, SandField, SandHeights, SandReadbackRequest, SandRetune, SandSculpt, SandStats, SandStatus, SandSystems, SandTextures, SandVegetation};
     pub use crate::edits::{SandEdit, SandEditKind, SandFieldEvent};
     pub use crate::query::{SandQuery, SandSample};
+    pub use crate::scene_asset::{embedded_scene, SandScene, SandSceneField};
     pub use crate::render::{PlantStyle, SandMaterial, SandOverlay, SandParticleMaterial, SandRenderPlugin, SandRenderSettings, SandSurface, SandTerrainExt};
     pub use aeolian_model::{PlantKind, PlantSpec};
     pub use aeolian_model::{SandBed, SandParams, Scene};

@@ -402,6 +402,7 @@ impl Plugin for AeolianPlugin {
             .add_message::<crate::edits::SandFieldEvent>()
             .add_systems(PreUpdate, (receive_results, crate::query::update_query_cache).chain().in_set(SandSystems::Readback))
             .add_systems(PostUpdate, ((start_fields, retune_fields, crate::edits::queue_edits, crate::query::request_query_readbacks).chain().in_set(SandSystems::Prepare), bake_plants.in_set(SandSystems::Bake), drive_clock.in_set(SandSystems::Step)));
+        crate::scene_asset::register(app);
         let Some(render_app) = app.get_sub_app_mut(RenderApp) else {
             warn!("bevy_aeolian: no RenderApp (rendering disabled); the GPU simulation will not run");
             return;
