@@ -256,3 +256,52 @@ pub fn live_retune_keeps_the_field() {
     assert_eq!(sand.iter().map(|&v| v as u64).sum::<u64>() + st.stats.counters.airborne(), bed.total_sand(), "retune back lost sand");
     println!("    {a0} aerodynamic launches before u* → 0, none after, all grains landed; transport resumed; budget change refused");
 }
+
+/// The editor on a moved, rotated and scaled field: a world ray picks the displaced bump
+/// in field coordinates (`pick_field`), the plant placed there is a child of the field and
+/// stands on the bump in the world; the scatter brush (seeded Poisson-disk) places its
+/// plants as children too, no two stems closer than their breadth and none on the first
+/// plant, each undoable.
+pub fn scatter_and_pick_on_a_moved_field() {
+    let (w, h, cell) = (64u32, 64u32, 0.01f64);
+    let p = SandParams { width: w, height: h, cell_size_m: cell, friction_velocity_m_s: 0.0, max_particles: 16, ..Default::default() };
+    let q = p.advanced.sand_quantum_m;
+    let mut bed = SandBed::uniform(w, h, (0.004 / q) as i32);
+    for j in 28..36 {
+        for i in 20..30 {
+            bed.sand_q[(j * w + i) as usize] += (0.05 / q) as i32;
+        }
+    }
+    let mut app = editor_app();
+    let at = Transform::from_xyz(4.0, 1.0, -2.0).with_rotation(Quat::from_rotation_y(0.6)).with_scale(Vec3::splat(1.5));
+    let field = SandField { params: p, initial_bed: bed };
+    let frame = bevy_aeolian::plugin::FieldFrame::new(&field, &at.into());
+    let e = headless::spawn_field(&mut app, field, at);
+    for _ in 0..4 {
+        headless::frame(&mut app);
+    }
+    let top = frame.to_world(Vec3::new(0.25, 0.054, 0.32));
+    let ray = Ray3d::new(top + Vec3::new(0.3, 1.0, 0.2), Dir3::new(-Vec3::new(0.3, 1.0, 0.2)).unwrap());
+    let hit = editor::pick_field(app.world(), ray).expect("the ray meets the field");
+    assert!((frame.to_world(hit) - top).length() < 0.003, "picked {} (world {}) vs the bump top {top}", hit, frame.to_world(hit));
+    let preset = PlantPreset { breadth_m: 0.03, height_m: 0.03, ..PlantPreset::palette()[0].clone() };
+    let first = editor::place_plant(app.world_mut(), &preset, hit.x, hit.z).unwrap();
+    headless::frame(&mut app);
+    let pe = editor::find_plant(app.world_mut(), first).unwrap();
+    assert_eq!(app.world().get::<ChildOf>(pe).map(|c| c.parent()), Some(e), "an editor plant is a child of its field");
+    let world_base = app.world().get::<GlobalTransform>(pe).unwrap().translation();
+    assert!((world_base.xz() - top.xz()).length() < 0.003, "plant at {world_base}, bump top {top}");
+    let placed = editor::scatter_plants(app.world_mut(), &preset, 0.3, 0.3, 0.25, 150.0, 5).unwrap();
+    headless::frame(&mut app);
+    let specs: Vec<PlantSpec> = editor::field_plants(app.world_mut(), e).into_iter().map(|(_, s)| s).collect();
+    println!("    scattered {placed} plants ({} asked), {} on the field", (150.0f32 * std::f32::consts::PI * 0.25 * 0.25).round(), specs.len());
+    assert!(placed >= 25 && specs.len() == placed + 1, "{placed} placed");
+    for (i, a) in specs.iter().enumerate() {
+        for b in &specs[..i] {
+            let d = ((a.position_m.0 - b.position_m.0).powi(2) + (a.position_m.1 - b.position_m.1).powi(2)).sqrt();
+            assert!(d >= 0.5 * (a.breadth_m + b.breadth_m) - 1e-6, "stems overlap: {a:?} {b:?}");
+        }
+    }
+    assert!(editor::undo(app.world_mut()));
+    assert_eq!(editor::field_plants(app.world_mut(), e).len(), placed);
+}

@@ -226,7 +226,10 @@ fn ripple_mechanics_match_cpu() {
 /// pool incl. 0 and 1, splash mode, feedback, plants) conserve sand exactly and stay finite.
 fn random_valid_scenes_conserve_on_gpu() {
     for seed in 0..8u32 {
-        let r = |i: u32| rng::unit_open0(rng::hash4(seed, i, 0x6a7e, 0)) as f64;
+        // A seeded generator (the seed is in the failure message); the labels are only for
+        // reading: draws come in call order.
+        let mut draws = <rand::rngs::Xoshiro256PlusPlus as rand::SeedableRng>::seed_from_u64(seed as u64);
+        let mut r = |_label: u32| rand::RngExt::random::<f64>(&mut draws);
         let (w, h) = ([1u32, 7, 31, 97][(r(0) * 4.0) as usize], [1u32, 5, 23, 61][(r(1) * 4.0) as usize]);
         let mut p = small(w, h, 0.15 + r(2) * 1.0);
         p.grain_diameter_m = 0.1e-3 + r(3) * 0.3e-3;
@@ -544,7 +547,8 @@ fn clock_follows_time_at_any_frame_rate() {
 }
 
 fn main() {
-    let tests: [(&str, fn()); 26] = [
+    let tests: [(&str, fn()); 27] = [
+        ("scatter_and_pick_on_a_moved_field", editor::scatter_and_pick_on_a_moved_field),
         ("embedded_scene_assets_start_fields", fields::embedded_scene_assets_start_fields),
         ("sand_edits_conserve_and_match_cpu", fields::sand_edits_conserve_and_match_cpu),
         ("sand_query_matches_the_bed", fields::sand_query_matches_the_bed),

@@ -18,6 +18,7 @@ pub mod passes;
 pub mod physics;
 pub mod rng;
 pub mod scene;
+pub mod scatter;
 pub mod sculpt;
 pub mod sim;
 pub mod vegetation;

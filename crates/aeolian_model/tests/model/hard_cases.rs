@@ -253,7 +253,10 @@ fn open_edges_with_plants_at_and_across_the_edges() {
 #[test]
 fn random_valid_scenes_conserve_and_stay_finite() {
     for seed in 0..40u32 {
-        let r = |i: u32| rng::unit_open0(rng::hash4(seed, i, 0x5ce9e, 0)) as f64;
+        // A seeded generator (the seed is in every failure message); the labels are only
+        // for reading: draws come in call order.
+        let mut draws = <rand::rngs::Xoshiro256PlusPlus as rand::SeedableRng>::seed_from_u64(seed as u64);
+        let mut r = |_label: u32| rand::RngExt::random::<f64>(&mut draws);
         let (w, h) = (1 + (r(0) * 40.0) as u32, 1 + (r(1) * 40.0) as u32);
         let mut p = params(w, h, 0.1 + r(2) * 1.2);
         p.grain_diameter_m = 0.08e-3 + r(3) * 0.5e-3;

@@ -283,6 +283,26 @@ pub fn place_plant(world: &mut World, preset: &PlantPreset, x: f32, z: f32) -> R
     Ok(id)
 }
 
+/// Scatters plants of `preset` over the disc of `radius_m` around field point (x, z) of the
+/// edited field, `density_per_m2` of them where they fit (at most 500 per call), by seeded
+/// Poisson-disk sampling (`aeolian_model::scatter`): no two stems closer than the preset's
+/// breadth, none overlapping a plant already there. Each is its own undoable edit. Returns
+/// how many were placed.
+pub fn scatter_plants(world: &mut World, preset: &PlantPreset, x: f32, z: f32, radius_m: f32, density_per_m2: f32, seed: u64) -> Result<usize, String> {
+    let field = edited_field(world).ok_or(NO_FIELD)?;
+    let (r, density) = (radius_m.max(0.0) as f64, density_per_m2.max(0.0) as f64);
+    let count = ((density * std::f64::consts::PI * r * r).round() as usize).min(500);
+    let existing: Vec<(f64, f64, f64)> = field_plants(world, field).iter().map(|(_, s)| (s.position_m.0, s.position_m.1, 0.5 * s.breadth_m.max(0.0))).collect();
+    let points = aeolian_model::scatter::poisson_disk((x as f64, z as f64), r, count, preset.breadth_m.max(0.0), &existing, seed);
+    let mut placed = 0;
+    for (px, pz) in points {
+        if place_plant(world, preset, px as f32, pz as f32).is_ok() {
+            placed += 1;
+        }
+    }
+    Ok(placed)
+}
+
 /// The editor plant of the edited field nearest to field point (x, z) within `radius_m`
 /// (or its own breadth).
 pub fn plant_near(world: &mut World, x: f32, z: f32, radius_m: f32) -> Option<(Entity, PlantId)> {

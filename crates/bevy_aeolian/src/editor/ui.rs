@@ -275,16 +275,13 @@ fn apply_actions(world: &mut World) {
                 let preset = ui.presets[ui.preset.min(ui.presets.len() - 1)].clone();
                 let (r, density) = (ui.scatter_radius_m.max(0.0), ui.scatter_density_per_m2.max(0.0));
                 let seed = ui.scatter_seed;
-                let n = (density * std::f32::consts::PI * r * r).round() as u32;
-                let mut placed = 0;
-                for k in 0..n.min(500) {
-                    let u = aeolian_model::rng::hash4(seed, k, 1, 0) as f32 / u32::MAX as f32;
-                    let v = aeolian_model::rng::hash4(seed, k, 2, 0) as f32 / u32::MAX as f32;
-                    let (rr, th) = (r * u.sqrt(), v * std::f32::consts::TAU);
-                    if place_plant(world, &preset, x + rr * th.cos(), z + rr * th.sin()).is_ok() {
-                        placed += 1;
+                let placed = match scatter_plants(world, &preset, x, z, r, density, seed as u64) {
+                    Ok(n) => n,
+                    Err(e) => {
+                        say(world, Err(e));
+                        continue;
                     }
-                }
+                };
                 world.resource_mut::<EditorUi>().scatter_seed += 1;
                 say(world, Ok(format!("scattered {placed} plants (undo removes them one by one)")));
             }
