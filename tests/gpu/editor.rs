@@ -305,3 +305,82 @@ pub fn scatter_and_pick_on_a_moved_field() {
     assert!(editor::undo(app.world_mut()));
     assert_eq!(editor::field_plants(app.world_mut(), e).len(), placed);
 }
+
+/// Reflection: plants with their style serialize through Bevy's reflection to RON text and
+/// come back in a fresh app through `ReflectComponent` (what a Bevy world serialization does
+/// per component), and the re-baked wind field is identical; the settings and status types
+/// are registered.
+pub fn plants_round_trip_through_reflection() {
+    use bevy::ecs::reflect::{AppTypeRegistry, ReflectComponent};
+    use bevy::reflect::serde::{ReflectDeserializer, ReflectSerializer};
+    use bevy_aeolian::render::PlantStyle;
+    use serde::de::DeserializeSeed;
+    let p = SandParams { width: 64, height: 32, cell_size_m: 0.02, friction_velocity_m_s: 0.3, max_particles: 1024, ..Default::default() };
+    let bed = SandBed::uniform(64, 32, 5000);
+    let plants = [
+        (PlantSpec { kind: PlantKind::Porous, position_m: (0.3, 0.3), height_m: 0.1, breadth_m: 0.12, porosity: 0.4, drag_coefficient: None }, Some(PlantStyle::GrassTussock)),
+        (PlantSpec { kind: PlantKind::Trunk, position_m: (0.8, 0.35), height_m: 0.4, breadth_m: 0.05, porosity: 0.0, drag_coefficient: Some(1.1) }, Some(PlantStyle::Cactus)),
+        (PlantSpec { kind: PlantKind::Porous, position_m: (1.1, 0.2), height_m: 0.2, breadth_m: 0.2, porosity: 0.6, drag_coefficient: None }, None),
+    ];
+    let mut a = editor_app();
+    // Bevy 0.19 registers `Transform` for reflection only with its `reflect_auto_register`
+    // feature; a game serializing plants registers it as here.
+    a.register_type::<Transform>();
+    let fa = headless::spawn_field(&mut a, SandField { params: p.clone(), initial_bed: bed.clone() }, Transform::from_xyz(2.0, 0.0, 1.0));
+    for (spec, style) in &plants {
+        let mut e = a.world_mut().spawn((Plant::from_spec(spec), ChildOf(fa)));
+        if let Some(s) = style {
+            e.insert(*s);
+        }
+    }
+    for _ in 0..3 {
+        headless::frame(&mut a);
+    }
+    let registry = a.world().resource::<AppTypeRegistry>().clone();
+    {
+        let r = registry.read();
+        for name in ["SandRenderSettings", "SandClock", "SandStatus", "Plant", "PlantStyle", "PlantKind"] {
+            assert!(r.iter().any(|t| t.type_info().type_path_table().short_path() == name), "{name} is not registered");
+        }
+    }
+    // Serialize every reflected component of the plants we care about.
+    let mut saved: Vec<Vec<String>> = Vec::new();
+    let es: Vec<Entity> = a.world_mut().query_filtered::<Entity, With<Plant>>().iter(a.world()).collect();
+    for e in es {
+        let r = registry.read();
+        let mut texts = Vec::new();
+        let ent = a.world().entity(e);
+        let mut push = |v: &dyn bevy::reflect::PartialReflect| texts.push(ron::to_string(&ReflectSerializer::new(v, &r)).unwrap());
+        push(ent.get::<Plant>().unwrap());
+        push(ent.get::<Transform>().unwrap());
+        if let Some(s) = ent.get::<PlantStyle>() {
+            push(s);
+        }
+        saved.push(texts);
+    }
+    println!("    {}", saved[0][0]);
+    let veg_a = headless::field_component::<SandVegetation>(&a).unwrap().field.clone().expect("a bake");
+
+    let mut b = editor_app();
+    b.register_type::<Transform>();
+    let fb = headless::spawn_field(&mut b, SandField { params: p, initial_bed: bed }, Transform::from_xyz(2.0, 0.0, 1.0));
+    let rb = b.world().resource::<AppTypeRegistry>().clone();
+    for texts in &saved {
+        let id = b.world_mut().spawn(ChildOf(fb)).id();
+        for t in texts {
+            let r = rb.read();
+            let value = ReflectDeserializer::new(&r).deserialize(&mut ron::Deserializer::from_str(t).unwrap()).unwrap();
+            let info = value.get_represented_type_info().expect("typed");
+            let rc = r.get_type_data::<ReflectComponent>(info.type_id()).expect("a reflected component");
+            rc.insert(&mut b.world_mut().entity_mut(id), value.as_partial_reflect(), &r);
+        }
+    }
+    for _ in 0..3 {
+        headless::frame(&mut b);
+    }
+    let veg_b = headless::field_component::<SandVegetation>(&b).unwrap().field.clone().expect("a bake");
+    assert!(*veg_a == *veg_b, "the round-tripped plants bake a different wind field");
+    let styles: Vec<PlantStyle> = b.world_mut().query::<&PlantStyle>().iter(b.world()).copied().collect();
+    assert_eq!(styles.len(), 2);
+    assert!(styles.contains(&PlantStyle::Cactus) && styles.contains(&PlantStyle::GrassTussock));
+}

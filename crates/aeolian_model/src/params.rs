@@ -247,6 +247,7 @@ impl Default for SandParams {
 
 /// An invalid parameter: which field and why.
 #[derive(Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "reflect", derive(bevy_reflect::Reflect))]
 pub struct ParamError {
     pub field: String,
     pub message: String,

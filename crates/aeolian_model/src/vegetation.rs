@@ -15,6 +15,7 @@ use serde::{Deserialize, Serialize};
 
 /// What a plant does to grains.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "reflect", derive(bevy_reflect::Reflect))]
 pub enum PlantKind {
     /// A solid cylinder (bole, cactus): grains bounce off it; its cells never erode or fill.
     Trunk,

@@ -19,12 +19,15 @@
 //! ```
 
 pub mod clock;
+#[cfg(feature = "render")]
 pub mod editor;
 pub mod edits;
 pub mod gpu;
+#[cfg(feature = "headless")]
 pub mod headless;
 pub mod plugin;
 pub mod query;
+#[cfg(feature = "render")]
 pub mod render;
 pub mod scene_asset;
 
@@ -35,6 +38,7 @@ pub mod prelude {
     pub use crate::edits::{SandEdit, SandEditKind, SandFieldEvent};
     pub use crate::query::{SandQuery, SandSample};
     pub use crate::scene_asset::{embedded_scene, SandScene, SandSceneField};
+    #[cfg(feature = "render")]
     pub use crate::render::{PlantStyle, SandMaterial, SandOverlay, SandParticleMaterial, SandRenderPlugin, SandRenderSettings, SandSurface, SandTerrainExt};
     pub use aeolian_model::{PlantKind, PlantSpec};
     pub use aeolian_model::{SandBed, SandParams, Scene};

@@ -127,7 +127,8 @@ impl FieldFrame {
 /// nothing is re-baked while no plant changes. An invalid plant (porosity outside [0, 1],
 /// negative or non-finite sizes) is logged with its field and left out; it never stops the
 /// simulation.
-#[derive(Component, Clone, Debug, PartialEq)]
+#[derive(Component, Clone, Debug, PartialEq, Reflect)]
+#[reflect(Component, Debug, PartialEq)]
 #[require(Transform, Visibility)]
 pub struct Plant {
     /// Porous (shrub, grass) or solid trunk.
@@ -187,7 +188,8 @@ pub struct SandVegetation {
 }
 
 /// Whether the simulation runs, and why not if it does not.
-#[derive(Component, Clone, Debug, Default, PartialEq)]
+#[derive(Component, Clone, Debug, Default, PartialEq, Reflect)]
+#[reflect(Component, Debug, PartialEq)]
 pub enum SandStatus {
     /// Not started yet (the field entity was added this frame).
     #[default]
@@ -395,6 +397,8 @@ impl Plugin for AeolianPlugin {
             .init_resource::<Time<Sand>>()
             .register_type::<SandClock>()
             .register_type::<SandFieldTime>()
+            .register_type::<Plant>()
+            .register_type::<SandStatus>()
             .insert_resource(SandInbox(Mutex::new(rx)))
             .configure_sets(PostUpdate, (SandSystems::Prepare, SandSystems::Bake, SandSystems::Step).chain().after(TransformSystems::Propagate))
             .init_resource::<crate::query::SandQueryFrame>()

@@ -30,7 +30,8 @@ pub use terrain::{sand_base_material, terrain_mesh, SandMaterial, SandOverlay, S
 pub struct SandRenderPlugin;
 
 /// How the sand field is drawn; change it at run time.
-#[derive(Resource, Clone, Debug)]
+#[derive(Resource, Clone, Debug, Reflect)]
+#[reflect(Resource, Debug)]
 pub struct SandRenderSettings {
     /// Spawn a terrain entity for the running field.
     pub terrain: bool,
@@ -155,6 +156,8 @@ impl Plugin for SandRenderPlugin {
         embedded_asset!(app, "particles.wgsl");
         app.add_plugins((MaterialPlugin::<SandMaterial>::default(), MaterialPlugin::<SandParticleMaterial>::default()))
             .init_resource::<SandRenderSettings>()
+            .register_type::<SandRenderSettings>()
+            .register_type::<PlantStyle>()
             .register_required_components::<SandField, SandSurface>()
             .register_required_components::<SandField, SandRoughness>()
             .add_systems(Startup, plants::init_plant_assets)

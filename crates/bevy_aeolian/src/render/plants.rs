@@ -11,6 +11,7 @@ use bevy::prelude::*;
 /// How a plant is drawn. Without this component the style follows the plant: trunks are
 /// [`PlantStyle::Trunk`], porous plants lower than their breadth tussocks, taller ones shrubs.
 #[derive(Component, Clone, Copy, Debug, PartialEq, Eq, Reflect)]
+#[reflect(Component, Debug, PartialEq)]
 pub enum PlantStyle {
     GrassTussock,
     Shrub,
