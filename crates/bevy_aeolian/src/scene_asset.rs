@@ -70,13 +70,13 @@ impl AssetLoader for SandSceneLoader {
 
 /// The demo scenes embedded in the crate: `embedded://bevy_aeolian/scenes/<name>`.
 pub const EMBEDDED_SCENES: [(&str, &[u8]); 7] = [
-    ("demo1_ripples.ron", include_bytes!("../../../assets/scenes/demo1_ripples.ron")),
-    ("demo2_strong_wind.ron", include_bytes!("../../../assets/scenes/demo2_strong_wind.ron")),
-    ("demo3_sand_shadow.ron", include_bytes!("../../../assets/scenes/demo3_sand_shadow.ron")),
-    ("demo4_vegetation_cover.ron", include_bytes!("../../../assets/scenes/demo4_vegetation_cover.ron")),
-    ("trunk_and_tussock.ron", include_bytes!("../../../assets/scenes/trunk_and_tussock.ron")),
-    ("open_patch.ron", include_bytes!("../../../assets/scenes/open_patch.ron")),
-    ("bench_demo1_1cm.ron", include_bytes!("../../../assets/scenes/bench_demo1_1cm.ron")),
+    ("demo1_ripples.ron", include_bytes!("../assets/scenes/demo1_ripples.ron")),
+    ("demo2_strong_wind.ron", include_bytes!("../assets/scenes/demo2_strong_wind.ron")),
+    ("demo3_sand_shadow.ron", include_bytes!("../assets/scenes/demo3_sand_shadow.ron")),
+    ("demo4_vegetation_cover.ron", include_bytes!("../assets/scenes/demo4_vegetation_cover.ron")),
+    ("trunk_and_tussock.ron", include_bytes!("../assets/scenes/trunk_and_tussock.ron")),
+    ("open_patch.ron", include_bytes!("../assets/scenes/open_patch.ron")),
+    ("bench_demo1_1cm.ron", include_bytes!("../assets/scenes/bench_demo1_1cm.ron")),
 ];
 
 /// The asset path of an embedded demo scene, e.g. `embedded_scene("demo1_ripples.ron")`.
