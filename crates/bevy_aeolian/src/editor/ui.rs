@@ -67,6 +67,8 @@ pub enum UiAction {
 #[derive(Resource)]
 pub struct EditorUi {
     pub open: bool,
+    /// Opens (true) or shuts (false) every section of the panel on the next frame.
+    pub expand_all: Option<bool>,
     pub tool: Tool,
     pub presets: Vec<PlantPreset>,
     pub preset: usize,
@@ -97,6 +99,7 @@ impl Default for EditorUi {
     fn default() -> Self {
         Self {
             open: false,
+            expand_all: None,
             tool: Tool::Plant,
             presets: PlantPreset::palette(),
             preset: 0,
@@ -427,230 +430,277 @@ fn editor_windows(
         return Ok(());
     }
     let edited = fields.iter().min_by_key(|f| (!f.1, f.0));
-    let field = edited.map(|f| f.2);
     let default_stats = SandStats::default();
-    let stats = edited.map_or(&default_stats, |f| f.3);
-    let status = edited.map_or(SandStatus::Idle, |f| f.4.clone());
+    let selected = ui_state.selected.and_then(|id| plants.iter().find(|(i, _, _)| **i == id)).map(|(_, pl, tf)| pl.spec(tf.translation));
+    let view = EditorView {
+        field: edited.map(|f| f.2),
+        stats: edited.map_or(&default_stats, |f| f.3),
+        status: edited.map_or(SandStatus::Idle, |f| f.4.clone()),
+        clock: &mut clock,
+        settings: &mut settings,
+        frame_s: time.delta_secs_f64(),
+        selected,
+        saving: files.saving(),
+    };
     let ctx = contexts.ctx_mut()?;
-    let st = &mut *ui_state;
-    // Left column: plants, wind; right column: views, files (fits a 960 × 540 window collapsed).
-    let screen = ctx.content_rect();
-    let right = (screen.right() - 330.0).max(screen.left() + 340.0);
-    egui::Window::new("Plants & tools").default_pos([8.0, 110.0]).default_open(true).show(ctx, |ui| {
-        ui.horizontal(|ui| {
-            for (t, name) in [(Tool::Plant, "plant"), (Tool::Scatter, "scatter"), (Tool::Raise, "raise"), (Tool::Lower, "lower"), (Tool::Smooth, "smooth")] {
-                ui.selectable_value(&mut st.tool, t, name);
-            }
-        });
-        ui.horizontal(|ui| {
-            for i in 0..st.presets.len() {
-                let name = st.presets[i].style.name();
-                ui.selectable_value(&mut st.preset, i, name);
-            }
-        });
-        let i = st.preset.min(st.presets.len() - 1);
-        let p = &mut st.presets[i];
-        num(ui, "height m", &mut p.height_m, 0.005, 0.0..=5.0);
-        num(ui, "breadth m", &mut p.breadth_m, 0.005, 0.0..=5.0);
-        num(ui, "porosity", &mut p.porosity, 0.01, 0.0..=1.0);
-        let mut cd = p.drag_coefficient.unwrap_or(aeolian_model::vegetation::guan_drag_coefficient(p.porosity));
-        let mut own = p.drag_coefficient.is_some();
-        ui.horizontal(|ui| {
-            ui.checkbox(&mut own, "own C_d");
-            if own {
-                ui.add(egui::DragValue::new(&mut cd).speed(0.01).range(0.0..=5.0));
-            } else {
-                ui.label(format!("Guan: {cd:.2}"));
-            }
-        });
-        p.drag_coefficient = own.then_some(cd);
-        if st.tool == Tool::Scatter {
-            ui.add(egui::Slider::new(&mut st.scatter_density_per_m2, 0.0..=100.0).text("plants/m²"));
-            ui.add(egui::Slider::new(&mut st.scatter_radius_m, 0.01..=2.0).text("radius m"));
-        }
-        if matches!(st.tool, Tool::Raise | Tool::Lower | Tool::Smooth) {
-            ui.add(egui::Slider::new(&mut st.brush_radius_m, 0.01..=1.0).text("brush radius m"));
-            if st.tool == Tool::Smooth {
-                ui.add(egui::Slider::new(&mut st.smooth_strength, 0.0..=1.0).text("strength"));
-            } else {
-                ui.add(egui::Slider::new(&mut st.brush_amount_m, 0.00001..=0.01).logarithmic(true).text("depth m / frame"));
-            }
-        }
-        ui.separator();
-        if let Some(id) = st.selected {
-            if let Some((_, pl, tf)) = plants.iter().find(|(i, _, _)| **i == id) {
-                let mut spec = pl.spec(tf.translation);
-                ui.label(format!("selected plant {} at ({:.3}, {:.3}) m", id.0, spec.position_m.0, spec.position_m.1));
-                let before = spec.clone();
-                num(ui, "height m", &mut spec.height_m, 0.005, 0.0..=5.0);
-                num(ui, "breadth m", &mut spec.breadth_m, 0.005, 0.0..=5.0);
-                num(ui, "porosity", &mut spec.porosity, 0.01, 0.0..=1.0);
-                if spec != before {
-                    st.actions.push(UiAction::SetSpec(id, spec));
-                }
-                if ui.button("delete (Del / right-click)").clicked() {
-                    st.actions.push(UiAction::Delete(id));
-                }
-            }
-        } else {
-            ui.label("click the sand to place, a plant to select; drag to move");
-        }
-        ui.horizontal(|ui| {
-            if ui.button("undo (Ctrl+Z)").clicked() {
-                st.actions.push(UiAction::Undo);
-            }
-            if ui.button("redo (Ctrl+Y)").clicked() {
-                st.actions.push(UiAction::Redo);
-            }
-        });
-    });
-
-    egui::Window::new("Wind & sand").default_pos([8.0, screen.bottom() - 40.0]).default_open(false).show(ctx, |ui| {
-        if let Some(field) = field.as_ref() {
-            let mut d = st.draft.clone().unwrap_or_else(|| field.params.clone());
-            let mut changed = false;
-            changed |= num(ui, "u* m/s", &mut d.friction_velocity_m_s, 0.005, 0.0..=10.0);
-            changed |= num(ui, "wind direction °", &mut d.wind_direction_deg, 1.0, -360.0..=720.0);
-            changed |= num(ui, "grain diameter m", &mut d.grain_diameter_m, 0.00001, 0.0..=0.01);
-            let mut z0 = d.roughness_length_m.unwrap_or(d.grain_diameter_m / 30.0);
-            if num(ui, "roughness z0 m", &mut z0, 0.000001, 0.0..=10.0) {
-                d.roughness_length_m = Some(z0);
-                changed = true;
-            }
-            changed |= num(ui, "repose angle °", &mut d.repose_angle_deg, 0.1, 0.0..=89.0);
-            let mut budget = d.max_particles as f64;
-            if num(ui, "particle budget (on reset)", &mut budget, 256.0, 0.0..=4_194_304.0) {
-                d.max_particles = budget as u32;
-            }
-            match d.validate() {
-                Err(e) => {
-                    ui.colored_label(egui::Color32::LIGHT_RED, format!("refused: {e}"));
-                }
-                Ok(()) if changed => {
-                    if crate::plugin::restart_needed(&field.params, &d).is_none() {
-                        st.actions.push(UiAction::Tune(d.clone()));
-                    }
-                }
-                Ok(()) => {}
-            }
-            if let Some(e) = crate::plugin::restart_needed(&field.params, &d) {
-                ui.colored_label(egui::Color32::YELLOW, format!("{}: {}", e.field, e.message));
-                if ui.button("reset with these settings").clicked() {
-                    st.actions.push(UiAction::ResetWith(d.clone()));
-                }
-            }
-            st.draft = Some(d);
-        }
-        let clock = &mut *clock;
-        ui.horizontal(|ui| {
-            match &mut clock.pacing {
-                crate::plugin::SandPacing::RealTime { max_steps_per_frame } => {
-                    ui.label("max steps/frame");
-                    ui.add(egui::DragValue::new(max_steps_per_frame).range(0..=1000));
-                }
-                crate::plugin::SandPacing::StepsPerFrame => {
-                    ui.label("steps/frame");
-                    ui.add(egui::DragValue::new(&mut clock.substeps_per_frame).range(0..=1000));
-                }
-            }
-            ui.label("time scale");
-            ui.add(egui::DragValue::new(&mut clock.time_scale).speed(0.05).range(0.0..=64.0));
-        });
-        ui.horizontal(|ui| {
-            if ui.button(if clock.paused { "run" } else { "pause" }).clicked() {
-                clock.paused = !clock.paused;
-            }
-            if ui.button("step").clicked() {
-                clock.single_step();
-            }
-            if ui.button("reset").clicked() {
-                st.actions.push(UiAction::Reset);
-                st.draft = None;
-            }
-        });
-    });
-
-    egui::Window::new("View & numbers").default_pos([right, 110.0]).show(ctx, |ui| {
-        ui.horizontal_wrapped(|ui| {
-            for o in SandOverlay::ALL {
-                if ui.selectable_label(settings.overlay == o, o.name()).clicked() {
-                    settings.overlay = o;
-                }
-            }
-        });
-        let (mut parts, mut plants_on) = (settings.particles, settings.plant_visuals);
-        ui.horizontal(|ui| {
-            ui.checkbox(&mut parts, "particles");
-            ui.checkbox(&mut plants_on, "plant visuals");
-        });
-        if parts != settings.particles {
-            settings.particles = parts;
-        }
-        if plants_on != settings.plant_visuals {
-            settings.plant_visuals = plants_on;
-        }
-        ui.add(egui::Slider::new(&mut settings.particle_look.density, 0.0..=1.0).text("streak density"));
-        ui.add(egui::Slider::new(&mut settings.vertical_scale, 0.5..=20.0).text("height ×"));
-        ui.separator();
-        let s = &stats.stats;
-        let dt = field.as_ref().map(|f| f.params.dt_s).unwrap_or(0.0);
-        ui.label(format!("frame {:.1} ms · t = {:.1} s · {:?}", time.delta_secs_f64() * 1e3, s.step as f64 * dt, status));
-        ui.label(format!("airborne {} · throttled launches {}", s.counters.airborne(), s.counters.throttled));
-        ui.label(format!("sand {} quanta expected (sculpt +{} −{})", stats.expected_sand(), s.sculpt_added, s.sculpt_removed));
-        match st.sand_drift {
-            Some(0) => ui.label("sand drift since start: 0"),
-            Some(d) => ui.colored_label(egui::Color32::LIGHT_RED, format!("sand drift since start: {d}")),
-            None => ui.label("sand drift: waiting for a readback"),
-        };
-        let last = st.flux.back().copied().unwrap_or(0.0);
-        ui.label(format!("flux {last:.3e} kg/m/s"));
-        let (rect, _) = ui.allocate_exact_size(egui::vec2(240.0, 60.0), egui::Sense::hover());
-        let max = st.flux.iter().cloned().fold(1e-9f32, f32::max);
-        let n = st.flux.len().max(2);
-        let pts: Vec<egui::Pos2> = st.flux.iter().enumerate().map(|(i, &q)| egui::pos2(rect.left() + rect.width() * i as f32 / (n - 1) as f32, rect.bottom() - rect.height() * (q / max).clamp(0.0, 1.0))).collect();
-        ui.painter().rect_stroke(rect, 0.0, egui::Stroke::new(1.0, egui::Color32::GRAY), egui::StrokeKind::Inside);
-        ui.painter().add(egui::Shape::line(pts, egui::Stroke::new(1.5, egui::Color32::from_rgb(240, 200, 90))));
-        ui.label(format!("flux over the last {} samples (max {max:.2e})", st.flux.len()));
-    });
-
-    egui::Window::new("Files").default_pos([right - 120.0, screen.bottom() - 40.0]).default_open(false).show(ctx, |ui| {
-        ui.horizontal(|ui| {
-            ui.label("scene");
-            ui.text_edit_singleline(&mut st.scene_path);
-        });
-        ui.horizontal(|ui| {
-            if ui.add_enabled(!files.saving(), egui::Button::new("save")).clicked() {
-                st.actions.push(UiAction::Save);
-            }
-            if ui.button("load").clicked() {
-                st.actions.push(UiAction::Load);
-            }
-        });
-        ui.horizontal(|ui| {
-            ui.label("heights");
-            ui.text_edit_singleline(&mut st.heights_path);
-            if ui.button("export PNG").clicked() {
-                st.actions.push(UiAction::ExportHeights);
-            }
-        });
-        ui.horizontal(|ui| {
-            ui.label("screenshot");
-            ui.text_edit_singleline(&mut st.screenshot_path);
-            if ui.button("take").clicked() {
-                st.actions.push(UiAction::Screenshot);
-            }
-        });
-        match &st.message {
-            Some(Ok(m)) => {
-                ui.label(m.as_str());
-            }
-            Some(Err(m)) => {
-                ui.colored_label(egui::Color32::LIGHT_RED, m.as_str());
-            }
-            None => {}
-        }
-    });
+    editor_panel(ctx, &mut ui_state, view);
     Ok(())
+}
+
+/// What the editor panel shows and edits besides its own state.
+pub struct EditorView<'a> {
+    pub field: Option<&'a SandField>,
+    pub stats: &'a SandStats,
+    pub status: SandStatus,
+    pub clock: &'a mut SandClock,
+    pub settings: &'a mut SandRenderSettings,
+    /// Last frame's duration, s.
+    pub frame_s: f64,
+    /// The selected plant's spec.
+    pub selected: Option<PlantSpec>,
+    /// A save is waiting for its readback.
+    pub saving: bool,
+}
+
+/// Widest the editor panel gets, as a fraction of the screen: the scene keeps the rest.
+pub const PANEL_MAX_FRACTION: f32 = 0.3;
+
+/// The editor: one resizable panel on the left (at most [`PANEL_MAX_FRACTION`] of the
+/// screen, scrolling when its sections do not fit), its sections collapsible — nothing
+/// floats over the scene or over another section. Returns the panel's rectangle.
+pub fn editor_panel(ctx: &egui::Context, st: &mut EditorUi, v: EditorView<'_>) -> egui::Rect {
+    let screen = ctx.viewport_rect();
+    let width = (screen.width() * PANEL_MAX_FRACTION).min(340.0);
+    let mut root = egui::Ui::new(ctx.clone(), "aeolian editor root".into(), egui::UiBuilder::new().layer_id(egui::LayerId::background()).max_rect(screen));
+    egui::Panel::left("aeolian editor")
+        .resizable(true)
+        .default_size(width)
+        .size_range(width.min(260.0)..=width)
+        .show(&mut root, |ui| {
+            let force = st.expand_all.take();
+            ui.horizontal(|ui| {
+                if ui.small_button("expand all").clicked() {
+                    st.expand_all = Some(true);
+                }
+                if ui.small_button("collapse all").clicked() {
+                    st.expand_all = Some(false);
+                }
+            });
+            egui::ScrollArea::vertical().show(ui, |ui| {
+                egui::CollapsingHeader::new("Plants & tools").default_open(true).open(force).show(ui, |ui| {
+                    ui.horizontal(|ui| {
+                        for (t, name) in [(Tool::Plant, "plant"), (Tool::Scatter, "scatter"), (Tool::Raise, "raise"), (Tool::Lower, "lower"), (Tool::Smooth, "smooth")] {
+                            ui.selectable_value(&mut st.tool, t, name);
+                        }
+                    });
+                    ui.horizontal(|ui| {
+                        for i in 0..st.presets.len() {
+                            let name = st.presets[i].style.name();
+                            ui.selectable_value(&mut st.preset, i, name);
+                        }
+                    });
+                    let i = st.preset.min(st.presets.len() - 1);
+                    let p = &mut st.presets[i];
+                    num(ui, "height m", &mut p.height_m, 0.005, 0.0..=5.0);
+                    num(ui, "breadth m", &mut p.breadth_m, 0.005, 0.0..=5.0);
+                    num(ui, "porosity", &mut p.porosity, 0.01, 0.0..=1.0);
+                    let mut cd = p.drag_coefficient.unwrap_or(aeolian_model::vegetation::guan_drag_coefficient(p.porosity));
+                    let mut own = p.drag_coefficient.is_some();
+                    ui.horizontal(|ui| {
+                        ui.checkbox(&mut own, "own C_d");
+                        if own {
+                            ui.add(egui::DragValue::new(&mut cd).speed(0.01).range(0.0..=5.0));
+                        } else {
+                            ui.label(format!("Guan: {cd:.2}"));
+                        }
+                    });
+                    p.drag_coefficient = own.then_some(cd);
+                    if st.tool == Tool::Scatter {
+                        ui.add(egui::Slider::new(&mut st.scatter_density_per_m2, 0.0..=100.0).text("plants/m²"));
+                        ui.add(egui::Slider::new(&mut st.scatter_radius_m, 0.01..=2.0).text("radius m"));
+                    }
+                    if matches!(st.tool, Tool::Raise | Tool::Lower | Tool::Smooth) {
+                        ui.add(egui::Slider::new(&mut st.brush_radius_m, 0.01..=1.0).text("brush radius m"));
+                        if st.tool == Tool::Smooth {
+                            ui.add(egui::Slider::new(&mut st.smooth_strength, 0.0..=1.0).text("strength"));
+                        } else {
+                            ui.add(egui::Slider::new(&mut st.brush_amount_m, 0.00001..=0.01).logarithmic(true).text("depth m / frame"));
+                        }
+                    }
+                    ui.separator();
+                    if let Some(id) = st.selected {
+                        if let Some(mut spec) = v.selected.clone() {
+                            ui.label(format!("selected plant {} at ({:.3}, {:.3}) m", id.0, spec.position_m.0, spec.position_m.1));
+                            let before = spec.clone();
+                            num(ui, "height m", &mut spec.height_m, 0.005, 0.0..=5.0);
+                            num(ui, "breadth m", &mut spec.breadth_m, 0.005, 0.0..=5.0);
+                            num(ui, "porosity", &mut spec.porosity, 0.01, 0.0..=1.0);
+                            if spec != before {
+                                st.actions.push(UiAction::SetSpec(id, spec));
+                            }
+                            if ui.button("delete (Del / right-click)").clicked() {
+                                st.actions.push(UiAction::Delete(id));
+                            }
+                        }
+                    } else {
+                        ui.label("click the sand to place, a plant to select; drag to move");
+                    }
+                    ui.horizontal(|ui| {
+                        if ui.button("undo (Ctrl+Z)").clicked() {
+                            st.actions.push(UiAction::Undo);
+                        }
+                        if ui.button("redo (Ctrl+Y)").clicked() {
+                            st.actions.push(UiAction::Redo);
+                        }
+                    });
+                });
+                egui::CollapsingHeader::new("Wind & sand").default_open(false).open(force).show(ui, |ui| {
+                    if let Some(field) = v.field {
+                        let mut d = st.draft.clone().unwrap_or_else(|| field.params.clone());
+                        let mut changed = false;
+                        changed |= num(ui, "u* m/s", &mut d.friction_velocity_m_s, 0.005, 0.0..=10.0);
+                        changed |= num(ui, "wind direction °", &mut d.wind_direction_deg, 1.0, -360.0..=720.0);
+                        changed |= num(ui, "grain diameter m", &mut d.grain_diameter_m, 0.00001, 0.0..=0.01);
+                        let mut z0 = d.roughness_length_m.unwrap_or(d.grain_diameter_m / 30.0);
+                        if num(ui, "roughness z0 m", &mut z0, 0.000001, 0.0..=10.0) {
+                            d.roughness_length_m = Some(z0);
+                            changed = true;
+                        }
+                        changed |= num(ui, "repose angle °", &mut d.repose_angle_deg, 0.1, 0.0..=89.0);
+                        let mut budget = d.max_particles as f64;
+                        if num(ui, "particle budget (on reset)", &mut budget, 256.0, 0.0..=4_194_304.0) {
+                            d.max_particles = budget as u32;
+                        }
+                        match d.validate() {
+                            Err(e) => {
+                                ui.colored_label(egui::Color32::LIGHT_RED, format!("refused: {e}"));
+                            }
+                            Ok(()) if changed => {
+                                if crate::plugin::restart_needed(&field.params, &d).is_none() {
+                                    st.actions.push(UiAction::Tune(d.clone()));
+                                }
+                            }
+                            Ok(()) => {}
+                        }
+                        if let Some(e) = crate::plugin::restart_needed(&field.params, &d) {
+                            ui.colored_label(egui::Color32::YELLOW, format!("{}: {}", e.field, e.message));
+                            if ui.button("reset with these settings").clicked() {
+                                st.actions.push(UiAction::ResetWith(d.clone()));
+                            }
+                        }
+                        st.draft = Some(d);
+                    }
+                    let clock = &mut *v.clock;
+                    ui.horizontal(|ui| {
+                        match &mut clock.pacing {
+                            crate::plugin::SandPacing::RealTime { max_steps_per_frame } => {
+                                ui.label("max steps/frame");
+                                ui.add(egui::DragValue::new(max_steps_per_frame).range(0..=1000));
+                            }
+                            crate::plugin::SandPacing::StepsPerFrame => {
+                                ui.label("steps/frame");
+                                ui.add(egui::DragValue::new(&mut clock.substeps_per_frame).range(0..=1000));
+                            }
+                        }
+                        ui.label("time scale");
+                        ui.add(egui::DragValue::new(&mut clock.time_scale).speed(0.05).range(0.0..=64.0));
+                    });
+                    ui.horizontal(|ui| {
+                        if ui.button(if clock.paused { "run" } else { "pause" }).clicked() {
+                            clock.paused = !clock.paused;
+                        }
+                        if ui.button("step").clicked() {
+                            clock.single_step();
+                        }
+                        if ui.button("reset").clicked() {
+                            st.actions.push(UiAction::Reset);
+                            st.draft = None;
+                        }
+                    });
+                });
+                egui::CollapsingHeader::new("View & numbers").default_open(true).open(force).show(ui, |ui| {
+                    ui.horizontal_wrapped(|ui| {
+                        for o in SandOverlay::ALL {
+                            if ui.selectable_label(v.settings.overlay == o, o.name()).clicked() {
+                                v.settings.overlay = o;
+                            }
+                        }
+                    });
+                    let (mut parts, mut plants_on) = (v.settings.particles, v.settings.plant_visuals);
+                    ui.horizontal(|ui| {
+                        ui.checkbox(&mut parts, "particles");
+                        ui.checkbox(&mut plants_on, "plant visuals");
+                    });
+                    if parts != v.settings.particles {
+                        v.settings.particles = parts;
+                    }
+                    if plants_on != v.settings.plant_visuals {
+                        v.settings.plant_visuals = plants_on;
+                    }
+                    ui.add(egui::Slider::new(&mut v.settings.particle_look.density, 0.0..=1.0).text("streak density"));
+                    ui.add(egui::Slider::new(&mut v.settings.vertical_scale, 0.5..=20.0).text("height ×"));
+                    ui.separator();
+                    let s = &v.stats.stats;
+                    let dt = v.field.map(|f| f.params.dt_s).unwrap_or(0.0);
+                    ui.label(format!("frame {:.1} ms · t = {:.1} s · {:?}", v.frame_s * 1e3, s.step as f64 * dt, v.status));
+                    ui.label(format!("airborne {} · throttled launches {}", s.counters.airborne(), s.counters.throttled));
+                    ui.label(format!("sand {} quanta expected (sculpt +{} −{})", v.stats.expected_sand(), s.sculpt_added, s.sculpt_removed));
+                    match st.sand_drift {
+                        Some(0) => ui.label("sand drift since start: 0"),
+                        Some(d) => ui.colored_label(egui::Color32::LIGHT_RED, format!("sand drift since start: {d}")),
+                        None => ui.label("sand drift: waiting for a readback"),
+                    };
+                    let last = st.flux.back().copied().unwrap_or(0.0);
+                    ui.label(format!("flux {last:.3e} kg/m/s"));
+                    let (rect, _) = ui.allocate_exact_size(egui::vec2(240.0, 60.0), egui::Sense::hover());
+                    let max = st.flux.iter().cloned().fold(1e-9f32, f32::max);
+                    let n = st.flux.len().max(2);
+                    let pts: Vec<egui::Pos2> = st.flux.iter().enumerate().map(|(i, &q)| egui::pos2(rect.left() + rect.width() * i as f32 / (n - 1) as f32, rect.bottom() - rect.height() * (q / max).clamp(0.0, 1.0))).collect();
+                    ui.painter().rect_stroke(rect, 0.0, egui::Stroke::new(1.0, egui::Color32::GRAY), egui::StrokeKind::Inside);
+                    ui.painter().add(egui::Shape::line(pts, egui::Stroke::new(1.5, egui::Color32::from_rgb(240, 200, 90))));
+                    ui.label(format!("flux over the last {} samples (max {max:.2e})", st.flux.len()));
+                });
+                egui::CollapsingHeader::new("Files").default_open(false).open(force).show(ui, |ui| {
+                    ui.horizontal(|ui| {
+                        ui.label("scene");
+                        ui.text_edit_singleline(&mut st.scene_path);
+                    });
+                    ui.horizontal(|ui| {
+                        if ui.add_enabled(!v.saving, egui::Button::new("save")).clicked() {
+                            st.actions.push(UiAction::Save);
+                        }
+                        if ui.button("load").clicked() {
+                            st.actions.push(UiAction::Load);
+                        }
+                    });
+                    ui.horizontal(|ui| {
+                        ui.label("heights");
+                        ui.text_edit_singleline(&mut st.heights_path);
+                        if ui.button("export PNG").clicked() {
+                            st.actions.push(UiAction::ExportHeights);
+                        }
+                    });
+                    ui.horizontal(|ui| {
+                        ui.label("screenshot");
+                        ui.text_edit_singleline(&mut st.screenshot_path);
+                        if ui.button("take").clicked() {
+                            st.actions.push(UiAction::Screenshot);
+                        }
+                    });
+                    match &st.message {
+                        Some(Ok(m)) => {
+                            ui.label(m.as_str());
+                        }
+                        Some(Err(m)) => {
+                            ui.colored_label(egui::Color32::LIGHT_RED, m.as_str());
+                        }
+                        None => {}
+                    }
+                });
+            });
+        })
+        .response
+        .rect
 }
 
 /// Wind arrow, and the selected plant's footprint and wake outline, drawn over the scene.
@@ -715,4 +765,41 @@ fn scene_overlay(
         painter.text(egui::pos2(8.0, 60.0), egui::Align2::LEFT_TOP, format!("{} plants left out: {}", veg.rejected.len(), veg.rejected[0]), egui::FontId::proportional(14.0), egui::Color32::RED);
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The editor is one panel inside the screen that leaves at least 70 % of it to the scene,
+    /// at the lavapipe default 960 × 540 and at 1920 × 1080, with every section open or shut;
+    /// the flux plot fits its width.
+    #[test]
+    fn editor_panel_leaves_the_scene_visible() {
+        for (w, h) in [(960.0, 540.0), (1920.0, 1080.0)] {
+            for open in [false, true] {
+                let ctx = egui::Context::default();
+                let mut st = EditorUi { open: true, ..Default::default() };
+                let (mut clock, mut settings, stats) = (SandClock::default(), SandRenderSettings::default(), SandStats::default());
+                let params = SandParams::default();
+                let field = SandField { initial_bed: SandBed::uniform(params.width, params.height, 10), params };
+                let mut rect = egui::Rect::NOTHING;
+                for frame in 0..3 {
+                    let input = egui::RawInput { screen_rect: Some(egui::Rect::from_min_size(egui::Pos2::ZERO, egui::vec2(w, h))), ..Default::default() };
+                    if frame == 0 {
+                        st.expand_all = Some(open);
+                    }
+                    let out = ctx.run_ui(input, |ui| {
+                        let view = EditorView { field: Some(&field), stats: &stats, status: SandStatus::Idle, clock: &mut clock, settings: &mut settings, frame_s: 0.016, selected: None, saving: false };
+                        rect = editor_panel(ui.ctx(), &mut st, view);
+                    });
+                    out.drop_without_applying_deltas();
+                }
+                let screen = egui::Rect::from_min_size(egui::Pos2::ZERO, egui::vec2(w, h));
+                assert!(screen.contains_rect(rect), "{w}×{h}: panel {rect:?} leaves the screen");
+                assert!(rect.width() <= PANEL_MAX_FRACTION * w + 1.0, "{w}×{h}: panel {:.0} px wide", rect.width());
+                assert!(rect.width() >= 250.0, "{w}×{h}: panel too narrow for the flux plot ({:.0} px)", rect.width());
+            }
+        }
+    }
 }
