@@ -16,6 +16,7 @@ use bevy::prelude::*;
 pub struct SandEdit {
     /// The field to edit; `None`: the field whose footprint holds the edit's point.
     pub field: Option<Entity>,
+    /// What it does.
     pub kind: SandEditKind,
 }
 
@@ -24,15 +25,52 @@ pub struct SandEdit {
 pub enum SandEditKind {
     /// A bowl dug out, its sand thrown onto an ejecta blanket out to twice the radius
     /// (`aeolian_model::edit::crater`).
-    Crater { center: Vec3, radius_m: f32, depth_m: f32 },
+    Crater {
+        /// World point of the centre.
+        center: Vec3,
+        /// Bowl radius, world metres.
+        radius_m: f32,
+        /// Bowl depth at the centre, world metres.
+        depth_m: f32,
+    },
     /// A disc pressed down, its sand pushed into a ring around it.
-    Footprint { center: Vec3, radius_m: f32, depth_m: f32 },
+    Footprint {
+        /// World point of the centre.
+        center: Vec3,
+        /// Radius pressed, world metres.
+        radius_m: f32,
+        /// Depth pressed, world metres.
+        depth_m: f32,
+    },
     /// A footprint swept along a segment (a wheel or a dragged body), sand into berms.
-    Track { from: Vec3, to: Vec3, half_width_m: f32, depth_m: f32 },
+    Track {
+        /// World point where it starts.
+        from: Vec3,
+        /// World point where it ends.
+        to: Vec3,
+        /// Half the track's width, world metres.
+        half_width_m: f32,
+        /// Depth pressed, world metres.
+        depth_m: f32,
+    },
     /// Sand added: `depth_m` at the centre, falling off to the radius (counted).
-    Add { center: Vec3, radius_m: f32, depth_m: f32 },
+    Add {
+        /// World point of the centre.
+        center: Vec3,
+        /// Radius, world metres.
+        radius_m: f32,
+        /// Sand added at the centre, world metres.
+        depth_m: f32,
+    },
     /// Sand removed, never below the bedrock (counted).
-    Remove { center: Vec3, radius_m: f32, depth_m: f32 },
+    Remove {
+        /// World point of the centre.
+        center: Vec3,
+        /// Radius, world metres.
+        radius_m: f32,
+        /// Sand removed at the centre, world metres.
+        depth_m: f32,
+    },
 }
 
 impl SandEdit {
@@ -65,14 +103,34 @@ impl SandEdit {
 #[derive(Message, Clone, Debug, PartialEq)]
 pub enum SandFieldEvent {
     /// The field (re)started with this generation.
-    Started { field: Entity, generation: u32 },
+    Started {
+        /// The field entity.
+        field: Entity,
+        /// Its new generation (`SandStatus::Running`).
+        generation: u32,
+    },
     /// The field was refused; nothing runs until it is fixed.
-    Refused { field: Entity, error: ParamError },
+    Refused {
+        /// The field entity.
+        field: Entity,
+        /// Which setting and why.
+        error: ParamError,
+    },
     /// Heights asked for with `SandReadbackRequest` arrived (`SandHeights`).
-    HeightsReady { field: Entity, step: u64 },
+    HeightsReady {
+        /// The field entity.
+        field: Entity,
+        /// Steps done when the copy was taken.
+        step: u64,
+    },
     /// A [`SandEdit`] could not be applied: no field under it, the field is not running, or
     /// its sizes are not finite and positive.
-    EditRefused { field: Option<Entity>, reason: String },
+    EditRefused {
+        /// The field named or found (None: no field under the edit).
+        field: Option<Entity>,
+        /// Why.
+        reason: String,
+    },
 }
 
 /// Per field: conserving moves waiting for the GPU (a frame takes at most
@@ -80,6 +138,7 @@ pub enum SandFieldEvent {
 /// wait for the next frame, in order).
 #[derive(Component, Clone, Debug, Default)]
 pub struct SandEditQueue {
+    /// Moves not applied yet, in the order sent.
     pub pending: std::collections::VecDeque<SandMove>,
 }
 

@@ -84,6 +84,7 @@ const FB_RATIO: usize = S_FB + 96 * FB_MAX_TILES;
 const FB_SHEAR: usize = S_FB + 128 * FB_MAX_TILES;
 /// Per tile, the mean baked wind factor (f32 bits; `feedback::tile_wind_factors`).
 const FB_FACTOR: usize = S_FB + 129 * FB_MAX_TILES;
+/// Words of the stats buffer (counters, step, feedback tiles, edit scratch).
 pub const STATS_WORDS: usize = S_FB + 130 * FB_MAX_TILES;
 /// The words the CPU reads back each frame ([`decode_stats`]: counters, step, bed shear,
 /// sculpt and open-edge counters), followed in the staging buffer by the wind-ratio table
@@ -109,6 +110,7 @@ const MAPPED: u8 = 3;
 
 /// A MAP_READ buffer with a tiny state machine: copy recorded → map requested → mapped.
 pub struct Staging {
+    /// The MAP_READ buffer.
     pub buffer: Buffer,
     state: Arc<AtomicU8>,
     size: u64,
@@ -127,6 +129,7 @@ impl Staging {
         Self { buffer, state: Arc::new(AtomicU8::new(IDLE)), size, step: 0 }
     }
 
+    /// No copy is in flight: a new one may be recorded.
     pub fn is_idle(&self) -> bool {
         self.state.load(Ordering::Acquire) == IDLE
     }
@@ -173,10 +176,15 @@ struct Pipelines {
 
 /// All GPU state of one sand field.
 pub struct GpuSandEngine {
+    /// Settings, calibration and kernel constants of the field.
     pub setup: RunSetup,
+    /// Sand quanta per cell (atomic i32).
     pub sand: Buffer,
+    /// Bedrock quanta per cell.
     pub bedrock: Buffer,
+    /// The particle pool.
     pub particles: Buffer,
+    /// Counters, step word, feedback tiles and edit scratch (u32 words).
     pub stats: Buffer,
     collapse_args: Buffer,
     /// Active lists (two of slots in flight, one of resting slots), their lengths, and the
@@ -203,6 +211,7 @@ pub struct GpuSandEngine {
     /// written once per frame in which the bed changed; copied into the app's
     /// [`crate::plugin::SandTextures`] image for materials.
     pub field_texture: Texture,
+    /// A view of `field_texture` for the write pass.
     pub field_view: TextureView,
     /// `write_heights` parameters (relaxation weight of the reference surface).
     render_params: Buffer,
@@ -212,9 +221,11 @@ pub struct GpuSandEngine {
     field_written_step: u64,
     /// Sculpt requests of this frame, (cell, quanta); room for one per cell.
     sculpt_list: Buffer,
+    /// Readback of the stats.
     pub stats_staging: Staging,
     /// Feedback tiles whose wind ratios the stats copy in flight holds.
     pub stats_copy_tiles: usize,
+    /// Readback of the bed.
     pub sand_staging: Staging,
     /// Steps recorded so far (the CPU mirror of the GPU step word).
     pub steps_recorded: u64,
@@ -723,6 +734,7 @@ impl GpuSandEngine {
 /// Decoded stats buffer.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct GpuStats {
+    /// Event counters since the field started.
     pub counters: Counters,
     /// The GPU's own step word (wraps at 2³²).
     pub gpu_step: u32,
@@ -732,6 +744,7 @@ pub struct GpuStats {
     pub bed_shear_velocity_m_s: f32,
     /// Sand added and removed by sculpting since the field started, quanta.
     pub sculpt_added: u64,
+    /// Sand removed by sculpting since the field started, quanta.
     pub sculpt_removed: u64,
     /// Sand moved by gameplay edits (craters, footprints, tracks) since the field started,
     /// quanta (moved, not added: the balance does not change).
@@ -779,6 +792,7 @@ impl Modes {
     /// The `override` names in `sand.wgsl`, in the order of the array.
     pub const NAMES: [&'static str; 8] = ["INTEGRATOR", "DRAG_LAW", "DRAG_TABLE", "SPLASH_MODEL", "VEGETATION", "FEEDBACK", "OPEN_EDGES", "FB_TILED"];
 
+    /// The switches of a field's kernel constants.
     pub fn of(k: &KernelParams) -> Self {
         Self([k.integrator, k.drag_law, k.use_drag_table, k.splash_model, k.vegetation, k.feedback, k.open_edges, u32::from(k.fb_tiles_x * k.fb_tiles_y > 1)])
     }
@@ -835,16 +849,23 @@ impl ShaderSet {
 /// `collapse_interval_steps`, all its iterations as one kind).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum StepPass {
+    /// Launches and ejecta.
     Entrain,
+    /// Flight, landing, splash.
     Advance,
+    /// Resting grains back into the bed.
     Deposit,
+    /// Avalanching (all iterations).
     Collapse,
+    /// Feedback and list bookkeeping.
     EndStep,
 }
 
 impl StepPass {
+    /// Every pass, in dispatch order.
     pub const ALL: [StepPass; 5] = [StepPass::Entrain, StepPass::Advance, StepPass::Deposit, StepPass::Collapse, StepPass::EndStep];
 
+    /// Name for tables.
     pub fn name(self) -> &'static str {
         match self {
             StepPass::Entrain => "entrain",
@@ -859,6 +880,7 @@ impl StepPass {
 /// Accumulated GPU time per [`StepPass`] (indexed like [`StepPass::ALL`]).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct PassTimes {
+    /// GPU seconds per pass kind ([`StepPass::ALL`] order) over the sampled steps.
     pub seconds: [f64; 5],
     /// Timed occurrences (one per step the pass ran in).
     pub count: [u64; 5],
@@ -880,6 +902,7 @@ pub struct PassProfiler {
     /// Pairs waiting in the staging buffer, with their step count.
     in_flight: Vec<StepPass>,
     in_flight_steps: u64,
+    /// What was measured so far.
     pub totals: PassTimes,
 }
 

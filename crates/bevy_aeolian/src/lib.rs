@@ -18,6 +18,8 @@
 //! app.run();
 //! ```
 
+#![warn(missing_docs)]
+
 pub mod clock;
 #[cfg(feature = "render")]
 pub mod editor;
@@ -33,6 +35,7 @@ pub mod scene_asset;
 
 pub use aeolian_model;
 
+/// The types a game uses, in one import.
 pub mod prelude {
     pub use crate::plugin::{AeolianPlugin, FieldFrame, Plant, Sand, SandClock, SandFieldTime, SandPacing, SandPassProfile, SandField, SandHeights, SandReadbackRequest, SandRetune, SandSculpt, SandStats, SandStatus, SandSystems, SandTextures, SandVegetation};
     pub use crate::edits::{SandEdit, SandEditKind, SandFieldEvent};

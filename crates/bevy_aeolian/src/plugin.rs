@@ -196,13 +196,19 @@ pub enum SandStatus {
     Idle,
     /// The field was refused; nothing runs until it is fixed.
     Invalid(ParamError),
-    Running { generation: u32 },
+    /// Running; `generation` counts the field's (re)starts.
+    Running {
+        /// Bumped on every (re)start of the field.
+        generation: u32,
+    },
 }
 
 /// Latest GPU counters (a frame or two behind the GPU).
 #[derive(Component, Clone, Debug, Default)]
 pub struct SandStats {
+    /// The field generation these stats belong to.
     pub generation: u32,
+    /// The decoded GPU counters.
     pub stats: GpuStats,
     /// Name of the GPU adapter running the passes.
     pub adapter: String,
@@ -227,6 +233,7 @@ impl SandStats {
 /// Latest sand heights read back from the GPU, on request ([`SandReadbackRequest`]).
 #[derive(Component, Clone, Debug, Default)]
 pub struct SandHeights {
+    /// The field generation of the copy.
     pub generation: u32,
     /// Steps done when the copy was taken.
     pub step: u64,
@@ -237,6 +244,7 @@ pub struct SandHeights {
 /// Set `heights = true` to read the bed back; it is cleared when [`SandHeights`] arrives.
 #[derive(Component, Clone, Debug, Default)]
 pub struct SandReadbackRequest {
+    /// Ask for a readback of the bed.
     pub heights: bool,
 }
 
@@ -249,11 +257,15 @@ pub struct SandReadbackRequest {
 pub struct SandTextures {
     /// The [`SandStatus::Running`] generation these belong to (0: none yet).
     pub generation: u32,
+    /// The render field image.
     pub field: Handle<Image>,
+    /// The copy of the particle pool.
     pub particles: Handle<ShaderBuffer>,
     /// Grid size in cells.
     pub width: u32,
+    /// Grid rows.
     pub height: u32,
+    /// Cell size, field metres.
     pub cell_size_m: f32,
     /// Particle slots.
     pub capacity: u32,
@@ -265,12 +277,19 @@ pub struct SandTextures {
 /// What the render world should do this frame (copied over every frame by extraction).
 #[derive(Component, Clone, Debug, Default)]
 pub struct SandControl {
+    /// Bumped on every (re)start of the field.
     pub generation: u32,
+    /// The setup and bed of a (re)start (None: the field is refused).
     pub start: Option<Arc<(RunSetup, SandBed)>>,
+    /// Steps to record this frame.
     pub steps_this_frame: u32,
+    /// Copy the bed back this frame.
     pub want_heights: bool,
+    /// Bumped with every bake.
     pub vegetation_generation: u32,
+    /// The latest bake.
     pub vegetation: Option<Arc<WindField>>,
+    /// Where the render world copies the field image and the pool.
     pub textures: SandTextures,
     /// Sculpt requests to apply this frame (merged, one per cell).
     pub sculpt: Option<Arc<Vec<(u32, i32)>>>,
@@ -278,6 +297,7 @@ pub struct SandControl {
     pub moves: Option<Arc<Vec<aeolian_model::edit::SandMove>>>,
     /// Live settings change of the running field (see [`SandRetune`]).
     pub retune_generation: u32,
+    /// The setup of the latest live change.
     pub retune: Option<Arc<RunSetup>>,
     /// Time the passes with timestamp queries ([`SandPassProfile`]).
     pub profile: bool,
@@ -290,7 +310,9 @@ pub struct SandControl {
 /// quantum) are refused with the reason (they need a restart: change [`SandField`]).
 #[derive(Component, Clone, Debug, Default)]
 pub struct SandRetune {
+    /// New settings to apply on the next frame.
     pub request: Option<SandParams>,
+    /// Outcome of the last request.
     pub result: Option<Result<(), ParamError>>,
     /// Bumped on every applied change.
     pub generation: u32,
@@ -316,6 +338,7 @@ pub fn restart_needed(old: &SandParams, new: &SandParams) -> Option<ParamError> 
 /// [`SandStats::expected_sand`] stays exact.
 #[derive(Component, Clone, Debug, Default)]
 pub struct SandSculpt {
+    /// (cell, quanta) requests, merged per cell on the next frame.
     pub pending: Vec<(u32, i32)>,
 }
 
@@ -325,8 +348,11 @@ pub struct SandSculpt {
 /// pass per pass kind) of the running field since profiling was turned on.
 #[derive(Component, Clone, Debug, Default)]
 pub struct SandPassProfile {
+    /// Time the passes.
     pub enabled: bool,
+    /// Whether the adapter has timestamp queries (None: not known yet).
     pub supported: Option<bool>,
+    /// Accumulated GPU time per pass.
     pub times: PassTimes,
 }
 

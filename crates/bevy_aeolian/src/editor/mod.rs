@@ -70,11 +70,17 @@ pub struct PlantId(pub u64);
 /// A plant template of the palette.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PlantPreset {
+    /// How it is drawn.
     pub style: PlantStyle,
+    /// Porous plant or solid trunk.
     pub kind: PlantKind,
+    /// Height, field metres.
     pub height_m: f64,
+    /// Breadth (crown or trunk diameter), field metres.
     pub breadth_m: f64,
+    /// Optical porosity β in [0, 1].
     pub porosity: f64,
+    /// `None`: Guan et al. (2003) from the porosity.
     pub drag_coefficient: Option<f64>,
 }
 
@@ -89,6 +95,7 @@ impl PlantPreset {
         ]
     }
 
+    /// The plant of this preset at field point (x, z).
     pub fn spec_at(&self, x: f64, z: f64) -> PlantSpec {
         PlantSpec { kind: self.kind, position_m: (x, z), height_m: self.height_m, breadth_m: self.breadth_m, porosity: self.porosity, drag_coefficient: self.drag_coefficient }
     }
@@ -97,20 +104,42 @@ impl PlantPreset {
 /// One undoable change. Applying one returns its inverse.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Edit {
-    Spawn { id: PlantId, spec: PlantSpec, style: Option<PlantStyle> },
-    Despawn { id: PlantId },
+    /// Place a plant.
+    Spawn {
+        /// Its editor id.
+        id: PlantId,
+        /// The plant, in field coordinates.
+        spec: PlantSpec,
+        /// How it is drawn (None: from the plant).
+        style: Option<PlantStyle>,
+    },
+    /// Remove a plant.
+    Despawn {
+        /// Its editor id.
+        id: PlantId,
+    },
     /// Replace a plant's spec (a move or a parameter change).
-    Set { id: PlantId, spec: PlantSpec },
+    Set {
+        /// Its editor id.
+        id: PlantId,
+        /// The new spec.
+        spec: PlantSpec,
+    },
     /// Sculpt requests (cell, quanta). The inverse asks for the opposite change; where the
     /// forward change was clamped (a lower stroke reaching bedrock) the undo adds back what
     /// was asked, and the sculpt counters say so.
-    Sculpt { delta: Vec<(u32, i32)> },
+    Sculpt {
+        /// (cell, quanta) requests.
+        delta: Vec<(u32, i32)>,
+    },
 }
 
 /// Undo and redo stacks, and the id counter.
 #[derive(Resource, Clone, Debug, Default)]
 pub struct EditorHistory {
+    /// Inverses of the edits done, last on top.
     pub undo: Vec<Edit>,
+    /// Edits undone, last on top (cleared by a new edit).
     pub redo: Vec<Edit>,
     next_id: u64,
 }
@@ -118,7 +147,9 @@ pub struct EditorHistory {
 /// The scene the editor loaded (name and duration are kept for saving).
 #[derive(Resource, Clone, Debug, Default)]
 pub struct EditorScene {
+    /// The scene's name.
     pub name: String,
+    /// The scene's duration, s.
     pub duration_s: f64,
 }
 
@@ -127,10 +158,12 @@ pub struct EditorScene {
 #[derive(Resource, Clone, Debug, Default)]
 pub struct EditorFiles {
     pending_save: Option<(PathBuf, u64, u32)>,
+    /// The last save's or load's outcome, for the UI.
     pub last: Option<Result<String, String>>,
 }
 
 impl EditorFiles {
+    /// A save is waiting for its height readback.
     pub fn saving(&self) -> bool {
         self.pending_save.is_some()
     }

@@ -35,61 +35,110 @@ pub enum Tool {
     Plant,
     /// Click: plant a patch (density, radius).
     Scatter,
+    /// Add sand under the brush.
     Raise,
+    /// Remove sand under the brush (never below the bedrock).
     Lower,
+    /// Move sand from higher to lower neighbours.
     Smooth,
 }
 
 /// What the windows and mouse ask for; applied in order by `apply_actions`.
 #[derive(Clone, Debug)]
 pub enum UiAction {
-    Place { x: f32, z: f32 },
-    Scatter { x: f32, z: f32 },
+    /// Place the palette's plant at field point (x, z).
+    Place {
+        /// Field x, m.
+        x: f32,
+        /// Field y, m.
+        z: f32,
+    },
+    /// Scatter the palette's plant around field point (x, z).
+    Scatter {
+        /// Field x, m.
+        x: f32,
+        /// Field y, m.
+        z: f32,
+    },
+    /// Select a plant (or none).
     Select(Option<PlantId>),
-    DragTo { x: f32, z: f32 },
+    /// Move the dragged plant to field point (x, z).
+    DragTo {
+        /// Field x, m.
+        x: f32,
+        /// Field y, m.
+        z: f32,
+    },
+    /// The mouse button came up: record a drag or a stroke.
     EndDrag,
+    /// Delete a plant.
     Delete(PlantId),
+    /// Change a plant.
     SetSpec(PlantId, PlantSpec),
+    /// One brush application.
     Sculpt(Brush),
+    /// Undo the last edit.
     Undo,
+    /// Redo the last undone edit.
     Redo,
+    /// Change the running field's settings live.
     Tune(SandParams),
+    /// Restart the field from its initial bed.
     Reset,
     /// Restart from the scene's initial bed with new settings (for those that size buffers).
     ResetWith(SandParams),
+    /// Save the scene and its bed.
     Save,
+    /// Load the scene file.
     Load,
+    /// Write the heights as a 16-bit PNG.
     ExportHeights,
+    /// Save a screenshot of the window.
     Screenshot,
 }
 
 /// Editor state.
 #[derive(Resource)]
 pub struct EditorUi {
+    /// The editor is shown (F2).
     pub open: bool,
     /// Opens (true) or shuts (false) every section of the panel on the next frame.
     pub expand_all: Option<bool>,
+    /// The mouse tool.
     pub tool: Tool,
+    /// The plant palette.
     pub presets: Vec<PlantPreset>,
+    /// Index of the palette entry placed.
     pub preset: usize,
+    /// Plants per m² the scatter brush asks for.
     pub scatter_density_per_m2: f32,
+    /// Radius of the scatter brush, field metres.
     pub scatter_radius_m: f32,
+    /// Radius of the sculpt brush, field metres.
     pub brush_radius_m: f32,
     /// Raise/lower depth at the brush centre per frame, m; smooth strength in [0, 1].
     pub brush_amount_m: f32,
+    /// Strength of the smooth brush in [0, 1].
     pub smooth_strength: f32,
+    /// The selected plant.
     pub selected: Option<PlantId>,
     drag: Option<(PlantId, PlantSpec)>,
     /// Settings being edited (applied live when valid).
     pub draft: Option<SandParams>,
+    /// The last action's outcome, shown in the panel.
     pub message: Option<Result<String, String>>,
+    /// Where scenes are saved and loaded.
     pub scene_path: String,
+    /// Where the heights PNG goes.
     pub heights_path: String,
+    /// Where screenshots go.
     pub screenshot_path: String,
+    /// Actions queued by the panel and the mouse, applied in order.
     pub actions: Vec<UiAction>,
     flux: VecDeque<f32>,
     last_flux: Option<(u64, u64, u64)>,
     stats_at: VecDeque<(u64, u64, u64, u64)>,
+    /// bed + airborne − expected sand at the last matching readback (0 when exact).
     pub sand_drift: Option<i64>,
     stroke_requested: i64,
     scatter_seed: u32,
@@ -449,10 +498,15 @@ fn editor_windows(
 
 /// What the editor panel shows and edits besides its own state.
 pub struct EditorView<'a> {
+    /// The edited field.
     pub field: Option<&'a SandField>,
+    /// Its stats.
     pub stats: &'a SandStats,
+    /// Its status.
     pub status: SandStatus,
+    /// The sand clock.
     pub clock: &'a mut SandClock,
+    /// The drawing settings.
     pub settings: &'a mut SandRenderSettings,
     /// Last frame's duration, s.
     pub frame_s: f64,

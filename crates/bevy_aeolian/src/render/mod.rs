@@ -38,17 +38,23 @@ pub struct SandRenderSettings {
     /// Most mesh segments per side (one per cell up to this; past it the mesh is coarser than
     /// the grid and the shader interpolates).
     pub max_mesh_segments: u32,
+    /// Multiplies heights for drawing (1 = true scale).
     pub vertical_scale: f32,
+    /// What the terrain shows over the sand colour.
     pub overlay: SandOverlay,
+    /// Overlay opacity in [0, 1].
     pub overlay_strength: f32,
     /// Range of the height ramp / debug view (m); `None`: the bed's current range.
     pub overlay_range_m: Option<Vec2>,
     /// Change (m) drawn at full colour in the erosion/deposition overlay.
     pub change_range_m: f32,
+    /// Terrain colours and lighting (the rest of the uniform is set from the field).
     pub terrain_look: SandTerrainUniform,
     /// Draw airborne grains.
     pub particles: bool,
+    /// Streak look: width, length, density, colour.
     pub particle_look: SandParticleUniform,
+    /// Draw plant meshes.
     pub plant_visuals: bool,
     /// Read the bed back every this many frames for [`SandSurface`] (0: only at start).
     pub surface_readback_frames: u32,
@@ -78,15 +84,21 @@ impl Default for SandRenderSettings {
 /// GPU. Used for culling bounds, plant bases and picking on the displaced surface.
 #[derive(Component, Clone, Debug, Default)]
 pub struct SandSurface {
+    /// The field generation it belongs to.
     pub generation: u32,
     /// Simulation step of the copy.
     pub step: u64,
+    /// Grid columns.
     pub width: u32,
+    /// Grid rows.
     pub height: u32,
+    /// Cell size, field metres.
     pub cell_size_m: f32,
     /// Row-major, `width × height`.
     pub surface_m: Vec<f32>,
+    /// Lowest surface, field metres.
     pub min_m: f32,
+    /// Highest surface, field metres.
     pub max_m: f32,
 }
 
@@ -131,7 +143,9 @@ impl SandSurface {
 pub struct SandTerrain {
     /// The field entity it draws.
     pub field: Entity,
+    /// The field generation it belongs to.
     pub generation: u32,
+    /// Mesh segments it was built with.
     pub segments: UVec2,
 }
 
@@ -141,7 +155,9 @@ pub struct SandTerrain {
 pub struct SandStreaks {
     /// The field entity whose grains it draws.
     pub field: Entity,
+    /// The field generation it belongs to.
     pub generation: u32,
+    /// Particle slots its mesh covers.
     pub slots: u32,
 }
 
@@ -169,6 +185,7 @@ impl Plugin for SandRenderPlugin {
 /// field entity.
 #[derive(Component, Clone, Debug, Default)]
 pub struct SandRoughness {
+    /// z0 per cell.
     pub image: Handle<Image>,
 }
 

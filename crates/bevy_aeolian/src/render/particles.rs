@@ -17,13 +17,17 @@ pub(crate) const PARTICLE_SHADER: &str = "embedded://bevy_aeolian/render/particl
 pub struct SandParticleUniform {
     /// Linear RGBA; alpha is the streak head's opacity.
     pub color: Vec4,
+    /// Grid size in cells.
     pub cells: UVec2,
+    /// Cell size, field metres.
     pub cell_size_m: f32,
     /// The terrain's vertical scale (grains fly at their true height above the drawn bed).
     pub vertical_scale: f32,
     /// Streak length = speed × this (paper Fig. 4a: streaks show the grain's recent path).
     pub streak_seconds: f32,
+    /// Streak width, m.
     pub width_m: f32,
+    /// Shortest streak, m.
     pub min_length_m: f32,
     /// Fraction of the pool's slots drawn, in [0, 1]: the streak mesh covers the first
     /// `density × capacity` slots (every group's lowest slots, which fill first), so vertex
@@ -50,6 +54,7 @@ impl Default for SandParticleUniform {
 #[derive(Asset, TypePath, AsBindGroup, Debug, Clone)]
 pub struct SandParticleMaterial {
     #[uniform(0)]
+    /// The streak look.
     pub params: SandParticleUniform,
     /// `plugin::SandTextures::particles`.
     #[storage(1, read_only)]

@@ -13,15 +13,21 @@ use bevy::prelude::*;
 #[derive(Component, Clone, Copy, Debug, PartialEq, Eq, Reflect)]
 #[reflect(Component, Debug, PartialEq)]
 pub enum PlantStyle {
+    /// A cone of grass.
     GrassTussock,
+    /// A round shrub.
     Shrub,
+    /// A tree trunk (cylinder).
     Trunk,
+    /// A cactus (capsule).
     Cactus,
 }
 
 impl PlantStyle {
+    /// Every style.
     pub const ALL: [PlantStyle; 4] = [PlantStyle::GrassTussock, PlantStyle::Shrub, PlantStyle::Trunk, PlantStyle::Cactus];
 
+    /// The style a plant gets without a `PlantStyle` component.
     pub fn for_plant(p: &Plant) -> Self {
         match p.kind {
             PlantKind::Trunk => PlantStyle::Trunk,
@@ -30,6 +36,7 @@ impl PlantStyle {
         }
     }
 
+    /// Name for the editor.
     pub fn name(self) -> &'static str {
         match self {
             PlantStyle::GrassTussock => "grass tussock",
@@ -43,6 +50,7 @@ impl PlantStyle {
 /// Marks the visual child of a plant.
 #[derive(Component, Clone, Copy, Debug)]
 pub struct PlantVisual {
+    /// The style drawn.
     pub style: PlantStyle,
 }
 

@@ -24,6 +24,7 @@ pub(crate) const TERRAIN_SHADER: &str = "embedded://bevy_aeolian/render/terrain.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Reflect)]
 pub enum SandOverlay {
     #[default]
+    /// Sand colour only.
     None,
     /// Surface height as a colour ramp over `overlay_range` (m).
     Height,
@@ -39,12 +40,15 @@ pub enum SandOverlay {
 }
 
 impl SandOverlay {
+    /// Every overlay.
     pub const ALL: [SandOverlay; 6] = [SandOverlay::None, SandOverlay::Height, SandOverlay::WindFactor, SandOverlay::Roughness, SandOverlay::ErosionDeposition, SandOverlay::DebugWorldHeight];
 
+    /// The shader's overlay code.
     pub fn code(self) -> u32 {
         self as u32
     }
 
+    /// Name for the editor.
     pub fn name(self) -> &'static str {
         match self {
             SandOverlay::None => "none",
@@ -72,6 +76,7 @@ pub struct SandTerrainUniform {
     pub bedrock_albedo: Vec4,
     /// Grid size in cells (the field image's size).
     pub cells: UVec2,
+    /// Cell size, field metres.
     pub cell_size_m: f32,
     /// Multiplies heights (1 = true scale; ripples are a few mm high).
     pub vertical_scale: f32,
@@ -118,6 +123,7 @@ impl Default for SandTerrainUniform {
 #[derive(Asset, AsBindGroup, Reflect, Debug, Clone, Default)]
 pub struct SandTerrainExt {
     #[uniform(100)]
+    /// The terrain look and the field's grid.
     pub params: SandTerrainUniform,
     /// `plugin::SandTextures::field` (or any image in `gpu::FIELD_FORMAT` of `params.cells`).
     #[texture(101, sample_type = "float", filterable = false)]
