@@ -618,7 +618,9 @@ fn status_line(mut contexts: EguiContexts, demo: Res<Demo>, fields: Query<(&Sand
         SandStatus::Invalid(e) => format!("refused: {e}"),
         SandStatus::Idle => "idle".into(),
     };
-    egui::Area::new(egui::Id::new("aeolian status")).anchor(egui::Align2::LEFT_TOP, [8.0, 8.0]).show(ctx, |ui| {
+    // Top right, clear of the editor's panel on the left.
+    egui::Area::new(egui::Id::new("aeolian status")).anchor(egui::Align2::RIGHT_TOP, [-8.0, 8.0]).show(ctx, |ui| {
+        ui.set_max_width((ctx.content_rect().width() * (1.0 - bevy_aeolian::editor::ui::PANEL_MAX_FRACTION) - 24.0).max(200.0));
         egui::Frame::popup(ui.style()).show(ui, |ui| {
             let lapse = demo.loaded.field.params.advanced.morphological_acceleration;
             let title = if lapse > 1 { format!("[{}] {} — time-lapse: the bed evolves ×{lapse}", demo.scene + 1, demo.loaded.name) } else { format!("[{}] {}", demo.scene + 1, demo.loaded.name) };
