@@ -206,7 +206,7 @@ pub fn sculpt_strokes_keep_the_sand_balance() {
 
 /// Live settings: lowering u* to zero stops aerodynamic entrainment at once while the bed and
 /// the grains in the air stay (sand conserved); a buffer-sizing change is refused, naming
-/// the field.
+/// the field; retune messages sent in one frame apply in order.
 pub fn live_retune_keeps_the_field() {
     use bevy_aeolian::plugin::SandRetune;
     let (p, bed) = breezy(48, 40);
@@ -244,9 +244,15 @@ pub fn live_retune_keeps_the_field() {
         Some(Err(e)) => assert_eq!(e.field, "max_particles"),
         other => panic!("a particle-budget change must be refused live, got {other:?}"),
     }
-    // The wind back: transport resumes on the same bed, sand still exact.
-    editor::tune(app.world_mut(), p.clone()).unwrap();
+    // The wind back, as messages: two in one frame apply in order, the last stands;
+    // transport resumes on the same bed, sand still exact.
+    let mut gusty = p.clone();
+    gusty.friction_velocity_m_s = 0.9;
+    app.world_mut().write_message(bevy_aeolian::edits::SandRetuneRequest { field: None, params: gusty });
+    app.world_mut().write_message(bevy_aeolian::edits::SandRetuneRequest { field: None, params: p.clone() });
     headless::frame(&mut app);
+    assert_eq!(headless::field_component::<SandRetune>(&app).expect("a sand field").result, Some(Ok(())));
+    assert_eq!(headless::field_component::<SandField>(&app).expect("a sand field").params, p, "the last retune message stands");
     headless::run_steps(&mut app, 100, |_| {}).unwrap();
     let resumed = headless::stats(&app).stats.counters;
     assert!(aero(&app) > a0 && resumed.deposits > st.stats.counters.deposits, "transport did not resume");
@@ -306,13 +312,14 @@ pub fn scatter_and_pick_on_a_moved_field() {
     assert_eq!(editor::field_plants(app.world_mut(), e).len(), placed);
 }
 
-/// Reflection: plants with their style serialize through Bevy's reflection to RON text and
-/// come back in a fresh app through `ReflectComponent` (what a Bevy world serialization does
-/// per component), and the re-baked wind field is identical; the settings and status types
-/// are registered.
-pub fn plants_round_trip_through_reflection() {
-    use bevy::ecs::reflect::{AppTypeRegistry, ReflectComponent};
-    use bevy::reflect::serde::{ReflectDeserializer, ReflectSerializer};
+/// Bevy scenes: plants with their style saved as a `DynamicWorld` (Bevy 0.19's DynamicScene)
+/// to RON text and written into a fresh app re-bake an identical wind field; the settings
+/// and status types are registered for reflection.
+pub fn plants_round_trip_through_a_dynamic_world() {
+    use bevy::ecs::entity::EntityHashMap;
+    use bevy::ecs::reflect::AppTypeRegistry;
+    use bevy::world_serialization::serde::WorldDeserializer;
+    use bevy::world_serialization::DynamicWorldBuilder;
     use bevy_aeolian::render::PlantStyle;
     use serde::de::DeserializeSeed;
     let p = SandParams { width: 64, height: 32, cell_size_m: 0.02, friction_velocity_m_s: 0.3, max_particles: 1024, ..Default::default() };
@@ -323,9 +330,6 @@ pub fn plants_round_trip_through_reflection() {
         (PlantSpec { kind: PlantKind::Porous, position_m: (1.1, 0.2), height_m: 0.2, breadth_m: 0.2, porosity: 0.6, drag_coefficient: None }, None),
     ];
     let mut a = editor_app();
-    // Bevy 0.19 registers `Transform` for reflection only with its `reflect_auto_register`
-    // feature; a game serializing plants registers it as here.
-    a.register_type::<Transform>();
     let fa = headless::spawn_field(&mut a, SandField { params: p.clone(), initial_bed: bed.clone() }, Transform::from_xyz(2.0, 0.0, 1.0));
     for (spec, style) in &plants {
         let mut e = a.world_mut().spawn((Plant::from_spec(spec), ChildOf(fa)));
@@ -339,46 +343,45 @@ pub fn plants_round_trip_through_reflection() {
     let registry = a.world().resource::<AppTypeRegistry>().clone();
     {
         let r = registry.read();
-        for name in ["SandRenderSettings", "SandClock", "SandStatus", "Plant", "PlantStyle", "PlantKind"] {
+        for name in ["SandRenderSettings", "SandClock", "SandStatus", "Plant", "PlantStyle", "PlantKind", "Transform", "ChildOf"] {
             assert!(r.iter().any(|t| t.type_info().type_path_table().short_path() == name), "{name} is not registered");
         }
     }
-    // Serialize every reflected component of the plants we care about.
-    let mut saved: Vec<Vec<String>> = Vec::new();
+    // Only the plants, with the components a plant is made of (its visual child stays out).
     let es: Vec<Entity> = a.world_mut().query_filtered::<Entity, With<Plant>>().iter(a.world()).collect();
-    for e in es {
+    let text = {
         let r = registry.read();
-        let mut texts = Vec::new();
-        let ent = a.world().entity(e);
-        let mut push = |v: &dyn bevy::reflect::PartialReflect| texts.push(ron::to_string(&ReflectSerializer::new(v, &r)).unwrap());
-        push(ent.get::<Plant>().unwrap());
-        push(ent.get::<Transform>().unwrap());
-        if let Some(s) = ent.get::<PlantStyle>() {
-            push(s);
-        }
-        saved.push(texts);
-    }
-    println!("    {}", saved[0][0]);
+        let world = DynamicWorldBuilder::from_world(a.world(), &r)
+            .deny_all_resources()
+            .allow_component::<Plant>()
+            .allow_component::<Transform>()
+            .allow_component::<ChildOf>()
+            .allow_component::<PlantStyle>()
+            .extract_entities(es.into_iter())
+            .build();
+        world.serialize(&r).expect("RON")
+    };
+    println!("    {} bytes of RON, e.g. {}", text.len(), text.lines().find(|l| l.contains("Plant\"")).unwrap_or("").trim());
     let veg_a = headless::field_component::<SandVegetation>(&a).unwrap().field.clone().expect("a bake");
 
     let mut b = editor_app();
-    b.register_type::<Transform>();
     let fb = headless::spawn_field(&mut b, SandField { params: p, initial_bed: bed }, Transform::from_xyz(2.0, 0.0, 1.0));
     let rb = b.world().resource::<AppTypeRegistry>().clone();
-    for texts in &saved {
-        let id = b.world_mut().spawn(ChildOf(fb)).id();
-        for t in texts {
-            let r = rb.read();
-            let value = ReflectDeserializer::new(&r).deserialize(&mut ron::Deserializer::from_str(t).unwrap()).unwrap();
-            let info = value.get_represented_type_info().expect("typed");
-            let rc = r.get_type_data::<ReflectComponent>(info.type_id()).expect("a reflected component");
-            rc.insert(&mut b.world_mut().entity_mut(id), value.as_partial_reflect(), &r);
-        }
-    }
+    let loaded = {
+        let r = rb.read();
+        let mut server = b.world().resource::<bevy::prelude::AssetServer>().clone();
+        WorldDeserializer { type_registry: &r, load_from_path: &mut server }.deserialize(&mut ron::Deserializer::from_str(&text).unwrap()).expect("the RON loads")
+    };
+    // The plants' parent in the saved world is field A: it maps to field B.
+    let mut map = EntityHashMap::default();
+    map.insert(fa, fb);
+    loaded.write_to_world(b.world_mut(), &mut map).expect("written into the world");
     for _ in 0..3 {
         headless::frame(&mut b);
     }
     let veg_b = headless::field_component::<SandVegetation>(&b).unwrap().field.clone().expect("a bake");
+    let (pa, pb) = (headless::field_component::<SandVegetation>(&a).unwrap().plants.clone(), headless::field_component::<SandVegetation>(&b).unwrap().plants.clone());
+    assert_eq!(pa, pb, "the round-tripped plants differ:\n{text}");
     assert!(*veg_a == *veg_b, "the round-tripped plants bake a different wind field");
     let styles: Vec<PlantStyle> = b.world_mut().query::<&PlantStyle>().iter(b.world()).copied().collect();
     assert_eq!(styles.len(), 2);

@@ -548,7 +548,7 @@ fn clock_follows_time_at_any_frame_rate() {
 
 fn main() {
     let tests: [(&str, fn()); 28] = [
-        ("plants_round_trip_through_reflection", editor::plants_round_trip_through_reflection),
+        ("plants_round_trip_through_a_dynamic_world", editor::plants_round_trip_through_a_dynamic_world),
         ("scatter_and_pick_on_a_moved_field", editor::scatter_and_pick_on_a_moved_field),
         ("embedded_scene_assets_start_fields", fields::embedded_scene_assets_start_fields),
         ("sand_edits_conserve_and_match_cpu", fields::sand_edits_conserve_and_match_cpu),

@@ -133,6 +133,34 @@ pub enum SandFieldEvent {
     },
 }
 
+/// Changes a field's settings live, as a message (see `SandRetune`: wind, grains, laws…;
+/// settings that size or seed the buffers are refused with the reason). Several in one
+/// frame apply in the order sent — the last one stands; the outcome lands in the field's
+/// `SandRetune::result`.
+#[derive(Message, Clone, Debug, PartialEq)]
+pub struct SandRetuneRequest {
+    /// The field; `None`: every field.
+    pub field: Option<Entity>,
+    /// The new settings.
+    pub params: aeolian_model::SandParams,
+}
+
+/// Hands this frame's [`SandRetuneRequest`]s to their fields' `SandRetune`.
+pub(crate) fn queue_retunes(mut requests: MessageReader<SandRetuneRequest>, mut events: MessageWriter<SandFieldEvent>, mut fields: Query<(Entity, &mut crate::plugin::SandRetune)>) {
+    for r in requests.read() {
+        let mut found = false;
+        for (e, mut retune) in &mut fields {
+            if r.field.is_none_or(|f| f == e) {
+                retune.request = Some(r.params.clone());
+                found = true;
+            }
+        }
+        if !found {
+            events.write(SandFieldEvent::EditRefused { field: r.field, reason: "no sand field to retune".into() });
+        }
+    }
+}
+
 /// Per field: conserving moves waiting for the GPU (a frame takes at most
 /// [`MAX_MOVES_PER_BATCH`], none sharing a source cell with another of that frame; the rest
 /// wait for the next frame, in order).

@@ -38,7 +38,7 @@ pub use aeolian_model;
 /// The types a game uses, in one import.
 pub mod prelude {
     pub use crate::plugin::{AeolianPlugin, FieldFrame, Plant, Sand, SandClock, SandFieldTime, SandPacing, SandPassProfile, SandField, SandHeights, SandReadbackRequest, SandRetune, SandSculpt, SandStats, SandStatus, SandSystems, SandTextures, SandVegetation};
-    pub use crate::edits::{SandEdit, SandEditKind, SandFieldEvent};
+    pub use crate::edits::{SandEdit, SandEditKind, SandFieldEvent, SandRetuneRequest};
     pub use crate::query::{SandQuery, SandSample};
     pub use crate::scene_asset::{embedded_scene, SandScene, SandSceneField};
     #[cfg(feature = "render")]

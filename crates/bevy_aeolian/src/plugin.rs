@@ -425,13 +425,18 @@ impl Plugin for AeolianPlugin {
             .register_type::<SandFieldTime>()
             .register_type::<Plant>()
             .register_type::<SandStatus>()
+            // What a saved plant is made of besides `Plant` (its place and its field): Bevy
+            // 0.19 registers these only with its `reflect_auto_register` feature.
+            .register_type::<Transform>()
+            .register_type::<ChildOf>()
             .insert_resource(SandInbox(Mutex::new(rx)))
             .configure_sets(PostUpdate, (SandSystems::Prepare, SandSystems::Bake, SandSystems::Step).chain().after(TransformSystems::Propagate))
             .init_resource::<crate::query::SandQueryFrame>()
             .add_message::<crate::edits::SandEdit>()
             .add_message::<crate::edits::SandFieldEvent>()
+            .add_message::<crate::edits::SandRetuneRequest>()
             .add_systems(PreUpdate, (receive_results, crate::query::update_query_cache).chain().in_set(SandSystems::Readback))
-            .add_systems(PostUpdate, ((start_fields, retune_fields, crate::edits::queue_edits, crate::query::request_query_readbacks).chain().in_set(SandSystems::Prepare), bake_plants.in_set(SandSystems::Bake), drive_clock.in_set(SandSystems::Step)));
+            .add_systems(PostUpdate, ((start_fields, crate::edits::queue_retunes, retune_fields, crate::edits::queue_edits, crate::query::request_query_readbacks).chain().in_set(SandSystems::Prepare), bake_plants.in_set(SandSystems::Bake), drive_clock.in_set(SandSystems::Step)));
         crate::scene_asset::register(app);
         let Some(render_app) = app.get_sub_app_mut(RenderApp) else {
             warn!("bevy_aeolian: no RenderApp (rendering disabled); the GPU simulation will not run");
