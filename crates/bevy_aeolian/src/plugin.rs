@@ -24,6 +24,7 @@ use aeolian_model::vegetation::{self, PlantKind, PlantSpec, WindField};
 use aeolian_model::{ParamError, RunSetup, SandBed, SandParams, Scene, SceneError};
 use bevy::transform::TransformSystems;
 use bevy::core_pipeline::schedule::camera_driver;
+use bevy::ecs::schedule::{InternedScheduleLabel, ScheduleLabel};
 use bevy::math::Affine3A;
 use bevy::prelude::*;
 use bevy::render::renderer::{RenderAdapterInfo, RenderContext, RenderDevice, RenderGraph, RenderGraphSystems, RenderQueue};
@@ -38,8 +39,31 @@ use std::path::Path;
 use std::sync::mpsc::{channel, Receiver, Sender};
 use std::sync::{Arc, Mutex};
 
-/// Adds the GPU sand simulation. Spawn an entity with a [`SandField`] to start one.
+/// Adds the GPU sand simulation. Spawn an entity with a [`SandField`] to start one. Its
+/// main-world systems run in `PreUpdate` ([`SandSystems::Readback`]) and `PostUpdate` (the
+/// rest); [`AeolianPlugin::in_schedules`] puts them elsewhere.
 pub struct AeolianPlugin;
+
+impl AeolianPlugin {
+    /// The plugin with [`SandSystems::Readback`] in `readback` and `Prepare` → `Bake` →
+    /// `Step` in `step` — each a schedule that runs once per frame in the main world, `step`
+    /// after transform propagation (e.g. `First` and `Last`, or a game's own schedules).
+    pub fn in_schedules(readback: impl ScheduleLabel, step: impl ScheduleLabel) -> AeolianScheduledPlugin {
+        AeolianScheduledPlugin { readback: readback.intern(), step: step.intern() }
+    }
+}
+
+/// [`AeolianPlugin`] in schedules of the game's choice ([`AeolianPlugin::in_schedules`]).
+pub struct AeolianScheduledPlugin {
+    readback: InternedScheduleLabel,
+    step: InternedScheduleLabel,
+}
+
+impl Plugin for AeolianScheduledPlugin {
+    fn build(&self, app: &mut App) {
+        build_plugin(app, self.readback, self.step);
+    }
+}
 
 /// A sand field to simulate: parameters plus its initial bed, on an entity whose `Transform`
 /// places it in the world ([`FieldFrame`]). Inserting or changing the component (re)starts
@@ -418,6 +442,12 @@ pub enum SandSystems {
 
 impl Plugin for AeolianPlugin {
     fn build(&self, app: &mut App) {
+        build_plugin(app, PreUpdate.intern(), PostUpdate.intern());
+    }
+}
+
+fn build_plugin(app: &mut App, readback: InternedScheduleLabel, step: InternedScheduleLabel) {
+    {
         let (tx, rx) = channel();
         app.init_resource::<SandClock>()
             .init_resource::<Time<Sand>>()
@@ -430,14 +460,15 @@ impl Plugin for AeolianPlugin {
             .register_type::<Transform>()
             .register_type::<ChildOf>()
             .insert_resource(SandInbox(Mutex::new(rx)))
-            .configure_sets(PostUpdate, (SandSystems::Prepare, SandSystems::Bake, SandSystems::Step).chain().after(TransformSystems::Propagate))
+            .configure_sets(step, (SandSystems::Prepare, SandSystems::Bake, SandSystems::Step).chain())
+            .configure_sets(PostUpdate, SandSystems::Prepare.after(TransformSystems::Propagate))
             .init_resource::<crate::query::SandQueryFrame>()
             .add_message::<crate::edits::SandEdit>()
             .add_message::<crate::edits::SandFieldEvent>()
             .add_message::<crate::edits::SandRetuneRequest>()
-            .add_systems(PreUpdate, (receive_results, crate::query::update_query_cache).chain().in_set(SandSystems::Readback))
-            .add_systems(PostUpdate, ((start_fields, crate::edits::queue_retunes, retune_fields, crate::edits::queue_edits, crate::query::request_query_readbacks).chain().in_set(SandSystems::Prepare), bake_plants.in_set(SandSystems::Bake), drive_clock.in_set(SandSystems::Step)));
-        crate::scene_asset::register(app);
+            .add_systems(readback, (receive_results, crate::query::update_query_cache).chain().in_set(SandSystems::Readback))
+            .add_systems(step, ((start_fields, crate::edits::queue_retunes, retune_fields, crate::edits::queue_edits, crate::query::request_query_readbacks).chain().in_set(SandSystems::Prepare), bake_plants.in_set(SandSystems::Bake), drive_clock.in_set(SandSystems::Step)));
+        crate::scene_asset::register(app, step);
         let Some(render_app) = app.get_sub_app_mut(RenderApp) else {
             warn!("bevy_aeolian: no RenderApp (rendering disabled); the GPU simulation will not run");
             return;
@@ -887,5 +918,19 @@ mod tests {
         ));
         app.update();
         assert_eq!(app.world().resource::<Order>().0, ["readback", "after readback", "update", "prepare", "between", "bake", "step"]);
+    }
+
+    /// In schedules of the game's choice: the readback in `First`, the step after the game's
+    /// `PostUpdate`, in `Last`.
+    #[test]
+    fn sand_systems_run_in_the_schedules_asked_for() {
+        let mut app = App::new();
+        app.add_plugins((MinimalPlugins, AeolianPlugin::in_schedules(First, Last))).init_resource::<Order>();
+        app.add_systems(First, probe("readback").in_set(SandSystems::Readback));
+        app.add_systems(PreUpdate, probe("preupdate"));
+        app.add_systems(PostUpdate, probe("postupdate"));
+        app.add_systems(Last, (probe("step").in_set(SandSystems::Step), probe("prepare").in_set(SandSystems::Prepare), probe("bake").in_set(SandSystems::Bake)));
+        app.update();
+        assert_eq!(app.world().resource::<Order>().0, ["readback", "preupdate", "postupdate", "prepare", "bake", "step"]);
     }
 }

@@ -86,11 +86,11 @@ pub fn embedded_scene(name: &str) -> String {
 
 /// Registers the scene loader and embeds the demo scenes (added by `AeolianPlugin` when the
 /// app has an `AssetPlugin`).
-pub(crate) fn register(app: &mut App) {
+pub(crate) fn register(app: &mut App, step: bevy::ecs::schedule::InternedScheduleLabel) {
     if !app.world().contains_resource::<AssetServer>() {
         return;
     }
-    app.init_asset::<SandScene>().init_asset_loader::<SandSceneLoader>().add_systems(PostUpdate, start_scene_fields.before(crate::plugin::SandSystems::Prepare));
+    app.init_asset::<SandScene>().init_asset_loader::<SandSceneLoader>().add_systems(step, start_scene_fields.before(crate::plugin::SandSystems::Prepare));
     if let Some(registry) = app.world().get_resource::<EmbeddedAssetRegistry>() {
         for (name, bytes) in EMBEDDED_SCENES {
             registry.insert_asset(PathBuf::new(), &Path::new("bevy_aeolian/scenes").join(name), bytes);
