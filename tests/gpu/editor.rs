@@ -20,10 +20,9 @@ fn start(app: &mut App, p: SandParams, bed: SandBed) {
     assert!(matches!(status, SandStatus::Running { .. }), "{status:?}");
 }
 
-/// A camera, a known 5 cm bump: the cursor over the bump's top maps, through the editor's
-/// placement path (cursor → ray → displaced surface → plant), to a plant standing on the top,
-/// not on the flat mesh below.
-pub fn placement_lands_on_the_displaced_bump() {
+/// A still 64 × 64 field of 1 cm cells, 4 mm of sand with a 5 cm bump over cells
+/// 20..30 × 28..36 (its top at (0.25, 0.054, 0.32) m).
+fn bump_field() -> (SandParams, SandBed) {
     let (w, h, cell) = (64u32, 64u32, 0.01f64);
     let p = SandParams { width: w, height: h, cell_size_m: cell, friction_velocity_m_s: 0.0, max_particles: 16, ..Default::default() };
     let q = p.advanced.sand_quantum_m;
@@ -33,6 +32,14 @@ pub fn placement_lands_on_the_displaced_bump() {
             bed.sand_q[(j * w + i) as usize] += (0.05 / q) as i32;
         }
     }
+    (p, bed)
+}
+
+/// A camera, a known 5 cm bump: the cursor over the bump's top maps, through the editor's
+/// placement path (cursor → ray → displaced surface → plant), to a plant standing on the top,
+/// not on the flat mesh below.
+pub fn placement_lands_on_the_displaced_bump() {
+    let (p, bed) = bump_field();
     let mut app = editor_app();
     start(&mut app, p, bed);
     let target = headless::image_target(&mut app, UVec2::new(320, 240));
@@ -269,15 +276,7 @@ pub fn live_retune_keeps_the_field() {
 /// plants as children too, no two stems closer than their breadth and none on the first
 /// plant, each undoable.
 pub fn scatter_and_pick_on_a_moved_field() {
-    let (w, h, cell) = (64u32, 64u32, 0.01f64);
-    let p = SandParams { width: w, height: h, cell_size_m: cell, friction_velocity_m_s: 0.0, max_particles: 16, ..Default::default() };
-    let q = p.advanced.sand_quantum_m;
-    let mut bed = SandBed::uniform(w, h, (0.004 / q) as i32);
-    for j in 28..36 {
-        for i in 20..30 {
-            bed.sand_q[(j * w + i) as usize] += (0.05 / q) as i32;
-        }
-    }
+    let (p, bed) = bump_field();
     let mut app = editor_app();
     let at = Transform::from_xyz(4.0, 1.0, -2.0).with_rotation(Quat::from_rotation_y(0.6)).with_scale(Vec3::splat(1.5));
     let field = SandField { params: p, initial_bed: bed };

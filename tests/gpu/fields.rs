@@ -174,6 +174,15 @@ pub fn sand_query_matches_the_bed() {
     // Outside the footprint: nothing.
     assert!(sample(&mut app, frame.to_world(Vec3::new(-0.05, 0.0, 0.2))).is_none());
     assert!(sample(&mut app, frame.to_world(Vec3::new(0.2, 0.0, 0.41))).is_none());
+    // The field moves with its child plant: no re-bake, and the query follows it.
+    let baked = app.world().get::<bevy_aeolian::plugin::SandVegetation>(e).unwrap().generation;
+    let h0 = sample(&mut app, frame.to_world(Vec3::new(0.3, 0.0, 0.3))).unwrap().surface.y;
+    app.world_mut().get_mut::<Transform>(e).unwrap().translation.y += 2.0;
+    headless::frame(&mut app);
+    headless::frame(&mut app);
+    assert_eq!(app.world().get::<bevy_aeolian::plugin::SandVegetation>(e).unwrap().generation, baked, "moving a field with only child plants re-baked it");
+    let h1 = sample(&mut app, frame.to_world(Vec3::new(0.3, 0.0, 0.3)) + Vec3::Y * 2.0).unwrap().surface.y;
+    assert!((h1 - h0 - 2.0).abs() < 1e-4, "the surface moved {} with the field, not 2 m", h1 - h0);
 }
 
 #[derive(bevy::prelude::Resource, Default)]

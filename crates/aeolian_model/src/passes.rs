@@ -204,6 +204,14 @@ pub fn surface_bilinear(k: &KernelParams, bed: &SandBed, x: f32, y: f32) -> f32 
 /// the grain actually lands on (impact normal, downslope roll), from the same four cells.
 #[inline]
 pub fn surface_grad(k: &KernelParams, bed: &SandBed, x: f32, y: f32) -> (f32, f32, f32) {
+    bilinear_grad(k, x, y, |i| surface_m(k, bed, i))
+}
+
+/// A per-cell value `at(cell)` between cell centres at a horizontal point, and its gradient,
+/// by the bed's edge rule (periodic wrap, or clamped at open edges): the interpolation of
+/// [`surface_grad`], for any cell quantity.
+#[inline(always)]
+pub fn bilinear_grad(k: &KernelParams, x: f32, y: f32, at: impl Fn(usize) -> f32) -> (f32, f32, f32) {
     let fx = x * k.inv_cell_size - 0.5;
     let fy = y * k.inv_cell_size - 0.5;
     let (ix, iy) = (kernel::floor(fx), kernel::floor(fy));
@@ -215,8 +223,8 @@ pub fn surface_grad(k: &KernelParams, bed: &SandBed, x: f32, y: f32) -> (f32, f3
     let x1 = edge_index(k, ix + 1, w);
     let y1 = edge_index(k, iy + 1, h);
     let (r0, r1) = ((y0 * w) as usize, (y1 * w) as usize);
-    let (z00, z10) = (surface_m(k, bed, r0 + x0 as usize), surface_m(k, bed, r0 + x1 as usize));
-    let (z01, z11) = (surface_m(k, bed, r1 + x0 as usize), surface_m(k, bed, r1 + x1 as usize));
+    let (z00, z10) = (at(r0 + x0 as usize), at(r0 + x1 as usize));
+    let (z01, z11) = (at(r1 + x0 as usize), at(r1 + x1 as usize));
     let a = z00 + tx * (z10 - z00);
     let b = z01 + tx * (z11 - z01);
     let gx = ((z10 - z00) + ty * ((z11 - z01) - (z10 - z00))) * k.inv_cell_size;

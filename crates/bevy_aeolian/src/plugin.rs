@@ -602,8 +602,8 @@ pub fn assign_plants<'a>(
     out
 }
 
-/// Re-bakes a field's wind when one of its plants was added, changed, moved or removed,
-/// the field restarted or moved, or its settings changed live.
+/// Re-bakes a field's wind when one of its plants was added, changed, moved or removed
+/// (in field coordinates), the field restarted, or its settings changed live.
 #[allow(clippy::type_complexity)]
 fn bake_plants(
     mut fields: Query<(Entity, Ref<SandField>, Ref<GlobalTransform>, &SandStatus, &SandRetune, &mut SandVegetation, &mut SandControl)>,
@@ -613,11 +613,13 @@ fn bake_plants(
     mut seen_retune: Local<HashMap<Entity, u32>>,
 ) {
     let any_removed = removed.read().count() > 0;
-    let plants_changed = any_removed || !changed.is_empty();
+    // A field that moved re-bakes only if that changed which plants are its or where they
+    // stand in it (free plants); its children move with it.
+    let plants_changed = any_removed || !changed.is_empty() || fields.iter().any(|f| f.2.is_changed());
     let mut restarted = Vec::new();
-    for (e, field, at, _, retune, _, _) in &fields {
+    for (e, field, _, _, retune, _, _) in &fields {
         let retuned = seen_retune.insert(e, retune.generation) != Some(retune.generation);
-        if field.is_changed() || retuned || at.is_changed() {
+        if field.is_changed() || retuned {
             restarted.push(e);
         }
     }

@@ -96,7 +96,7 @@ impl SandQuery<'_, '_> {
         let (x, y) = (local.x, local.z);
         let (zs, gx, gy) = passes::surface_grad(k, bed, x, y);
         let normal = Dir3::new(frame.direction_to_world(Vec3::new(-gx, 1.0, -gy))).ok()?;
-        let depth = sand_bilinear(k, bed, x, y) * k.quantum_m;
+        let depth = passes::bilinear_grad(k, x, y, |i| bed.sand_q[i] as f32).0 * k.quantum_m;
         let scale = frame.direction_to_world(Vec3::X).length();
         let i = passes::cell_of(k, [x, y, 0.0]);
         let env = passes::env_of(k, bed, veg.field.as_deref(), i).at(kernel::feedback_at(k, x, y));
@@ -132,22 +132,6 @@ impl SandQuery<'_, '_> {
     pub fn wind_at(&self, world: Vec3) -> Option<Vec3> {
         self.sample(world).map(|s| s.wind)
     }
-}
-
-/// Sand depth (quanta) between cell centres, by the rule of `passes::surface_grad`.
-fn sand_bilinear(k: &kernel::KernelParams, bed: &SandBed, x: f32, y: f32) -> f32 {
-    let fx = x * k.inv_cell_size - 0.5;
-    let fy = y * k.inv_cell_size - 0.5;
-    let (ix, iy) = (kernel::floor(fx), kernel::floor(fy));
-    let (tx, ty) = (fx - ix, fy - iy);
-    let (w, h) = (k.width as i32, k.height as i32);
-    let (ix, iy) = (ix as i32, iy as i32);
-    let (x0, x1) = (passes::edge_index(k, ix, w), passes::edge_index(k, ix + 1, w));
-    let (y0, y1) = (passes::edge_index(k, iy, h), passes::edge_index(k, iy + 1, h));
-    let s = |cx: i32, cy: i32| bed.sand_q[(cy * w + cx) as usize] as f32;
-    let a = s(x0, y0) + tx * (s(x1, y0) - s(x0, y0));
-    let b = s(x0, y1) + tx * (s(x1, y1) - s(x0, y1));
-    a + ty * (b - a)
 }
 
 /// Keeps each field's [`SandQueryCache`] on the latest bed: the initial bed when the field
