@@ -101,19 +101,22 @@ pub fn sand_query_matches_the_bed() {
     headless::run_steps(&mut app, 400, |_| {}).unwrap();
     app.world_mut().resource_mut::<bevy_aeolian::plugin::SandClock>().remaining_steps = None;
     let mut worst = 0;
+    let pt = frame.to_world(Vec3::new(0.2, 0.0, 0.2));
     for n in 0..10 {
-        assert!(sample(&mut app, frame.to_world(Vec3::new(0.2, 0.0, 0.2))).is_some());
-        headless::frame(&mut app);
+        let s = sample(&mut app, pt).expect("a point of the field");
         let steps = app.world().get::<bevy_aeolian::plugin::SandFieldTime>(e).unwrap().steps;
-        let copy = app.world().get::<SandQueryCache>(e).unwrap().step;
         // The first query of a field nobody asked about answers from its last copy (its
-        // `step` says how old) and starts the readbacks; from the third frame on, fresh.
-        if n >= 2 {
-            worst = worst.max(steps - copy);
+        // `step` says how old) and starts the readbacks (a whole-bed copy first, since none
+        // was taken since the start): two frames later the answers are fresh.
+        if n >= 3 {
+            worst = worst.max(steps - s.step);
         }
+        headless::frame(&mut app);
     }
-    println!("    copy at most {worst} steps ({:.1} frames) behind while running", worst as f64 / substeps as f64);
-    assert!(worst <= 2 * substeps as u64, "the bed copy is {worst} steps old");
+    let cache = app.world().get::<SandQueryCache>(e).unwrap();
+    println!("    answers at most {worst} steps ({:.1} frames) old while running; {} cells read back per frame (of {})", worst as f64 / substeps as f64, cache.point_cells_read, w * h);
+    assert!(worst <= 2 * substeps as u64, "the answer is {worst} steps old");
+    assert!(cache.point_cells_read > 0 && cache.point_cells_read <= 5, "a point query should read back its few cells, read {}", cache.point_cells_read);
     // Paused: the copy equals the bed.
     app.world_mut().resource_mut::<bevy_aeolian::plugin::SandClock>().remaining_steps = Some(0);
     for _ in 0..3 {

@@ -211,7 +211,7 @@ pub fn surface_grad(k: &KernelParams, bed: &SandBed, x: f32, y: f32) -> (f32, f3
 /// by the bed's edge rule (periodic wrap, or clamped at open edges): the interpolation of
 /// [`surface_grad`], for any cell quantity.
 #[inline(always)]
-pub fn bilinear_grad(k: &KernelParams, x: f32, y: f32, at: impl Fn(usize) -> f32) -> (f32, f32, f32) {
+pub fn bilinear_grad(k: &KernelParams, x: f32, y: f32, mut at: impl FnMut(usize) -> f32) -> (f32, f32, f32) {
     let fx = x * k.inv_cell_size - 0.5;
     let fy = y * k.inv_cell_size - 0.5;
     let (ix, iy) = (kernel::floor(fx), kernel::floor(fy));

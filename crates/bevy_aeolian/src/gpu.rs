@@ -102,6 +102,9 @@ pub fn dispatch_size(threads: u32) -> (u32, u32) {
     (groups.min(65535), groups.div_ceil(65535))
 }
 
+/// Most single cells one point readback copies ([`GpuSandEngine::record_point_readback`]).
+pub const MAX_POINT_CELLS: usize = 1024;
+
 /// State of a staging buffer used for readback.
 const IDLE: u8 = 0;
 const COPIED: u8 = 1;
@@ -227,6 +230,10 @@ pub struct GpuSandEngine {
     pub stats_copy_tiles: usize,
     /// Readback of the bed.
     pub sand_staging: Staging,
+    /// Readback of single cells of the bed (queries, [`MAX_POINT_CELLS`] at most).
+    pub point_staging: Staging,
+    /// The cells the point copy in flight holds, in staging order.
+    pub point_cells: Vec<u32>,
     /// Steps recorded so far (the CPU mirror of the GPU step word).
     pub steps_recorded: u64,
     /// Grains in flight in the last stats read back (see [`Self::saltation_needed`]).
@@ -346,6 +353,8 @@ impl GpuSandEngine {
             stats_staging: Staging::new(device, "aeolian stats staging", ((STATS_READBACK_WORDS + FEEDBACK_BINS * FB_MAX_TILES) * 4) as u64),
             stats_copy_tiles: 1,
             sand_staging: Staging::new(device, "aeolian sand staging", n * 4),
+            point_staging: Staging::new(device, "aeolian point staging", (MAX_POINT_CELLS * 4) as u64),
+            point_cells: Vec::new(),
             setup,
             sand,
             bedrock,
@@ -709,6 +718,31 @@ impl GpuSandEngine {
         }
     }
 
+    /// Copies single cells of the bed (at most [`MAX_POINT_CELLS`], each 4 bytes, one copy
+    /// command per run of neighbouring cells) into the point staging buffer, if it is idle.
+    pub fn record_point_readback(&mut self, encoder: &mut CommandEncoder, cells: &[u32]) {
+        let n = self.setup.kernel.cell_count;
+        if cells.is_empty() || !self.point_staging.is_idle() {
+            return;
+        }
+        let mut sorted: Vec<u32> = cells.iter().copied().filter(|&c| c < n).collect();
+        sorted.sort_unstable();
+        sorted.dedup();
+        sorted.truncate(MAX_POINT_CELLS);
+        let mut i = 0;
+        while i < sorted.len() {
+            let mut j = i + 1;
+            while j < sorted.len() && sorted[j] == sorted[j - 1] + 1 {
+                j += 1;
+            }
+            encoder.copy_buffer_to_buffer(&self.sand, sorted[i] as u64 * 4, &self.point_staging.buffer, i as u64 * 4, (j - i) as u64 * 4);
+            i = j;
+        }
+        self.point_cells = sorted;
+        self.point_staging.state.store(COPIED, Ordering::Release);
+        self.point_staging.step = self.steps_recorded;
+    }
+
     /// Whether this frame must run the saltation passes: while some cell can entrain, and while
     /// grains are in flight (a live retune can drop the wind under the threshold with grains
     /// in the air; they must still land). A field that never moves sand dispatches none.
@@ -725,6 +759,7 @@ impl GpuSandEngine {
     pub fn request_maps(&self) {
         self.stats_staging.request_map();
         self.sand_staging.request_map();
+        self.point_staging.request_map();
         if let Some(p) = self.profiler.as_ref() {
             p.staging.request_map();
         }

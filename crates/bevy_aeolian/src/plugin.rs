@@ -71,7 +71,7 @@ impl Plugin for AeolianScheduledPlugin {
 /// field's status, stats, readbacks, sculpt queue and vegetation are components on the
 /// same entity, added with it.
 #[derive(Component, Clone, Debug)]
-#[require(Transform, Visibility, SandStatus, SandStats, SandHeights, SandReadbackRequest, SandTextures, SandVegetation, SandSculpt, SandRetune, SandPassProfile, SandFieldTime, SandControl, crate::query::SandQueryCache, crate::edits::SandEditQueue)]
+#[require(Transform, Visibility, SandStatus, SandStats, SandHeights, SandReadbackRequest, SandTextures, SandVegetation, SandSculpt, SandRetune, SandPassProfile, SandFieldTime, SandControl, SandPointHeights, crate::query::SandQueryCache, crate::edits::SandEditQueue)]
 pub struct SandField {
     /// Settings of the simulation (grid, grains, wind, time step, modes).
     pub params: SandParams,
@@ -270,6 +270,22 @@ pub struct SandHeights {
 pub struct SandReadbackRequest {
     /// Ask for a readback of the bed.
     pub heights: bool,
+    /// Single cells to read back on the next frame (what queries asked for; at most
+    /// `gpu::MAX_POINT_CELLS`), arriving as [`SandPointHeights`].
+    pub cells: Vec<u32>,
+}
+
+/// The latest single-cell readback of a field ([`SandReadbackRequest::cells`]).
+#[derive(Component, Clone, Debug, Default)]
+pub struct SandPointHeights {
+    /// The field generation of the copy.
+    pub generation: u32,
+    /// Steps done when the copy was taken.
+    pub step: u64,
+    /// The cells copied, ascending.
+    pub cells: Vec<u32>,
+    /// Their sand, quanta.
+    pub sand_q: Vec<i32>,
 }
 
 /// GPU data of the running field that materials can bind, as assets: the render field image
@@ -309,6 +325,8 @@ pub struct SandControl {
     pub steps_this_frame: u32,
     /// Copy the bed back this frame.
     pub want_heights: bool,
+    /// Copy these cells back this frame.
+    pub want_cells: Option<Arc<Vec<u32>>>,
     /// Bumped with every bake.
     pub vegetation_generation: u32,
     /// The latest bake.
@@ -384,6 +402,7 @@ enum SandMessage {
     Stats { field: Entity, generation: u32, stats: GpuStats, wind_ratio: Arc<Vec<f32>>, adapter: String },
     PassTimes { field: Entity, generation: u32, supported: bool, times: PassTimes },
     Heights { field: Entity, generation: u32, step: u64, sand_q: Vec<i32> },
+    Points { field: Entity, generation: u32, step: u64, cells: Vec<u32>, sand_q: Vec<i32> },
 }
 
 #[derive(Resource)]
@@ -727,6 +746,7 @@ fn drive_clock(
             ctx.speed = time.speed;
         }
         control.want_heights = req.heights;
+        control.want_cells = (!req.cells.is_empty()).then(|| Arc::new(req.cells.clone()));
         if textures.is_changed() {
             control.textures = (*textures).clone();
         }
@@ -737,14 +757,14 @@ fn drive_clock(
 }
 
 #[allow(clippy::type_complexity)]
-fn receive_results(inbox: Res<SandInbox>, mut fields: Query<(&SandControl, &mut SandStats, &mut SandHeights, &mut SandReadbackRequest, &mut SandPassProfile)>, mut events: MessageWriter<crate::edits::SandFieldEvent>) {
+fn receive_results(inbox: Res<SandInbox>, mut fields: Query<(&SandControl, &mut SandStats, &mut SandHeights, &mut SandReadbackRequest, &mut SandPassProfile, &mut SandPointHeights)>, mut events: MessageWriter<crate::edits::SandFieldEvent>) {
     let rx = inbox.0.lock().unwrap_or_else(|p| p.into_inner());
     while let Ok(msg) = rx.try_recv() {
         let field = match &msg {
-            SandMessage::Stats { field, .. } | SandMessage::Heights { field, .. } | SandMessage::PassTimes { field, .. } => *field,
+            SandMessage::Stats { field, .. } | SandMessage::Heights { field, .. } | SandMessage::PassTimes { field, .. } | SandMessage::Points { field, .. } => *field,
         };
         // A field despawned since its copy was taken: nothing to deliver to.
-        let Ok((control, mut stats, mut heights, mut req, mut profile)) = fields.get_mut(field) else { continue };
+        let Ok((control, mut stats, mut heights, mut req, mut profile, mut points)) = fields.get_mut(field) else { continue };
         match msg {
             SandMessage::Stats { generation, stats: s, wind_ratio, adapter, .. } if generation == control.generation => {
                 stats.stats = s;
@@ -755,6 +775,9 @@ fn receive_results(inbox: Res<SandInbox>, mut fields: Query<(&SandControl, &mut 
                 *heights = SandHeights { generation, step, sand_q };
                 req.heights = false;
                 events.write(crate::edits::SandFieldEvent::HeightsReady { field, step });
+            }
+            SandMessage::Points { generation, step, cells, sand_q, .. } if generation == control.generation => {
+                *points = SandPointHeights { generation, step, cells, sand_q };
             }
             SandMessage::PassTimes { generation, supported, times, .. } if generation == control.generation => {
                 profile.supported = Some(supported);
@@ -821,6 +844,15 @@ fn prepare_engine(field: Entity, state: &mut RenderSandState, control: &SandCont
             let _ = sender.send(SandMessage::Stats { field, generation, stats, wind_ratio: Arc::new(ratio), adapter: adapter.0.name.clone() });
         }
     }
+    if let Some(bytes) = engine.point_staging.take() {
+        let cells = std::mem::take(&mut engine.point_cells);
+        if let Ok(all) = bytemuck::try_cast_slice::<u8, i32>(&bytes) {
+            if all.len() >= cells.len() {
+                let sand_q = all[..cells.len()].to_vec();
+                let _ = sender.send(SandMessage::Points { field, generation, step: engine.point_staging.step, cells, sand_q });
+            }
+        }
+    }
     if let Some(bytes) = engine.sand_staging.take() {
         let cells = engine.setup.kernel.width as usize * engine.setup.kernel.height as usize;
         match bytemuck::try_cast_slice::<u8, i32>(&bytes) {
@@ -882,6 +914,9 @@ fn run_sand_passes(
             }
         }
         engine.record_readback(encoder, control.want_heights);
+        if let Some(cells) = control.want_cells.as_ref() {
+            engine.record_point_readback(encoder, cells);
+        }
     }
 }
 
