@@ -45,12 +45,62 @@ fn falloff(r: f64, radius: f64) -> f64 {
 /// The requested per-cell changes of a stroke, quanta, one entry per touched cell (sorted by
 /// cell). Periodic like the field. Non-finite or negative sizes request nothing.
 pub fn brush_delta(bed: &SandBed, cell_size_m: f64, quantum_m: f64, brush: &Brush) -> Vec<(u32, i32)> {
+    if brush.mode != BrushMode::Smooth {
+        return raise_lower_delta(bed.width, bed.height, cell_size_m, quantum_m, brush);
+    }
+    let (w, h) = (bed.width as i64, bed.height as i64);
+    let Some(weight) = brush_weights(bed.width, bed.height, cell_size_m, quantum_m, brush) else { return Vec::new() };
+    let b = brush;
+    // Flows across the +x and +y edge of every touched cell, from the higher surface to
+    // the lower, a fraction of the difference, at most a quarter of the giver's sand.
+    let strength = b.amount_m.min(1.0);
+    let mut delta = std::collections::BTreeMap::<u32, i64>::new();
+    let idx = |i: i64, j: i64| (j.rem_euclid(h) * w + i.rem_euclid(w)) as usize;
+    for (&c, &f) in &weight {
+        let (i, j) = ((c as i64) % w, (c as i64) / w);
+        for (ni, nj) in [(i + 1, j), (i, j + 1)] {
+            let (a, n) = (c as usize, idx(ni, nj));
+            if a == n {
+                continue;
+            }
+            let diff = bed.surface_q(a) as i64 - bed.surface_q(n) as i64;
+            let (giver, taker) = if diff > 0 { (a, n) } else { (n, a) };
+            let flow = ((diff.abs() as f64) * 0.25 * strength * f).floor() as i64;
+            let flow = flow.min(bed.sand_q[giver] as i64 / 4);
+            if flow > 0 {
+                *delta.entry(giver as u32).or_default() -= flow;
+                *delta.entry(taker as u32).or_default() += flow;
+            }
+        }
+    }
+    delta.into_iter().filter(|&(_, d)| d != 0).map(|(c, d)| (c, d as i32)).collect()
+}
+
+/// The requested changes of a raise or lower stroke on a `width` × `height` grid (no bed
+/// needed: only smoothing reads the surface); nothing for a smooth brush.
+pub fn raise_lower_delta(width: u32, height: u32, cell_size_m: f64, quantum_m: f64, brush: &Brush) -> Vec<(u32, i32)> {
+    let b = brush;
+    let Some(weight) = brush_weights(width, height, cell_size_m, quantum_m, brush) else { return Vec::new() };
+    let sign = match b.mode {
+        BrushMode::Raise => 1,
+        BrushMode::Lower => -1,
+        BrushMode::Smooth => return Vec::new(),
+    };
+    weight
+        .into_iter()
+        .map(|(c, f)| (c, sign * (b.amount_m * f / quantum_m).round().min(i32::MAX as f64 / 2.0) as i32))
+        .filter(|&(_, d)| d != 0)
+        .collect()
+}
+
+/// The cells a brush touches with their falloff weight, periodic; None for bad sizes.
+fn brush_weights(width: u32, height: u32, cell_size_m: f64, quantum_m: f64, brush: &Brush) -> Option<std::collections::BTreeMap<u32, f64>> {
     let b = brush;
     let ok = [b.center_m.0, b.center_m.1, b.radius_m, b.amount_m].iter().all(|v| v.is_finite()) && b.radius_m > 0.0 && b.amount_m > 0.0 && cell_size_m > 0.0 && quantum_m > 0.0;
     if !ok {
-        return Vec::new();
+        return None;
     }
-    let (w, h) = (bed.width as i64, bed.height as i64);
+    let (w, h) = (width as i64, height as i64);
     let reach = (b.radius_m / cell_size_m).ceil() as i64 + 1;
     let reach_x = reach.min(w / 2);
     let reach_y = reach.min(h / 2);
@@ -68,41 +118,7 @@ pub fn brush_delta(bed: &SandBed, cell_size_m: f64, quantum_m: f64, brush: &Brus
             }
         }
     }
-    match b.mode {
-        BrushMode::Raise | BrushMode::Lower => {
-            let sign = if b.mode == BrushMode::Raise { 1 } else { -1 };
-            weight
-                .into_iter()
-                .map(|(c, f)| (c, sign * (b.amount_m * f / quantum_m).round().min(i32::MAX as f64 / 2.0) as i32))
-                .filter(|&(_, d)| d != 0)
-                .collect()
-        }
-        BrushMode::Smooth => {
-            // Flows across the +x and +y edge of every touched cell, from the higher surface to
-            // the lower, a fraction of the difference, at most a quarter of the giver's sand.
-            let strength = b.amount_m.min(1.0);
-            let mut delta = std::collections::BTreeMap::<u32, i64>::new();
-            let idx = |i: i64, j: i64| (j.rem_euclid(h) * w + i.rem_euclid(w)) as usize;
-            for (&c, &f) in &weight {
-                let (i, j) = ((c as i64) % w, (c as i64) / w);
-                for (ni, nj) in [(i + 1, j), (i, j + 1)] {
-                    let (a, n) = (c as usize, idx(ni, nj));
-                    if a == n {
-                        continue;
-                    }
-                    let diff = bed.surface_q(a) as i64 - bed.surface_q(n) as i64;
-                    let (giver, taker) = if diff > 0 { (a, n) } else { (n, a) };
-                    let flow = ((diff.abs() as f64) * 0.25 * strength * f).floor() as i64;
-                    let flow = flow.min(bed.sand_q[giver] as i64 / 4);
-                    if flow > 0 {
-                        *delta.entry(giver as u32).or_default() -= flow;
-                        *delta.entry(taker as u32).or_default() += flow;
-                    }
-                }
-            }
-            delta.into_iter().filter(|&(_, d)| d != 0).map(|(c, d)| (c, d as i32)).collect()
-        }
-    }
+    Some(weight)
 }
 
 /// Merges requested changes (several strokes in one frame) into one entry per cell.

@@ -6,7 +6,7 @@
 
 use crate::plugin::{FieldFrame, SandField, SandSculpt, SandStatus};
 use aeolian_model::edit::{self, moves_overlap, EditGrid, SandMove, MAX_MOVES_PER_BATCH};
-use aeolian_model::sculpt::{brush_delta, Brush, BrushMode};
+use aeolian_model::sculpt::{raise_lower_delta, Brush, BrushMode};
 use aeolian_model::ParamError;
 use bevy::prelude::*;
 
@@ -233,10 +233,9 @@ pub(crate) fn queue_edits(
             SandEditKind::Track { from, to, half_width_m, depth_m } if ok(&[half_width_m, depth_m]) => queue.pending.push_back(edit::track(&grid, to_field(from), to_field(to), size(half_width_m), size(depth_m))),
             SandEditKind::Add { center, radius_m, depth_m } | SandEditKind::Remove { center, radius_m, depth_m } if ok(&[radius_m, depth_m]) => {
                 let mode = if matches!(e.kind, SandEditKind::Add { .. }) { BrushMode::Raise } else { BrushMode::Lower };
-                // The brush needs no bed for raise and lower (only smoothing reads it).
-                let flat = aeolian_model::SandBed::uniform(field.params.width, field.params.height, 0);
                 let brush = Brush { mode, center_m: to_field(center), radius_m: size(radius_m), amount_m: size(depth_m) };
-                sculpt.pending.extend(brush_delta(&flat, field.params.cell_size_m, field.params.advanced.sand_quantum_m, &brush));
+                let p = &field.params;
+                sculpt.pending.extend(raise_lower_delta(p.width, p.height, p.cell_size_m, p.advanced.sand_quantum_m, &brush));
             }
             _ => refused(&mut events),
         }
