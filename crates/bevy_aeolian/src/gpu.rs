@@ -56,6 +56,9 @@ pub fn check_limits(limits: &WgpuLimits, k: &KernelParams) -> Result<(), aeolian
 
 /// Workgroup size of every 1-D pass (`WG` in the shader).
 const WG: u32 = 64;
+/// Words of the pending-ejecta buffer per cell: count, impact x and y sums, and room for the
+/// pending-cell masks (G groups × ⌈⌈cells / G⌉ / 32⌉ words < 2 × cells for any G ≤ cells).
+const EJECTA_WORDS_PER_CELL: usize = 5;
 /// Layout of the stats buffer (u32 words; `S_*` in the shader): the lo/hi counters, step,
 /// dirty flag, then the wind feedback's launch gate, bed shear velocity (f32 bits), per-bin
 /// drag sums (i64 lo/hi), smoothed stresses and wind ratios (f32 bits).
@@ -191,7 +194,7 @@ pub struct GpuSandEngine {
     pub stats: Buffer,
     collapse_args: Buffer,
     /// Active lists (two of slots in flight, one of resting slots), their lengths, and the
-    /// indirect dispatch size of advance and deposit (see `size_advance` in the shader).
+    /// indirect dispatch sizes of advance and deposit (see `size_advance` in the shader).
     lists: Buffer,
     list_counts: Buffer,
     list_args: Buffer,
@@ -286,12 +289,12 @@ impl GpuSandEngine {
             stats_init[FB_FACTOR + t] = 1.0f32.to_bits();
         }
         let stats = init("aeolian stats", bytemuck::cast_slice(&stats_init), storage);
-        let ejecta = init("aeolian pending ejecta", bytemuck::cast_slice(&vec![0u32; 3 * n as usize]), BufferUsages::STORAGE);
+        let ejecta = init("aeolian pending ejecta", bytemuck::cast_slice(&vec![0u32; EJECTA_WORDS_PER_CELL * n as usize]), BufferUsages::STORAGE | BufferUsages::COPY_DST);
         let delta = device.create_buffer(&BufferDescriptor { label: Some("aeolian collapse delta"), size: n * 4, usage: BufferUsages::STORAGE, mapped_at_creation: false });
         let collapse_args = init("aeolian collapse args", bytemuck::cast_slice(&[0u32, 1, 1]), BufferUsages::STORAGE | BufferUsages::INDIRECT);
         let lists = device.create_buffer(&BufferDescriptor { label: Some("aeolian active lists"), size: 3 * cap * 4, usage: BufferUsages::STORAGE, mapped_at_creation: false });
         let list_counts = init("aeolian list counts", bytemuck::cast_slice(&[0u32; 5]), BufferUsages::STORAGE);
-        let list_args = init("aeolian advance args", bytemuck::cast_slice(&[0u32, 1, 1]), BufferUsages::STORAGE | BufferUsages::INDIRECT);
+        let list_args = init("aeolian advance and deposit args", bytemuck::cast_slice(&[0u32, 1, 1, 0, 1, 1]), BufferUsages::STORAGE | BufferUsages::INDIRECT);
 
         let field_texture = device.create_texture(&TextureDescriptor {
             label: Some("aeolian render field"),
@@ -459,6 +462,13 @@ impl GpuSandEngine {
     /// plugin checks) without touching the bed, the grains or the counters. Vegetation must be
     /// set again afterwards ([`Self::set_vegetation`]).
     pub fn retune(&mut self, device: &RenderDevice, queue: &RenderQueue, setup: RunSetup) {
+        if setup.kernel.group_count != self.setup.kernel.group_count {
+            // The pending-cell masks are laid out by group: mark every cell pending once, so
+            // ejecta asked for under the old grouping still launch (cells asking for none
+            // are skipped).
+            let n = self.setup.kernel.cell_count as usize;
+            queue.write_buffer(&self.ejecta, (3 * n * 4) as u64, bytemuck::cast_slice(&vec![u32::MAX; (EJECTA_WORDS_PER_CELL - 3) * n]));
+        }
         self.setup = setup;
         queue.write_buffer(&self.kernel_buf, 0, bytemuck::bytes_of(&self.setup.kernel));
         self.pipelines = self.shader.pipelines(device, Modes::of(&self.setup.kernel));
@@ -559,7 +569,7 @@ impl GpuSandEngine {
             }
             StepPass::Deposit => {
                 pass.set_pipeline(&pipelines.deposit);
-                pass.dispatch_workgroups_indirect(list_args, 0);
+                pass.dispatch_workgroups_indirect(list_args, 12);
             }
             StepPass::Collapse => {
                 for _ in 0..setup.params.advanced.collapse_iterations {

@@ -121,7 +121,10 @@ const WG: u32 = 64u;
 @group(0) @binding(9) var<storage, read> plant_of_cell: array<i32>;
 @group(0) @binding(10) var<storage, read> plants: array<Plant>;
 // Ejecta asked for by impacts, per cell (literature splash); launched and cleared by entrain.
-// Ejecta asked for per cell, then their impact points' x and y sums (3 × cell_count words).
+// Ejecta asked for per cell, then their impact points' x and y sums (3 × cell_count words),
+// then the pending-cell masks (ejecta_mask_word): per entrainment group one bit per owned
+// cell, set by the impact that first asks for ejecta there, so entrain visits only those
+// cells instead of walking every cell of its group each step.
 @group(0) @binding(11) var<storage, read_write> ejecta: array<atomic<u32>>;
 // write_heights only: x = relaxation weight of the reference surface for this write
 // (1 − exp(−elapsed / τ)), and the reference surface itself (m).
@@ -565,6 +568,21 @@ fn directed_velocity(speed: f32, alpha: f32, delta_az: f32) -> vec3<f32> {
 var<private> g_slot: u32;
 var<private> g_attempts: u32;
 
+// The pending-cell masks: group g owns cells g + i·G (i < ⌈cells / G⌉), one bit per i, in
+// ⌈⌈cells / G⌉ / 32⌉ words after the three per-cell arrays. Visiting the set bits in
+// ascending order is the order of the CPU twin's walk over the group's cells, so launches
+// are the same (a cell whose bit is set but asks for nothing is skipped as before).
+fn ejecta_mask_words() -> u32 {
+    let per_group = (k.cell_count + k.group_count - 1u) / k.group_count;
+    return (per_group + 31u) / 32u;
+}
+
+fn mark_ejecta_cell(cell: u32) {
+    let g = cell % k.group_count;
+    let i = cell / k.group_count;
+    atomicOr(&ejecta[3u * k.cell_count + g * ejecta_mask_words() + (i >> 5u)], 1u << (i & 31u));
+}
+
 // passes::ejecta_velocity
 fn ejecta_velocity(r_speed: f32, r_angle: f32, r_azimuth: f32) -> vec3<f32> {
     let speed = min(-k.ejecta_speed_mean * log(r_speed), k.ejecta_speed_max);
@@ -726,8 +744,15 @@ fn entrain_group(g: u32) {
     g_slot = 0u;
     g_attempts = 0u;
     if (eject) {
-        for (var i = 0u; i < ncells; i += 1u) {
+      let nw = ejecta_mask_words();
+      for (var w = 0u; w < nw; w += 1u) {
+        var bits = atomicExchange(&ejecta[3u * k.cell_count + g * nw + w], 0u);
+        loop {
+            if (bits == 0u) { break; }
+            let i = w * 32u + countTrailingZeros(bits);
+            bits &= bits - 1u;
             let cell = g + i * gc;
+            if (i >= ncells) { continue; }
             let want = atomicLoad(&ejecta[cell]);
             if (want == 0u) { continue; }
             let nc = k.cell_count;
@@ -746,6 +771,7 @@ fn entrain_group(g: u32) {
             // Per cell in 64 bits: a full pool can drop more than a u32 workgroup sum holds.
             add64(C_EJECTA_DROPPED, want - done);
         }
+      }
     }
     // passes::entrain_group: grain j goes to group (j + offset) mod G, the offset drawn per step.
     if (inflow > 0u) {
@@ -816,7 +842,8 @@ fn append_active(s: u32) {
     lists[cur * k.capacity + idx] = s;
 }
 
-@group(1) @binding(1) var<storage, read_write> list_args: array<u32, 3>;
+// Indirect arguments: advance's workgroups (0..3), deposit's (3..6).
+@group(1) @binding(1) var<storage, read_write> list_args: array<u32, 6>;
 
 @compute @workgroup_size(1)
 fn size_advance() {
@@ -826,6 +853,9 @@ fn size_advance() {
     list_args[0] = min(groups, 65535u);
     list_args[1] = max((groups + 65534u) / 65535u, 1u);
     list_args[2] = 1u;
+    list_args[3] = min((n + WG * DEPOSIT_PER_THREAD - 1u) / (WG * DEPOSIT_PER_THREAD), 65535u);
+    list_args[4] = 1u;
+    list_args[5] = 1u;
 }
 
 var<workgroup> wg_keep: atomic<u32>;
@@ -841,9 +871,13 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     let listed = t < atomicLoad(&list_counts[cur]);
     var s = 0u;
     if (listed) { s = lists[cur * k.capacity + t]; }
+    if (lid == 0u) {
+        // The workgroup's particle-steps: its listed threads (one store, not an atomic per grain).
+        let n = atomicLoad(&list_counts[cur]);
+        atomicStore(&wg_count[C_PARTICLE_STEPS], min(n - min(n, t), WG));
+    }
     if (listed) {
         var part = particles[s];
-        atomicAdd(&wg_count[C_PARTICLE_STEPS], 1u);
         let p0 = part.pos;
         let v0 = part.vel;
         let c0 = cell_of(p0);
@@ -975,7 +1009,7 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
                         if (nn > 0u) {
                             atomicAdd(&wg_count[C_SPLASHES], 1u);
                             atomicAdd(&wg_count[C_EJECTA_REQUESTED], nn);
-                            atomicAdd(&ejecta[c1], nn);
+                            if (atomicAdd(&ejecta[c1], nn) == 0u) { mark_ejecta_cell(c1); }
                             atomicAdd(&ejecta[k.cell_count + c1], nn * impact_point_units(p1.x));
                             atomicAdd(&ejecta[2u * k.cell_count + c1], nn * impact_point_units(p1.y));
                         }
@@ -1057,22 +1091,23 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
 
 // ---------- deposit: resting grains become quanta ----------
 
+// Resting grains per deposit thread (at most: the dispatch is sized by the active list).
+const DEPOSIT_PER_THREAD: u32 = 8u;
+
 @compute @workgroup_size(64)
-fn deposit(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
-           @builtin(local_invocation_index) lid: u32) {
-    // Dispatched like advance (the resting list is never longer than the active one).
-    let t = thread_index(gid, nwg);
-    if (t < atomicLoad(&list_counts[LIST_REST])) {
+fn deposit(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    // Sized by size_advance from the active list (the resting list is never longer), with
+    // DEPOSIT_PER_THREAD grains per thread: most steps rest a few percent of the grains in
+    // flight, and on lavapipe each workgroup costs ~1 µs whether it has work or not. No
+    // barrier and no workgroup sum: one global add per resting grain.
+    let stride = nwg.x * nwg.y * WG;
+    let n = atomicLoad(&list_counts[LIST_REST]);
+    for (var t = thread_index(gid, nwg); t < n; t += stride) {
         let s = lists[2u * k.capacity + t];
         atomicAdd(&sand[cell_of(particles[s].pos)], i32(k.quanta_per_grain));
         particles[s].flags = FREE;
-        atomicAdd(&wg_count[C_DEPOSITS], 1u);
-    }
-    workgroupBarrier();
-    if (lid == 0u) {
-        let n = atomicLoad(&wg_count[C_DEPOSITS]);
-        add64(C_DEPOSITS, n);
-        if (n > 0u) { atomicStore(&stats[S_DIRTY], 1u); }
+        add64(C_DEPOSITS, 1u);
+        atomicStore(&stats[S_DIRTY], 1u);
     }
 }
 
