@@ -37,14 +37,18 @@ const SCENES: [(&str, &str); 6] = [
 /// Grazing light across the crests (the wind blows along +x, ripple crests run along z).
 const SUN_ELEVATION_DEG: f32 = 12.0;
 const SUN_AZIMUTH_DEG: f32 = 0.0;
-/// Ripples are 1–3 mm high on a 2.56 m field: drawn 3× higher (H cycles 1, 3, 10).
-const VERTICAL_SCALE: f32 = 3.0;
+/// Ripples are 1–3 mm high on a 2.56 m field: the geometry stays at true height (H cycles
+/// 1, 3, 10) and the normals exaggerate the relief 3× for the low sun (issue 15 item 3).
+const VERTICAL_SCALE: f32 = 1.0;
+const NORMAL_SCALE: f32 = 3.0;
 const SKY: Color = Color::srgb(0.62, 0.74, 0.88);
 
 const USAGE: &str = "usage: desert_demo [--scene demo1|demo2|demo3|demo4|trunk|open|1-6|PATH] [--substeps N] [--size WxH] [--mesh-segments N]
                    [--fast-lighting | --pbr-lighting] [--no-particles] [--no-shadows] [--no-terrain]
                    [--headless [--cpu-seconds C] --seconds S --screenshot PATH] [--frames N (window: quit after N frames)]
-  --vertical-scale V: height exaggeration (default 3: ripples are ~2 mm high)
+  --vertical-scale V: height exaggeration of the geometry (default 1), --normal-scale N: of the
+    shading only (default 3: ripples are ~2 mm high); --old-look: the look before issue 15
+    (geometry 3×, no sky hemisphere, Lambert), for before/after pictures
   --overlay none|height|wind|roughness|erosion/deposition, --sun-azimuth DEG, --streak-density F (headless)
   --editor: open the editor at start; --window-screenshot PATH (with --frames N): save the window at frame N − 5
   --hq: the real-GPU look (PBR, shadows, MSAA, full mesh) even on lavapipe, for stills
@@ -71,6 +75,8 @@ struct Args {
     /// Use the real-GPU look whatever the adapter (for stills).
     hq: bool,
     vertical_scale: f32,
+    normal_scale: f32,
+    old_look: bool,
     overlay: Option<render::SandOverlay>,
     sun_azimuth_deg: f32,
     streak_density: Option<f32>,
@@ -93,7 +99,7 @@ fn scene_path(name: &str) -> PathBuf {
 }
 
 fn parse_args() -> Result<Args, String> {
-    let mut a = Args { scene: scene_path("demo1"), headless: false, seconds: 0.0, screenshot: None, size: None, substeps: None, frames: None, particles: true, shadows: true, terrain: true, mesh_segments: None, lighting: None, cpu_seconds: 0.0, hq: false, vertical_scale: VERTICAL_SCALE, overlay: None, sun_azimuth_deg: SUN_AZIMUTH_DEG, streak_density: None, editor_open: false, window_screenshot: None, time_lapse: None };
+    let mut a = Args { scene: scene_path("demo1"), headless: false, seconds: 0.0, screenshot: None, size: None, substeps: None, frames: None, particles: true, shadows: true, terrain: true, mesh_segments: None, lighting: None, cpu_seconds: 0.0, hq: false, vertical_scale: VERTICAL_SCALE, normal_scale: NORMAL_SCALE, old_look: false, overlay: None, sun_azimuth_deg: SUN_AZIMUTH_DEG, streak_density: None, editor_open: false, window_screenshot: None, time_lapse: None };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
         let mut val = || it.next().ok_or(format!("{flag} needs a value\n{USAGE}"));
@@ -114,6 +120,8 @@ fn parse_args() -> Result<Args, String> {
                 a.overlay = Some(*render::SandOverlay::ALL.iter().find(|o| o.name().split(' ').next().map(|w| w.trim_end_matches(':')) == Some(v.as_str())).ok_or(format!("--overlay: one of none, height, wind, roughness, erosion/deposition, debug; got {v}"))?);
             }
             "--vertical-scale" => a.vertical_scale = val()?.parse().map_err(|e| format!("--vertical-scale: {e}"))?,
+            "--normal-scale" => a.normal_scale = val()?.parse().map_err(|e| format!("--normal-scale: {e}"))?,
+            "--old-look" => a.old_look = true,
             "--pbr-lighting" => a.lighting = Some(false),
             "--mesh-segments" => a.mesh_segments = Some(val()?.parse().map_err(|e| format!("--mesh-segments: {e}"))?),
             "--seconds" => a.seconds = val()?.parse().map_err(|e| format!("--seconds: {e}"))?,
@@ -131,8 +139,8 @@ fn parse_args() -> Result<Args, String> {
             other => return Err(format!("unknown argument {other}\n{USAGE}")),
         }
     }
-    if !(a.vertical_scale.is_finite() && a.vertical_scale > 0.0) {
-        return Err("--vertical-scale must be a finite number > 0".into());
+    if !(a.vertical_scale.is_finite() && a.vertical_scale > 0.0 && a.normal_scale.is_finite() && a.normal_scale > 0.0) {
+        return Err("--vertical-scale and --normal-scale must be finite numbers > 0".into());
     }
     if !(a.seconds.is_finite() && a.seconds >= 0.0 && a.cpu_seconds.is_finite() && a.cpu_seconds >= 0.0) {
         return Err("--seconds and --cpu-seconds must be finite numbers ≥ 0".into());
@@ -255,7 +263,7 @@ fn run_headless(args: &Args) -> Result<(), String> {
     let mut app = headless::build_app(&HeadlessOptions { substeps_per_frame: 100, log: false, render: true, editor: false })?;
     let adapter = app.world().get_resource::<RenderAdapterInfo>().map(|a| a.0.name.clone()).unwrap_or_default();
     let profile = if args.hq { Profile { max_steps: profile_for(&adapter).max_steps, frame_budget_s: profile_for(&adapter).frame_budget_s, ..profile_for("") } } else { profile_for(&adapter) };
-    app.insert_resource(SandRenderSettings { max_mesh_segments: args.mesh_segments.unwrap_or(profile.mesh_segments), particles: args.particles, terrain: args.terrain, vertical_scale: args.vertical_scale, ..default() });
+    app.insert_resource(demo_look(&args, SandRenderSettings { max_mesh_segments: args.mesh_segments.unwrap_or(profile.mesh_segments), particles: args.particles, terrain: args.terrain, ..default() }));
     app.world_mut().resource_mut::<SandRenderSettings>().particle_look.density = args.streak_density.unwrap_or(streak_density(profile.particle_density, &loaded.field));
     if let Some(o) = args.overlay {
         app.world_mut().resource_mut::<SandRenderSettings>().overlay = o;
@@ -391,7 +399,7 @@ fn run_window(args: &Args) -> Result<(), String> {
     .add_plugins(EguiPlugin::default())
     .add_plugins(SandEditorPlugin)
     .insert_resource(ClearColor(SKY))
-    .insert_resource(SandRenderSettings { vertical_scale: args.vertical_scale, ..default() })
+    .insert_resource(demo_look(&args, SandRenderSettings::default()))
     .insert_resource(Demo { scene, loaded, frame_ms: 0.0, flux: FluxWindow::default(), quit_after: args.frames, frames: 0, window_screenshot: args.window_screenshot.clone(), profile_applied: false, profile_density: 1.0, substeps_arg: args.substeps, size_arg: args.size, time_lapse: args.time_lapse })
     .add_systems(Startup, setup_window_scene)
     .add_systems(Update, (apply_profile, keys, orbit_controls, track_stats, quit_after_frames))
@@ -401,6 +409,21 @@ fn run_window(args: &Args) -> Result<(), String> {
     }
     app.run();
     Ok(())
+}
+
+/// The demo's relief and light: true-height geometry with normals exaggerated, a clear sky
+/// from the sun and Oren–Nayar sand (the defaults), or the look before issue 15.
+fn demo_look(args: &Args, mut s: SandRenderSettings) -> SandRenderSettings {
+    s.vertical_scale = args.vertical_scale;
+    s.terrain_look.normal_scale = args.normal_scale;
+    if args.old_look {
+        s.vertical_scale = 3.0;
+        s.terrain_look.normal_scale = 1.0;
+        s.sky_from_sun = false;
+        s.terrain_look.sky_illuminance = Vec4::ZERO;
+        s.terrain_look.diffuse_roughness = 0.0;
+    }
+    s
 }
 
 fn setup_window_scene(world: &mut World) {

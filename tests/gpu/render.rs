@@ -194,3 +194,128 @@ pub fn lit_terrain_and_streaks_render() {
     assert!(s_ripple > 0.05 && s_ripple > 3.0 * s_flat, "shading does not follow the relief: {s_ripple} vs flat {s_flat}");
     assert!(changed > 30, "streaks change only {changed} pixels");
 }
+
+/// What the look checks of issue 15 read from the sand pixels of a frame.
+struct LookStats {
+    /// 2nd percentile over median of the linear luminance.
+    p2_over_median: f64,
+    /// Mean linear blue/red of the darkest 5 % and of the brighter half.
+    blue_red_shadow: f64,
+    blue_red_sun: f64,
+    /// Distinct colours among the darkest 5 %.
+    shadow_colours: usize,
+    /// 4-connected blobs of pixels darker than a quarter of the median.
+    dark_blobs: usize,
+}
+
+fn look_stats(img: &Image, clear: [i32; 3]) -> LookStats {
+    let data = img.data.as_ref().unwrap();
+    let w = img.width() as usize;
+    let lum = luminance(img);
+    let px: Vec<[u8; 3]> = data.chunks_exact(4).map(|p| [p[0], p[1], p[2]]).collect();
+    // Sand is redder than blue under every light here; the clear colour and the edge pixels
+    // blended with it are not.
+    let sand: Vec<bool> = px.iter().map(|p| (0..3).any(|k| (p[k] as i32 - clear[k]).abs() > 2) && p[0] > p[2]).collect();
+    let mut sorted: Vec<f32> = lum.iter().zip(&sand).filter(|(_, s)| **s).map(|(l, _)| *l).collect();
+    sorted.sort_by(f32::total_cmp);
+    let n = sorted.len();
+    assert!(n > 1000, "only {n} sand pixels");
+    let (med, p2, p5) = (sorted[n / 2] as f64, sorted[n / 50] as f64, sorted[n / 20]);
+    let br = |p: &[u8; 3]| (srgb_to_linear(p[2]) as f64 + 1e-4) / (srgb_to_linear(p[0]) as f64 + 1e-4);
+    let mean = |v: Vec<f64>| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    let shadow: Vec<usize> = (0..px.len()).filter(|&i| sand[i] && lum[i] < p5).collect();
+    let blue_red_shadow = mean(shadow.iter().map(|&i| br(&px[i])).collect());
+    let blue_red_sun = mean((0..px.len()).filter(|&i| sand[i] && lum[i] as f64 > med).map(|i| br(&px[i])).collect());
+    let shadow_colours = shadow.iter().map(|&i| px[i]).collect::<std::collections::HashSet<_>>().len();
+    let dark: Vec<bool> = (0..px.len()).map(|i| sand[i] && (lum[i] as f64) < 0.25 * med).collect();
+    let mut seen = vec![false; px.len()];
+    let mut dark_blobs = 0;
+    for s in 0..px.len() {
+        if !dark[s] || seen[s] {
+            continue;
+        }
+        dark_blobs += 1;
+        seen[s] = true;
+        let mut stack = vec![s];
+        while let Some(q) = stack.pop() {
+            let x = q % w;
+            for nq in [(x > 0).then(|| q - 1), (x + 1 < w).then(|| q + 1), q.checked_sub(w), Some(q + w)].into_iter().flatten() {
+                if nq < px.len() && dark[nq] && !seen[nq] {
+                    seen[nq] = true;
+                    stack.push(nq);
+                }
+            }
+        }
+    }
+    LookStats { p2_over_median: p2 / med, blue_red_shadow, blue_red_sun, shadow_colours, dark_blobs }
+}
+
+/// Issue 15 items 1 and 3 from rendered pixels: a rippled bed with cell-scale pits (2 mm
+/// ripples of 8 cm and ±0.6 mm of per-cell noise, like Demo 1's bed) under a 12° sun, drawn
+/// with the look before issue 15 (geometry 3×, the scene's flat ambient, Lambert) and with
+/// the present defaults (true-height geometry with 3× normals, the clear sky from the sun
+/// with the bounce from the sand, Oren–Nayar), both on the fast path lavapipe uses. The
+/// shadowed sand is no longer one near-black value: p2/median rises ≥ 2.5× from < 0.2 to
+/// 0.2–0.7 (the relief still reads), shadows are bluer than sunlit sand, and the dark blobs
+/// (< ¼ of the median) drop ≥ 5×.
+pub fn sky_light_and_shading_relief() {
+    let (w, h) = (128u32, 128u32);
+    let p = SandParams { width: w, height: h, cell_size_m: 0.005, friction_velocity_m_s: 0.0, max_particles: 16, ..Default::default() };
+    let q = p.advanced.sand_quantum_m;
+    let mut bed = SandBed::uniform(w, h, (0.02 / q) as i32);
+    for j in 0..h {
+        for i in 0..w {
+            let x = i as f64 * 0.005;
+            let noise = rng::unit_open0(rng::hash4(9, i, j, 0)) as f64 - 0.5;
+            let z = 0.001 * (x * std::f64::consts::TAU / 0.08).sin() + 0.0012 * noise;
+            bed.sand_q[(j * w + i) as usize] += (z / q).round() as i32;
+        }
+    }
+    let clear = Color::srgb(0.1, 0.2, 0.9);
+    let c = clear.to_srgba();
+    let clear_px = [(c.red * 255.0).round() as i32, (c.green * 255.0).round() as i32, (c.blue * 255.0).round() as i32];
+    let shot = |old: bool| -> Image {
+        let mut app = render_app(1);
+        let mut look = SandRenderSettings { particles: false, ..Default::default() };
+        look.terrain_look.fast_lighting = 1;
+        look.terrain_look.albedo_variation = 0.0;
+        if old {
+            look.vertical_scale = 3.0;
+            look.sky_from_sun = false;
+            look.terrain_look.diffuse_roughness = 0.0;
+        } else {
+            look.terrain_look.normal_scale = 3.0;
+        }
+        app.insert_resource(look);
+        app.insert_resource(ClearColor(clear));
+        let status = headless::start(&mut app, SandField { params: p.clone(), initial_bed: bed.clone() });
+        assert!(matches!(status, SandStatus::Running { .. }), "{status:?}");
+        wait_for_terrain(&mut app);
+        app.world_mut().spawn(render::sun(12.0, 0.0, 15_000.0));
+        let target = headless::image_target(&mut app, UVec2::new(240, 160));
+        app.world_mut().spawn((
+            Camera3d::default(),
+            headless::image_render_target(&target),
+            Transform::from_xyz(0.32, 0.25, 0.95).looking_at(Vec3::new(0.32, 0.0, 0.3), Vec3::Y),
+        ));
+        headless::run_steps(&mut app, 2, |_| {}).unwrap();
+        headless::capture(&mut app, &target).unwrap()
+    };
+    let (before, after) = (shot(true), shot(false));
+    keep(&before, "look_before.png");
+    keep(&after, "look_after.png");
+    let (b, a) = (look_stats(&before, clear_px), look_stats(&after, clear_px));
+    for (name, s) in [("before", &b), ("after", &a)] {
+        println!(
+            "    {name}: p2/median {:.3}, blue/red shadow {:.3} vs sun {:.3}, {} shadow colours, {} dark blobs",
+            s.p2_over_median, s.blue_red_shadow, s.blue_red_sun, s.shadow_colours, s.dark_blobs
+        );
+    }
+    assert!(b.p2_over_median < 0.2, "the old look should have near-black pits: p2/median {:.3}", b.p2_over_median);
+    // The clear sky at 12° gives 42 % of the horizontal light (ASHRAE tau model), so a facet
+    // in full self-shadow keeps ~0.4 of flat sunlit sand; the relief must still read.
+    assert!(a.p2_over_median >= 0.2 && a.p2_over_median >= 2.5 * b.p2_over_median && a.p2_over_median <= 0.7, "sky light: p2/median {:.3} → {:.3}, want ≥ 0.2, ≥ 2.5× and ≤ 0.7", b.p2_over_median, a.p2_over_median);
+    assert!(a.blue_red_shadow > a.blue_red_sun * 1.05, "shadows not bluer than sun: {:.3} vs {:.3}", a.blue_red_shadow, a.blue_red_sun);
+    assert!(a.shadow_colours >= 8 && a.shadow_colours > 3 * b.shadow_colours, "shadow pixels nearly one value: {} colours (before {})", a.shadow_colours, b.shadow_colours);
+    assert!(a.dark_blobs * 5 <= b.dark_blobs, "dark blobs {} → {}: not ≥ 5× fewer", b.dark_blobs, a.dark_blobs);
+}

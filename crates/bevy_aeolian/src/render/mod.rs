@@ -23,7 +23,7 @@ use bevy::light::NotShadowCaster;
 use bevy::prelude::*;
 pub use particles::{SandParticleMaterial, SandParticleUniform};
 pub use plants::{PlantStyle, PlantVisual};
-pub use terrain::{sand_base_material, terrain_mesh, SandMaterial, SandOverlay, SandTerrainExt, SandTerrainUniform};
+pub use terrain::{clear_sky_illuminance, clear_sky_ratio, sand_base_material, terrain_mesh, SandMaterial, SandOverlay, SandTerrainExt, SandTerrainUniform, CLEAR_SKY_COLOR};
 
 /// Adds the terrain and streak materials, the automatic terrain/streak entities and plant
 /// visuals. Needs [`crate::plugin::AeolianPlugin`].
@@ -58,6 +58,11 @@ pub struct SandRenderSettings {
     pub plant_visuals: bool,
     /// Read the bed back every this many frames for [`SandSurface`] (0: only at start).
     pub surface_readback_frames: u32,
+    /// Light the sand with a clear sky that follows the brightest directional light (its
+    /// elevation and illuminance, [`clear_sky_illuminance`]), overriding
+    /// `terrain_look.sky_illuminance`. Off: `terrain_look.sky_illuminance` as set (zero = the
+    /// scene's ambient light).
+    pub sky_from_sun: bool,
 }
 
 impl Default for SandRenderSettings {
@@ -75,6 +80,7 @@ impl Default for SandRenderSettings {
             particle_look: SandParticleUniform::default(),
             plant_visuals: true,
             surface_readback_frames: 30,
+            sky_from_sun: true,
         }
     }
 }
@@ -322,11 +328,19 @@ fn sync_materials(
     mut terrain_materials: ResMut<Assets<SandMaterial>>,
     mut particle_materials: ResMut<Assets<SandParticleMaterial>>,
     mut streaks: Query<&mut Visibility, With<SandStreaks>>,
+    suns: Query<(Ref<DirectionalLight>, Ref<GlobalTransform>)>,
 ) {
     let mut any = false;
+    let sun_changed = settings.sky_from_sun && suns.iter().any(|(l, t)| l.is_changed() || t.is_changed());
+    let mut look = settings.terrain_look;
+    if settings.sky_from_sun {
+        // The brightest sun; its light travels along the transform's forward (−z).
+        let sun = suns.iter().map(|(l, t)| (l.illuminance, (-t.forward().y).clamp(-1.0, 1.0).asin().to_degrees())).max_by(|a, b| a.0.total_cmp(&b.0));
+        look.sky_illuminance = sun.map(|(lux, el)| clear_sky_illuminance(el, lux)).unwrap_or(Vec4::ZERO);
+    }
     for (textures, rough, surface) in &fields {
         let range_changed = surface.is_changed() && settings.overlay_range_m.is_none() && settings.overlay != SandOverlay::None;
-        if !(settings.is_changed() || textures.is_changed() || rough.is_changed() || range_changed) || textures.generation == 0 {
+        if !(settings.is_changed() || sun_changed || textures.is_changed() || rough.is_changed() || range_changed) || textures.generation == 0 {
             continue;
         }
         any = true;
@@ -350,7 +364,7 @@ fn sync_materials(
                     overlay_strength: settings.overlay_strength,
                     overlay_range: range,
                     fragment_normals: (terrain_segments(&textures, &settings) != cells) as u32,
-                    ..settings.terrain_look
+                    ..look
                 };
                 m.extension.roughness = rough.image.clone();
             }

@@ -98,6 +98,50 @@ pub struct SandTerrainUniform {
     /// grid; 0: the vertex normals (enough when the mesh has a vertex per cell). The render
     /// plugin sets it from the mesh it builds.
     pub fragment_normals: u32,
+    /// Linear RGB illuminance (lux) that the sky gives a horizontal surface; the sand is lit
+    /// by it as a hemisphere (a facet sees the fraction (1 + n_y)/2) plus the bounce from the
+    /// lit sand around, replacing the scene's flat ambient light on the sand. Zero: the
+    /// scene's ambient light instead. With [`super::SandRenderSettings::sky_from_sun`] the
+    /// render plugin sets it from the sun ([`clear_sky_illuminance`]).
+    pub sky_illuminance: Vec4,
+    /// Multiplies the relief for the normals only, on top of `vertical_scale`: millimetre
+    /// ripples read under a low sun without raising the geometry (Journey's sand shading:
+    /// normals exaggerated for lighting, not for silhouettes).
+    pub normal_scale: f32,
+    /// Oren–Nayar facet slope spread σ (rad) of the fast path's diffuse term; 0 = Lambert.
+    /// Rough granular surfaces look flatter than Lambert and brighter towards the light.
+    pub diffuse_roughness: f32,
+}
+
+/// Linear RGB of a clear sky's diffuse light with unit luminance: bluer than the sun
+/// (rgb ∝ 0.60, 0.75, 1.0 — a look choice in the range of daylight colour temperatures above
+/// 10 000 K, normalised to luminance 1).
+pub const CLEAR_SKY_COLOR: Vec3 = Vec3::new(0.8152, 1.0190, 1.3587);
+
+/// The ASHRAE clear-sky "tau" model (ASHRAE Handbook — Fundamentals 2009, ch. 14, eqs. 17–18;
+/// as implemented in EnergyPlus): direct normal E_b = E₀ exp(−τ_b m^ab) and diffuse
+/// horizontal E_d = E₀ exp(−τ_d m^ad), with ab and ad fitted to τ_b and τ_d and the air mass m
+/// of Kasten & Young (1989). Returns E_d / E_b, the sky's horizontal illuminance per lux of
+/// the sun's (normal) illuminance, at sun elevation `elevation_deg`, for τ_b = 0.40 and
+/// τ_d = 2.20 (mid-range of the handbook's monthly values for a clear continental site,
+/// 0.32–0.59 and 1.68–2.51): 0.150 at 12°, 0.149 at 30°, 0.161 at 60°.
+pub fn clear_sky_ratio(elevation_deg: f32) -> f32 {
+    let (tb, td) = (0.40f64, 2.20f64);
+    let beta = (elevation_deg as f64).clamp(0.5, 90.0);
+    let m = 1.0 / (beta.to_radians().sin() + 0.50572 * (6.07995 + beta).powf(-1.6364));
+    let ab = 1.219 - 0.043 * tb - 0.151 * td - 0.204 * tb * td;
+    let ad = 0.202 + 0.852 * tb - 0.007 * td - 0.357 * tb * td;
+    (-td * m.powf(ad) + tb * m.powf(ab)).exp() as f32
+}
+
+/// The sky's horizontal illuminance (linear RGB lux, [`CLEAR_SKY_COLOR`]) under a clear sky
+/// whose sun stands at `elevation_deg` with `sun_illuminance_lux` (normal to its rays, as
+/// [`DirectionalLight::illuminance`]). Below the horizon: none.
+pub fn clear_sky_illuminance(elevation_deg: f32, sun_illuminance_lux: f32) -> Vec4 {
+    if !(elevation_deg > 0.0) || !(sun_illuminance_lux > 0.0) {
+        return Vec4::ZERO;
+    }
+    (CLEAR_SKY_COLOR * clear_sky_ratio(elevation_deg) * sun_illuminance_lux).extend(0.0)
 }
 
 impl Default for SandTerrainUniform {
@@ -115,6 +159,9 @@ impl Default for SandTerrainUniform {
             albedo_variation: 0.08,
             fast_lighting: 0,
             fragment_normals: 0,
+            sky_illuminance: Vec4::ZERO,
+            normal_scale: 1.0,
+            diffuse_roughness: 0.5,
         }
     }
 }

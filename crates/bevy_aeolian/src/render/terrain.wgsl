@@ -1,10 +1,12 @@
 // Sand terrain: an extension of StandardMaterial (render/terrain.rs). The vertex shader
 // displaces a flat grid by the simulation's render field (gpu.rs FIELD_FORMAT: surface m,
 // sand depth m, wind factor, recent change m; one texel per cell, periodic) and rebuilds the
-// normal from height differences (the bilinear quad's gradient, again per fragment); the same vertex function serves the prepass, so shadow
-// maps and depth see the displaced surface. The fragment shader picks the albedo (sand with
-// a little grain-scale variation, bedrock where the sand is stripped, overlays) and hands
-// it to Bevy's PBR lighting.
+// normal from height differences (the bilinear quad's gradient, again per fragment; the
+// normals may exaggerate the relief beyond the displacement, `normal_scale`); the same vertex
+// function serves the prepass, so shadow maps and depth see the displaced surface. The
+// fragment shader picks the albedo (sand with a little grain-scale variation, bedrock where
+// the sand is stripped, overlays) and lights it: Bevy's PBR lighting, or Oren–Nayar diffuse
+// (the fast path), plus a sky hemisphere and the bounce from the lit sand around in both.
 
 #import bevy_pbr::{
     mesh_functions,
@@ -36,6 +38,9 @@ struct SandTerrain {
     albedo_variation: f32,
     fast_lighting: u32,
     fragment_normals: u32,
+    sky_illuminance: vec4<f32>,
+    normal_scale: f32,
+    diffuse_roughness: f32,
 }
 
 @group(#{MATERIAL_BIND_GROUP}) @binding(100) var<uniform> terrain: SandTerrain;
@@ -82,7 +87,7 @@ fn quad_value(p: Quad) -> vec4<f32> {
 // Gradient of the (vertically scaled) surface: the bilinear quad's derivative, which at the
 // cell corners, where the mesh's vertices are, is a centred difference.
 fn quad_gradient(p: Quad) -> vec2<f32> {
-    let s = terrain.vertical_scale / terrain.cell_size_m;
+    let s = terrain.vertical_scale * terrain.normal_scale / terrain.cell_size_m;
     let dx = mix(p.t10.x - p.t00.x, p.t11.x - p.t01.x, p.w.y);
     let dz = mix(p.t01.x - p.t00.x, p.t11.x - p.t10.x, p.w.x);
     return s * vec2<f32>(dx, dz);
@@ -90,7 +95,7 @@ fn quad_gradient(p: Quad) -> vec2<f32> {
 
 // Centred-difference gradient at the centre of cell (i, j).
 fn centre_gradient(i: i32, j: i32) -> vec2<f32> {
-    let s = terrain.vertical_scale / (2.0 * terrain.cell_size_m);
+    let s = terrain.vertical_scale * terrain.normal_scale / (2.0 * terrain.cell_size_m);
     return s * vec2<f32>(texel(i + 1, j).x - texel(i - 1, j).x, texel(i, j + 1).x - texel(i, j - 1).x);
 }
 
@@ -189,6 +194,40 @@ fn ramp(t: f32) -> vec3<f32> {
 }
 
 #ifndef PREPASS_PIPELINE
+// Oren & Nayar (1994), the qualitative model: cos θi (A + B max(0, cos(φr − φi)) sin α tan β)
+// with σ the facets' slope spread (rad; 0 = Lambert). Rough matte surfaces such as sand look
+// flatter than Lambert and brighter towards the light (back-scatter). Written with
+// s = l·v − (n·l)(n·v) = sin θi sin θr cos(φr − φi) and t = max(n·l, n·v) = cos β, so
+// s / t = cos(φr − φi) sin α tan β without trigonometry.
+fn oren_nayar(n: vec3<f32>, l: vec3<f32>, v: vec3<f32>, sigma: f32) -> f32 {
+    let nl = dot(n, l);
+    if (nl <= 0.0) { return 0.0; }
+    let nv = clamp(dot(n, v), 0.0, 1.0);
+    let s2 = sigma * sigma;
+    let a = 1.0 - 0.5 * s2 / (s2 + 0.33);
+    let b = 0.45 * s2 / (s2 + 0.09);
+    let s = max(dot(l, v) - nl * nv, 0.0);
+    let t = max(max(nl, nv), 1.0e-4);
+    return nl * (a + b * s / t);
+}
+
+// Light from the sky and from the lit sand around, per unit albedo (the `light` of the fast
+// path): a uniform sky of horizontal illuminance E_sky gives a facet with normal n the
+// irradiance E_sky (1 + n_y) / 2; the sand around, a Lambertian ground of albedo ρ under the
+// sun's and the sky's horizontal illuminance, gives ρ (E_sun,h + E_sky) (1 − n_y) / 2.
+// Outgoing radiance per albedo is irradiance / π.
+fn sky_and_bounce(n: vec3<f32>, albedo: vec3<f32>) -> vec3<f32> {
+    var sun_h = vec3<f32>(0.0);
+    for (var i = 0u; i < lights.n_directional_lights; i++) {
+        let d = lights.directional_lights[i];
+        sun_h += d.color.rgb * max(d.direction_to_light.y, 0.0);
+    }
+    let sky = terrain.sky_illuminance.rgb;
+    let up = clamp(n.y, -1.0, 1.0);
+    let ground = albedo * (sun_h + sky);
+    return (sky * (0.5 + 0.5 * up) + ground * (0.5 - 0.5 * up)) * (1.0 / 3.14159265);
+}
+
 @fragment
 fn fragment(in: VertexOutput, @builtin(front_facing) is_front: bool) -> FragmentOutput {
 #ifdef VERTEX_UVS_A
@@ -245,18 +284,31 @@ fn fragment(in: VertexOutput, @builtin(front_facing) is_front: bool) -> Fragment
     pbr_input.material.base_color = alpha_discard(pbr_input.material, pbr_input.material.base_color);
 
     var out: FragmentOutput;
+    let sky_on = any(terrain.sky_illuminance.rgb > vec3<f32>(0.0));
+    let nrm = pbr_input.N;
     if (terrain.fast_lighting != 0u) {
-        // Lambert from the directional lights plus ambient, no shadows: the software-renderer
+        // Oren–Nayar diffuse from the directional lights, no shadows: the software-renderer
         // path (SandTerrainUniform::fast_lighting), several times cheaper than the PBR loop.
-        let n = pbr_input.N;
-        var light = lights.ambient_color.rgb;
+        var light = vec3<f32>(0.0);
         for (var i = 0u; i < lights.n_directional_lights; i++) {
             let d = lights.directional_lights[i];
-            light += d.color.rgb * max(dot(n, d.direction_to_light), 0.0) * (1.0 / 3.14159265);
+            light += d.color.rgb * oren_nayar(nrm, d.direction_to_light, pbr_input.V, terrain.diffuse_roughness) * (1.0 / 3.14159265);
+        }
+        if (sky_on) {
+            light += sky_and_bounce(nrm, albedo);
+        } else {
+            light += lights.ambient_color.rgb;
         }
         out.color = vec4<f32>(albedo * light * view.exposure, 1.0);
     } else {
+        if (sky_on) {
+            // The hemisphere replaces the scene's flat ambient on the sand (added below).
+            pbr_input.diffuse_occlusion = vec3<f32>(0.0);
+        }
         out.color = apply_pbr_lighting(pbr_input);
+        if (sky_on) {
+            out.color = vec4<f32>(out.color.rgb + albedo * sky_and_bounce(nrm, albedo) * view.exposure, out.color.a);
+        }
     }
     out.color = main_pass_post_lighting_processing(pbr_input, out.color);
     return out;
