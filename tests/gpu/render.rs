@@ -319,3 +319,65 @@ pub fn sky_light_and_shading_relief() {
     assert!(a.shadow_colours >= 8 && a.shadow_colours > 3 * b.shadow_colours, "shadow pixels nearly one value: {} colours (before {})", a.shadow_colours, b.shadow_colours);
     assert!(a.dark_blobs * 5 <= b.dark_blobs, "dark blobs {} → {}: not ≥ 5× fewer", b.dark_blobs, a.dark_blobs);
 }
+
+/// Issue 15 item 7: streaks no thinner than a pixel, fading instead, so the light they add
+/// does not depend on the resolution. The same paused flight (grains over a flat bed, u* =
+/// 0.45 m/s) seen by one camera at 320 × 180 and at 640 × 360: the streaks' added linear
+/// luminance per image pixel (frame with streaks minus frame without) agrees within ±20 %
+/// (coverage sampling keeps that on average even for sub-pixel streaks), and under a
+/// half-pixel camera shift less than 0.4 of the streak light moves (sub-pixel streaks: 0.45,
+/// since which of them cover a row of pixel centres flips).
+pub fn streak_light_is_resolution_independent() {
+    let (w, h) = (96u32, 96u32);
+    let mut p = SandParams { width: w, height: h, cell_size_m: 0.01, friction_velocity_m_s: 0.45, max_particles: 65536, ..Default::default() };
+    p.advanced.sand_quantum_m = 8e-6;
+    let bed = SandBed::uniform(w, h, (0.02 / p.advanced.sand_quantum_m) as i32);
+    let mut app = render_app(20);
+    let mut look = SandRenderSettings::default();
+    look.terrain_look.albedo_variation = 0.0;
+    look.terrain_look.fast_lighting = 1;
+    app.insert_resource(look);
+    app.insert_resource(ClearColor(Color::srgb(0.1, 0.2, 0.9)));
+    let status = headless::start(&mut app, SandField { params: p, initial_bed: bed });
+    assert!(matches!(status, SandStatus::Running { .. }), "{status:?}");
+    wait_for_terrain(&mut app);
+    app.world_mut().spawn(render::sun(15.0, 0.0, 12_000.0));
+    let sizes = [UVec2::new(320, 180), UVec2::new(640, 360)];
+    let targets: Vec<Handle<Image>> = sizes.iter().map(|&s| headless::image_target(&mut app, s)).collect();
+    for t in &targets {
+        app.world_mut().spawn((Camera3d::default(), headless::image_render_target(t), Transform::from_xyz(0.48, 0.35, 1.25).looking_at(Vec3::new(0.48, 0.0, 0.45), Vec3::Y)));
+    }
+    headless::run_steps(&mut app, 300, |_| {}).unwrap();
+    app.world_mut().resource_mut::<bevy_aeolian::clock::SandClock>().paused = true;
+    let (mut added, mut streak_light) = (Vec::new(), Vec::new());
+    for (i, t) in targets.iter().enumerate() {
+        app.world_mut().resource_mut::<SandRenderSettings>().particles = true;
+        let with = headless::capture(&mut app, t).unwrap();
+        app.world_mut().resource_mut::<SandRenderSettings>().particles = false;
+        let without = headless::capture(&mut app, t).unwrap();
+        keep(&with, &format!("streaks_{}.png", sizes[i].x));
+        let (a, b) = (luminance(&with), luminance(&without));
+        added.push(a.iter().zip(&b).map(|(x, y)| (x - y) as f64).sum::<f64>() / a.len() as f64);
+        streak_light.push(a.iter().zip(&b).map(|(x, y)| (x - y) as f64).collect::<Vec<f64>>());
+    }
+    // Under a half-pixel camera shift a streak narrower than a pixel either covers a row of
+    // pixel centres or none, so which streaks show flips; drawn a pixel wide (faded), each
+    // stays. Changed streak light per pixel between the two poses, over the streak light.
+    let cam = app.world_mut().query_filtered::<Entity, With<Camera3d>>().iter(app.world()).next().unwrap();
+    let pixel_m = 2.0 * 0.35f32.hypot(0.8) * (std::f32::consts::FRAC_PI_4 / 2.0).tan() / sizes[0].y as f32;
+    app.world_mut().get_mut::<Transform>(cam).unwrap().translation.y += 0.5 * pixel_m;
+    app.world_mut().resource_mut::<SandRenderSettings>().particles = true;
+    let with = headless::capture(&mut app, &targets[0]).unwrap();
+    app.world_mut().resource_mut::<SandRenderSettings>().particles = false;
+    let without = headless::capture(&mut app, &targets[0]).unwrap();
+    let shifted: Vec<f64> = luminance(&with).iter().zip(&luminance(&without)).map(|(x, y)| (x - y) as f64).collect();
+    let flicker = shifted.iter().zip(&streak_light[0]).map(|(x, y)| (x - y).abs()).sum::<f64>() / streak_light[0].iter().sum::<f64>().max(1e-9);
+    let airborne = headless::stats(&app).stats.counters.airborne();
+    println!("    {airborne} grains in flight; streak light per pixel {:.5} at 320 × 180, {:.5} at 640 × 360 (ratio {:.3}); changed by a half-pixel camera shift: {flicker:.3} of it", added[0], added[1], added[1] / added[0]);
+    assert!(airborne > 1000, "too few grains in flight: {airborne}");
+    assert!(added[0] > 1e-4, "streaks add no light: {:.6}", added[0]);
+    let r = added[1] / added[0];
+    assert!((0.8..=1.25).contains(&r), "streak light changes with the resolution: ratio {r:.3}");
+    // Drawn sub-pixel as they are, the same streaks change by 0.45 of their light here.
+    assert!(flicker < 0.4, "streaks flicker under a half-pixel shift: {flicker:.3} of their light changes");
+}

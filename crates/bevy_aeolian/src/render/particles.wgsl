@@ -1,6 +1,7 @@
 // Airborne grains as streaks (render/particles.rs), pulled straight from the copy of the
 // simulation's particle pool: quad q of the mesh is slot q; its 4 corners span the path of
-// the last `streak_seconds` (tail = position − velocity·τ), camera-facing, `width_m` wide.
+// the last `streak_seconds` (tail = position − velocity·τ), camera-facing, `width_m` wide
+// (at least a pixel, fading to keep the covered area).
 // Slots that are not airborne collapse to a point outside the clip volume and cost only their
 // 4 vertex invocations; the density control draws a prefix of the slots (a smaller mesh).
 
@@ -77,14 +78,22 @@ fn vertex(v: StreakVertex) -> StreakOutput {
     let to_cam = normalize(view.world_position - head);
     var side = cross(head - tail, to_cam);
     if (length(side) < 1.0e-12) { side = cross(vec3<f32>(0.0, 1.0, 0.0), to_cam); }
-    side = normalize(side) * (0.5 * streaks.width_m);
+    // No thinner than a pixel: a grain's streak is far narrower than a pixel at the demo's
+    // distances, and a sub-pixel triangle covers whichever pixel centres it happens to hit
+    // (aliasing, and a streak total that changes with the resolution). Widened to one pixel
+    // at this end, the streak keeps its covered area by fading: alpha × width / drawn width.
+    let end = select(tail, head, corner >= 2u);
+    let w_clip = (view.clip_from_world * vec4<f32>(end, 1.0)).w;
+    let pixel_m = 2.0 * w_clip / max(view.viewport.w * view.clip_from_view[1][1], 1.0e-12);
+    let drawn = max(streaks.width_m, pixel_m);
+    side = normalize(side) * (0.5 * drawn);
     var p = tail - side;
     if (corner == 1u) { p = tail + side; }
     if (corner == 2u) { p = head + side; }
     if (corner == 3u) { p = head - side; }
     out.position = position_world_to_clip(p);
     // Bright head, fading tail.
-    out.alpha = select(0.0, 1.0, corner >= 2u);
+    out.alpha = select(0.0, 1.0, corner >= 2u) * streaks.width_m / drawn;
     return out;
 }
 
