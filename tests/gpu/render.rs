@@ -381,3 +381,83 @@ pub fn streak_light_is_resolution_independent() {
     // Drawn sub-pixel as they are, the same streaks change by 0.45 of their light here.
     assert!(flicker < 0.4, "streaks flicker under a half-pixel shift: {flicker:.3} of their light changes");
 }
+
+/// Issue 15 item 2: self-shadow from the compute pass. Mounds and a ridge on a flat bed,
+/// seen from straight above under a 20° sun from −x on the fast path (no shadow map): the
+/// pixels darker than 0.5 × the median are the cells `render::shade::shade_cells` (the CPU
+/// twin) puts in shadow — > 80 % of each set lies in the other. Also compares the fast and
+/// PBR (shadow-mapped) pictures of the same view.
+pub fn self_shadow_matches_the_cpu_horizon() {
+    use bevy_aeolian::render::shade::{shade_cells, ShadeUniform};
+    let (w, h, cell) = (64u32, 64u32, 0.01f64);
+    let p = SandParams { width: w, height: h, cell_size_m: cell, friction_velocity_m_s: 0.0, max_particles: 16, ..Default::default() };
+    let q = p.advanced.sand_quantum_m;
+    let mut bed = SandBed::uniform(w, h, (0.005 / q) as i32);
+    for j in 0..h {
+        for i in 0..w {
+            let (x, y) = (i as f64 + 0.5, j as f64 + 0.5);
+            let mound = |cx: f64, cy: f64, r: f64, a: f64| a * (-((x - cx).powi(2) + (y - cy).powi(2)) / (r * r)).exp();
+            let ridge = if (40.0..44.0).contains(&x) && (8.0..30.0).contains(&y) { 0.02 } else { 0.0 };
+            // Mounds steeper than the sun on their lee (max slope 0.86 a / r: 34°, 31°, 30°).
+            let z = mound(16.0, 20.0, 5.0, 0.04) + mound(30.0, 46.0, 7.0, 0.05) + mound(50.0, 52.0, 3.0, 0.02) + ridge;
+            bed.sand_q[(j * w + i) as usize] += (z / q).round() as i32;
+        }
+    }
+    let surface: Vec<f32> = bed.bedrock_q.iter().zip(&bed.sand_q).map(|(&r, &s)| ((r + s) as f64 * q) as f32).collect();
+    let (elevation, towards) = (20f32.to_radians(), Vec3::new(-1.0, 0.0, 0.0));
+    let cpu = shade_cells(&surface, &ShadeUniform::new(UVec2::new(w, h), cell as f32, true, 1.0, Some(Vec3::new(towards.x * elevation.cos(), towards.y, elevation.sin())), f32::INFINITY));
+    let side = (w as f64 * cell) as f32;
+    let px = 128u32;
+    let shot = |fast: bool| -> Image {
+        let mut app = render_app(1);
+        let mut look = SandRenderSettings { particles: false, ..Default::default() };
+        look.terrain_look.albedo_variation = 0.0;
+        look.terrain_look.fast_lighting = fast as u32;
+        app.insert_resource(look);
+        let status = headless::start(&mut app, SandField { params: p.clone(), initial_bed: bed.clone() });
+        assert!(matches!(status, SandStatus::Running { .. }), "{status:?}");
+        wait_for_terrain(&mut app);
+        // Dim enough that sunlit sand stays below white without tone mapping.
+        app.world_mut().spawn(render::sun(20.0, 0.0, 4_000.0));
+        let target = headless::image_target(&mut app, UVec2::splat(px));
+        app.world_mut().spawn((
+            Camera3d::default(),
+            headless::image_render_target(&target),
+            Projection::Orthographic(OrthographicProjection { scaling_mode: ScalingMode::Fixed { width: side, height: side }, ..OrthographicProjection::default_3d() }),
+            Tonemapping::None,
+            DebandDither::Disabled,
+            // Looking down −y with screen-up = −z: column → +x, row → +z (field y).
+            Transform::from_xyz(side / 2.0, 1.0, side / 2.0).looking_at(Vec3::new(side / 2.0, 0.0, side / 2.0), Vec3::NEG_Z),
+        ));
+        headless::run_steps(&mut app, 2, |_| {}).unwrap();
+        headless::capture(&mut app, &target).unwrap()
+    };
+    let (fast, hq) = (shot(true), shot(false));
+    keep(&fast, "self_shadow_fast.png");
+    keep(&hq, "self_shadow_hq.png");
+    let lum = luminance(&fast);
+    let mut sorted = lum.clone();
+    sorted.sort_by(f32::total_cmp);
+    let median = sorted[sorted.len() / 2];
+    let (mut both, mut dark_n, mut mask_n) = (0usize, 0usize, 0usize);
+    for row in 0..px {
+        for col in 0..px {
+            let (i, j) = (col * w / px, row * h / px);
+            let dark = lum[(row * px + col) as usize] < 0.5 * median;
+            let shadowed = cpu[(j * w + i) as usize][0] < 0.5;
+            dark_n += dark as usize;
+            mask_n += shadowed as usize;
+            both += (dark && shadowed) as usize;
+        }
+    }
+    let lum_hq = luminance(&hq);
+    let diff = lum.iter().zip(&lum_hq).map(|(a, b)| (a - b).abs() as f64).sum::<f64>() / lum.len() as f64;
+    let mean = lum.iter().map(|&v| v as f64).sum::<f64>() / lum.len() as f64;
+    println!(
+        "    {mask_n} px in the CPU horizon's shadow, {dark_n} dark px, {both} both ({:.0} % / {:.0} %); mean |fast − PBR| {diff:.4} (mean {mean:.3})",
+        100.0 * both as f64 / mask_n.max(1) as f64,
+        100.0 * both as f64 / dark_n.max(1) as f64
+    );
+    assert!(mask_n > 500, "the bed casts too little shadow to test: {mask_n} px");
+    assert!(both as f64 > 0.8 * mask_n as f64 && both as f64 > 0.8 * dark_n as f64, "dark pixels and the CPU horizon mask disagree: {both} of {mask_n} / {dark_n}");
+}

@@ -866,7 +866,7 @@ fn prepare_engine(field: Entity, state: &mut RenderSandState, control: &SandCont
 
 /// The compute passes of every field, recorded into the frame's encoder before any camera
 /// renders.
-fn run_sand_passes(
+pub(crate) fn run_sand_passes(
     mut ctx: RenderContext,
     mut render: ResMut<RenderSandFields>,
     extracted: Res<ExtractedSandFields>,

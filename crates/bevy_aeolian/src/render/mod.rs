@@ -10,6 +10,7 @@
 
 pub mod particles;
 pub mod plants;
+pub mod shade;
 pub mod terrain;
 
 use crate::plugin::{FieldFrame, SandField, SandHeights, SandReadbackRequest, SandStats, SandTextures, SandVegetation};
@@ -63,6 +64,10 @@ pub struct SandRenderSettings {
     /// `terrain_look.sky_illuminance`. Off: `terrain_look.sky_illuminance` as set (zero = the
     /// scene's ambient light).
     pub sky_from_sun: bool,
+    /// Recompute the relief's self-shadow and sky visibility ([`shade`]) every this many
+    /// frames while the bed changes (and at once when the sun, the exaggeration or the field
+    /// changes); 0: only then.
+    pub shade_interval_frames: u32,
 }
 
 impl Default for SandRenderSettings {
@@ -81,6 +86,7 @@ impl Default for SandRenderSettings {
             plant_visuals: true,
             surface_readback_frames: 30,
             sky_from_sun: true,
+            shade_interval_frames: 8,
         }
     }
 }
@@ -183,7 +189,17 @@ impl Plugin for SandRenderPlugin {
             .register_required_components::<SandField, SandSurface>()
             .register_required_components::<SandField, SandRoughness>()
             .add_systems(Startup, plants::init_plant_assets)
-            .add_systems(Update, (spawn_field_entities, sync_meshes, update_roughness, update_surface, sync_materials, update_bounds, plants::sync_plant_visuals).chain().in_set(crate::plugin::SandSystems::Draw));
+            .add_systems(Update, (shade::clear_due, spawn_field_entities, sync_meshes, update_roughness, update_surface, shade::update_shade, sync_materials, update_bounds, plants::sync_plant_visuals).chain().in_set(crate::plugin::SandSystems::Draw));
+        if let Some(render_app) = app.get_sub_app_mut(bevy::render::RenderApp) {
+            render_app
+                .init_resource::<shade::ExtractedShades>()
+                .init_resource::<shade::ShadePipeline>()
+                .add_systems(bevy::render::ExtractSchedule, shade::extract_shades)
+                .add_systems(
+                    bevy::render::renderer::RenderGraph,
+                    shade::run_shade_pass.in_set(bevy::render::renderer::RenderGraphSystems::Render).after(crate::plugin::run_sand_passes).before(bevy::core_pipeline::schedule::camera_driver),
+                );
+        }
     }
 }
 
@@ -324,7 +340,7 @@ fn update_surface(
 #[allow(clippy::type_complexity)]
 fn sync_materials(
     settings: Res<SandRenderSettings>,
-    fields: Query<(Ref<SandTextures>, Ref<SandRoughness>, Ref<SandSurface>)>,
+    fields: Query<(Ref<SandTextures>, Ref<SandRoughness>, Ref<SandSurface>, Option<Ref<shade::SandShade>>)>,
     mut terrain_materials: ResMut<Assets<SandMaterial>>,
     mut particle_materials: ResMut<Assets<SandParticleMaterial>>,
     mut streaks: Query<&mut Visibility, With<SandStreaks>>,
@@ -338,9 +354,10 @@ fn sync_materials(
         let sun = suns.iter().map(|(l, t)| (l.illuminance, (-t.forward().y).clamp(-1.0, 1.0).asin().to_degrees())).max_by(|a, b| a.0.total_cmp(&b.0));
         look.sky_illuminance = sun.map(|(lux, el)| clear_sky_illuminance(el, lux)).unwrap_or(Vec4::ZERO);
     }
-    for (textures, rough, surface) in &fields {
+    for (textures, rough, surface, shade) in &fields {
         let range_changed = surface.is_changed() && settings.overlay_range_m.is_none() && settings.overlay != SandOverlay::None;
-        if !(settings.is_changed() || sun_changed || textures.is_changed() || rough.is_changed() || range_changed) || textures.generation == 0 {
+        let shade_changed = shade.as_ref().is_some_and(|s| s.is_changed());
+        if !(settings.is_changed() || sun_changed || shade_changed || textures.is_changed() || rough.is_changed() || range_changed) || textures.generation == 0 {
             continue;
         }
         any = true;
@@ -367,6 +384,9 @@ fn sync_materials(
                     ..look
                 };
                 m.extension.roughness = rough.image.clone();
+                if let Some(s) = shade.as_ref().filter(|s| s.generation == textures.generation) {
+                    m.extension.shade = s.image.clone();
+                }
             }
         }
         let ids: Vec<AssetId<SandParticleMaterial>> = particle_materials.iter().filter(|(_, m)| m.field == textures.field).map(|(id, _)| id).collect();

@@ -179,6 +179,11 @@ pub struct SandTerrainExt {
     /// plugin uploads it after every vegetation bake.
     #[texture(102, sample_type = "float", filterable = false)]
     pub roughness: Handle<Image>,
+    /// Sun and sky visibility per cell (`render::shade::SandShade`, Rgba8Unorm: r sun, g sky;
+    /// the default white image: nothing shadowed), sampled bilinearly.
+    #[texture(103)]
+    #[sampler(104)]
+    pub shade: Handle<Image>,
     /// Let the render plugin update `field`, `cells`, `cell_size_m` and the overlay settings.
     #[reflect(ignore)]
     pub follow_settings: bool,
@@ -187,7 +192,7 @@ pub struct SandTerrainExt {
 impl SandTerrainExt {
     /// An extension bound to `field` (an image of `cells` texels, one per cell).
     pub fn new(field: Handle<Image>, cells: UVec2, cell_size_m: f32) -> Self {
-        Self { params: SandTerrainUniform { cells, cell_size_m, ..default() }, field, roughness: Handle::default(), follow_settings: true }
+        Self { params: SandTerrainUniform { cells, cell_size_m, ..default() }, field, roughness: Handle::default(), shade: Handle::default(), follow_settings: true }
     }
 }
 

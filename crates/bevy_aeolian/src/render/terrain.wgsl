@@ -46,6 +46,9 @@ struct SandTerrain {
 @group(#{MATERIAL_BIND_GROUP}) @binding(100) var<uniform> terrain: SandTerrain;
 @group(#{MATERIAL_BIND_GROUP}) @binding(101) var field_tex: texture_2d<f32>;
 @group(#{MATERIAL_BIND_GROUP}) @binding(102) var roughness_tex: texture_2d<f32>;
+// render/shade.rs: per cell r = sun visibility (self-shadow), g = sky visibility.
+@group(#{MATERIAL_BIND_GROUP}) @binding(103) var shade_tex: texture_2d<f32>;
+@group(#{MATERIAL_BIND_GROUP}) @binding(104) var shade_sampler: sampler;
 
 // Overlay codes: SandOverlay::code (0 = none).
 const OVERLAY_HEIGHT: u32 = 1u;
@@ -215,8 +218,10 @@ fn oren_nayar(n: vec3<f32>, l: vec3<f32>, v: vec3<f32>, sigma: f32) -> f32 {
 // path): a uniform sky of horizontal illuminance E_sky gives a facet with normal n the
 // irradiance E_sky (1 + n_y) / 2; the sand around, a Lambertian ground of albedo ρ under the
 // sun's and the sky's horizontal illuminance, gives ρ (E_sun,h + E_sky) (1 − n_y) / 2.
-// Outgoing radiance per albedo is irradiance / π.
-fn sky_and_bounce(n: vec3<f32>, albedo: vec3<f32>) -> vec3<f32> {
+// Outgoing radiance per albedo is irradiance / π. `sky_visible` (render/shade.rs) is the
+// share of the sky the relief leaves a horizontal facet; what the relief hides is sand,
+// counted in the bounce only where the facet tilts towards it (an approximation).
+fn sky_and_bounce(n: vec3<f32>, albedo: vec3<f32>, sky_visible: f32) -> vec3<f32> {
     var sun_h = vec3<f32>(0.0);
     for (var i = 0u; i < lights.n_directional_lights; i++) {
         let d = lights.directional_lights[i];
@@ -225,7 +230,7 @@ fn sky_and_bounce(n: vec3<f32>, albedo: vec3<f32>) -> vec3<f32> {
     let sky = terrain.sky_illuminance.rgb;
     let up = clamp(n.y, -1.0, 1.0);
     let ground = albedo * (sun_h + sky);
-    return (sky * (0.5 + 0.5 * up) + ground * (0.5 - 0.5 * up)) * (1.0 / 3.14159265);
+    return (sky * (0.5 + 0.5 * up) * sky_visible + ground * (0.5 - 0.5 * up)) * (1.0 / 3.14159265);
 }
 
 @fragment
@@ -286,28 +291,36 @@ fn fragment(in: VertexOutput, @builtin(front_facing) is_front: bool) -> Fragment
     var out: FragmentOutput;
     let sky_on = any(terrain.sky_illuminance.rgb > vec3<f32>(0.0));
     let nrm = pbr_input.N;
+    // Self-shadow and sky visibility of the relief (render/shade.rs), cell centres at uv.
+    let vis = textureSampleLevel(shade_tex, shade_sampler, uv, 0.0).rg;
     if (terrain.fast_lighting != 0u) {
-        // Oren–Nayar diffuse from the directional lights, no shadows: the software-renderer
-        // path (SandTerrainUniform::fast_lighting), several times cheaper than the PBR loop.
+        // Oren–Nayar diffuse from the directional lights, shadowed by the relief's horizon
+        // (no shadow map): the software-renderer path (SandTerrainUniform::fast_lighting),
+        // several times cheaper than the PBR loop.
         var light = vec3<f32>(0.0);
         for (var i = 0u; i < lights.n_directional_lights; i++) {
             let d = lights.directional_lights[i];
             light += d.color.rgb * oren_nayar(nrm, d.direction_to_light, pbr_input.V, terrain.diffuse_roughness) * (1.0 / 3.14159265);
         }
+        light *= vis.x;
         if (sky_on) {
-            light += sky_and_bounce(nrm, albedo);
+            light += sky_and_bounce(nrm, albedo, vis.y);
         } else {
-            light += lights.ambient_color.rgb;
+            light += lights.ambient_color.rgb * vis.y;
         }
         out.color = vec4<f32>(albedo * light * view.exposure, 1.0);
     } else {
         if (sky_on) {
-            // The hemisphere replaces the scene's flat ambient on the sand (added below).
+            // The hemisphere replaces the scene's flat ambient on the sand (added below), so
+            // what apply_pbr_lighting returns is the directional light: shadowed by the relief
+            // too (the shadow map alone misses shading-only exaggeration).
             pbr_input.diffuse_occlusion = vec3<f32>(0.0);
+        } else {
+            pbr_input.diffuse_occlusion = vec3<f32>(vis.y);
         }
         out.color = apply_pbr_lighting(pbr_input);
         if (sky_on) {
-            out.color = vec4<f32>(out.color.rgb + albedo * sky_and_bounce(nrm, albedo) * view.exposure, out.color.a);
+            out.color = vec4<f32>(out.color.rgb * vis.x + albedo * sky_and_bounce(nrm, albedo, vis.y) * view.exposure, out.color.a);
         }
     }
     out.color = main_pass_post_lighting_processing(pbr_input, out.color);

@@ -1,0 +1,90 @@
+// Self-shadow and sky visibility per cell from the height field (render/shade.rs, whose
+// `shade_cells` is the CPU twin: same marches, same rounding). The terrain shader reads the
+// result in both looks, so the fast (no shadow map) and PBR pictures agree.
+//
+// r: sun visibility — the horizon towards the sun, marched one cell at a time up to `steps`
+//    cells, against the sun's elevation, with a soft edge of the sun's angular diameter;
+// g: sky visibility — the view factor of a horizontal facet under its horizon, mean over 8
+//    azimuths of cos² of the horizon elevation (Dozier & Marks 1987), horizons marched at 1,
+//    2, 4, … 32 cells.
+
+// render/shade.rs ShadeUniform (same field order).
+struct Shade {
+    cells: vec2<u32>,
+    periodic: u32,
+    steps: u32,
+    // Unit horizontal direction towards the sun in field cells (x, y).
+    sun_dir: vec2<f32>,
+    // Height in cells per metre of surface: exaggeration / cell size.
+    height_scale: f32,
+    // Soft edge of the sun's disc, in elevation (rad).
+    penumbra: f32,
+    // The sun's elevation (rad).
+    elevation: f32,
+    // The highest surface, cells (after the exaggeration): marches stop once nothing
+    // farther can rise above what they found (the result is the same as marching on).
+    max_height: f32,
+    // tan of the elevation at which the sun starts to set behind a horizon.
+    tan_lit: f32,
+}
+
+@group(0) @binding(0) var<uniform> shade: Shade;
+@group(0) @binding(1) var field_tex: texture_2d<f32>;
+@group(0) @binding(2) var shade_out: texture_storage_2d<rgba8unorm, write>;
+
+// Surface at cell (ix, iy), in cells; periodic wrap, or None (-1e30) off an open field.
+fn height_cells(ix: i32, iy: i32) -> f32 {
+    let w = i32(shade.cells.x);
+    let h = i32(shade.cells.y);
+    var x = ix;
+    var y = iy;
+    if (shade.periodic != 0u) {
+        x = ((x % w) + w) % w;
+        y = ((y % h) + h) % h;
+    } else if (x < 0 || y < 0 || x >= w || y >= h) {
+        return -1.0e30;
+    }
+    return textureLoad(field_tex, vec2<i32>(x, y), 0).x * shade.height_scale;
+}
+
+const SKY_AZIMUTHS: u32 = 8u;
+const SKY_DISTANCES: u32 = 6u;
+const SKY_DIRS = array<vec2<f32>, 8>(
+    vec2<f32>(1.0, 0.0), vec2<f32>(0.70710678, 0.70710678), vec2<f32>(0.0, 1.0), vec2<f32>(-0.70710678, 0.70710678),
+    vec2<f32>(-1.0, 0.0), vec2<f32>(-0.70710678, -0.70710678), vec2<f32>(0.0, -1.0), vec2<f32>(0.70710678, -0.70710678),
+);
+
+@compute @workgroup_size(8, 8)
+fn shade_cells(@builtin(global_invocation_id) gid: vec3<u32>) {
+    if (gid.x >= shade.cells.x || gid.y >= shade.cells.y) { return; }
+    let x = i32(gid.x);
+    let y = i32(gid.y);
+    let z0 = height_cells(x, y);
+    // Sun: the steepest rise towards the sun, as a slope (cells per cell).
+    var rise = -1.0e30;
+    for (var s = 1u; s <= shade.steps; s += 1u) {
+        let d = f32(s);
+        if ((shade.max_height - z0) / d <= max(rise, shade.tan_lit)) { break; }
+        let px = i32(floor(f32(x) + 0.5 + shade.sun_dir.x * d));
+        let py = i32(floor(f32(y) + 0.5 + shade.sun_dir.y * d));
+        rise = max(rise, (height_cells(px, py) - z0) / d);
+    }
+    let horizon = atan(max(rise, -1.0e6));
+    let sun = clamp((shade.elevation - horizon) / shade.penumbra + 0.5, 0.0, 1.0);
+    // Sky: mean cos² of the horizon elevation over the azimuths (no horizon: 1).
+    var sky = 0.0;
+    for (var a = 0u; a < SKY_AZIMUTHS; a += 1u) {
+        let dir = SKY_DIRS[a];
+        var t = 0.0;
+        var d = 1.0;
+        for (var k = 0u; k < SKY_DISTANCES; k += 1u) {
+            if ((shade.max_height - z0) / d <= t) { break; }
+            let px = i32(floor(f32(x) + 0.5 + dir.x * d));
+            let py = i32(floor(f32(y) + 0.5 + dir.y * d));
+            t = max(t, (height_cells(px, py) - z0) / d);
+            d *= 2.0;
+        }
+        sky += 1.0 / (1.0 + t * t);
+    }
+    textureStore(shade_out, vec2<i32>(x, y), vec4<f32>(sun, sky / f32(SKY_AZIMUTHS), 0.0, 1.0));
+}
