@@ -150,6 +150,8 @@ pub fn lit_terrain_and_streaks_render() {
         let mut app = render_app(20);
         let mut look = SandRenderSettings::default();
         look.terrain_look.albedo_variation = 0.0;
+        // The relief's shading alone (glints sparkle on flat sand too: their own test).
+        look.terrain_look.glint_strength = 0.0;
         app.insert_resource(look);
         app.insert_resource(ClearColor(clear));
         let status = headless::start(&mut app, SandField { params: p.clone(), initial_bed: bed });
@@ -279,6 +281,8 @@ pub fn sky_light_and_shading_relief() {
         let mut look = SandRenderSettings { particles: false, ..Default::default() };
         look.terrain_look.fast_lighting = 1;
         look.terrain_look.albedo_variation = 0.0;
+        // Diffuse light only: white glints would count as sunlit sand (their own test).
+        look.terrain_look.glint_strength = 0.0;
         if old {
             look.vertical_scale = 3.0;
             look.sky_from_sun = false;
@@ -460,4 +464,74 @@ pub fn self_shadow_matches_the_cpu_horizon() {
     );
     assert!(mask_n > 500, "the bed casts too little shadow to test: {mask_n} px");
     assert!(both as f64 > 0.8 * mask_n as f64 && both as f64 > 0.8 * dark_n as f64, "dark pixels and the CPU horizon mask disagree: {both} of {mask_n} / {dark_n}");
+}
+
+/// Isolated bright pixels: brighter than 1.5 × each of their 8 neighbours and the median.
+fn glint_pixels(img: &Image) -> (Vec<bool>, usize) {
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    let lum = luminance(img);
+    let data = img.data.as_ref().unwrap();
+    // Not the (blue) clear colour: sand, and glints saturated to white.
+    let sand: Vec<bool> = data.chunks_exact(4).map(|p| (p[2] as i32) < p[0] as i32 + 40).collect();
+    let mut sorted: Vec<f32> = lum.iter().zip(&sand).filter(|(_, s)| **s).map(|(l, _)| *l).collect();
+    sorted.sort_by(f32::total_cmp);
+    let median = sorted[sorted.len() / 2];
+    let mut g = vec![false; w * h];
+    for y in 1..h - 1 {
+        for x in 1..w - 1 {
+            let i = y * w + x;
+            let l = lum[i];
+            if !sand[i] || l < 1.5 * median {
+                continue;
+            }
+            g[i] = (-1i64..=1).all(|dy| (-1i64..=1).all(|dx| (dx, dy) == (0, 0) || l > 1.5 * lum[((y as i64 + dy) as usize) * w + (x as i64 + dx) as usize]));
+        }
+    }
+    (g, sorted.len())
+}
+
+/// Issue 15 item 5: glints. A smooth bed under a 20° sun shining towards the camera (the
+/// half-vector near the bed's normal over the view): isolated bright pixels are 0.05–0.5 %
+/// of the sand pixels, ≥ 70 % of them are still there (within a pixel) after a quarter-pixel
+/// camera shift, and with the sun behind the camera (the half-vector 60° off the normal) they
+/// are ≥ 3× rarer.
+pub fn glints_sparkle_hold_still_and_follow_the_half_vector() {
+    let (w, h) = (128u32, 128u32);
+    let p = SandParams { width: w, height: h, cell_size_m: 0.005, friction_velocity_m_s: 0.0, max_particles: 16, ..Default::default() };
+    let bed = SandBed::uniform(w, h, (0.02 / p.advanced.sand_quantum_m) as i32);
+    let size = UVec2::new(320, 180);
+    // (glint mask, sand pixels) for a sun at `azimuth` and the camera raised by `dy` m.
+    let shot = |azimuth: f32, dy: f32| -> (Vec<bool>, usize, Image) {
+        let mut app = render_app(1);
+        let mut look = SandRenderSettings { particles: false, ..Default::default() };
+        look.terrain_look.albedo_variation = 0.0;
+        look.terrain_look.fast_lighting = 1;
+        app.insert_resource(look);
+        app.insert_resource(ClearColor(Color::srgb(0.1, 0.2, 0.9)));
+        let status = headless::start(&mut app, SandField { params: p.clone(), initial_bed: bed.clone() });
+        assert!(matches!(status, SandStatus::Running { .. }), "{status:?}");
+        wait_for_terrain(&mut app);
+        app.world_mut().spawn(render::sun(20.0, azimuth, 15_000.0));
+        let target = headless::image_target(&mut app, size);
+        app.world_mut().spawn((Camera3d::default(), headless::image_render_target(&target), Transform::from_xyz(0.32, 0.3 + dy, 0.95).looking_at(Vec3::new(0.32, 0.0, 0.3), Vec3::Y)));
+        headless::run_steps(&mut app, 2, |_| {}).unwrap();
+        let img = headless::capture(&mut app, &target).unwrap();
+        let (g, n) = glint_pixels(&img);
+        (g, n, img)
+    };
+    // A quarter of a pixel at the view's centre (0.9 m away, 45° vertical field of view).
+    let quarter = 0.25 * 2.0 * 0.3f32.hypot(0.65) * (std::f32::consts::FRAC_PI_4 / 2.0).tan() / size.y as f32;
+    let (a, n, img) = shot(90.0, 0.0);
+    let (b, _, _) = shot(90.0, quarter);
+    let (back, n_back, img_back) = shot(-90.0, 0.0);
+    keep(&img, "glints_front.png");
+    keep(&img_back, "glints_back.png");
+    let count = |g: &[bool]| g.iter().filter(|&&x| x).count();
+    let iw = size.x as usize;
+    let kept = (0..a.len()).filter(|&i| a[i] && (-1i64..=1).any(|dy| (-1i64..=1).any(|dx| b.get((i as i64 + dy * iw as i64 + dx) as usize) == Some(&true)))).count();
+    let (fa, fb) = (count(&a) as f64 / n as f64, count(&back) as f64 / n_back as f64);
+    println!("    glints: {} of {n} sand px ({:.3} %), {kept} still there after a quarter-pixel shift ({:.0} %); sun behind the camera: {:.3} %", count(&a), 100.0 * fa, 100.0 * kept as f64 / count(&a).max(1) as f64, 100.0 * fb);
+    assert!((0.0005..=0.005).contains(&fa), "glints cover {:.3} % of the sand, want 0.05–0.5 %", 100.0 * fa);
+    assert!(kept as f64 >= 0.7 * count(&a) as f64, "glints do not hold still: {kept} of {}", count(&a));
+    assert!(fa >= 3.0 * fb, "glints do not follow the half-vector: {:.3} % vs {:.3} % with the sun behind", 100.0 * fa, 100.0 * fb);
 }

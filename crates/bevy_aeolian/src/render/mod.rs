@@ -340,7 +340,7 @@ fn update_surface(
 #[allow(clippy::type_complexity)]
 fn sync_materials(
     settings: Res<SandRenderSettings>,
-    fields: Query<(Ref<SandTextures>, Ref<SandRoughness>, Ref<SandSurface>, Option<Ref<shade::SandShade>>)>,
+    fields: Query<(Ref<SandTextures>, Ref<SandRoughness>, Ref<SandSurface>, Option<Ref<shade::SandShade>>, &SandField)>,
     mut terrain_materials: ResMut<Assets<SandMaterial>>,
     mut particle_materials: ResMut<Assets<SandParticleMaterial>>,
     mut streaks: Query<&mut Visibility, With<SandStreaks>>,
@@ -354,7 +354,7 @@ fn sync_materials(
         let sun = suns.iter().map(|(l, t)| (l.illuminance, (-t.forward().y).clamp(-1.0, 1.0).asin().to_degrees())).max_by(|a, b| a.0.total_cmp(&b.0));
         look.sky_illuminance = sun.map(|(lux, el)| clear_sky_illuminance(el, lux)).unwrap_or(Vec4::ZERO);
     }
-    for (textures, rough, surface, shade) in &fields {
+    for (textures, rough, surface, shade, field) in &fields {
         let range_changed = surface.is_changed() && settings.overlay_range_m.is_none() && settings.overlay != SandOverlay::None;
         let shade_changed = shade.as_ref().is_some_and(|s| s.is_changed());
         if !(settings.is_changed() || sun_changed || shade_changed || textures.is_changed() || rough.is_changed() || range_changed) || textures.generation == 0 {
@@ -381,6 +381,7 @@ fn sync_materials(
                     overlay_strength: settings.overlay_strength,
                     overlay_range: range,
                     fragment_normals: (terrain_segments(&textures, &settings) != cells) as u32,
+                    grain_diameter_m: field.params.grain_diameter_m as f32,
                     ..look
                 };
                 m.extension.roughness = rough.image.clone();

@@ -111,6 +111,13 @@ pub struct SandTerrainUniform {
     /// Oren–Nayar facet slope spread σ (rad) of the fast path's diffuse term; 0 = Lambert.
     /// Rough granular surfaces look flatter than Lambert and brighter towards the light.
     pub diffuse_roughness: f32,
+    /// Grain diameter (m) for the glints: the render plugin sets it from the field.
+    pub grain_diameter_m: f32,
+    /// Scales the glints (1: the sun's reflection by quartz grain facets; 0: none).
+    pub glint_strength: f32,
+    /// Rms slope of the grain facets for the glints' Beckmann distribution: grains lie at
+    /// all angles, so their facets spread broadly around the bed's normal.
+    pub glint_facet_roughness: f32,
 }
 
 /// Linear RGB of a clear sky's diffuse light with unit luminance: bluer than the sun
@@ -162,6 +169,9 @@ impl Default for SandTerrainUniform {
             sky_illuminance: Vec4::ZERO,
             normal_scale: 1.0,
             diffuse_roughness: 0.5,
+            grain_diameter_m: 0.15e-3,
+            glint_strength: 1.0,
+            glint_facet_roughness: 1.0,
         }
     }
 }

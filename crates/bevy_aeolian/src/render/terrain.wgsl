@@ -41,6 +41,9 @@ struct SandTerrain {
     sky_illuminance: vec4<f32>,
     normal_scale: f32,
     diffuse_roughness: f32,
+    grain_diameter_m: f32,
+    glint_strength: f32,
+    glint_facet_roughness: f32,
 }
 
 @group(#{MATERIAL_BIND_GROUP}) @binding(100) var<uniform> terrain: SandTerrain;
@@ -233,6 +236,65 @@ fn sky_and_bounce(n: vec3<f32>, albedo: vec3<f32>, sky_visible: f32) -> vec3<f32
     return (sky * (0.5 + 0.5 * up) * sky_visible + ground * (0.5 - 0.5 * up)) * (1.0 / 3.14159265);
 }
 
+// Glints (issue 15 item 5): the sun reflected by single grain facets. The microfacet
+// specular of quartz grains, D(h) F E_sun / (4 n·v) with D a Beckmann distribution of facet
+// slopes (rms `glint_facet_roughness`), discretised over grains: a cell of 2^ℓ × 2^ℓ grains
+// (ℓ from the pixel's footprint, two levels blended) holds k glinting grains, k ~ Poisson(λ)
+// with λ = grains · D Ω_sun / (4 n·v), each filling 1/grains of the cell with the sun's
+// radiance × F; the cells are about half a pixel, so a glint lights one pixel. The mean is the smooth specular lobe (a sheen far away); near, a few
+// sparkles, fixed to the bed (hashed on field cells), so they hold still as the camera moves.
+const SUN_SOLID_ANGLE: f32 = 6.8e-5;     // π (0.2666°)²: the sun's disc, sr
+const QUARTZ_F0: f32 = 0.0457;           // ((1.544 − 1) / (1.544 + 1))², quartz n = 1.544
+
+fn beckmann(nh: f32, sigma: f32) -> f32 {
+    let c2 = max(nh * nh, 1.0e-4);
+    let s2 = sigma * sigma;
+    return exp(-(1.0 - c2) / (c2 * s2)) / (3.14159265 * s2 * c2 * c2);
+}
+
+fn hash3(x: u32, y: u32, z: u32) -> f32 {
+    return hash2(x ^ (z * 0x9e3779b9u), y + z * 0x632be5abu);
+}
+
+// Radiance per unit of sun illuminance from the glints of level `level` at (x, z).
+fn glint_level(x: f32, z: f32, level: f32, lambda_per_grain: f32, f: f32) -> f32 {
+    let cell = terrain.grain_diameter_m * exp2(level);
+    let c = floor(vec2<f32>(x, z) / cell);
+    let grains = exp2(2.0 * level);
+    let lambda = grains * lambda_per_grain;
+    let u = hash3(u32(i32(c.x) + 1048576), u32(i32(c.y) + 1048576), u32(level));
+    // Poisson(λ) by inversion (up to 8), its mean beyond.
+    var k = lambda;
+    if (lambda < 2.0) {
+        var p = exp(-lambda);
+        var cdf = p;
+        k = 0.0;
+        loop {
+            if (u <= cdf || k >= 8.0) { break; }
+            k += 1.0;
+            p *= lambda / k;
+            cdf += p;
+        }
+    }
+    return k * f / (grains * SUN_SOLID_ANGLE);
+}
+
+fn glints(x: f32, z: f32, footprint: f32, n: vec3<f32>, v: vec3<f32>, l: vec3<f32>) -> f32 {
+    let nl = dot(n, l);
+    let nv = dot(n, v);
+    if (nl <= 0.0 || nv <= 0.0 || terrain.glint_strength <= 0.0 || terrain.grain_diameter_m <= 0.0) { return 0.0; }
+    let h = normalize(l + v);
+    let vh = clamp(dot(v, h), 0.0, 1.0);
+    let f = QUARTZ_F0 + (1.0 - QUARTZ_F0) * pow(1.0 - vh, 5.0);
+    let lambda_per_grain = beckmann(dot(n, h), terrain.glint_facet_roughness) * SUN_SOLID_ANGLE / (4.0 * nv);
+    // Glint cells about half the pixel's footprint: a glint lights one pixel, not a block.
+    let lv = clamp(log2(max(0.5 * footprint, terrain.grain_diameter_m) / terrain.grain_diameter_m), 0.0, 20.0);
+    let l0 = floor(lv);
+    let t = lv - l0;
+    let g = mix(glint_level(x, z, l0, lambda_per_grain, f), glint_level(x, z, l0 + 1.0, lambda_per_grain, f), t);
+    return terrain.glint_strength * g;
+}
+
 @fragment
 fn fragment(in: VertexOutput, @builtin(front_facing) is_front: bool) -> FragmentOutput {
 #ifdef VERTEX_UVS_A
@@ -245,6 +307,9 @@ fn fragment(in: VertexOutput, @builtin(front_facing) is_front: bool) -> Fragment
     let z = uv.y * cells.y * terrain.cell_size_m;
     let quad = quad_at(x, z);
     let f = quad_value(quad);
+    // The pixel's footprint on the bed, field metres (derivatives before any branch).
+    let fw = fwidth(vec2<f32>(x, z));
+    let footprint = max(fw.x, fw.y);
 
     if (terrain.overlay == OVERLAY_DEBUG_HEIGHT) {
         // Unlit: grey = (world y − lo) / (hi − lo), for checking the displacement.
@@ -323,6 +388,17 @@ fn fragment(in: VertexOutput, @builtin(front_facing) is_front: bool) -> Fragment
             out.color = vec4<f32>(out.color.rgb * vis.x + albedo * sky_and_bounce(nrm, albedo, vis.y) * view.exposure, out.color.a);
         }
     }
+    // Glints, shadowed like the sun (the mesh's world frame is the field's: rotation about
+    // up only, so the bed's x, z and the light directions share it up to that rotation,
+    // which the hash on field cells does not mind).
+    var glint = vec3<f32>(0.0);
+    if (terrain.overlay == 0u) {
+        for (var i = 0u; i < lights.n_directional_lights; i++) {
+            let d = lights.directional_lights[i];
+            glint += d.color.rgb * glints(x, z, footprint, nrm, pbr_input.V, d.direction_to_light);
+        }
+    }
+    out.color = vec4<f32>(out.color.rgb + glint * vis.x * view.exposure, out.color.a);
     out.color = main_pass_post_lighting_processing(pbr_input, out.color);
     return out;
 }
