@@ -350,9 +350,8 @@ fn sync_materials(
     let sun_changed = settings.sky_from_sun && suns.iter().any(|(l, t)| l.is_changed() || t.is_changed());
     let mut look = settings.terrain_look;
     if settings.sky_from_sun {
-        // The brightest sun; its light travels along the transform's forward (−z).
-        let sun = suns.iter().map(|(l, t)| (l.illuminance, (-t.forward().y).clamp(-1.0, 1.0).asin().to_degrees())).max_by(|a, b| a.0.total_cmp(&b.0));
-        look.sky_illuminance = sun.map(|(lux, el)| clear_sky_illuminance(el, lux)).unwrap_or(Vec4::ZERO);
+        let sun = brightest_sun(suns.iter().map(|(l, t)| (l.into_inner(), t.into_inner())));
+        look.sky_illuminance = sun.map(|(lux, d)| clear_sky_illuminance(d.y.clamp(-1.0, 1.0).asin().to_degrees(), lux)).unwrap_or(Vec4::ZERO);
     }
     for (textures, rough, surface, shade, field) in &fields {
         let range_changed = surface.is_changed() && settings.overlay_range_m.is_none() && settings.overlay != SandOverlay::None;
@@ -456,6 +455,12 @@ pub fn field_surface<'a>(world: &'a World, field: Entity) -> Option<(FieldFrame,
     let f = world.get::<SandField>(field)?;
     let at = world.get::<GlobalTransform>(field)?;
     Some((FieldFrame::new(f, at), world.get::<SandSurface>(field)?))
+}
+
+/// The brightest directional light: its illuminance and the world direction towards it (its
+/// light travels along the transform's forward, −z). The sky and the shade pass follow it.
+pub(crate) fn brightest_sun<'a>(suns: impl Iterator<Item = (&'a DirectionalLight, &'a GlobalTransform)>) -> Option<(f32, Vec3)> {
+    suns.max_by(|a, b| a.0.illuminance.total_cmp(&b.0.illuminance)).map(|(l, t)| (l.illuminance, -t.forward().as_vec3()))
 }
 
 /// A sun for sand: a shadowing directional light at `elevation_deg` above the horizon,

@@ -159,8 +159,7 @@ pub(crate) fn update_shade(
     mut fields: Query<(Entity, &SandField, &SandTextures, &GlobalTransform, &super::SandSurface, Option<&mut SandShade>)>,
     suns: Query<(&DirectionalLight, &GlobalTransform)>,
 ) {
-    // The brightest sun; its light travels along the transform's forward (−z).
-    let sun = suns.iter().max_by(|a, b| a.0.illuminance.total_cmp(&b.0.illuminance)).map(|(_, t)| -t.forward().as_vec3());
+    let sun = super::brightest_sun(suns.iter()).map(|(_, towards)| towards);
     for (entity, field, textures, at, surface, shade) in &mut fields {
         if textures.generation == 0 {
             continue;
