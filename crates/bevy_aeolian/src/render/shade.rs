@@ -6,6 +6,10 @@
 //!
 //! The horizon uses the relief exaggerated as the normals are (`vertical_scale ×
 //! normal_scale`), so shadows fall where the shading says the slopes face away.
+//!
+//! The same pass builds the slope pyramid (box-filtered mips of the surface gradient) from
+//! which the terrain takes its normals where a pixel covers more than a cell (issue 15
+//! item 4).
 
 use super::{SandRenderSettings, SandTerrain};
 use crate::plugin::{SandField, SandTextures};
@@ -126,6 +130,10 @@ pub fn shade_cells(surface_m: &[f32], u: &ShadeUniform) -> Vec<[f32; 2]> {
 pub struct SandShade {
     /// The image the shade pass writes.
     pub image: Handle<Image>,
+    /// The slope pyramid (Rgba16Float with [`pyramid_levels`] mips: the surface gradient per
+    /// cell in rg, then 2 × 2 means), which the terrain samples trilinearly for its normals
+    /// at a distance.
+    pub heights: Handle<Image>,
     /// The field run it belongs to ([`SandTextures::generation`]).
     pub generation: u32,
     /// This frame's settings.
@@ -145,6 +153,21 @@ fn shade_image(cells: UVec2, periodic: bool) -> Image {
         TextureFormat::Rgba8Unorm,
         RenderAssetUsages::RENDER_WORLD,
     );
+    image.texture_descriptor.usage |= TextureUsages::STORAGE_BINDING;
+    let mode = if periodic { ImageAddressMode::Repeat } else { ImageAddressMode::ClampToEdge };
+    image.sampler = ImageSampler::Descriptor(ImageSamplerDescriptor { address_mode_u: mode, address_mode_v: mode, ..ImageSamplerDescriptor::linear() });
+    image
+}
+
+/// Mip levels of a field's height pyramid: down to 4 × 4 texels of the shorter side, at
+/// most 7 (64 cells a texel).
+pub fn pyramid_levels(cells: UVec2) -> u32 {
+    (32 - cells.min_element().max(1).leading_zeros()).saturating_sub(2).clamp(1, 7)
+}
+
+fn pyramid_image(cells: UVec2, periodic: bool) -> Image {
+    let mut image = Image::new_uninit(Extent3d { width: cells.x, height: cells.y, depth_or_array_layers: 1 }, TextureDimension::D2, TextureFormat::Rgba16Float, RenderAssetUsages::RENDER_WORLD);
+    image.texture_descriptor.mip_level_count = pyramid_levels(cells);
     image.texture_descriptor.usage |= TextureUsages::STORAGE_BINDING;
     let mode = if periodic { ImageAddressMode::Repeat } else { ImageAddressMode::ClampToEdge };
     image.sampler = ImageSampler::Descriptor(ImageSamplerDescriptor { address_mode_u: mode, address_mode_v: mode, ..ImageSamplerDescriptor::linear() });
@@ -175,7 +198,7 @@ pub(crate) fn update_shade(
         // bound until the first readback).
         let max_m = if surface.generation == textures.generation && surface.max_m.is_finite() { surface.max_m + 0.005 } else { f32::INFINITY };
         let uniform = ShadeUniform::new(cells, textures.cell_size_m, periodic, settings.vertical_scale * settings.terrain_look.normal_scale, towards, max_m);
-        let fresh = |images: &mut Assets<Image>| SandShade { image: images.add(shade_image(cells, periodic)), generation: textures.generation, uniform, frames_since: 0, age: 0, due: true };
+        let fresh = |images: &mut Assets<Image>| SandShade { image: images.add(shade_image(cells, periodic)), heights: images.add(pyramid_image(cells, periodic)), generation: textures.generation, uniform, frames_since: 0, age: 0, due: true };
         match shade {
             Some(mut s) if s.generation == textures.generation => {
                 if s.uniform != uniform {
@@ -196,6 +219,7 @@ pub(crate) fn update_shade(
             }
             Some(mut s) => {
                 images.remove(&s.image);
+                images.remove(&s.heights);
                 *s = fresh(&mut images);
             }
             None => {
@@ -205,9 +229,10 @@ pub(crate) fn update_shade(
     }
 }
 
-/// The render world's shade jobs this frame: (field image, shade image, settings).
+/// The render world's shade jobs this frame: (field image, shade image, height pyramid,
+/// settings).
 #[derive(Resource, Default)]
-pub(crate) struct ExtractedShades(Vec<(Handle<Image>, Handle<Image>, ShadeUniform)>);
+pub(crate) struct ExtractedShades(Vec<(Handle<Image>, Handle<Image>, Handle<Image>, ShadeUniform)>);
 
 pub(crate) fn extract_shades(mut out: ResMut<ExtractedShades>, settings: Extract<Res<SandRenderSettings>>, fields: Extract<Query<(&SandTextures, &SandShade)>>, terrain: Extract<Query<&SandTerrain>>) {
     out.0.clear();
@@ -216,7 +241,7 @@ pub(crate) fn extract_shades(mut out: ResMut<ExtractedShades>, settings: Extract
     }
     for (textures, shade) in &fields {
         if shade.generation == textures.generation && shade.due {
-            out.0.push((textures.field.clone(), shade.image.clone(), shade.uniform));
+            out.0.push((textures.field.clone(), shade.image.clone(), shade.heights.clone(), shade.uniform));
         }
     }
 }
@@ -230,9 +255,34 @@ pub(crate) fn clear_due(mut fields: Query<&mut SandShade>) {
     }
 }
 
-/// The shade pipeline, made on first use.
+/// The shade and pyramid pipelines, made on first use.
+pub(crate) struct ShadePipelines {
+    layout: BindGroupLayout,
+    shade: ComputePipeline,
+    pyramid_layout: BindGroupLayout,
+    pyramid_base: ComputePipeline,
+    pyramid_down: ComputePipeline,
+}
+
 #[derive(Resource, Default)]
-pub(crate) struct ShadePipeline(Option<(BindGroupLayout, ComputePipeline)>);
+pub(crate) struct ShadePipeline(Option<ShadePipelines>);
+
+fn make_pipelines(device: &RenderDevice) -> ShadePipelines {
+    let entry = |binding: u32, ty: BindingType| BindGroupLayoutEntry { binding, visibility: ShaderStages::COMPUTE, ty, count: None };
+    let texture = BindingType::Texture { sample_type: TextureSampleType::Float { filterable: false }, view_dimension: TextureViewDimension::D2, multisampled: false };
+    let storage = |format: TextureFormat| BindingType::StorageTexture { access: StorageTextureAccess::WriteOnly, format, view_dimension: TextureViewDimension::D2 };
+    let layout = device.create_bind_group_layout(
+        "aeolian shade layout",
+        &[entry(0, BindingType::Buffer { ty: BufferBindingType::Uniform, has_dynamic_offset: false, min_binding_size: None }), entry(1, texture), entry(2, storage(TextureFormat::Rgba8Unorm))],
+    );
+    let pyramid_layout = device.create_bind_group_layout("aeolian pyramid layout", &[entry(3, texture), entry(4, storage(TextureFormat::Rgba16Float))]);
+    let module = device.create_and_validate_shader_module(ShaderModuleDescriptor { label: Some("aeolian shade.wgsl"), source: ShaderSource::Wgsl(SHADE_WGSL.into()) });
+    let make = |name: &'static str, layout: &BindGroupLayout| {
+        let pl = device.create_pipeline_layout(&PipelineLayoutDescriptor { label: Some(name), bind_group_layouts: &[Some(layout)], immediate_size: 0 });
+        device.create_compute_pipeline(&RawComputePipelineDescriptor { label: Some(name), layout: Some(&pl), module: &module, entry_point: Some(name), compilation_options: Default::default(), cache: None })
+    };
+    ShadePipelines { shade: make("shade_cells", &layout), pyramid_base: make("pyramid_base", &pyramid_layout), pyramid_down: make("pyramid_down", &pyramid_layout), layout, pyramid_layout }
+}
 
 /// Records the shade pass of every drawn field after the simulation's passes (which copy the
 /// heights into the field image) and before the cameras.
@@ -240,23 +290,10 @@ pub(crate) fn run_shade_pass(mut ctx: RenderContext, jobs: Res<ExtractedShades>,
     if jobs.0.is_empty() {
         return;
     }
-    let (layout, pipe) = pipeline.0.get_or_insert_with(|| {
-        let layout = device.create_bind_group_layout(
-            "aeolian shade layout",
-            &[
-                BindGroupLayoutEntry { binding: 0, visibility: ShaderStages::COMPUTE, ty: BindingType::Buffer { ty: BufferBindingType::Uniform, has_dynamic_offset: false, min_binding_size: None }, count: None },
-                BindGroupLayoutEntry { binding: 1, visibility: ShaderStages::COMPUTE, ty: BindingType::Texture { sample_type: TextureSampleType::Float { filterable: false }, view_dimension: TextureViewDimension::D2, multisampled: false }, count: None },
-                BindGroupLayoutEntry { binding: 2, visibility: ShaderStages::COMPUTE, ty: BindingType::StorageTexture { access: StorageTextureAccess::WriteOnly, format: TextureFormat::Rgba8Unorm, view_dimension: TextureViewDimension::D2 }, count: None },
-            ],
-        );
-        let module = device.create_and_validate_shader_module(ShaderModuleDescriptor { label: Some("aeolian shade.wgsl"), source: ShaderSource::Wgsl(SHADE_WGSL.into()) });
-        let pl = device.create_pipeline_layout(&PipelineLayoutDescriptor { label: Some("aeolian shade"), bind_group_layouts: &[Some(&layout)], immediate_size: 0 });
-        let pipe = device.create_compute_pipeline(&RawComputePipelineDescriptor { label: Some("aeolian shade"), layout: Some(&pl), module: &module, entry_point: Some("shade_cells"), compilation_options: Default::default(), cache: None });
-        (layout, pipe)
-    });
-    for (field, shade, uniform) in &jobs.0 {
-        let (Some(field), Some(shade)) = (images.get(field), images.get(shade)) else { continue };
-        if field.texture_descriptor.size.width != uniform.cells.x || shade.texture_descriptor.size.width != uniform.cells.x {
+    let pipes = pipeline.0.get_or_insert_with(|| make_pipelines(&device));
+    for (field, shade, heights, uniform) in &jobs.0 {
+        let (Some(field), Some(shade), Some(heights)) = (images.get(field), images.get(shade), images.get(heights)) else { continue };
+        if field.texture_descriptor.size.width != uniform.cells.x || shade.texture_descriptor.size.width != uniform.cells.x || heights.texture_descriptor.size.width != uniform.cells.x {
             continue;
         }
         let mut bytes = encase::UniformBuffer::new(Vec::<u8>::new());
@@ -266,17 +303,38 @@ pub(crate) fn run_shade_pass(mut ctx: RenderContext, jobs: Res<ExtractedShades>,
         let buffer = device.create_buffer_with_data(&BufferInitDescriptor { label: Some("aeolian shade uniform"), contents: bytes.as_ref(), usage: BufferUsages::UNIFORM });
         let group = device.create_bind_group(
             "aeolian shade group",
-            layout,
+            &pipes.layout,
             &[
                 BindGroupEntry { binding: 0, resource: buffer.as_entire_binding() },
                 BindGroupEntry { binding: 1, resource: BindingResource::TextureView(&field.texture_view) },
                 BindGroupEntry { binding: 2, resource: BindingResource::TextureView(&shade.texture_view) },
             ],
         );
-        let mut pass = ctx.command_encoder().begin_compute_pass(&ComputePassDescriptor { label: Some("aeolian shade"), timestamp_writes: None });
-        pass.set_pipeline(pipe);
-        pass.set_bind_group(0, &group, &[]);
-        pass.dispatch_workgroups(uniform.cells.x.div_ceil(8), uniform.cells.y.div_ceil(8), 1);
+        // One view per mip: each level is written from the one before, pass by pass.
+        let levels = heights.texture_descriptor.mip_level_count;
+        let mips: Vec<TextureView> = (0..levels)
+            .map(|k| heights.texture.create_view(&TextureViewDescriptor { label: Some("aeolian pyramid level"), base_mip_level: k, mip_level_count: Some(1), ..Default::default() }))
+            .collect();
+        let encoder = ctx.command_encoder();
+        {
+            let mut pass = encoder.begin_compute_pass(&ComputePassDescriptor { label: Some("aeolian shade"), timestamp_writes: None });
+            pass.set_pipeline(&pipes.shade);
+            pass.set_bind_group(0, &group, &[]);
+            pass.dispatch_workgroups(uniform.cells.x.div_ceil(8), uniform.cells.y.div_ceil(8), 1);
+        }
+        for k in 0..levels {
+            let src = if k == 0 { &field.texture_view } else { &mips[k as usize - 1] };
+            let g = device.create_bind_group(
+                "aeolian pyramid group",
+                &pipes.pyramid_layout,
+                &[BindGroupEntry { binding: 3, resource: BindingResource::TextureView(src) }, BindGroupEntry { binding: 4, resource: BindingResource::TextureView(&mips[k as usize]) }],
+            );
+            let (w, h) = ((uniform.cells.x >> k).max(1), (uniform.cells.y >> k).max(1));
+            let mut pass = encoder.begin_compute_pass(&ComputePassDescriptor { label: Some("aeolian height pyramid"), timestamp_writes: None });
+            pass.set_pipeline(if k == 0 { &pipes.pyramid_base } else { &pipes.pyramid_down });
+            pass.set_bind_group(0, &g, &[]);
+            pass.dispatch_workgroups(w.div_ceil(8), h.div_ceil(8), 1);
+        }
     }
 }
 

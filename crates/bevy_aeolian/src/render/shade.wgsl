@@ -88,3 +88,42 @@ fn shade_cells(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     textureStore(shade_out, vec2<i32>(x, y), vec4<f32>(sun, sky / f32(SKY_AZIMUTHS), 0.0, 1.0));
 }
+
+// ---------- the slope pyramid: box-filtered surface gradients for distant normals ----------
+//
+// Level 0 holds the centred-difference gradient (dz/dx, dz/dy, m per m) at each cell centre,
+// the same numbers the terrain's cell-level normals use; level k averages 2 × 2 texels of
+// level k − 1 (the last row or column of an odd size repeats). The terrain samples it
+// trilinearly at the pixel's footprint, so far pixels light the bed's mean slope over their
+// footprint instead of whichever cell their centre hits (aliasing).
+
+@group(0) @binding(3) var pyramid_src: texture_2d<f32>;
+@group(0) @binding(4) var pyramid_dst: texture_storage_2d<rgba16float, write>;
+
+fn field_z(ix: i32, iy: i32, size: vec2<i32>) -> f32 {
+    return textureLoad(pyramid_src, vec2<i32>(((ix % size.x) + size.x) % size.x, ((iy % size.y) + size.y) % size.y), 0).x;
+}
+
+@compute @workgroup_size(8, 8)
+fn pyramid_base(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let size = vec2<i32>(textureDimensions(pyramid_dst));
+    if (i32(gid.x) >= size.x || i32(gid.y) >= size.y) { return; }
+    let x = i32(gid.x);
+    let y = i32(gid.y);
+    // Centred differences over two cells, per cell (the cell size is applied by the terrain).
+    let g = 0.5 * vec2<f32>(field_z(x + 1, y, size) - field_z(x - 1, y, size), field_z(x, y + 1, size) - field_z(x, y - 1, size));
+    textureStore(pyramid_dst, vec2<i32>(gid.xy), vec4<f32>(g, 0.0, 1.0));
+}
+
+@compute @workgroup_size(8, 8)
+fn pyramid_down(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let size = textureDimensions(pyramid_dst);
+    if (gid.x >= size.x || gid.y >= size.y) { return; }
+    let src = vec2<i32>(textureDimensions(pyramid_src)) - 1;
+    let p = vec2<i32>(gid.xy) * 2;
+    let a = textureLoad(pyramid_src, min(p, src), 0).xy;
+    let b = textureLoad(pyramid_src, min(p + vec2<i32>(1, 0), src), 0).xy;
+    let c = textureLoad(pyramid_src, min(p + vec2<i32>(0, 1), src), 0).xy;
+    let d = textureLoad(pyramid_src, min(p + vec2<i32>(1, 1), src), 0).xy;
+    textureStore(pyramid_dst, vec2<i32>(gid.xy), vec4<f32>(0.25 * (a + b + c + d), 0.0, 1.0));
+}

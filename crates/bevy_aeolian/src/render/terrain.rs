@@ -118,6 +118,9 @@ pub struct SandTerrainUniform {
     /// Rms slope of the grain facets for the glints' Beckmann distribution: grains lie at
     /// all angles, so their facets spread broadly around the bed's normal.
     pub glint_facet_roughness: f32,
+    /// 1: where a pixel covers more than a cell, normals from the slope pyramid at the
+    /// pixel's footprint (`render::shade`), not from the cells its centre hits (aliasing).
+    pub normal_prefilter: u32,
 }
 
 /// Linear RGB of a clear sky's diffuse light with unit luminance: bluer than the sun
@@ -172,6 +175,7 @@ impl Default for SandTerrainUniform {
             grain_diameter_m: 0.15e-3,
             glint_strength: 1.0,
             glint_facet_roughness: 1.0,
+            normal_prefilter: 1,
         }
     }
 }
@@ -194,6 +198,11 @@ pub struct SandTerrainExt {
     #[texture(103)]
     #[sampler(104)]
     pub shade: Handle<Image>,
+    /// The slope pyramid (`render::shade::SandShade::heights`; the default image: none, the
+    /// cell-level normals everywhere), sampled trilinearly.
+    #[texture(105)]
+    #[sampler(106)]
+    pub heights: Handle<Image>,
     /// Let the render plugin update `field`, `cells`, `cell_size_m` and the overlay settings.
     #[reflect(ignore)]
     pub follow_settings: bool,
@@ -202,7 +211,7 @@ pub struct SandTerrainExt {
 impl SandTerrainExt {
     /// An extension bound to `field` (an image of `cells` texels, one per cell).
     pub fn new(field: Handle<Image>, cells: UVec2, cell_size_m: f32) -> Self {
-        Self { params: SandTerrainUniform { cells, cell_size_m, ..default() }, field, roughness: Handle::default(), shade: Handle::default(), follow_settings: true }
+        Self { params: SandTerrainUniform { cells, cell_size_m, ..default() }, field, roughness: Handle::default(), shade: Handle::default(), heights: Handle::default(), follow_settings: true }
     }
 }
 

@@ -44,6 +44,7 @@ struct SandTerrain {
     grain_diameter_m: f32,
     glint_strength: f32,
     glint_facet_roughness: f32,
+    normal_prefilter: u32,
 }
 
 @group(#{MATERIAL_BIND_GROUP}) @binding(100) var<uniform> terrain: SandTerrain;
@@ -52,6 +53,9 @@ struct SandTerrain {
 // render/shade.rs: per cell r = sun visibility (self-shadow), g = sky visibility.
 @group(#{MATERIAL_BIND_GROUP}) @binding(103) var shade_tex: texture_2d<f32>;
 @group(#{MATERIAL_BIND_GROUP}) @binding(104) var shade_sampler: sampler;
+// render/shade.rs: the slope pyramid (surface gradient per cell, then 2 × 2 means per mip).
+@group(#{MATERIAL_BIND_GROUP}) @binding(105) var slope_pyramid: texture_2d<f32>;
+@group(#{MATERIAL_BIND_GROUP}) @binding(106) var slope_sampler: sampler;
 
 // Overlay codes: SandOverlay::code (0 = none).
 const OVERLAY_HEIGHT: u32 = 1u;
@@ -113,6 +117,14 @@ fn smooth_gradient(x: f32, z: f32) -> vec2<f32> {
     let a = mix(centre_gradient(c.i, c.j), centre_gradient(c.i + 1, c.j), c.t.x);
     let b = mix(centre_gradient(c.i, c.j + 1), centre_gradient(c.i + 1, c.j + 1), c.t.x);
     return mix(a, b, c.t.y);
+}
+
+// The relief's gradient for a pixel `lod` = log2(cells per pixel) > 0: the slope pyramid
+// sampled trilinearly at lod (one sample), so the normal is the mean slope over the
+// footprint (prefiltered); at lod = 0 it is smooth_gradient (bilinear centred differences).
+fn prefiltered_gradient(uv: vec2<f32>, lod: f32) -> vec2<f32> {
+    let s = terrain.vertical_scale * terrain.normal_scale / terrain.cell_size_m;
+    return s * textureSampleLevel(slope_pyramid, slope_sampler, uv, lod).xy;
 }
 
 // Smooth value noise over cells (for the albedo variation).
@@ -321,7 +333,14 @@ fn fragment(in: VertexOutput, @builtin(front_facing) is_front: bool) -> Fragment
     }
 
     var lit = in;
-    if (terrain.fragment_normals != 0u) {
+    // Cells per pixel, log2: past one, the normal comes from the height pyramid. The
+    // footprint of an oblique view is long in depth and short across: the geometric mean of
+    // the two (an isotropic filter as wide as the longer axis would blur across).
+    let lod = log2(max(sqrt(max(fw.x * fw.y, 0.0)) / terrain.cell_size_m, 1.0e-6));
+    let pyramid_ready = all(textureDimensions(slope_pyramid) == terrain.cells);
+    if (terrain.normal_prefilter != 0u && pyramid_ready && lod > 0.0) {
+        lit.world_normal = mesh_functions::mesh_normal_local_to_world(up_normal(prefiltered_gradient(uv, lod)), in.instance_index);
+    } else if (terrain.fragment_normals != 0u) {
         lit.world_normal = mesh_functions::mesh_normal_local_to_world(up_normal(smooth_gradient(x, z)), in.instance_index);
     }
     var pbr_input = pbr_input_from_standard_material(lit, is_front);
