@@ -386,3 +386,36 @@ pub fn plants_round_trip_through_a_dynamic_world() {
     assert_eq!(styles.len(), 2);
     assert!(styles.contains(&PlantStyle::Cactus) && styles.contains(&PlantStyle::GrassTussock));
 }
+
+/// A retune that regroups entrainment while grains fly (4 096 groups → 700): the ejecta
+/// that impacts asked for under the old grouping still launch or are dropped — entrain's
+/// per-group masks of pending cells strand none. With the wind off afterwards, every grain
+/// lands, and ejecta asked for = launched + dropped, exactly.
+pub fn regrouping_entrainment_strands_no_ejecta() {
+    let (w, h) = (64u32, 64u32);
+    let mut p = SandParams { width: w, height: h, cell_size_m: 0.01, friction_velocity_m_s: 0.5, max_particles: 16384, ..Default::default() };
+    p.advanced.sand_quantum_m = 8e-6;
+    let bed = SandBed::uniform(w, h, (0.02 / 8e-6) as i32);
+    let mut app = editor_app();
+    start(&mut app, p.clone(), bed.clone());
+    headless::run_steps(&mut app, 300, |_| {}).unwrap();
+    let before = headless::stats(&app).stats.counters;
+    assert!(before.airborne() > 100 && before.ejecta_requested > 1000, "too little splashing to test: {} in flight, {} ejecta", before.airborne(), before.ejecta_requested);
+    let mut calm = p.clone();
+    calm.friction_velocity_m_s = 0.0;
+    calm.advanced.entrain_groups = 700;
+    app.world_mut().write_message(bevy_aeolian::edits::SandRetuneRequest { field: None, params: calm });
+    headless::frame(&mut app);
+    // Still air: run until the last grain is down (a few seconds of rebounds at most).
+    for _ in 0..20 {
+        headless::run_steps(&mut app, 200, |_| {}).unwrap();
+        if headless::stats(&app).stats.counters.airborne() == 0 {
+            break;
+        }
+    }
+    let c = headless::stats(&app).stats.counters;
+    println!("    {} ejecta asked for, {} launched, {} dropped; {} in flight at the retune, {} after", c.ejecta_requested, c.ejections, c.ejecta_dropped, before.airborne(), c.airborne());
+    assert_eq!(c.airborne(), 0, "grains stayed in the air after u* = 0");
+    assert!(c.ejecta_requested > before.ejecta_requested, "no ejecta asked for after the retune");
+    assert_eq!(c.ejecta_requested, c.ejections + c.ejecta_dropped, "ejecta asked for but never launched or dropped");
+}

@@ -547,7 +547,7 @@ fn clock_follows_time_at_any_frame_rate() {
 }
 
 fn main() {
-    let tests: [(&str, fn()); 33] = [
+    let tests: [(&str, fn()); 34] = [
         ("plants_round_trip_through_a_dynamic_world", editor::plants_round_trip_through_a_dynamic_world),
         ("scatter_and_pick_on_a_moved_field", editor::scatter_and_pick_on_a_moved_field),
         ("embedded_scene_assets_start_fields", fields::embedded_scene_assets_start_fields),
@@ -557,6 +557,7 @@ fn main() {
         ("ripple_mechanics_match_cpu", ripple_mechanics_match_cpu),
         ("clock_follows_time_at_any_frame_rate", clock_follows_time_at_any_frame_rate),
         ("live_retune_keeps_the_field", editor::live_retune_keeps_the_field),
+        ("regrouping_entrainment_strands_no_ejecta", editor::regrouping_entrainment_strands_no_ejecta),
         ("placement_lands_on_the_displaced_bump", editor::placement_lands_on_the_displaced_bump),
         ("save_load_round_trip_is_exact", editor::save_load_round_trip_is_exact),
         ("plant_edit_and_undo_restore_the_wind_field", editor::plant_edit_and_undo_restore_the_wind_field),
