@@ -40,6 +40,28 @@ fn wait_for_terrain(app: &mut App) {
     assert!(ok, "the render plugin spawned no terrain");
 }
 
+/// The clear colour of the look tests: blue, which no lit sand is.
+const LOOK_CLEAR: Color = Color::srgb(0.1, 0.2, 0.9);
+
+/// One frame of a still field (`p` with no wind) drawn with `look` (streaks off, no albedo
+/// variation) under `sun`, by a camera with `camera` (its transform, and a projection etc.),
+/// into an image of `size`.
+fn still_frame(p: &SandParams, bed: &SandBed, mut look: SandRenderSettings, sun: (DirectionalLight, Transform), size: UVec2, camera: impl Bundle) -> Image {
+    let mut app = render_app(1);
+    look.particles = false;
+    look.terrain_look.albedo_variation = 0.0;
+    app.insert_resource(look);
+    app.insert_resource(ClearColor(LOOK_CLEAR));
+    let status = headless::start(&mut app, SandField { params: p.clone(), initial_bed: bed.clone() });
+    assert!(matches!(status, SandStatus::Running { .. }), "{status:?}");
+    wait_for_terrain(&mut app);
+    app.world_mut().spawn(sun);
+    let target = headless::image_target(&mut app, size);
+    app.world_mut().spawn((Camera3d::default(), headless::image_render_target(&target), camera));
+    headless::run_steps(&mut app, 2, |_| {}).unwrap();
+    headless::capture(&mut app, &target).unwrap()
+}
+
 /// A known bump (a 12 × 8-cell block raised by 3 cm) seen from straight above through an
 /// orthographic camera, with the debug overlay that writes world y as grey: pixels well
 /// inside the block read the block's top, pixels well outside the plain bed, and the raised
@@ -273,14 +295,11 @@ pub fn sky_light_and_shading_relief() {
             bed.sand_q[(j * w + i) as usize] += (z / q).round() as i32;
         }
     }
-    let clear = Color::srgb(0.1, 0.2, 0.9);
-    let c = clear.to_srgba();
+    let c = LOOK_CLEAR.to_srgba();
     let clear_px = [(c.red * 255.0).round() as i32, (c.green * 255.0).round() as i32, (c.blue * 255.0).round() as i32];
     let shot = |old: bool| -> Image {
-        let mut app = render_app(1);
-        let mut look = SandRenderSettings { particles: false, ..Default::default() };
+        let mut look = SandRenderSettings::default();
         look.terrain_look.fast_lighting = 1;
-        look.terrain_look.albedo_variation = 0.0;
         // Diffuse light only: white glints would count as sunlit sand (their own test).
         look.terrain_look.glint_strength = 0.0;
         if old {
@@ -291,20 +310,7 @@ pub fn sky_light_and_shading_relief() {
         } else {
             look.terrain_look.normal_scale = 3.0;
         }
-        app.insert_resource(look);
-        app.insert_resource(ClearColor(clear));
-        let status = headless::start(&mut app, SandField { params: p.clone(), initial_bed: bed.clone() });
-        assert!(matches!(status, SandStatus::Running { .. }), "{status:?}");
-        wait_for_terrain(&mut app);
-        app.world_mut().spawn(render::sun(12.0, 0.0, 15_000.0));
-        let target = headless::image_target(&mut app, UVec2::new(240, 160));
-        app.world_mut().spawn((
-            Camera3d::default(),
-            headless::image_render_target(&target),
-            Transform::from_xyz(0.32, 0.25, 0.95).looking_at(Vec3::new(0.32, 0.0, 0.3), Vec3::Y),
-        ));
-        headless::run_steps(&mut app, 2, |_| {}).unwrap();
-        headless::capture(&mut app, &target).unwrap()
+        still_frame(&p, &bed, look, render::sun(12.0, 0.0, 15_000.0), UVec2::new(240, 160), Transform::from_xyz(0.32, 0.25, 0.95).looking_at(Vec3::new(0.32, 0.0, 0.3), Vec3::Y))
     };
     let (before, after) = (shot(true), shot(false));
     keep(&before, "look_before.png");
@@ -342,7 +348,7 @@ pub fn streak_light_is_resolution_independent() {
     look.terrain_look.albedo_variation = 0.0;
     look.terrain_look.fast_lighting = 1;
     app.insert_resource(look);
-    app.insert_resource(ClearColor(Color::srgb(0.1, 0.2, 0.9)));
+    app.insert_resource(ClearColor(LOOK_CLEAR));
     let status = headless::start(&mut app, SandField { params: p, initial_bed: bed });
     assert!(matches!(status, SandStatus::Running { .. }), "{status:?}");
     wait_for_terrain(&mut app);
@@ -414,28 +420,18 @@ pub fn self_shadow_matches_the_cpu_horizon() {
     let side = (w as f64 * cell) as f32;
     let px = 128u32;
     let shot = |fast: bool| -> Image {
-        let mut app = render_app(1);
-        let mut look = SandRenderSettings { particles: false, ..Default::default() };
-        look.terrain_look.albedo_variation = 0.0;
+        let mut look = SandRenderSettings::default();
         look.terrain_look.fast_lighting = fast as u32;
-        app.insert_resource(look);
-        let status = headless::start(&mut app, SandField { params: p.clone(), initial_bed: bed.clone() });
-        assert!(matches!(status, SandStatus::Running { .. }), "{status:?}");
-        wait_for_terrain(&mut app);
         // Dim enough that sunlit sand stays below white without tone mapping.
-        app.world_mut().spawn(render::sun(20.0, 0.0, 4_000.0));
-        let target = headless::image_target(&mut app, UVec2::splat(px));
-        app.world_mut().spawn((
-            Camera3d::default(),
-            headless::image_render_target(&target),
+        let sun = render::sun(20.0, 0.0, 4_000.0);
+        let camera = (
             Projection::Orthographic(OrthographicProjection { scaling_mode: ScalingMode::Fixed { width: side, height: side }, ..OrthographicProjection::default_3d() }),
             Tonemapping::None,
             DebandDither::Disabled,
             // Looking down −y with screen-up = −z: column → +x, row → +z (field y).
             Transform::from_xyz(side / 2.0, 1.0, side / 2.0).looking_at(Vec3::new(side / 2.0, 0.0, side / 2.0), Vec3::NEG_Z),
-        ));
-        headless::run_steps(&mut app, 2, |_| {}).unwrap();
-        headless::capture(&mut app, &target).unwrap()
+        );
+        still_frame(&p, &bed, look, sun, UVec2::splat(px), camera)
     };
     let (fast, hq) = (shot(true), shot(false));
     keep(&fast, "self_shadow_fast.png");
@@ -503,20 +499,9 @@ pub fn glints_sparkle_hold_still_and_follow_the_half_vector() {
     let size = UVec2::new(320, 180);
     // (glint mask, sand pixels) for a sun at `azimuth` and the camera raised by `dy` m.
     let shot = |azimuth: f32, dy: f32| -> (Vec<bool>, usize, Image) {
-        let mut app = render_app(1);
-        let mut look = SandRenderSettings { particles: false, ..Default::default() };
-        look.terrain_look.albedo_variation = 0.0;
+        let mut look = SandRenderSettings::default();
         look.terrain_look.fast_lighting = 1;
-        app.insert_resource(look);
-        app.insert_resource(ClearColor(Color::srgb(0.1, 0.2, 0.9)));
-        let status = headless::start(&mut app, SandField { params: p.clone(), initial_bed: bed.clone() });
-        assert!(matches!(status, SandStatus::Running { .. }), "{status:?}");
-        wait_for_terrain(&mut app);
-        app.world_mut().spawn(render::sun(20.0, azimuth, 15_000.0));
-        let target = headless::image_target(&mut app, size);
-        app.world_mut().spawn((Camera3d::default(), headless::image_render_target(&target), Transform::from_xyz(0.32, 0.3 + dy, 0.95).looking_at(Vec3::new(0.32, 0.0, 0.3), Vec3::Y)));
-        headless::run_steps(&mut app, 2, |_| {}).unwrap();
-        let img = headless::capture(&mut app, &target).unwrap();
+        let img = still_frame(&p, &bed, look, render::sun(20.0, azimuth, 15_000.0), size, Transform::from_xyz(0.32, 0.3 + dy, 0.95).looking_at(Vec3::new(0.32, 0.0, 0.3), Vec3::Y));
         let (g, n) = glint_pixels(&img);
         (g, n, img)
     };
@@ -558,23 +543,12 @@ pub fn distant_normals_are_prefiltered() {
     // The view's centre 0.9 m away, 45° vertical field of view.
     let half_px = 0.5 * 2.0 * 0.15f32.hypot(0.9) * (std::f32::consts::FRAC_PI_4 / 2.0).tan() / size.y as f32;
     let shot = |prefilter: u32, dy: f32| -> Image {
-        let mut app = render_app(1);
-        let mut look = SandRenderSettings { particles: false, ..Default::default() };
-        look.terrain_look.albedo_variation = 0.0;
+        let mut look = SandRenderSettings::default();
         look.terrain_look.fast_lighting = 1;
         look.terrain_look.glint_strength = 0.0;
         look.terrain_look.normal_scale = 3.0;
         look.terrain_look.normal_prefilter = prefilter;
-        app.insert_resource(look);
-        app.insert_resource(ClearColor(Color::srgb(0.1, 0.2, 0.9)));
-        let status = headless::start(&mut app, SandField { params: p.clone(), initial_bed: bed.clone() });
-        assert!(matches!(status, SandStatus::Running { .. }), "{status:?}");
-        wait_for_terrain(&mut app);
-        app.world_mut().spawn(render::sun(15.0, 0.0, 8_000.0));
-        let target = headless::image_target(&mut app, size);
-        app.world_mut().spawn((Camera3d::default(), headless::image_render_target(&target), Transform::from_xyz(0.32, 0.15 + dy, 1.2).looking_at(Vec3::new(0.32, 0.0, 0.3), Vec3::Y)));
-        headless::run_steps(&mut app, 2, |_| {}).unwrap();
-        headless::capture(&mut app, &target).unwrap()
+        still_frame(&p, &bed, look, render::sun(15.0, 0.0, 8_000.0), size, Transform::from_xyz(0.32, 0.15 + dy, 1.2).looking_at(Vec3::new(0.32, 0.0, 0.3), Vec3::Y))
     };
     let iw = size.x as usize;
     // (mean |Δ| under the shift, far-third high-frequency energy) over sand pixels.
