@@ -43,6 +43,20 @@ fn wait_for_terrain(app: &mut App) {
 /// The clear colour of the look tests: blue, which no lit sand is.
 const LOOK_CLEAR: Color = Color::srgb(0.1, 0.2, 0.9);
 
+/// A still field of `w × h` cells of `cell` m (no wind) whose sand surface is `base_m` plus
+/// `relief(i, j)` metres at cell (i, j), rounded to quanta.
+fn still_field(w: u32, h: u32, cell: f64, base_m: f64, relief: impl Fn(u32, u32) -> f64) -> (SandParams, SandBed) {
+    let p = SandParams { width: w, height: h, cell_size_m: cell, friction_velocity_m_s: 0.0, max_particles: 16, ..Default::default() };
+    let q = p.advanced.sand_quantum_m;
+    let mut bed = SandBed::uniform(w, h, (base_m / q) as i32);
+    for j in 0..h {
+        for i in 0..w {
+            bed.sand_q[(j * w + i) as usize] += (relief(i, j) / q).round() as i32;
+        }
+    }
+    (p, bed)
+}
+
 /// One frame of a still field (`p` with no wind) drawn with `look` (streaks off, no albedo
 /// variation) under `sun`, by a camera with `camera` (its transform, and a projection etc.),
 /// into an image of `size`.
@@ -283,18 +297,10 @@ fn look_stats(img: &Image, clear: [i32; 3]) -> LookStats {
 /// 0.2–0.7 (the relief still reads), shadows are bluer than sunlit sand, and the dark blobs
 /// (< ¼ of the median) drop ≥ 5×.
 pub fn sky_light_and_shading_relief() {
-    let (w, h) = (128u32, 128u32);
-    let p = SandParams { width: w, height: h, cell_size_m: 0.005, friction_velocity_m_s: 0.0, max_particles: 16, ..Default::default() };
-    let q = p.advanced.sand_quantum_m;
-    let mut bed = SandBed::uniform(w, h, (0.02 / q) as i32);
-    for j in 0..h {
-        for i in 0..w {
-            let x = i as f64 * 0.005;
-            let noise = rng::unit_open0(rng::hash4(9, i, j, 0)) as f64 - 0.5;
-            let z = 0.001 * (x * std::f64::consts::TAU / 0.08).sin() + 0.0012 * noise;
-            bed.sand_q[(j * w + i) as usize] += (z / q).round() as i32;
-        }
-    }
+    let (p, bed) = still_field(128, 128, 0.005, 0.02, |i, j| {
+        let noise = rng::unit_open0(rng::hash4(9, i, j, 0)) as f64 - 0.5;
+        0.001 * (i as f64 * 0.005 * std::f64::consts::TAU / 0.08).sin() + 0.0012 * noise
+    });
     let c = LOOK_CLEAR.to_srgba();
     let clear_px = [(c.red * 255.0).round() as i32, (c.green * 255.0).round() as i32, (c.blue * 255.0).round() as i32];
     let shot = |old: bool| -> Image {
@@ -401,19 +407,14 @@ pub fn streak_light_is_resolution_independent() {
 pub fn self_shadow_matches_the_cpu_horizon() {
     use bevy_aeolian::render::shade::{shade_cells, ShadeUniform};
     let (w, h, cell) = (64u32, 64u32, 0.01f64);
-    let p = SandParams { width: w, height: h, cell_size_m: cell, friction_velocity_m_s: 0.0, max_particles: 16, ..Default::default() };
+    let (p, bed) = still_field(w, h, cell, 0.005, |i, j| {
+        let (x, y) = (i as f64 + 0.5, j as f64 + 0.5);
+        let mound = |cx: f64, cy: f64, r: f64, a: f64| a * (-((x - cx).powi(2) + (y - cy).powi(2)) / (r * r)).exp();
+        let ridge = if (40.0..44.0).contains(&x) && (8.0..30.0).contains(&y) { 0.02 } else { 0.0 };
+        // Mounds steeper than the sun on their lee (max slope 0.86 a / r: 34°, 31°, 30°).
+        mound(16.0, 20.0, 5.0, 0.04) + mound(30.0, 46.0, 7.0, 0.05) + mound(50.0, 52.0, 3.0, 0.02) + ridge
+    });
     let q = p.advanced.sand_quantum_m;
-    let mut bed = SandBed::uniform(w, h, (0.005 / q) as i32);
-    for j in 0..h {
-        for i in 0..w {
-            let (x, y) = (i as f64 + 0.5, j as f64 + 0.5);
-            let mound = |cx: f64, cy: f64, r: f64, a: f64| a * (-((x - cx).powi(2) + (y - cy).powi(2)) / (r * r)).exp();
-            let ridge = if (40.0..44.0).contains(&x) && (8.0..30.0).contains(&y) { 0.02 } else { 0.0 };
-            // Mounds steeper than the sun on their lee (max slope 0.86 a / r: 34°, 31°, 30°).
-            let z = mound(16.0, 20.0, 5.0, 0.04) + mound(30.0, 46.0, 7.0, 0.05) + mound(50.0, 52.0, 3.0, 0.02) + ridge;
-            bed.sand_q[(j * w + i) as usize] += (z / q).round() as i32;
-        }
-    }
     let surface: Vec<f32> = bed.bedrock_q.iter().zip(&bed.sand_q).map(|(&r, &s)| ((r + s) as f64 * q) as f32).collect();
     let (elevation, towards) = (20f32.to_radians(), Vec3::new(-1.0, 0.0, 0.0));
     let cpu = shade_cells(&surface, &ShadeUniform::new(UVec2::new(w, h), cell as f32, true, 1.0, Some(Vec3::new(towards.x * elevation.cos(), towards.y, elevation.sin())), f32::INFINITY));
@@ -493,9 +494,7 @@ fn glint_pixels(img: &Image) -> (Vec<bool>, usize) {
 /// camera shift, and with the sun behind the camera (the half-vector 60° off the normal) they
 /// are ≥ 3× rarer.
 pub fn glints_sparkle_hold_still_and_follow_the_half_vector() {
-    let (w, h) = (128u32, 128u32);
-    let p = SandParams { width: w, height: h, cell_size_m: 0.005, friction_velocity_m_s: 0.0, max_particles: 16, ..Default::default() };
-    let bed = SandBed::uniform(w, h, (0.02 / p.advanced.sand_quantum_m) as i32);
+    let (p, bed) = still_field(128, 128, 0.005, 0.02, |_, _| 0.0);
     let size = UVec2::new(320, 180);
     // (glint mask, sand pixels) for a sun at `azimuth` and the camera raised by `dy` m.
     let shot = |azimuth: f32, dy: f32| -> (Vec<bool>, usize, Image) {
@@ -524,21 +523,14 @@ pub fn glints_sparkle_hold_still_and_follow_the_half_vector() {
 
 /// Issue 15 item 4: normals prefiltered by the pixel's footprint. Ripples of 4 cells (1 cm
 /// on 2.5 mm cells, 0.4 mm high, crests at 30° to the view) seen at a grazing angle, so far
-/// pixels cover many ripples: with the height pyramid the frame changes less under a
+/// pixels cover many ripples: with the slope pyramid the frame changes less under a
 /// half-pixel camera shift, and the far third of the bed carries less pixel-to-pixel
 /// (high-frequency) energy, than with the cell-level normals.
 pub fn distant_normals_are_prefiltered() {
-    let (w, h) = (256u32, 256u32);
-    let p = SandParams { width: w, height: h, cell_size_m: 0.0025, friction_velocity_m_s: 0.0, max_particles: 16, ..Default::default() };
-    let q = p.advanced.sand_quantum_m;
-    let mut bed = SandBed::uniform(w, h, (0.02 / q) as i32);
-    for j in 0..h {
-        for i in 0..w {
-            let (x, y) = (i as f64 * 0.0025, j as f64 * 0.0025);
-            let phase = (x * 30f64.to_radians().cos() + y * 30f64.to_radians().sin()) * std::f64::consts::TAU / 0.01;
-            bed.sand_q[(j * w + i) as usize] += (0.0002 * phase.sin() / q).round() as i32;
-        }
-    }
+    let (p, bed) = still_field(256, 256, 0.0025, 0.02, |i, j| {
+        let (x, y) = (i as f64 * 0.0025, j as f64 * 0.0025);
+        0.0002 * ((x * 30f64.to_radians().cos() + y * 30f64.to_radians().sin()) * std::f64::consts::TAU / 0.01).sin()
+    });
     let size = UVec2::new(320, 180);
     // The view's centre 0.9 m away, 45° vertical field of view.
     let half_px = 0.5 * 2.0 * 0.15f32.hypot(0.9) * (std::f32::consts::FRAC_PI_4 / 2.0).tan() / size.y as f32;

@@ -386,7 +386,7 @@ fn sync_materials(
                 m.extension.roughness = rough.image.clone();
                 if let Some(s) = shade.as_ref().filter(|s| s.generation == textures.generation) {
                     m.extension.shade = s.image.clone();
-                    m.extension.heights = s.heights.clone();
+                    m.extension.slopes = s.slopes.clone();
                 }
             }
         }

@@ -133,7 +133,7 @@ pub struct SandShade {
     /// The slope pyramid (Rgba16Float with [`pyramid_levels`] mips: the surface gradient per
     /// cell in rg, then 2 × 2 means), which the terrain samples trilinearly for its normals
     /// at a distance.
-    pub heights: Handle<Image>,
+    pub slopes: Handle<Image>,
     /// The field run it belongs to ([`SandTextures::generation`]).
     pub generation: u32,
     /// This frame's settings.
@@ -159,7 +159,7 @@ fn shade_image(cells: UVec2, periodic: bool) -> Image {
     image
 }
 
-/// Mip levels of a field's height pyramid: down to 4 × 4 texels of the shorter side, at
+/// Mip levels of a field's slope pyramid: down to 4 × 4 texels of the shorter side, at
 /// most 7 (64 cells a texel).
 pub fn pyramid_levels(cells: UVec2) -> u32 {
     (32 - cells.min_element().max(1).leading_zeros()).saturating_sub(2).clamp(1, 7)
@@ -198,7 +198,7 @@ pub(crate) fn update_shade(
         // bound until the first readback).
         let max_m = if surface.generation == textures.generation && surface.max_m.is_finite() { surface.max_m + 0.005 } else { f32::INFINITY };
         let uniform = ShadeUniform::new(cells, textures.cell_size_m, periodic, settings.vertical_scale * settings.terrain_look.normal_scale, towards, max_m);
-        let fresh = |images: &mut Assets<Image>| SandShade { image: images.add(shade_image(cells, periodic)), heights: images.add(pyramid_image(cells, periodic)), generation: textures.generation, uniform, frames_since: 0, age: 0, due: true };
+        let fresh = |images: &mut Assets<Image>| SandShade { image: images.add(shade_image(cells, periodic)), slopes: images.add(pyramid_image(cells, periodic)), generation: textures.generation, uniform, frames_since: 0, age: 0, due: true };
         match shade {
             Some(mut s) if s.generation == textures.generation => {
                 if s.uniform != uniform {
@@ -219,7 +219,7 @@ pub(crate) fn update_shade(
             }
             Some(mut s) => {
                 images.remove(&s.image);
-                images.remove(&s.heights);
+                images.remove(&s.slopes);
                 *s = fresh(&mut images);
             }
             None => {
@@ -229,7 +229,7 @@ pub(crate) fn update_shade(
     }
 }
 
-/// The render world's shade jobs this frame: (field image, shade image, height pyramid,
+/// The render world's shade jobs this frame: (field image, shade image, slope pyramid,
 /// settings).
 #[derive(Resource, Default)]
 pub(crate) struct ExtractedShades(Vec<(Handle<Image>, Handle<Image>, Handle<Image>, ShadeUniform)>);
@@ -241,7 +241,7 @@ pub(crate) fn extract_shades(mut out: ResMut<ExtractedShades>, settings: Extract
     }
     for (textures, shade) in &fields {
         if shade.generation == textures.generation && shade.due {
-            out.0.push((textures.field.clone(), shade.image.clone(), shade.heights.clone(), shade.uniform));
+            out.0.push((textures.field.clone(), shade.image.clone(), shade.slopes.clone(), shade.uniform));
         }
     }
 }
@@ -291,9 +291,9 @@ pub(crate) fn run_shade_pass(mut ctx: RenderContext, jobs: Res<ExtractedShades>,
         return;
     }
     let pipes = pipeline.0.get_or_insert_with(|| make_pipelines(&device));
-    for (field, shade, heights, uniform) in &jobs.0 {
-        let (Some(field), Some(shade), Some(heights)) = (images.get(field), images.get(shade), images.get(heights)) else { continue };
-        if field.texture_descriptor.size.width != uniform.cells.x || shade.texture_descriptor.size.width != uniform.cells.x || heights.texture_descriptor.size.width != uniform.cells.x {
+    for (field, shade, slopes, uniform) in &jobs.0 {
+        let (Some(field), Some(shade), Some(slopes)) = (images.get(field), images.get(shade), images.get(slopes)) else { continue };
+        if [field, shade, slopes].iter().any(|i| i.texture_descriptor.size.width != uniform.cells.x) {
             continue;
         }
         let mut bytes = encase::UniformBuffer::new(Vec::<u8>::new());
@@ -311,9 +311,9 @@ pub(crate) fn run_shade_pass(mut ctx: RenderContext, jobs: Res<ExtractedShades>,
             ],
         );
         // One view per mip: each level is written from the one before, pass by pass.
-        let levels = heights.texture_descriptor.mip_level_count;
+        let levels = slopes.texture_descriptor.mip_level_count;
         let mips: Vec<TextureView> = (0..levels)
-            .map(|k| heights.texture.create_view(&TextureViewDescriptor { label: Some("aeolian pyramid level"), base_mip_level: k, mip_level_count: Some(1), ..Default::default() }))
+            .map(|k| slopes.texture.create_view(&TextureViewDescriptor { label: Some("aeolian pyramid level"), base_mip_level: k, mip_level_count: Some(1), ..Default::default() }))
             .collect();
         let encoder = ctx.command_encoder();
         {
@@ -330,7 +330,7 @@ pub(crate) fn run_shade_pass(mut ctx: RenderContext, jobs: Res<ExtractedShades>,
                 &[BindGroupEntry { binding: 3, resource: BindingResource::TextureView(src) }, BindGroupEntry { binding: 4, resource: BindingResource::TextureView(&mips[k as usize]) }],
             );
             let (w, h) = ((uniform.cells.x >> k).max(1), (uniform.cells.y >> k).max(1));
-            let mut pass = encoder.begin_compute_pass(&ComputePassDescriptor { label: Some("aeolian height pyramid"), timestamp_writes: None });
+            let mut pass = encoder.begin_compute_pass(&ComputePassDescriptor { label: Some("aeolian slope pyramid"), timestamp_writes: None });
             pass.set_pipeline(if k == 0 { &pipes.pyramid_base } else { &pipes.pyramid_down });
             pass.set_bind_group(0, &g, &[]);
             pass.dispatch_workgroups(w.div_ceil(8), h.div_ceil(8), 1);

@@ -198,11 +198,11 @@ pub struct SandTerrainExt {
     #[texture(103)]
     #[sampler(104)]
     pub shade: Handle<Image>,
-    /// The slope pyramid (`render::shade::SandShade::heights`; the default image: none, the
+    /// The slope pyramid (`render::shade::SandShade::slopes`; the default image: none, the
     /// cell-level normals everywhere), sampled trilinearly.
     #[texture(105)]
     #[sampler(106)]
-    pub heights: Handle<Image>,
+    pub slopes: Handle<Image>,
     /// Let the render plugin update `field`, `cells`, `cell_size_m` and the overlay settings.
     #[reflect(ignore)]
     pub follow_settings: bool,
@@ -211,7 +211,7 @@ pub struct SandTerrainExt {
 impl SandTerrainExt {
     /// An extension bound to `field` (an image of `cells` texels, one per cell).
     pub fn new(field: Handle<Image>, cells: UVec2, cell_size_m: f32) -> Self {
-        Self { params: SandTerrainUniform { cells, cell_size_m, ..default() }, field, roughness: Handle::default(), shade: Handle::default(), heights: Handle::default(), follow_settings: true }
+        Self { params: SandTerrainUniform { cells, cell_size_m, ..default() }, field, roughness: Handle::default(), shade: Handle::default(), slopes: Handle::default(), follow_settings: true }
     }
 }
 
