@@ -1,4 +1,5 @@
-//! Vegetation cost: wind-field bake time and CPU saltation cost with 0, 10, 100, 1000 plants
+//! Vegetation cost: wind-field bake time (a full bake, and re-baking after one plant moved,
+//! through a kept `WindBaker`) and CPU saltation cost with 0, 10, 100, 1000 plants
 //! on Demo 1's 256 × 256 grid at u* = 0.5 m/s (at Demo 1's 0.2 m/s a cover of 100 tussocks on
 //! 6.5 m² raises the threshold above u* and stops transport, so there is nothing to time).
 //! `cargo run --release -p aeolian_model --example bench_vegetation`
@@ -11,8 +12,8 @@ fn main() {
     let mut p = scene.params();
     p.friction_velocity_m_s = 0.5;
     p.max_particles = 262_144;
-    println!("| plants | bake (ms) | saltation, 500 steps after a 1000-step spin-up (s) | particle-steps/s |");
-    println!("|---|---|---|---|");
+    println!("| plants | full bake (ms) | one plant moved (ms) | saltation, 500 steps after a 1000-step spin-up (s) | particle-steps/s |");
+    println!("|---|---|---|---|---|");
     for n in [0usize, 10, 100, 1000] {
         let plants: Vec<PlantSpec> = (0..n)
             .map(|i| {
@@ -27,10 +28,25 @@ fn main() {
                 }
             })
             .collect();
-        let t = Instant::now();
-        let field = vegetation::bake(&p, &plants);
-        let bake_ms = t.elapsed().as_secs_f64() * 1e3;
-        drop(field);
+        // Best of 3 (the VM's timings vary run to run).
+        let mut baker = vegetation::WindBaker::default();
+        let (mut bake_ms, mut move_ms) = (f64::MAX, f64::MAX);
+        let mut moved = plants.clone();
+        for rep in 0..3 {
+            let t = Instant::now();
+            let field = vegetation::bake(&p, &plants);
+            bake_ms = bake_ms.min(t.elapsed().as_secs_f64() * 1e3);
+            drop(field);
+            if n > 0 {
+                baker.bake(&p, &moved);
+                moved[n / 2].position_m.0 += 0.013 * (rep as f64 + 1.0);
+                let t = Instant::now();
+                let (field, stats) = baker.bake(&p, &moved);
+                move_ms = move_ms.min(t.elapsed().as_secs_f64() * 1e3);
+                assert!(n == 1 || !stats.full);
+                drop(field);
+            }
+        }
         let mut sim = CpuSimulation::new(&p, scene.build_bed(std::path::Path::new(".")).unwrap()).unwrap();
         sim.set_plants(&plants).unwrap();
         sim.run_steps(1000);
@@ -38,6 +54,7 @@ fn main() {
         let t = Instant::now();
         sim.run_steps(500);
         let s = t.elapsed().as_secs_f64();
-        println!("| {n} | {bake_ms:.1} | {s:.2} | {:.1} M |", (sim.counters.particle_steps - c0) as f64 / s / 1e6);
+        let moved = if n > 0 { format!("{move_ms:.1}") } else { "–".into() };
+        println!("| {n} | {bake_ms:.1} | {moved} | {s:.2} | {:.1} M |", (sim.counters.particle_steps - c0) as f64 / s / 1e6);
     }
 }

@@ -32,8 +32,8 @@ pub struct FeedbackState {
     pub tile_factor: Vec<f32>,
     /// Mean over tiles of the bed's fluid shear velocity, m s⁻¹ (u* when no grains fly).
     pub bed_shear_velocity_m_s: f32,
-    /// Aerodynamic launches allowed somewhere (a cell launches where the bed fluid shear,
-    /// interpolated between tile centres, is above the fluid threshold).
+    /// Aerodynamic launches allowed somewhere (some tile's bed fluid shear is above the fluid
+    /// threshold; each cell then launches at its [`Self::launch_share_at`] of the rate).
     pub open: bool,
 }
 
@@ -105,10 +105,30 @@ impl FeedbackState {
         b(0) * fa.w[0] + b(1) * fa.w[1] + b(2) * fa.w[2] + b(3) * fa.w[3]
     }
 
-    /// Whether a cell centred at (x, y) may launch aerodynamically (literature feedback gate).
+    /// Tile `t`'s share of the undisturbed aerodynamic launch rate: the excess fluid stress
+    /// at the bed over that of the tile's grain-free air, (u_b² − u_t²)/((f u*)² − u_t²) in
+    /// [0, 1] (entrainment ∝ τ_f − τ_t: Anderson & Haff 1991; REFERENCE item 4). 0 where the
+    /// bed shear is at or below the fluid threshold, 1 while no grains fly.
     #[inline]
-    pub fn launch_open_at(&self, k: &KernelParams, x: f32, y: f32) -> bool {
-        self.bed_shear_at(&kernel::feedback_at(k, x, y)) > k.fluid_threshold
+    pub fn tile_launch_share(&self, k: &KernelParams, t: usize) -> f32 {
+        let (ub, ut) = (self.bed_shear[t], k.fluid_threshold);
+        if !(ub > ut) {
+            return 0.0;
+        }
+        let us = self.tile_factor[t] * k.u_star;
+        ((ub * ub - ut * ut) / (us * us - ut * ut)).min(1.0)
+    }
+
+    /// The share of the undisturbed aerodynamic launch rate at a point: [`Self::tile_launch_share`]
+    /// bilinear between tile centres, so it falls continuously to 0 where the bed shear
+    /// reaches the threshold (an on/off gate drew its contour as a line in the bed).
+    #[inline]
+    pub fn launch_share_at(&self, k: &KernelParams, fa: &FeedbackAt) -> f32 {
+        if self.bed_shear.len() == 1 {
+            return self.tile_launch_share(k, 0);
+        }
+        let s = |j: usize| self.tile_launch_share(k, fa.tile[j] as usize);
+        s(0) * fa.w[0] + s(1) * fa.w[1] + s(2) * fa.w[2] + s(3) * fa.w[3]
     }
 }
 
@@ -128,4 +148,42 @@ pub fn tile_wind_factors(k: &KernelParams, field: Option<&WindField>) -> Vec<f32
         }
     }
     sum.iter().zip(&count).map(|(&s, &c)| if c > 0 { (s / c as f64) as f32 } else { 1.0 }).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::params::SandParams;
+
+    /// The aerodynamic launch share is the excess bed stress (Anderson & Haff 1991): 1 in
+    /// grain-free air, 0 at and below the fluid threshold, linear in u_b² between, and
+    /// continuous in space across tiles on either side of the threshold (the on/off gate it
+    /// replaced jumped from 1 to 0 at the contour where the interpolated shear crossed it).
+    #[test]
+    fn launch_share_is_the_excess_stress_and_continuous_in_space() {
+        let mut p = SandParams { width: 100, height: 20, friction_velocity_m_s: 0.4, ..Default::default() };
+        p.advanced.feedback_tile_m = 0.25; // 4 × 1 tiles
+        let k = KernelParams::new(&p, 1.0);
+        let mut fb = FeedbackState::new(&k);
+        let ut = k.fluid_threshold;
+        assert!(ut > 0.1 && ut < k.u_star);
+        assert_eq!(fb.tile_launch_share(&k, 0), 1.0);
+        // Tiles: grain-free, half the excess stress, at the threshold, far below it.
+        let half = ((k.u_star * k.u_star + ut * ut) / 2.0).sqrt();
+        fb.bed_shear = vec![k.u_star, half, ut, 0.5 * ut];
+        let s: Vec<f32> = (0..4).map(|t| fb.tile_launch_share(&k, t)).collect();
+        assert!((s[0] - 1.0).abs() < 1e-6 && (s[1] - 0.5).abs() < 1e-4 && s[2] == 0.0 && s[3] == 0.0, "{s:?}");
+        // A sheltered tile (mean wind factor 0.8) is grain-free at bed shear 0.8 u*: share 1.
+        fb.tile_factor[1] = 0.8;
+        fb.bed_shear[1] = 0.8 * k.u_star;
+        assert!((fb.tile_launch_share(&k, 1) - 1.0).abs() < 1e-5);
+        // Along x, the share at cell centres never jumps by more than one cell's share of the
+        // tile-to-tile change (bilinear: 1/25 of a step of at most 1, plus rounding).
+        fb.bed_shear = vec![k.u_star, half, 0.9 * ut, k.u_star];
+        let row: Vec<f32> = (0..100).map(|cx| fb.launch_share_at(&k, &kernel::feedback_at(&k, (cx as f32 + 0.5) * k.cell_size, 0.1))).collect();
+        let jump = row.windows(2).map(|w| (w[1] - w[0]).abs()).fold(0.0f32, f32::max);
+        assert!(jump <= 1.0 / 25.0 + 1e-4, "largest jump {jump}: {row:?}");
+        assert!(row.iter().all(|&v| (0.0..=1.0).contains(&v)));
+        assert!(row.iter().any(|&v| v == 0.0) || row.iter().any(|&v| v < 0.05), "the sub-threshold tile's centre launches nothing");
+    }
 }

@@ -499,16 +499,16 @@ struct GroupView<'a> {
     fb: &'a FeedbackState,
 }
 
-/// With tiled wind feedback, whether `cell` may launch aerodynamically: the bed fluid shear
-/// between tile centres, at the cell centre, exceeds the fluid threshold. (One tile: the
-/// field's gate, applied as a zero launch rate.)
+/// With wind feedback, the share of the undisturbed aerodynamic launch rate at `cell`'s
+/// centre ([`FeedbackState::launch_share_at`]: the excess bed stress, bilinear between tile
+/// centres); 1 without feedback.
 #[inline]
-fn launch_gate_open(k: &KernelParams, fb: &FeedbackState, cell: usize) -> bool {
-    if k.feedback != 1 || k.fb_tiles_x * k.fb_tiles_y == 1 {
-        return true;
+fn launch_share(k: &KernelParams, fb: &FeedbackState, cell: usize) -> f32 {
+    if k.feedback != 1 {
+        return 1.0;
     }
     let (cx, cy) = ((cell as u32 % k.width) as f32, (cell as u32 / k.width) as f32);
-    fb.launch_open_at(k, (cx + 0.5) * k.cell_size, (cy + 0.5) * k.cell_size)
+    fb.launch_share_at(k, &kernel::feedback_at(k, (cx + 0.5) * k.cell_size, (cy + 0.5) * k.cell_size))
 }
 
 /// Why a launch did or did not happen.
@@ -545,7 +545,7 @@ fn entrain_group(k: &KernelParams, step: u32, g: u32, view: &mut GroupView, ejec
             let n = want.min(k.max_launches_per_cell);
             let mut done = 0u32;
             for _ in 0..n {
-                match launch_one(k, step, g, cell, nslots, &mut st, view, Some(at)) {
+                match launch_one(k, step, g, cell, nslots, &mut st, view, Some(at), 1.0) {
                     Launch::Done => done += 1,
                     _ => break, // no sand or no slot: the rest cannot launch either
                 }
@@ -592,11 +592,12 @@ fn entrain_group(k: &KernelParams, step: u32, g: u32, view: &mut GroupView, ejec
             let cell = (g + i * gc) as usize;
             let n = n_full.min(k.max_launches_per_cell);
             c.throttled += (n_full - n) as u64;
-            if !launch_gate_open(k, view.fb, cell) {
+            let share = launch_share(k, view.fb, cell);
+            if !(share > 0.0) {
                 continue;
             }
             for _ in 0..n {
-                let r = launch_one(k, step, g, cell, nslots, &mut st, view, None);
+                let r = launch_one(k, step, g, cell, nslots, &mut st, view, None, share);
                 any |= count(r, c);
             }
         }
@@ -612,10 +613,11 @@ fn entrain_group(k: &KernelParams, step: u32, g: u32, view: &mut GroupView, ejec
                 break;
             }
             let cell = (g + i as u32 * gc) as usize;
-            if !launch_gate_open(k, view.fb, cell) {
+            let share = launch_share(k, view.fb, cell);
+            if !(share > 0.0) {
                 continue;
             }
-            let r = launch_one(k, step, g, cell, nslots, &mut st, view, None);
+            let r = launch_one(k, step, g, cell, nslots, &mut st, view, None, share);
             any |= count(r, c);
         }
     }
@@ -629,9 +631,10 @@ struct GroupState {
 
 /// Launches one grain from `cell` into the group's next free slot: an ejectum (literature
 /// splash, from the impact point `ejected_at` in 1/1024 cell) or an aerodynamic launch at the
-/// local wind's launch speed from a random point of the cell.
+/// local wind's launch speed from a random point of the cell, kept with probability `share`
+/// (the feedback's excess-stress share) × the vegetation's launch ratio.
 #[allow(clippy::too_many_arguments)]
-fn launch_one(k: &KernelParams, step: u32, g: u32, cell: usize, nslots: u32, st: &mut GroupState, view: &mut GroupView, ejected_at: Option<(u32, u32)>) -> Launch {
+fn launch_one(k: &KernelParams, step: u32, g: u32, cell: usize, nslots: u32, st: &mut GroupState, view: &mut GroupView, ejected_at: Option<(u32, u32)>, share: f32) -> Launch {
     let ejectum = ejected_at.is_some();
     let attempt = st.attempts;
     st.attempts += 1;
@@ -642,10 +645,13 @@ fn launch_one(k: &KernelParams, step: u32, g: u32, cell: usize, nslots: u32, st:
     let key = hash4(k.seed, step, g, TAG_BIRTH | attempt);
     let r = |i: u32| unit_open0(hash4(key, i, 0, 0));
     let mut speed = k.launch_speed;
+    if view.veg.is_none() && share < 1.0 && r(4) > share {
+        return Launch::None;
+    }
     if let (Some(f), false) = (view.veg, ejectum) {
         // Thinning: the local flux law's share of the uniform launch rate (0 in trunks).
         let [factor, z0, ratio, _] = f.cells[cell];
-        if r(4) > ratio {
+        if r(4) > ratio * share {
             return Launch::None;
         }
         let (cx, cy) = ((cell as u32 % k.width) as f32, (cell as u32 / k.width) as f32);

@@ -209,6 +209,10 @@ pub struct SandVegetation {
     pub rejected: Vec<ParamError>,
     /// Wall time of the last bake, seconds.
     pub bake_seconds: f64,
+    /// How the last bake went (full, or only the moved plants re-splatted).
+    pub bake_stats: vegetation::BakeStats,
+    /// Keeps the wake sums between bakes, so dragging one plant re-bakes only its wake.
+    pub baker: vegetation::WindBaker,
 }
 
 /// Whether the simulation runs, and why not if it does not.
@@ -667,7 +671,9 @@ fn bake_plants(
                 }
             }
         }
-        let baked = vegetation::bake(&field.params, &live).map(Arc::new);
+        let (baked, stats) = veg.baker.bake(&field.params, &live);
+        let baked = baked.map(Arc::new);
+        veg.bake_stats = stats;
         veg.generation += 1;
         veg.field = baked.clone();
         // All assigned plants (valid or not), so an unchanged set does not re-bake.

@@ -348,12 +348,24 @@ fn bed_shear_at(fb: FbAt) -> f32 {
     return b.x * fb.w.x + b.y * fb.w.y + b.z * fb.w.z + b.w * fb.w.w;
 }
 
-// passes::launch_gate_open: with tiled feedback, whether a cell may launch aerodynamically.
-fn launch_gate_open(cell: u32) -> bool {
-    if (FEEDBACK != 1u || FB_TILED == 0u) { return true; }
+// feedback::FeedbackState::tile_launch_share: the excess bed stress over the tile's grain-free air's.
+fn tile_launch_share(t: u32) -> f32 {
+    let ub = bitcast<f32>(atomicLoad(&stats[FBW_SHEAR + t]));
+    let ut = k.fluid_threshold;
+    if (!(ub > ut)) { return 0.0; }
+    let us = bitcast<f32>(atomicLoad(&stats[FBW_FACTOR + t])) * k.u_star;
+    return min((ub * ub - ut * ut) / (us * us - ut * ut), 1.0);
+}
+
+// passes::launch_share: the share of the undisturbed aerodynamic launch rate at a cell's centre.
+fn launch_share(cell: u32) -> f32 {
+    if (FEEDBACK != 1u) { return 1.0; }
+    if (FB_TILED == 0u) { return tile_launch_share(0u); }
     let cx = f32(cell % k.width);
     let cy = f32(cell / k.width);
-    return bed_shear_at(feedback_at((cx + 0.5) * k.cell_size, (cy + 0.5) * k.cell_size)) > k.fluid_threshold;
+    let fa = feedback_at((cx + 0.5) * k.cell_size, (cy + 0.5) * k.cell_size);
+    return tile_launch_share(fa.tile.x) * fa.w.x + tile_launch_share(fa.tile.y) * fa.w.y
+         + tile_launch_share(fa.tile.z) * fa.w.z + tile_launch_share(fa.tile.w) * fa.w.w;
 }
 
 fn wind_speed(env: WindEnv, z: f32) -> f32 {
@@ -599,16 +611,17 @@ const LAUNCH_NONE: u32 = 2u;
 // passes::launch_one: the caller counts launches and throttling.
 // An ejectum leaves from its impact point `at` (1/1024 cell), an aerodynamic launch from a
 // random point of the cell.
-fn launch_one(step: u32, g: u32, cell: u32, nslots: u32, ejectum: bool, at: vec2<u32>) -> u32 {
+fn launch_one(step: u32, g: u32, cell: u32, nslots: u32, ejectum: bool, at: vec2<u32>, share: f32) -> u32 {
     let attempt = g_attempts;
     g_attempts += 1u;
     let m = i32(k.quanta_per_grain);
     if (atomicLoad(&sand[cell]) < m) { return LAUNCH_NONE; }
     let key = hash4(k.seed, step, g, TAG_BIRTH | attempt);
     var speed = k.launch_speed;
+    if (VEGETATION == 0u && share < 1.0 && unit_open0(hash4(key, 4u, 0u, 0u)) > share) { return LAUNCH_NONE; }
     if (VEGETATION == 1u && !ejectum) {
         let c = wind_cells[cell];
-        if (unit_open0(hash4(key, 4u, 0u, 0u)) > c.z) { return LAUNCH_NONE; }
+        if (unit_open0(hash4(key, 4u, 0u, 0u)) > c.z * share) { return LAUNCH_NONE; }
         let fa = feedback_at((f32(cell % k.width) + 0.5) * k.cell_size, (f32(cell / k.width) + 0.5) * k.cell_size);
         speed = k.launch_speed_factor * wind_speed(WindEnv(0.0, c.x, c.y, log(c.y), fa), k.reference_height);
         if (!(speed >= k.rest_speed)) { return LAUNCH_NONE; }
@@ -763,7 +776,7 @@ fn entrain_group(g: u32) {
             let n = min(want, k.max_launches_per_cell);
             var done = 0u;
             for (var j = 0u; j < n; j += 1u) {
-                if (launch_one(step, g, cell, nslots, true, at) != LAUNCH_DONE) { break; }
+                if (launch_one(step, g, cell, nslots, true, at, 1.0) != LAUNCH_DONE) { break; }
                 done += 1u;
             }
             e_ejections += done;
@@ -788,9 +801,10 @@ fn entrain_group(g: u32) {
         for (var i = 0u; i < ncells; i += 1u) {
             let cell = g + i * gc;
             add64(C_THROTTLED, n_full - n); // beyond the per-cell cap (hard inputs): 64-bit
-            if (!launch_gate_open(cell)) { continue; }
+            let share = launch_share(cell);
+            if (!(share > 0.0)) { continue; }
             for (var j = 0u; j < n; j += 1u) {
-                count_launch(launch_one(step, g, cell, nslots, false, vec2<u32>(0u)));
+                count_launch(launch_one(step, g, cell, nslots, false, vec2<u32>(0u), share));
             }
         }
     }
@@ -803,8 +817,9 @@ fn entrain_group(g: u32) {
             i += 1.0 + floor(log(u) / k.skip_log);
             if (!(i < f32(ncells))) { break; }
             let cell = g + u32(i) * gc;
-            if (!launch_gate_open(cell)) { continue; }
-            count_launch(launch_one(step, g, cell, nslots, false, vec2<u32>(0u)));
+            let share = launch_share(cell);
+            if (!(share > 0.0)) { continue; }
+            count_launch(launch_one(step, g, cell, nslots, false, vec2<u32>(0u), share));
         }
     }
 }

@@ -1,12 +1,17 @@
 //! Plants and the wind field they make (paper 2.2–2.3, corrected per REFERENCE items 5–7).
 //!
-//! The field is baked on the CPU whenever plants or wind change, into per-cell values both
-//! backends read: a wind-speed factor (Schlichting far wakes, combined multiplicatively so the
-//! wind never reverses), the local roughness length (Lettau), the launch-rate ratio of the local
-//! flux law (with Raupach's drag partition raising the threshold), trunk cells, and a
-//! cell → plant map for grain–plant collisions. Baking on the CPU: the bake is O(plants × wake
-//! cells), runs only on change, and its result must be identical on both backends; see
-//! `docs/benchmarks.md` for its cost.
+//! The field is baked on the CPU whenever plants or wind change ([`bake`], [`WindBaker`]),
+//! into per-cell values both backends read: a wind-speed factor (Schlichting far wakes with
+//! Okin's near-ground recovery, combined multiplicatively so the wind never reverses), the
+//! local roughness length (Lettau), the launch-rate ratio of the local flux law (with
+//! Raupach's drag partition raising the threshold), trunk cells, and a cell → plant map for
+//! grain–plant collisions. The bake runs only on change, a moved plant re-bakes only its own
+//! wake (exactly), and its result is identical on both backends; see `docs/benchmarks.md`
+//! for its cost.
+
+mod bake;
+
+pub use bake::{BakeStats, WindBaker};
 
 use crate::params::{Edges, ParamError, SandParams};
 use crate::physics;
@@ -50,8 +55,17 @@ pub const WAKE_BETA: f64 = 0.18;
 /// The wake deficit is capped smoothly at this fraction of U∞ (tanh), so one plant never
 /// stops the wind and the near wake, where the far-wake formula diverges, stays finite.
 pub const WAKE_MAX_DEFICIT: f64 = 0.9;
-/// Wakes fade out (smoothstep) between 0.8 and 1.0 of this many plant heights downwind.
-pub const WAKE_LENGTH_HEIGHTS: f64 = 30.0;
+/// Wakes fade out (smoothstep) between 0.8 and 1.0 of this many plant heights downwind. With
+/// the near-ground recovery ([`LEE_RECOVERY_HEIGHTS`]) the deficit left at 16 h is below 1 %
+/// of the wind, so the fade changes the field by less than that.
+pub const WAKE_LENGTH_HEIGHTS: f64 = 20.0;
+/// Near the ground a plant's wake is re-energised by the boundary layer above it, so the lee
+/// shear recovers exponentially with distance: Okin (2008), u*s/u* = U + (1 − U)(1 − e^{−x/(c h)}),
+/// c ≈ 4.8 (REFERENCE item 10; a public implementation uses 5.2). Schlichting's free plane
+/// wake alone decays as x^{−1/2} and left 17 % of the deficit at 20 h, where Okin's has 1 %.
+/// The field multiplies Schlichting's deficit by e^{−x/(c h)}: the lateral shape and the near
+/// wake stay Schlichting's, the recovery length is Okin's.
+pub const LEE_RECOVERY_HEIGHTS: f64 = 4.8;
 /// Radius (in mean plant heights) of the disc whose area the local frontal-area index λ is
 /// averaged over. The window itself is a biweight (1 − r²/R²)² of radius √3 × this, which has
 /// the same area (πR²/3) and weighs a plant at the centre the same as the disc did, but fades
@@ -144,16 +158,22 @@ pub fn schlichting_deficit(cd: f64, d: f64, x: f64, y: f64) -> f64 {
     10f64.sqrt() / (18.0 * WAKE_BETA) * (cd * d / x).sqrt() * (1.0 - eta.powf(1.5)).powi(2)
 }
 
-/// The deficit the field uses: Schlichting's, smoothly capped at [`WAKE_MAX_DEFICIT`] and faded
-/// out at the wake's end (`length` m downwind).
-pub fn wake_deficit(cd: f64, d: f64, x: f64, y: f64, length: f64) -> f64 {
-    let raw = schlichting_deficit(cd, d, x, y);
+/// Schlichting's deficit smoothly capped at [`WAKE_MAX_DEFICIT`] (a free wake: no recovery).
+pub fn capped_schlichting_deficit(cd: f64, d: f64, x: f64, y: f64) -> f64 {
+    WAKE_MAX_DEFICIT * (schlichting_deficit(cd, d, x, y) / WAKE_MAX_DEFICIT).tanh()
+}
+
+/// The deficit the field uses behind a plant of height `h`: the capped Schlichting deficit,
+/// recovering near the ground as e^{−x/(c h)} ([`LEE_RECOVERY_HEIGHTS`]), faded out at the
+/// wake's end (`length` m downwind).
+pub fn wake_deficit(cd: f64, d: f64, h: f64, x: f64, y: f64, length: f64) -> f64 {
+    let raw = capped_schlichting_deficit(cd, d, x, y);
     if raw == 0.0 || x >= length {
         return 0.0;
     }
     let t = ((x / length - 0.8) / 0.2).clamp(0.0, 1.0);
     let fade = 1.0 - t * t * (3.0 - 2.0 * t);
-    WAKE_MAX_DEFICIT * (raw / WAKE_MAX_DEFICIT).tanh() * fade
+    raw * (-x / (LEE_RECOVERY_HEIGHTS * h)).exp() * fade
 }
 
 /// Cell flags.
@@ -220,111 +240,9 @@ pub fn threshold_taper(law: physics::FluxLaw, u_loc: f64, ut_loc: f64, u_open: f
 
 /// Bakes the field for `plants` over the grid of `p`. Plants must be valid
 /// ([`PlantSpec::validate`]); inert plants are skipped. Returns `None` if no plant is left.
+/// A fresh [`WindBaker`]; keep one to re-bake a few moved plants cheaply.
 pub fn bake(p: &SandParams, plants: &[PlantSpec]) -> Option<WindField> {
-    let live: Vec<&PlantSpec> = plants.iter().filter(|s| !s.is_inert()).collect();
-    if live.is_empty() {
-        return None;
-    }
-    let (w, h, dx) = (p.width as usize, p.height as usize, p.cell_size_m);
-    let (lx, ly) = (w as f64 * dx, h as f64 * dx);
-    let dir = p.wind_direction_deg.to_radians();
-    let (wx, wy) = (dir.cos(), dir.sin());
-    let n = w * h;
-    let mut factor = vec![1.0f64; n];
-    let mut frontal = vec![0.0f64; n]; // Σ b h of plants in the window
-    let mut frontal_h = vec![0.0f64; n]; // Σ b h² (for the frontal-weighted mean height)
-    let mut flags = vec![0u32; n];
-    let mut plant_of_cell = vec![-1i32; n];
-    let mut gpu = Vec::with_capacity(live.len());
-    let mean_h = live.iter().map(|s| s.height_m).sum::<f64>() / live.len() as f64;
-    let disc = (ROUGHNESS_WINDOW_HEIGHTS * mean_h).max(dx);
-    let window = 3f64.sqrt() * disc; // the biweight's radius
-    let window_area = std::f64::consts::PI * disc * disc; // = ∫ biweight dA
-    // Periodic: positions wrap and offsets take the minimal image, so wakes cross the edges
-    // (and a wake is cut at half the field, so it never reaches its own plant). Open: plain
-    // offsets, cells beyond an edge do not exist (a plant may stand outside and still shelter
-    // the field).
-    let open = p.advanced.edges == Edges::Open;
-    let image = |d: f64, len: f64| if open { d } else { min_image(d, len) };
-    for (pi, s) in live.iter().enumerate() {
-        let (px, py) = if open { s.position_m } else { (s.position_m.0.rem_euclid(lx), s.position_m.1.rem_euclid(ly)) };
-        let r = 0.5 * s.breadth_m;
-        let cd = s.drag();
-        let length = if open { WAKE_LENGTH_HEIGHTS * s.height_m } else { (WAKE_LENGTH_HEIGHTS * s.height_m).min(0.5 * lx.max(ly)) };
-        gpu.push(GpuPlant {
-            x: px as f32,
-            y: py as f32,
-            radius: r as f32,
-            height: s.height_m as f32,
-            trap_per_m: ((1.0 - s.porosity) / s.breadth_m) as f32,
-            kind: if s.kind == PlantKind::Trunk { 0 } else { 1 },
-            _pad: [0; 2],
-        });
-        // Visit the cells within reach of this plant's wake, footprint and roughness window.
-        let reach = length.max(window).max(r + dx);
-        let (rx, ry) = ((reach / dx).ceil() as i64 + 1, (reach / dx).ceil() as i64 + 1);
-        let (cx, cy) = ((px / dx).floor() as i64, (py / dx).floor() as i64);
-        // The cells in reach: a window of at most one field width (periodic), or the window
-        // cut to the field (open).
-        let (xs, ys) = if open {
-            ((cx - rx).max(0)..(cx + rx + 1).min(w as i64), (cy - ry).max(0)..(cy + ry + 1).min(h as i64))
-        } else {
-            let (sx, sy) = ((2 * rx + 1).min(w as i64), (2 * ry + 1).min(h as i64));
-            ((cx - sx / 2)..(cx - sx / 2 + sx), (cy - sy / 2)..(cy - sy / 2 + sy))
-        };
-        for ry in ys {
-            let gy = ry.rem_euclid(h as i64) as usize;
-            for rx in xs.clone() {
-                let gx = rx.rem_euclid(w as i64) as usize;
-                let i = gy * w + gx;
-                let ddx = image((gx as f64 + 0.5) * dx - px, lx);
-                let ddy = image((gy as f64 + 0.5) * dx - py, ly);
-                let dist = (ddx * ddx + ddy * ddy).sqrt();
-                let along = ddx * wx + ddy * wy;
-                let across = -ddx * wy + ddy * wx;
-                if dist <= r {
-                    if s.kind == PlantKind::Trunk {
-                        factor[i] = 0.0;
-                        flags[i] |= CELL_TRUNK;
-                    } else {
-                        // Inside a porous canopy the wind keeps its aerodynamic porosity α = β^0.4.
-                        factor[i] *= s.porosity.powf(0.4);
-                    }
-                } else {
-                    factor[i] *= 1.0 - wake_deficit(cd, s.breadth_m, along, across, length);
-                }
-                if dist <= r + 0.75 * dx && plant_of_cell[i] < 0 {
-                    plant_of_cell[i] = pi as i32;
-                }
-                let wgt = window_weight(dist, window);
-                if wgt > 0.0 {
-                    frontal[i] += wgt * s.breadth_m * s.height_m;
-                    frontal_h[i] += wgt * s.breadth_m * s.height_m * s.height_m;
-                }
-            }
-        }
-    }
-    let z0_bare = p.z0();
-    let m = &p.advanced.materials;
-    let ut = p.threshold();
-    let q_ref = physics::saturated_flux(p.advanced.flux_law, p.friction_velocity_m_s, ut, p.grain_diameter_m, m);
-    let cells = (0..n)
-        .map(|i| {
-            let lambda = frontal[i] / window_area;
-            let z0 = if frontal[i] > 0.0 { cover_z0(z0_bare, frontal_h[i] / frontal[i], lambda) } else { z0_bare };
-            let u_loc = p.friction_velocity_m_s * factor[i];
-            // The drag partition acts for a cover, not for isolated plants (their wakes do).
-            let ut_loc = ut * threshold_multiplier((cover_weight(lambda) * lambda).min(LETTAU_LAMBDA_MAX));
-            let ratio = if flags[i] & CELL_TRUNK != 0 || u_loc <= ut_loc || q_ref <= 0.0 {
-                0.0
-            } else {
-                let q = physics::saturated_flux(p.advanced.flux_law, u_loc, ut_loc, p.grain_diameter_m, m);
-                (q / q_ref * threshold_taper(p.advanced.flux_law, u_loc, ut_loc, p.friction_velocity_m_s, ut)).clamp(0.0, 1.0)
-            };
-            [factor[i] as f32, z0 as f32, ratio as f32, f32::from_bits(flags[i])]
-        })
-        .collect();
-    Some(WindField { cells, plant_of_cell, plants: gpu })
+    WindBaker::default().bake(p, plants).0
 }
 
 #[cfg(test)]
@@ -351,7 +269,7 @@ mod tests {
             for i in 0..n {
                 let y = -1.2 * b + 2.4 * b * (i as f64 + 0.5) / n as f64;
                 raw += schlichting_deficit(cd, d, x, y) * 2.4 * b / n as f64;
-                used += wake_deficit(cd, d, x, y, 1e9) * 2.4 * b / n as f64;
+                used += capped_schlichting_deficit(cd, d, x, y) * 2.4 * b / n as f64;
             }
             assert!((raw / (cd * d) - 0.5).abs() < 0.005, "x={xm} CdD: {}", raw / (cd * d));
             assert!((used / (cd * d) - 0.5).abs() < 0.05, "capped x={xm} CdD: {}", used / (cd * d));
@@ -359,6 +277,53 @@ mod tests {
             assert!((centre / (cd * d / x).sqrt() - 0.976).abs() < 0.01);
             assert_eq!(schlichting_deficit(cd, d, x, b), 0.0);
             assert_eq!(schlichting_deficit(cd, d, -x, 0.0), 0.0);
+        }
+    }
+
+    /// REFERENCE item 10's test idea: behind a porous tussock (h = w = 0.3 m, β = 0.5) the lee
+    /// shear (∝ the baked wind factor) recovers to 90 % of the upwind value within 5–15 plant
+    /// heights — in any wind direction and cell size; for other plants the recovery is
+    /// monotonic and done (90 %) by 15 h. Before the near-ground recovery the trunk scene's
+    /// tussock was still at 0.83 at 20 h (90 % only where the fade cut the wake, 24–30 h).
+    #[test]
+    fn lee_wind_recovers_within_5_to_15_plant_heights() {
+        let centre_line = |h: f64, w: f64, beta: f64, dir: f64, per_h: f64| -> Vec<(f64, f64)> {
+            let dx = h / per_h;
+            let n = (2.0 * 24.0 * per_h) as u32;
+            let mut p = SandParams { width: n, height: n, cell_size_m: dx, wind_direction_deg: dir, ..Default::default() };
+            p.advanced.edges = Edges::Open;
+            let c = 0.5 * n as f64 * dx;
+            let plant = PlantSpec { kind: PlantKind::Porous, position_m: (c, c), height_m: h, breadth_m: w, porosity: beta, drag_coefficient: None };
+            let f = bake(&p, &[plant]).unwrap();
+            let (ux, uy) = (dir.to_radians().cos(), dir.to_radians().sin());
+            (-10..=22)
+                .map(|j| {
+                    let x = j as f64 * h;
+                    let (cx, cy) = (((c + x * ux) / dx).floor() as usize, ((c + x * uy) / dx).floor() as usize);
+                    (j as f64, f.cells[cy * n as usize + cx][0] as f64)
+                })
+                .collect()
+        };
+        let recovered_at = |line: &[(f64, f64)]| -> f64 {
+            let upwind = line.iter().filter(|(x, _)| *x <= -5.0).map(|v| v.1).fold(f64::MAX, f64::min);
+            assert!(upwind > 0.999, "upwind factor {upwind}");
+            line.iter().filter(|(x, _)| *x >= 1.0).find(|(_, v)| *v >= 0.9 * upwind).map_or(f64::INFINITY, |v| v.0)
+        };
+        for (dir, per_h) in [(0.0, 6.0), (30.0, 6.0), (200.0, 10.0), (90.0, 4.0)] {
+            let line = centre_line(0.3, 0.3, 0.5, dir, per_h);
+            let x90 = recovered_at(&line);
+            let row: Vec<String> = line.iter().filter(|(x, _)| [2.0, 5.0, 10.0, 15.0, 20.0].contains(x)).map(|(x, v)| format!("{x} h: {v:.3}")).collect();
+            println!("REFERENCE tussock, wind {dir}°, {per_h} cells per h: 90 % at {x90} h; {}", row.join(", "));
+            assert!((5.0..=15.0).contains(&x90), "wind {dir}°: 90 % of the upwind shear at {x90} h");
+        }
+        for (h, w, beta) in [(0.15, 0.12, 0.5), (0.1, 0.08, 0.3), (0.3, 0.2, 0.7), (0.5, 0.5, 0.1)] {
+            let line = centre_line(h, w, beta, 0.0, 6.0);
+            let lee: Vec<f64> = line.iter().filter(|(x, _)| *x >= 1.0).map(|v| v.1).collect();
+            assert!(lee.windows(2).all(|v| v[1] >= v[0] - 1e-6), "h {h}, β {beta}: lee factor not monotonic: {lee:?}");
+            let x90 = recovered_at(&line);
+            let row: Vec<String> = line.iter().filter(|(x, _)| [2.0, 5.0, 10.0, 15.0, 20.0].contains(x)).map(|(x, v)| format!("{x} h: {v:.3}")).collect();
+            println!("tussock h {h}, w {w}, β {beta}: 90 % at {x90} h; {}", row.join(", "));
+            assert!(x90 <= 15.0, "h {h}, β {beta}: 90 % only at {x90} h");
         }
     }
 

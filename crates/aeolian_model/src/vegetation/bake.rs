@@ -1,0 +1,441 @@
+//! Baking the wind field of a set of plants, fast enough to run while a plant is dragged.
+//!
+//! Three parts, each cheap in its own way:
+//! - **Wakes and canopies** multiply the wind factor. Each plant adds −ln(1 − deficit) of its
+//!   wake (or −ln α of its porous canopy) to a per-cell sum in fixed point (2⁻³² units, i64).
+//!   Integer sums do not depend on the order of the plants, so a moved plant is re-baked
+//!   exactly by subtracting its old terms and adding its new ones ([`WindBaker`]), and the
+//!   plants can be summed in parallel. A plant visits only the cells of its wake's bounding
+//!   rectangle (wind frame) and canopy, not a square of its whole reach.
+//! - **Cover roughness** (λ, the frontal-area index in the biweight window of radius
+//!   √3 × 10 h̄): the window is much wider than a cell (1.7 m for 10 cm tussocks), so it is
+//!   summed exactly at coarse nodes R/32 apart and interpolated bilinearly to the cells
+//!   (error measured in the tests). Its cost is nodes × plants, not cells × plants.
+//! - **Footprints** (trunk flags, the cell → plant map for collisions) are rebuilt from the
+//!   plants' discs every time; they are a few cells per plant.
+//!
+//! Then every cell's z0, threshold and launch ratio are finalised from λ and the factor.
+
+use super::*;
+use rayon::prelude::*;
+
+/// Cover-sum nodes per window radius. The bilinear error falls as the spacing squared; λ is
+/// steepest in z0 where the cover comes in (λ_min … 2 λ_min): 32 keeps ln z0 within 0.08 of
+/// the exact window on the Demo 4 cover (test `coarse_cover_matches_the_exact_window`; 8 gave
+/// 0.29), for nodes × plants work (2 300 × 1 000 for 1 000 tussocks of 10 cm on 2.56 m).
+const COVER_NODES_PER_RADIUS: f64 = 32.0;
+/// Fixed-point scale of the per-cell sums of −ln(wind factor).
+const LOG_UNITS: f64 = 4_294_967_296.0;
+/// Largest −ln term one plant adds to a cell: a porous canopy of porosity 0 stops the wind to
+/// e⁻⁴⁰ (a factor of 4 × 10⁻¹⁸, zero for every use of it).
+const MAX_LOG_TERM: f64 = 40.0;
+
+/// One live plant in field coordinates, with what its splat needs.
+#[derive(Clone, Copy, Debug)]
+struct Placed {
+    x: f64,
+    y: f64,
+    r: f64,
+    h: f64,
+    breadth: f64,
+    cd: f64,
+    trunk: bool,
+    /// −ln of the wind factor inside a porous canopy, −ln β^0.4.
+    canopy_log: f64,
+    /// Wake length (m).
+    length: f64,
+}
+
+/// The geometry every part of the bake shares.
+struct Grid {
+    w: usize,
+    h: usize,
+    dx: f64,
+    lx: f64,
+    ly: f64,
+    wx: f64,
+    wy: f64,
+    open: bool,
+}
+
+impl Grid {
+    fn new(p: &SandParams) -> Self {
+        let (w, h, dx) = (p.width as usize, p.height as usize, p.cell_size_m);
+        let dir = p.wind_direction_deg.to_radians();
+        Self { w, h, dx, lx: w as f64 * dx, ly: h as f64 * dx, wx: dir.cos(), wy: dir.sin(), open: p.advanced.edges == Edges::Open }
+    }
+
+    /// Offset along an axis of length `len`: the minimal image on a periodic field.
+    fn image(&self, d: f64, len: f64) -> f64 {
+        if self.open { d } else { min_image(d, len) }
+    }
+
+    fn place(&self, s: &PlantSpec) -> Placed {
+        let (x, y) = if self.open { s.position_m } else { (s.position_m.0.rem_euclid(self.lx), s.position_m.1.rem_euclid(self.ly)) };
+        let length = if self.open { WAKE_LENGTH_HEIGHTS * s.height_m } else { (WAKE_LENGTH_HEIGHTS * s.height_m).min(0.5 * self.lx.max(self.ly)) };
+        Placed {
+            x,
+            y,
+            r: 0.5 * s.breadth_m,
+            h: s.height_m,
+            breadth: s.breadth_m,
+            cd: s.drag(),
+            trunk: s.kind == PlantKind::Trunk,
+            canopy_log: (-0.4 * s.porosity.ln()).min(MAX_LOG_TERM),
+            length,
+        }
+    }
+
+    /// The cells (wrapped indices) within the axis-aligned box [x0, x1] × [y0, y1] around a
+    /// plant, each once: on a periodic field at most one field width and height of them.
+    fn cells_in(&self, x0: f64, x1: f64, y0: f64, y1: f64, mut visit: impl FnMut(usize, usize)) {
+        let span = |a: f64, b: f64, n: usize| -> (i64, i64) {
+            let (lo, hi) = ((a / self.dx).floor() as i64, (b / self.dx).floor() as i64 + 1);
+            if self.open {
+                (lo.max(0), hi.min(n as i64))
+            } else if hi - lo > n as i64 {
+                let mid = (lo + hi) / 2;
+                (mid - n as i64 / 2, mid - n as i64 / 2 + n as i64)
+            } else {
+                (lo, hi)
+            }
+        };
+        let (xa, xb) = span(x0, x1, self.w);
+        let (ya, yb) = span(y0, y1, self.h);
+        for ry in ya..yb {
+            let gy = ry.rem_euclid(self.h as i64) as usize;
+            for rx in xa..xb {
+                visit(rx.rem_euclid(self.w as i64) as usize, gy);
+            }
+        }
+    }
+
+    /// (along, across, distance) of cell (gx, gy)'s centre from a plant.
+    fn offset(&self, pl: &Placed, gx: usize, gy: usize) -> (f64, f64, f64) {
+        let ddx = self.image((gx as f64 + 0.5) * self.dx - pl.x, self.lx);
+        let ddy = self.image((gy as f64 + 0.5) * self.dx - pl.y, self.ly);
+        (ddx * self.wx + ddy * self.wy, -ddx * self.wy + ddy * self.wx, (ddx * ddx + ddy * ddy).sqrt())
+    }
+
+    /// Adds `sign` × this plant's −ln(factor) terms (wake and canopy) to `log_sum`. Trunk
+    /// cells add nothing here: their factor is set to 0 from the footprint pass.
+    fn splat(&self, pl: &Placed, sign: i64, log_sum: &mut [i64]) {
+        // The wake lies in along ∈ (0, length), |across| < b(length); the canopy in the disc r.
+        let b_end = 10f64.sqrt() * WAKE_BETA * (pl.length * pl.cd * pl.breadth).sqrt();
+        let (ex, ey) = (pl.length * self.wx, pl.length * self.wy);
+        let (nx, ny) = (-self.wy * b_end, self.wx * b_end);
+        let xs = [0.0, ex + nx, ex - nx, nx, -nx];
+        let ys = [0.0, ey + ny, ey - ny, ny, -ny];
+        let pad = pl.r + self.dx;
+        let x0 = xs.iter().copied().fold(f64::MAX, f64::min).min(-pad) + pl.x;
+        let x1 = xs.iter().copied().fold(f64::MIN, f64::max).max(pad) + pl.x;
+        let y0 = ys.iter().copied().fold(f64::MAX, f64::min).min(-pad) + pl.y;
+        let y1 = ys.iter().copied().fold(f64::MIN, f64::max).max(pad) + pl.y;
+        self.cells_in(x0, x1, y0, y1, |gx, gy| {
+            let (along, across, dist) = self.offset(pl, gx, gy);
+            let term = if dist <= pl.r {
+                if pl.trunk {
+                    return;
+                }
+                pl.canopy_log
+            } else {
+                if !(along > 0.0 && along < pl.length && across.abs() < b_end) {
+                    return;
+                }
+                let d = wake_deficit(pl.cd, pl.breadth, pl.h, along, across, pl.length);
+                if d <= 0.0 {
+                    return;
+                }
+                (-(1.0 - d).ln()).min(MAX_LOG_TERM)
+            };
+            log_sum[gy * self.w + gx] += sign * (term * LOG_UNITS).round() as i64;
+        });
+    }
+}
+
+/// The frontal-area sums Σ w b h and Σ w b h² of the biweight window at every cell: exact at
+/// coarse nodes (spacing R/[`COVER_NODES_PER_RADIUS`], at least one cell), bilinear between them.
+fn cover_sums(g: &Grid, plants: &[Placed], window: f64) -> (Vec<f64>, Vec<f64>) {
+    let spacing = (window / COVER_NODES_PER_RADIUS).max(g.dx);
+    // Periodic: nodes wrap (n per axis, spacing L/n); open: n + 1 nodes from edge to edge.
+    let count = |len: f64| ((len / spacing).round() as usize).max(1);
+    let (nx, ny) = (count(g.lx), count(g.ly));
+    let (sx, sy) = (g.lx / nx as f64, g.ly / ny as f64);
+    let (mx, my) = if g.open { (nx + 1, ny + 1) } else { (nx, ny) };
+    let nodes: Vec<(f64, f64)> = (0..mx * my)
+        .into_par_iter()
+        .map(|j| {
+            let (x, y) = ((j % mx) as f64 * sx, (j / mx) as f64 * sy);
+            let (mut f, mut fh) = (0.0, 0.0);
+            for pl in plants {
+                let (ox, oy) = (g.image(x - pl.x, g.lx), g.image(y - pl.y, g.ly));
+                let wgt = window_weight((ox * ox + oy * oy).sqrt(), window);
+                if wgt > 0.0 {
+                    let a = wgt * pl.breadth * pl.h;
+                    f += a;
+                    fh += a * pl.h;
+                }
+            }
+            (f, fh)
+        })
+        .collect();
+    let n = g.w * g.h;
+    let (mut front, mut front_h) = (vec![0.0; n], vec![0.0; n]);
+    for cy in 0..g.h {
+        let fy = (cy as f64 + 0.5) * g.dx / sy;
+        let (iy, ty) = (fy.floor() as usize, fy - fy.floor());
+        let (y0, y1) = if g.open { (iy.min(my - 1), (iy + 1).min(my - 1)) } else { (iy % my, (iy + 1) % my) };
+        for cx in 0..g.w {
+            let fx = (cx as f64 + 0.5) * g.dx / sx;
+            let (ix, tx) = (fx.floor() as usize, fx - fx.floor());
+            let (x0, x1) = if g.open { (ix.min(mx - 1), (ix + 1).min(mx - 1)) } else { (ix % mx, (ix + 1) % mx) };
+            let at = |a: usize, b: usize| nodes[b * mx + a];
+            let wts = [(1.0 - tx) * (1.0 - ty), tx * (1.0 - ty), (1.0 - tx) * ty, tx * ty];
+            let vals = [at(x0, y0), at(x1, y0), at(x0, y1), at(x1, y1)];
+            let i = cy * g.w + cx;
+            for (wt, v) in wts.iter().zip(vals) {
+                front[i] += wt * v.0;
+                front_h[i] += wt * v.1;
+            }
+        }
+    }
+    (front, front_h)
+}
+
+/// A bake that keeps its per-cell wake sums, so the next bake of nearly the same plants only
+/// re-splats the plants that changed (exactly: the sums are integers). Used by the plugin,
+/// one per field; [`bake`] is a fresh one.
+#[derive(Clone, Debug, Default)]
+pub struct WindBaker {
+    params: Option<SandParams>,
+    /// The live plants of the last bake, in order.
+    plants: Vec<PlantSpec>,
+    log_sum: Vec<i64>,
+}
+
+/// How the last [`WindBaker::bake`] went (for benchmarks and the editor's status line).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct BakeStats {
+    /// Plants whose wakes were splatted (subtracted or added) this time.
+    pub plants_splatted: usize,
+    /// Whether everything was rebuilt (new grid or wind, or most plants changed).
+    pub full: bool,
+}
+
+impl WindBaker {
+    /// Bakes `plants` (valid per [`PlantSpec::validate`]; inert ones are skipped) over the
+    /// grid of `p`; `None` if no plant is left. Re-splats only the plants that differ from
+    /// the last call's at the same index when the settings are the same and the count is.
+    pub fn bake(&mut self, p: &SandParams, plants: &[PlantSpec]) -> (Option<WindField>, BakeStats) {
+        let live: Vec<PlantSpec> = plants.iter().filter(|s| !s.is_inert()).cloned().collect();
+        let g = Grid::new(p);
+        let n = g.w * g.h;
+        let same_setup = self.params.as_ref() == Some(p) && self.plants.len() == live.len() && self.log_sum.len() == n;
+        let changed: Vec<usize> = if same_setup { (0..live.len()).filter(|&i| live[i] != self.plants[i]).collect() } else { Vec::new() };
+        let mut stats = BakeStats::default();
+        if same_setup && 2 * changed.len() <= live.len() {
+            for &i in &changed {
+                g.splat(&g.place(&self.plants[i]), -1, &mut self.log_sum);
+                g.splat(&g.place(&live[i]), 1, &mut self.log_sum);
+            }
+            stats.plants_splatted = 2 * changed.len();
+        } else {
+            stats.full = true;
+            stats.plants_splatted = live.len();
+            self.log_sum = Self::splat_all(&g, &live, n);
+        }
+        self.params = Some(p.clone());
+        self.plants = live;
+        if self.plants.is_empty() {
+            return (None, stats);
+        }
+        (Some(finish(p, &g, &self.plants, &self.log_sum)), stats)
+    }
+
+    /// Every plant's wake sums, in parallel (two halves summed: integers, so the split does
+    /// not change the result).
+    fn splat_all(g: &Grid, live: &[PlantSpec], n: usize) -> Vec<i64> {
+        let chunk = live.len().div_ceil(rayon::current_num_threads().max(1)).max(1);
+        live.par_chunks(chunk)
+            .map(|part| {
+                let mut sum = vec![0i64; n];
+                for s in part {
+                    g.splat(&g.place(s), 1, &mut sum);
+                }
+                sum
+            })
+            .reduce(|| vec![0i64; n], |mut a, b| {
+                a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
+                a
+            })
+    }
+}
+
+/// The field from the wake sums: footprints, cover sums, then every cell's values.
+fn finish(p: &SandParams, g: &Grid, live: &[PlantSpec], log_sum: &[i64]) -> WindField {
+    let n = g.w * g.h;
+    let placed: Vec<Placed> = live.iter().map(|s| g.place(s)).collect();
+    let mut flags = vec![0u32; n];
+    let mut plant_of_cell = vec![-1i32; n];
+    for (pi, pl) in placed.iter().enumerate() {
+        let reach = pl.r + 0.75 * g.dx;
+        g.cells_in(pl.x - reach - g.dx, pl.x + reach + g.dx, pl.y - reach - g.dx, pl.y + reach + g.dx, |gx, gy| {
+            let (_, _, dist) = g.offset(pl, gx, gy);
+            let i = gy * g.w + gx;
+            if dist <= pl.r && pl.trunk {
+                flags[i] |= CELL_TRUNK;
+            }
+            if dist <= reach && plant_of_cell[i] < 0 {
+                plant_of_cell[i] = pi as i32;
+            }
+        });
+    }
+    let mean_h = live.iter().map(|s| s.height_m).sum::<f64>() / live.len() as f64;
+    let disc = (ROUGHNESS_WINDOW_HEIGHTS * mean_h).max(g.dx);
+    let window = 3f64.sqrt() * disc; // the biweight's radius
+    let window_area = std::f64::consts::PI * disc * disc; // = ∫ biweight dA
+    let (frontal, frontal_h) = cover_sums(g, &placed, window);
+    let z0_bare = p.z0();
+    let m = &p.advanced.materials;
+    let ut = p.threshold();
+    let q_ref = physics::saturated_flux(p.advanced.flux_law, p.friction_velocity_m_s, ut, p.grain_diameter_m, m);
+    let cells = (0..n)
+        .into_par_iter()
+        .map(|i| {
+            let factor = if flags[i] & CELL_TRUNK != 0 { 0.0 } else { (-(log_sum[i] as f64) / LOG_UNITS).exp().min(1.0) };
+            let lambda = frontal[i] / window_area;
+            let z0 = if frontal[i] > 0.0 { cover_z0(z0_bare, frontal_h[i] / frontal[i], lambda) } else { z0_bare };
+            let u_loc = p.friction_velocity_m_s * factor;
+            // The drag partition acts for a cover, not for isolated plants (their wakes do).
+            let ut_loc = ut * threshold_multiplier((cover_weight(lambda) * lambda).min(LETTAU_LAMBDA_MAX));
+            let ratio = if flags[i] & CELL_TRUNK != 0 || u_loc <= ut_loc || q_ref <= 0.0 {
+                0.0
+            } else {
+                let q = physics::saturated_flux(p.advanced.flux_law, u_loc, ut_loc, p.grain_diameter_m, m);
+                (q / q_ref * threshold_taper(p.advanced.flux_law, u_loc, ut_loc, p.friction_velocity_m_s, ut)).clamp(0.0, 1.0)
+            };
+            [factor as f32, z0 as f32, ratio as f32, f32::from_bits(flags[i])]
+        })
+        .collect();
+    let plants = live
+        .iter()
+        .zip(&placed)
+        .map(|(s, pl)| GpuPlant {
+            x: pl.x as f32,
+            y: pl.y as f32,
+            radius: pl.r as f32,
+            height: s.height_m as f32,
+            trap_per_m: ((1.0 - s.porosity) / s.breadth_m) as f32,
+            kind: if pl.trunk { 0 } else { 1 },
+            _pad: [0; 2],
+        })
+        .collect();
+    WindField { cells, plant_of_cell, plants }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tussock(x: f64, y: f64, h: f64, b: f64) -> PlantSpec {
+        PlantSpec { kind: PlantKind::Porous, position_m: (x, y), height_m: h, breadth_m: b, porosity: 0.5, drag_coefficient: Some(0.7) }
+    }
+
+    fn random_plants(n: u32, seed: u32, side: f64) -> Vec<PlantSpec> {
+        (0..n)
+            .map(|i| {
+                let r = |j: u32| crate::rng::unit_open0(crate::rng::hash4(seed, i, j, 0)) as f64;
+                let mut s = tussock(r(0) * side, r(1) * side, 0.05 + 0.1 * r(2), 0.04 + 0.08 * r(3));
+                if i % 5 == 0 {
+                    s.kind = PlantKind::Trunk;
+                    s.porosity = 0.0;
+                }
+                s
+            })
+            .collect()
+    }
+
+    /// Moving, resizing or swapping plants one by one through a [`WindBaker`] gives exactly
+    /// the field a fresh bake of the final set gives (the wake sums are integers), in both
+    /// edge modes and three wind directions; only the changed plants are re-splatted.
+    #[test]
+    fn incremental_bakes_equal_a_fresh_bake_exactly() {
+        for (open, dir) in [(false, 0.0), (true, 30.0), (false, 200.0)] {
+            let mut p = SandParams { width: 96, height: 64, cell_size_m: 0.02, wind_direction_deg: dir, ..Default::default() };
+            if open {
+                p.advanced.edges = Edges::Open;
+            }
+            let mut plants = random_plants(40, 11, 1.28);
+            let mut baker = WindBaker::default();
+            let (_, first) = baker.bake(&p, &plants);
+            assert!(first.full);
+            for step in 0..12u32 {
+                let i = (step as usize * 7) % plants.len();
+                plants[i].position_m.0 += 0.037 * (step as f64 - 5.0);
+                plants[i].position_m.1 -= 0.051;
+                if step % 4 == 3 {
+                    plants[i].height_m *= 1.3;
+                }
+                let (field, stats) = baker.bake(&p, &plants);
+                assert!(!stats.full && stats.plants_splatted == 2, "step {step}: {stats:?}");
+                let fresh = bake(&p, &plants);
+                assert!(field == fresh, "edges open {open}, wind {dir}°, step {step}: incremental bake differs from a fresh one");
+            }
+        }
+    }
+
+    /// The coarse cover sums against the exact window sum at every cell: λ within 1 % of the
+    /// largest λ and ln z0 within 0.1 — for the Demo 4 plants and random covers of small and
+    /// large plants, periodic and open. Measured: open fields 0.07–0.08 % and ≤ 0.02; periodic
+    /// Demo 4 0.61 % and 0.077, where the window (1.9 m) is wider than half the field and the
+    /// minimal-image distance has a kink that bilinear nodes round off (first order in the
+    /// spacing there, second order elsewhere).
+    #[test]
+    fn coarse_cover_matches_the_exact_window() {
+        let demo4 = [(0.4, 0.4, 0.1, 0.08), (1.2, 0.5, 0.12, 0.1), (2.0, 0.35, 0.1, 0.08), (0.8, 1.2, 0.11, 0.09), (1.7, 1.3, 0.12, 0.1), (0.3, 2.0, 0.1, 0.08), (1.3, 2.1, 0.12, 0.1), (2.2, 1.9, 0.1, 0.08)];
+        let sets: Vec<(&str, Vec<PlantSpec>)> = vec![
+            ("demo4", demo4.iter().map(|&(x, y, h, b)| tussock(x, y, h, b)).collect()),
+            ("random 30", random_plants(30, 5, 2.56)),
+            ("random 300 small", random_plants(300, 6, 2.56).into_iter().map(|mut s| { s.height_m *= 0.3; s.breadth_m *= 0.3; s }).collect()),
+        ];
+        for (name, plants) in &sets {
+            for open in [false, true] {
+                let mut p = SandParams { width: 128, height: 128, cell_size_m: 0.02, friction_velocity_m_s: 0.3, ..Default::default() };
+                p.advanced.flux_law = crate::physics::FluxLaw::Bagnold;
+                if open {
+                    p.advanced.edges = Edges::Open;
+                }
+                let g = Grid::new(&p);
+                let placed: Vec<Placed> = plants.iter().map(|s| g.place(s)).collect();
+                let mean_h = plants.iter().map(|s| s.height_m).sum::<f64>() / plants.len() as f64;
+                let disc = (ROUGHNESS_WINDOW_HEIGHTS * mean_h).max(g.dx);
+                let window = 3f64.sqrt() * disc;
+                let area = std::f64::consts::PI * disc * disc;
+                let (coarse, coarse_h) = cover_sums(&g, &placed, window);
+                let (mut worst_l, mut worst_z, mut max_l) = (0.0f64, 0.0f64, 0.0f64);
+                for gy in 0..g.h {
+                    for gx in 0..g.w {
+                        let (mut f, mut fh) = (0.0, 0.0);
+                        for pl in &placed {
+                            let (_, _, dist) = g.offset(pl, gx, gy);
+                            let a = window_weight(dist, window) * pl.breadth * pl.h;
+                            f += a;
+                            fh += a * pl.h;
+                        }
+                        let i = gy * g.w + gx;
+                        max_l = max_l.max(f / area);
+                        worst_l = worst_l.max((coarse[i] - f).abs() / area);
+                        if f > 0.0 && coarse[i] > 0.0 {
+                            let z_exact = cover_z0(p.z0(), fh / f, f / area).ln();
+                            let z_coarse = cover_z0(p.z0(), coarse_h[i] / coarse[i], coarse[i] / area).ln();
+                            worst_z = worst_z.max((z_exact - z_coarse).abs());
+                        }
+                    }
+                }
+                println!("{name}, open {open}: λ max {max_l:.4}, worst |Δλ| {worst_l:.2e} ({:.2} %), worst |Δ ln z0| {worst_z:.4}", 100.0 * worst_l / max_l);
+                assert!(worst_l <= 0.01 * max_l, "{name}, open {open}: λ error {worst_l} of {max_l}");
+                assert!(worst_z <= 0.1, "{name}, open {open}: ln z0 error {worst_z}");
+            }
+        }
+    }
+}
