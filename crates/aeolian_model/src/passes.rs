@@ -716,9 +716,16 @@ fn inflow_one(k: &KernelParams, step: u32, g: u32, nslots: u32, st: &mut GroupSt
         return Launch::NoSlot;
     };
     let (x, y) = inflow_point(k, r(0), r(1));
-    let z = surface_m(k, view.bed, cell_of(k, [x, y, 0.0]));
-    let vel = launch_velocity(k, k.launch_speed, r(2), r(3));
-    view.parts[s] = Particle { pos: [x, y, z], flags: AIRBORNE, vel, key };
+    let bed = surface_m(k, view.bed, cell_of(k, [x, y, 0.0]));
+    let [vx, vy, vz] = launch_velocity(k, k.launch_speed, r(2), r(3));
+    // The grains coming in are a stream already in flight, each crossing the edge at some
+    // phase of its hop: a uniform fraction r(4) of the (drag-free) flight time 2 v_z/g since
+    // its launch upwind. Started all from the bed at the edge, every incoming grain's first
+    // landing fell in the same narrow band, which the bed showed as a ridge across the wind
+    // ~0.25 m from the edge (and a trough behind it).
+    let t = r(4) * 2.0 * vz.max(0.0) / k.gravity;
+    let z = bed + (vz - 0.5 * k.gravity * t) * t;
+    view.parts[s] = Particle { pos: [x, y, z], flags: AIRBORNE, vel: [vx, vy, vz - k.gravity * t], key };
     Launch::Done
 }
 

@@ -696,9 +696,12 @@ fn inflow_one(step: u32, g: u32, nslots: u32) -> bool {
     let s = g + g_slot * k.group_count;
     g_slot += 1u;
     let xy = inflow_point(unit_open0(hash4(key, 0u, 0u, 0u)), unit_open0(hash4(key, 1u, 0u, 0u)));
-    let z = surface_m(cell_of(vec3<f32>(xy, 0.0)));
+    let bed = surface_m(cell_of(vec3<f32>(xy, 0.0)));
     let v = launch_velocity(k.launch_speed, unit_open0(hash4(key, 2u, 0u, 0u)), unit_open0(hash4(key, 3u, 0u, 0u)));
-    particles[s] = Particle(vec3<f32>(xy, z), AIRBORNE, v, key);
+    // passes::inflow_one: a uniform phase of the (drag-free) hop since its launch upwind.
+    let t = unit_open0(hash4(key, 4u, 0u, 0u)) * 2.0 * max(v.z, 0.0) / k.gravity;
+    let z = bed + (v.z - 0.5 * k.gravity * t) * t;
+    particles[s] = Particle(vec3<f32>(xy, z), AIRBORNE, vec3<f32>(v.x, v.y, v.z - k.gravity * t), key);
     append_active(s);
     return true;
 }
