@@ -170,3 +170,44 @@ fn inflow_leaves_no_row_pattern_near_the_edge() {
     assert!(sim.counters.inflow as f64 >= 0.9 * expected, "{} of {expected:.0} incoming grains came in", sim.counters.inflow);
     assert_eq!(sim.total_sand() as i64, bed.total_sand() as i64 + sim.net_inflow());
 }
+
+/// The grains coming in across an open edge are a stream already in flight: each enters at a
+/// uniform phase of its hop, so about half are descending and their mean height over the bed
+/// is 2/3 of their hops' mean apex (∫ 4τ(1 − τ) dτ). Entering all from the bed at the edge,
+/// their first landings fell in one band and the bed grew a ridge across the wind (the open
+/// patch, ~0.25 m in). Below the fluid threshold, so every grain launched is an incoming one.
+#[test]
+fn incoming_grains_enter_in_flight_at_every_phase_of_a_hop() {
+    for dir in [0.0, 125.0] {
+        let p = open(64, 32, 0.15, dir, 0.02);
+        let bed = SandBed::uniform(64, 32, 20_000);
+        let sim = CpuSimulation::new(&p, bed.clone()).unwrap();
+        let k = *sim.kernel();
+        assert!(k.launch_prob == 0.0, "u* below the threshold: no aerodynamic launch");
+        let surface = bed.surface_q(0) as f32 * k.quantum_m;
+        let mut bed = bed;
+        let mut parts = vec![Particle::default(); p.max_particles as usize];
+        let mut pending = vec![0u32; 3 * bed.cell_count()];
+        let fb = feedback::FeedbackState::new(&k);
+        let (mut n, mut down, mut height, mut apex) = (0u32, 0u32, 0.0f64, 0.0f64);
+        let mut c = Counters::default();
+        for step in 0..400 {
+            parts.iter_mut().for_each(|g| g.flags = passes::FREE);
+            passes::entrain(&k, step, &mut bed, &mut parts, &mut pending, None, &fb, &mut c);
+            for g in parts.iter().filter(|g| g.flags == passes::AIRBORNE) {
+                let h = (g.pos[2] - surface) as f64;
+                let vz = g.vel[2] as f64;
+                assert!(h >= -1e-6, "wind {dir}°: an incoming grain below the bed: {h}");
+                n += 1;
+                down += u32::from(vz < 0.0);
+                height += h;
+                apex += (vz * vz + 2.0 * k.gravity as f64 * h) / (2.0 * k.gravity as f64);
+            }
+        }
+        let (f_down, ratio) = (down as f64 / n as f64, height / apex);
+        println!("wind {dir}°: {n} incoming grains, {:.3} descending, mean height / mean apex {ratio:.3}", f_down);
+        assert!(n > 1000 && c.inflow == n as u64, "wind {dir}°: {n} grains, {c:?}");
+        assert!((0.45..=0.55).contains(&f_down), "wind {dir}°: {f_down:.3} of the incoming grains descend");
+        assert!((0.62..=0.71).contains(&ratio), "wind {dir}°: mean height over mean apex {ratio:.3}");
+    }
+}
