@@ -10,7 +10,8 @@
 //! - **Cover roughness** (λ, the frontal-area index in the biweight window of radius
 //!   √3 × 10 h̄): the window is much wider than a cell (1.7 m for 10 cm tussocks), so it is
 //!   summed exactly at coarse nodes R/32 apart and interpolated bilinearly to the cells
-//!   (error measured in the tests). Its cost is nodes × plants, not cells × plants.
+//!   (error measured in the tests), in fixed point too, so a moved plant's node terms are
+//!   taken out and put back. A full sum costs nodes × plants, not cells × plants.
 //! - **Footprints** (trunk flags, the cell → plant map for collisions) are rebuilt from the
 //!   plants' discs every time; they are a few cells per plant.
 //!
@@ -153,53 +154,106 @@ impl Grid {
     }
 }
 
-/// The frontal-area sums Σ w b h and Σ w b h² of the biweight window at every cell: exact at
-/// coarse nodes (spacing R/[`COVER_NODES_PER_RADIUS`], at least one cell), bilinear between them.
-fn cover_sums(g: &Grid, plants: &[Placed], window: f64) -> (Vec<f64>, Vec<f64>) {
-    let spacing = (window / COVER_NODES_PER_RADIUS).max(g.dx);
-    // Periodic: nodes wrap (n per axis, spacing L/n); open: n + 1 nodes from edge to edge.
-    let count = |len: f64| ((len / spacing).round() as usize).max(1);
-    let (nx, ny) = (count(g.lx), count(g.ly));
-    let (sx, sy) = (g.lx / nx as f64, g.ly / ny as f64);
-    let (mx, my) = if g.open { (nx + 1, ny + 1) } else { (nx, ny) };
-    let nodes: Vec<(f64, f64)> = (0..mx * my)
-        .into_par_iter()
-        .map(|j| {
-            let (x, y) = ((j % mx) as f64 * sx, (j / mx) as f64 * sy);
-            let (mut f, mut fh) = (0.0, 0.0);
-            for pl in plants {
-                let (ox, oy) = (g.image(x - pl.x, g.lx), g.image(y - pl.y, g.ly));
-                let wgt = window_weight((ox * ox + oy * oy).sqrt(), window);
-                if wgt > 0.0 {
-                    let a = wgt * pl.breadth * pl.h;
-                    f += a;
-                    fh += a * pl.h;
+/// Fixed-point scale of the cover-node sums (Σ w b h in m², Σ w b h² in m³).
+const COVER_UNITS: f64 = 4_294_967_296.0;
+
+/// The frontal-area sums Σ w b h and Σ w b h² of the biweight window, exact at coarse nodes
+/// (spacing R/[`COVER_NODES_PER_RADIUS`], at least one cell) and bilinear between them. The
+/// sums are fixed point, one rounded term per plant and node, so a moved plant's terms are
+/// taken out and put back exactly, as the wake sums are.
+#[derive(Clone, Debug)]
+struct CoverNodes {
+    mx: usize,
+    my: usize,
+    sx: f64,
+    sy: f64,
+    window: f64,
+    sums: Vec<[i64; 2]>,
+}
+
+impl CoverNodes {
+    fn empty(g: &Grid, window: f64) -> Self {
+        let spacing = (window / COVER_NODES_PER_RADIUS).max(g.dx);
+        // Periodic: nodes wrap (n per axis, spacing L/n); open: n + 1 nodes from edge to edge.
+        let count = |len: f64| ((len / spacing).round() as usize).max(1);
+        let (nx, ny) = (count(g.lx), count(g.ly));
+        let (mx, my) = if g.open { (nx + 1, ny + 1) } else { (nx, ny) };
+        Self { mx, my, sx: g.lx / nx as f64, sy: g.ly / ny as f64, window, sums: vec![[0; 2]; mx * my] }
+    }
+
+    /// Every plant's terms at every node (in parallel over the nodes).
+    fn full(g: &Grid, plants: &[Placed], window: f64) -> Self {
+        let mut c = Self::empty(g, window);
+        let sums: Vec<[i64; 2]> = (0..c.sums.len())
+            .into_par_iter()
+            .map(|j| {
+                let mut acc = [0i64; 2];
+                for pl in plants {
+                    let t = c.term(g, pl, j);
+                    acc[0] += t[0];
+                    acc[1] += t[1];
                 }
-            }
-            (f, fh)
-        })
-        .collect();
-    let n = g.w * g.h;
-    let (mut front, mut front_h) = (vec![0.0; n], vec![0.0; n]);
-    for cy in 0..g.h {
-        let fy = (cy as f64 + 0.5) * g.dx / sy;
-        let (iy, ty) = (fy.floor() as usize, fy - fy.floor());
-        let (y0, y1) = if g.open { (iy.min(my - 1), (iy + 1).min(my - 1)) } else { (iy % my, (iy + 1) % my) };
-        for cx in 0..g.w {
-            let fx = (cx as f64 + 0.5) * g.dx / sx;
-            let (ix, tx) = (fx.floor() as usize, fx - fx.floor());
-            let (x0, x1) = if g.open { (ix.min(mx - 1), (ix + 1).min(mx - 1)) } else { (ix % mx, (ix + 1) % mx) };
-            let at = |a: usize, b: usize| nodes[b * mx + a];
-            let wts = [(1.0 - tx) * (1.0 - ty), tx * (1.0 - ty), (1.0 - tx) * ty, tx * ty];
-            let vals = [at(x0, y0), at(x1, y0), at(x0, y1), at(x1, y1)];
-            let i = cy * g.w + cx;
-            for (wt, v) in wts.iter().zip(vals) {
-                front[i] += wt * v.0;
-                front_h[i] += wt * v.1;
-            }
+                acc
+            })
+            .collect();
+        c.sums = sums;
+        c
+    }
+
+    /// One plant's fixed-point terms at node `j`.
+    fn term(&self, g: &Grid, pl: &Placed, j: usize) -> [i64; 2] {
+        let (x, y) = ((j % self.mx) as f64 * self.sx, (j / self.mx) as f64 * self.sy);
+        let (ox, oy) = (g.image(x - pl.x, g.lx), g.image(y - pl.y, g.ly));
+        let wgt = window_weight((ox * ox + oy * oy).sqrt(), self.window);
+        if wgt <= 0.0 {
+            return [0; 2];
+        }
+        let a = wgt * pl.breadth * pl.h;
+        [(a * COVER_UNITS).round() as i64, (a * pl.h * COVER_UNITS).round() as i64]
+    }
+
+    /// Adds `sign` × one plant's terms at every node.
+    fn add(&mut self, g: &Grid, pl: &Placed, sign: i64) {
+        for j in 0..self.sums.len() {
+            let t = self.term(g, pl, j);
+            self.sums[j][0] += sign * t[0];
+            self.sums[j][1] += sign * t[1];
         }
     }
-    (front, front_h)
+
+    /// (Σ w b h, Σ w b h²) at every cell centre, bilinear between the nodes.
+    fn at_cells(&self, g: &Grid) -> (Vec<f64>, Vec<f64>) {
+        let (mx, my) = (self.mx, self.my);
+        let n = g.w * g.h;
+        let (mut front, mut front_h) = (vec![0.0; n], vec![0.0; n]);
+        for cy in 0..g.h {
+            let fy = (cy as f64 + 0.5) * g.dx / self.sy;
+            let (iy, ty) = (fy.floor() as usize, fy - fy.floor());
+            let (y0, y1) = if g.open { (iy.min(my - 1), (iy + 1).min(my - 1)) } else { (iy % my, (iy + 1) % my) };
+            for cx in 0..g.w {
+                let fx = (cx as f64 + 0.5) * g.dx / self.sx;
+                let (ix, tx) = (fx.floor() as usize, fx - fx.floor());
+                let (x0, x1) = if g.open { (ix.min(mx - 1), (ix + 1).min(mx - 1)) } else { (ix % mx, (ix + 1) % mx) };
+                let at = |a: usize, b: usize| self.sums[b * mx + a];
+                let wts = [(1.0 - tx) * (1.0 - ty), tx * (1.0 - ty), (1.0 - tx) * ty, tx * ty];
+                let vals = [at(x0, y0), at(x1, y0), at(x0, y1), at(x1, y1)];
+                let i = cy * g.w + cx;
+                for (wt, v) in wts.iter().zip(vals) {
+                    front[i] += wt * v[0] as f64 / COVER_UNITS;
+                    front_h[i] += wt * v[1] as f64 / COVER_UNITS;
+                }
+            }
+        }
+        (front, front_h)
+    }
+}
+
+/// The biweight window's radius and area for `live` plants (10 mean plant heights, at least
+/// a cell; the window has the area of that disc).
+fn cover_window(g: &Grid, live: &[PlantSpec]) -> (f64, f64) {
+    let mean_h = live.iter().map(|s| s.height_m).sum::<f64>() / live.len().max(1) as f64;
+    let disc = (ROUGHNESS_WINDOW_HEIGHTS * mean_h).max(g.dx);
+    (3f64.sqrt() * disc, std::f64::consts::PI * disc * disc)
 }
 
 /// A bake that keeps its per-cell wake sums, so the next bake of nearly the same plants only
@@ -211,6 +265,7 @@ pub struct WindBaker {
     /// The live plants of the last bake, in order.
     plants: Vec<PlantSpec>,
     log_sum: Vec<i64>,
+    cover: Option<CoverNodes>,
 }
 
 /// How the last [`WindBaker::bake`] went (for benchmarks and the editor's status line).
@@ -233,23 +288,34 @@ impl WindBaker {
         let same_setup = self.params.as_ref() == Some(p) && self.plants.len() == live.len() && self.log_sum.len() == n;
         let changed: Vec<usize> = if same_setup { (0..live.len()).filter(|&i| live[i] != self.plants[i]).collect() } else { Vec::new() };
         let mut stats = BakeStats::default();
+        let (window, _) = cover_window(&g, &live);
         if same_setup && 2 * changed.len() <= live.len() {
+            // The cover nodes too, unless the mean height (and so the window) changed.
+            let mut cover = self.cover.take().filter(|c| c.window == window);
             for &i in &changed {
-                g.splat(&g.place(&self.plants[i]), -1, &mut self.log_sum);
-                g.splat(&g.place(&live[i]), 1, &mut self.log_sum);
+                let (old, new) = (g.place(&self.plants[i]), g.place(&live[i]));
+                g.splat(&old, -1, &mut self.log_sum);
+                g.splat(&new, 1, &mut self.log_sum);
+                if let Some(c) = cover.as_mut() {
+                    c.add(&g, &old, -1);
+                    c.add(&g, &new, 1);
+                }
             }
+            self.cover = Some(cover.unwrap_or_else(|| CoverNodes::full(&g, &live.iter().map(|s| g.place(s)).collect::<Vec<_>>(), window)));
             stats.plants_splatted = 2 * changed.len();
         } else {
             stats.full = true;
             stats.plants_splatted = live.len();
             self.log_sum = Self::splat_all(&g, &live, n);
+            self.cover = Some(CoverNodes::full(&g, &live.iter().map(|s| g.place(s)).collect::<Vec<_>>(), window));
         }
         self.params = Some(p.clone());
         self.plants = live;
         if self.plants.is_empty() {
             return (None, stats);
         }
-        (Some(finish(p, &g, &self.plants, &self.log_sum)), stats)
+        let cover = self.cover.as_ref().expect("cover nodes are built above");
+        (Some(finish(p, &g, &self.plants, &self.log_sum, cover)), stats)
     }
 
     /// Every plant's wake sums, in parallel (two halves summed: integers, so the split does
@@ -272,7 +338,7 @@ impl WindBaker {
 }
 
 /// The field from the wake sums: footprints, cover sums, then every cell's values.
-fn finish(p: &SandParams, g: &Grid, live: &[PlantSpec], log_sum: &[i64]) -> WindField {
+fn finish(p: &SandParams, g: &Grid, live: &[PlantSpec], log_sum: &[i64], cover: &CoverNodes) -> WindField {
     let n = g.w * g.h;
     let placed: Vec<Placed> = live.iter().map(|s| g.place(s)).collect();
     let mut flags = vec![0u32; n];
@@ -290,11 +356,8 @@ fn finish(p: &SandParams, g: &Grid, live: &[PlantSpec], log_sum: &[i64]) -> Wind
             }
         });
     }
-    let mean_h = live.iter().map(|s| s.height_m).sum::<f64>() / live.len() as f64;
-    let disc = (ROUGHNESS_WINDOW_HEIGHTS * mean_h).max(g.dx);
-    let window = 3f64.sqrt() * disc; // the biweight's radius
-    let window_area = std::f64::consts::PI * disc * disc; // = ∫ biweight dA
-    let (frontal, frontal_h) = cover_sums(g, &placed, window);
+    let (_, window_area) = cover_window(g, live);
+    let (frontal, frontal_h) = cover.at_cells(g);
     let z0_bare = p.z0();
     let m = &p.advanced.materials;
     let ut = p.threshold();
@@ -407,11 +470,8 @@ mod tests {
                 }
                 let g = Grid::new(&p);
                 let placed: Vec<Placed> = plants.iter().map(|s| g.place(s)).collect();
-                let mean_h = plants.iter().map(|s| s.height_m).sum::<f64>() / plants.len() as f64;
-                let disc = (ROUGHNESS_WINDOW_HEIGHTS * mean_h).max(g.dx);
-                let window = 3f64.sqrt() * disc;
-                let area = std::f64::consts::PI * disc * disc;
-                let (coarse, coarse_h) = cover_sums(&g, &placed, window);
+                let (window, area) = cover_window(&g, plants);
+                let (coarse, coarse_h) = CoverNodes::full(&g, &placed, window).at_cells(&g);
                 let (mut worst_l, mut worst_z, mut max_l) = (0.0f64, 0.0f64, 0.0f64);
                 for gy in 0..g.h {
                     for gx in 0..g.w {
