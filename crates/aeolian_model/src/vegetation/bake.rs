@@ -289,11 +289,12 @@ impl WindBaker {
         let changed: Vec<usize> = if same_setup { (0..live.len()).filter(|&i| live[i] != self.plants[i]).collect() } else { Vec::new() };
         let mut stats = BakeStats::default();
         let (window, _) = cover_window(&g, &live);
+        let placed: Vec<Placed> = live.iter().map(|s| g.place(s)).collect();
         if same_setup && 2 * changed.len() <= live.len() {
             // The cover nodes too, unless the mean height (and so the window) changed.
             let mut cover = self.cover.take().filter(|c| c.window == window);
             for &i in &changed {
-                let (old, new) = (g.place(&self.plants[i]), g.place(&live[i]));
+                let (old, new) = (g.place(&self.plants[i]), placed[i]);
                 g.splat(&old, -1, &mut self.log_sum);
                 g.splat(&new, 1, &mut self.log_sum);
                 if let Some(c) = cover.as_mut() {
@@ -301,13 +302,13 @@ impl WindBaker {
                     c.add(&g, &new, 1);
                 }
             }
-            self.cover = Some(cover.unwrap_or_else(|| CoverNodes::full(&g, &live.iter().map(|s| g.place(s)).collect::<Vec<_>>(), window)));
+            self.cover = Some(cover.unwrap_or_else(|| CoverNodes::full(&g, &placed, window)));
             stats.plants_splatted = 2 * changed.len();
         } else {
             stats.full = true;
             stats.plants_splatted = live.len();
-            self.log_sum = Self::splat_all(&g, &live, n);
-            self.cover = Some(CoverNodes::full(&g, &live.iter().map(|s| g.place(s)).collect::<Vec<_>>(), window));
+            self.log_sum = Self::splat_all(&g, &placed, n);
+            self.cover = Some(CoverNodes::full(&g, &placed, window));
         }
         self.params = Some(p.clone());
         self.plants = live;
@@ -315,18 +316,19 @@ impl WindBaker {
             return (None, stats);
         }
         let cover = self.cover.as_ref().expect("cover nodes are built above");
-        (Some(finish(p, &g, &self.plants, &self.log_sum, cover)), stats)
+        (Some(finish(p, &g, &self.plants, &placed, &self.log_sum, cover)), stats)
     }
 
     /// Every plant's wake sums, in parallel (two halves summed: integers, so the split does
     /// not change the result).
-    fn splat_all(g: &Grid, live: &[PlantSpec], n: usize) -> Vec<i64> {
-        let chunk = live.len().div_ceil(rayon::current_num_threads().max(1)).max(1);
-        live.par_chunks(chunk)
+    fn splat_all(g: &Grid, placed: &[Placed], n: usize) -> Vec<i64> {
+        let chunk = placed.len().div_ceil(rayon::current_num_threads().max(1)).max(1);
+        placed
+            .par_chunks(chunk)
             .map(|part| {
                 let mut sum = vec![0i64; n];
-                for s in part {
-                    g.splat(&g.place(s), 1, &mut sum);
+                for pl in part {
+                    g.splat(pl, 1, &mut sum);
                 }
                 sum
             })
@@ -338,9 +340,9 @@ impl WindBaker {
 }
 
 /// The field from the wake sums: footprints, cover sums, then every cell's values.
-fn finish(p: &SandParams, g: &Grid, live: &[PlantSpec], log_sum: &[i64], cover: &CoverNodes) -> WindField {
+/// `placed[i]` is `live[i]` placed on the grid.
+fn finish(p: &SandParams, g: &Grid, live: &[PlantSpec], placed: &[Placed], log_sum: &[i64], cover: &CoverNodes) -> WindField {
     let n = g.w * g.h;
-    let placed: Vec<Placed> = live.iter().map(|s| g.place(s)).collect();
     let mut flags = vec![0u32; n];
     let mut plant_of_cell = vec![-1i32; n];
     for (pi, pl) in placed.iter().enumerate() {
@@ -382,7 +384,7 @@ fn finish(p: &SandParams, g: &Grid, live: &[PlantSpec], log_sum: &[i64], cover: 
         .collect();
     let plants = live
         .iter()
-        .zip(&placed)
+        .zip(placed)
         .map(|(s, pl)| GpuPlant {
             x: pl.x as f32,
             y: pl.y as f32,
