@@ -95,16 +95,6 @@ impl FeedbackState {
         self.open = open;
     }
 
-    /// The bed's fluid shear velocity at a point, bilinear between tile centres.
-    #[inline]
-    pub fn bed_shear_at(&self, fa: &FeedbackAt) -> f32 {
-        if self.bed_shear.len() == 1 {
-            return self.bed_shear[0];
-        }
-        let b = |j: usize| self.bed_shear[fa.tile[j] as usize];
-        b(0) * fa.w[0] + b(1) * fa.w[1] + b(2) * fa.w[2] + b(3) * fa.w[3]
-    }
-
     /// Tile `t`'s share of the undisturbed aerodynamic launch rate: the excess fluid stress
     /// at the bed over that of the tile's grain-free air, (u_b² − u_t²)/((f u*)² − u_t²) in
     /// [0, 1] (entrainment ∝ τ_f − τ_t: Anderson & Haff 1991; REFERENCE item 4). 0 where the
@@ -184,6 +174,6 @@ mod tests {
         let jump = row.windows(2).map(|w| (w[1] - w[0]).abs()).fold(0.0f32, f32::max);
         assert!(jump <= 1.0 / 25.0 + 1e-4, "largest jump {jump}: {row:?}");
         assert!(row.iter().all(|&v| (0.0..=1.0).contains(&v)));
-        assert!(row.iter().any(|&v| v == 0.0) || row.iter().any(|&v| v < 0.05), "the sub-threshold tile's centre launches nothing");
+        assert!(row.iter().any(|&v| v < 0.05), "the sub-threshold tile's centre launches (almost) nothing");
     }
 }

@@ -341,13 +341,6 @@ fn wind_ratio_at_ln(fb: FbAt, ln_z: f32) -> f32 {
          + tile_ratio(fb.tile.z, i, f) * fb.w.z + tile_ratio(fb.tile.w, i, f) * fb.w.w;
 }
 
-// feedback::FeedbackState::bed_shear_at
-fn bed_shear_at(fb: FbAt) -> f32 {
-    let b = vec4<f32>(bitcast<f32>(atomicLoad(&stats[FBW_SHEAR + fb.tile.x])), bitcast<f32>(atomicLoad(&stats[FBW_SHEAR + fb.tile.y])),
-                      bitcast<f32>(atomicLoad(&stats[FBW_SHEAR + fb.tile.z])), bitcast<f32>(atomicLoad(&stats[FBW_SHEAR + fb.tile.w])));
-    return b.x * fb.w.x + b.y * fb.w.y + b.z * fb.w.z + b.w * fb.w.w;
-}
-
 // feedback::FeedbackState::tile_launch_share: the excess bed stress over the tile's grain-free air's.
 fn tile_launch_share(t: u32) -> f32 {
     let ub = bitcast<f32>(atomicLoad(&stats[FBW_SHEAR + t]));
