@@ -481,8 +481,9 @@ fn splice_section(n: &str, out: &str, quick: bool) -> Result<(), String> {
     let mut pr = Progress { done: 0, total: 9, t0: Instant::now() };
     let mut section = String::new();
     match n {
+        "2" => flux(&mut section, &mut pr, quick),
         "9" => ripple_knobs(&mut section, &mut pr, quick),
-        other => return Err(format!("--section {other}: only section 9 (CPU only) can be rerun alone")),
+        other => return Err(format!("--section {other}: only sections 2 and 9 (CPU only) can be rerun alone")),
     }
     let path = format!("{out}/speed-vs-error.md");
     let md = std::fs::read_to_string(&path).map_err(|e| format!("{path}: {e}"))?;
@@ -549,7 +550,7 @@ fn main() -> Result<(), String> {
     let args: Vec<String> = std::env::args().collect();
     let quick = args.iter().any(|a| a == "--quick");
     let out = args.iter().position(|a| a == "--out").and_then(|i| args.get(i + 1)).cloned().unwrap_or_else(|| "docs".into());
-    // --section 9: rerun only that section and splice it into the existing report.
+    // --section 2 or 9: rerun only that section and splice it into the existing report.
     if let Some(n) = args.iter().position(|a| a == "--section").and_then(|i| args.get(i + 1)) {
         return splice_section(n, &out, quick);
     }

@@ -48,11 +48,12 @@ pub enum SplashModel {
     /// With `wind_feedback: false` this is the "calibrated" mode whose flux equals the law.
     Paper,
     /// Literature splash (REFERENCE item 4): the impactor rebounds with probability
-    /// 0.95(1 − e^{−2v}) with the granular-bed restitution of Beladjine et al. (2007)
-    /// (e = 0.87 − 0.72 sin θ, e_z = 0.30/sin θ − 0.15, so shallow impacts leave steeper than
-    /// they came), otherwise it rests; either way it ejects N ≈ a v/√(gd) slow grains
-    /// (Kok & Renno 2009), never creating kinetic energy. The ejecta (reptons) are what
-    /// makes impact ripples. The default.
+    /// 0.96(1 − e^{−v/(1 m/s)}) (Kok & Renno 2009) with a restitution fitted to sand-on-sand
+    /// measurements in Beladjine et al.'s (2007) form (e = 0.76 − 0.78 sin θ,
+    /// e_z = 0.40/sin θ − 0.39, so shallow impacts leave steeper than they came;
+    /// `passes::REBOUND_E`), otherwise it rests; either way it ejects N ≈ a v/√(gd) slow
+    /// grains (a = 0.020, Kok & Renno 2009), never creating kinetic energy. The ejecta
+    /// (reptons) are what makes impact ripples. The default.
     #[default]
     Literature,
 }
@@ -101,16 +102,20 @@ pub struct AdvancedParams {
     pub tangential_restitution: f64,
     /// Velocity components below this after an impact are snapped to zero, m s⁻¹.
     pub rest_speed_m_s: f64,
-    /// An energetic impact rebounds with probability max × (1 − exp(−rate × v)) (Anderson &
-    /// Haff 1991: 0.95 and 2 s m⁻¹); otherwise it splashes one bed grain.
+    /// An energetic impact rebounds with probability max × (1 − exp(−rate × v)): 0.96 and
+    /// 1 s m⁻¹, the values of Kok & Renno's (2009) COMSALT code (`load_parameters.m` of
+    /// github.com/jfkok/COMSALT, "after Anderson and Haff (1991)"); otherwise it splashes
+    /// (paper splash: one bed grain) or rests (literature splash).
     pub rebound_probability_max: f64,
     pub rebound_probability_rate_s_m: f64,
     /// Impact rule: the paper's one-grain splash or the literature splash with reptation.
     pub splash: SplashModel,
-    /// Literature splash: mean ejecta per impact = a × v_impact / √(g d) (Kok & Renno 2009
-    /// give a ≈ 0.02; from memory, see docs/speed-vs-error.md).
+    /// Literature splash: mean ejecta per impact = a × v_impact / √(g d); a = 0.020 as in
+    /// Kok & Renno's (2009) COMSALT code (`a_splash`, github.com/jfkok/COMSALT).
     pub ejecta_coefficient: f64,
-    /// Literature splash: ejection speeds are exponential with this mean, m s⁻¹ ...
+    /// Literature splash: ejection speeds are exponential with this mean, m s⁻¹ (exponential
+    /// as in COMSALT; 0.25 m/s: Rice et al. 1995 measured means of 0.24–0.30 m/s for sand
+    /// impacts at 3–4 m/s; COMSALT's (1 − e)/(2.5 a) √(gd) gives ~0.27 m/s for 0.15 mm) ...
     pub ejecta_speed_mean_m_s: f64,
     /// ... cut at this maximum (the energy bound per impact uses it), m s⁻¹.
     pub ejecta_speed_max_m_s: f64,
@@ -182,8 +187,8 @@ impl Default for AdvancedParams {
             normal_restitution: 0.6,
             tangential_restitution: 0.8,
             rest_speed_m_s: 0.05,
-            rebound_probability_max: 0.95,
-            rebound_probability_rate_s_m: 2.0,
+            rebound_probability_max: 0.96,
+            rebound_probability_rate_s_m: 1.0,
             splash: SplashModel::Literature,
             ejecta_coefficient: 0.02,
             ejecta_speed_mean_m_s: 0.25,

@@ -392,11 +392,23 @@ pub fn paper_impact(k: &KernelParams, v: V3, n: V3, key: u32, step: u32, sand_av
     Impact::Splash([s * ca * hx, s * ca * hy, s * sa])
 }
 
+/// Rebound restitution of sand on a sand bed: e = v_out/v_in = E0 − E1 sin θ. Least-squares
+/// fit (rms 0.048) to 28 measured impact series of sand on sand, θ = 8–47°: Willetts & Rice
+/// (1989, three sizes), Rice et al. (1995, three sizes), Zhou et al. (2006), Gordon & McKenna
+/// Neuman (2009) and Chen et al. (2018), as tabulated in docs/validation.md ("Splash"). The
+/// form is Beladjine et al.'s (2007); their coefficients (0.87, 0.72), measured with 6 mm
+/// beads, are 0.13 too elastic for sand (rms 0.139 on the same data).
+pub const REBOUND_E: [f32; 2] = [0.76, 0.78];
+/// Vertical restitution e_z = v_z,out/|v_z,in| = EZ0 / sin θ − EZ1, fitted to the same data
+/// (rms 0.30; the measured e_z at 8–15° spread over 0.9–3.3): shallow impacts leave steeper
+/// than they came (e_z > 1 below ~15°, REFERENCE item 4).
+pub const REBOUND_EZ: [f32; 2] = [0.40, 0.39];
+
 /// Literature splash (REFERENCE item 4). Rebound with probability max(1 − e^{−rate v});
-/// speed e v with e = 0.87 − 0.72 sin θ and vertical part e_z |v_n|, e_z = 0.30/sin θ − 0.15
-/// (Beladjine et al. 2007), capped at 85° elevation; otherwise the grain rests. Ejecta:
-/// N = ⌊a v/√(gd)⌋ plus one with the fractional probability, cut so that N × v_max² never
-/// exceeds the kinetic energy the impactor lost (so no impact creates energy).
+/// speed e v with e from [`REBOUND_E`] and vertical part e_z |v_n| from [`REBOUND_EZ`],
+/// capped at 85° elevation; otherwise the grain rests. Ejecta: N = ⌊a v/√(gd)⌋ plus one
+/// with the fractional probability, cut so that N × ⟨v_ej²⟩ never exceeds the kinetic
+/// energy the impactor lost (so no impact creates energy).
 pub fn literature_impact(k: &KernelParams, v: V3, n: V3, key: u32, step: u32, sand_available: bool) -> (Impact, u32) {
     let s = kernel::length(v);
     let vn = kernel::dot(v, n);
@@ -406,10 +418,10 @@ pub fn literature_impact(k: &KernelParams, v: V3, n: V3, key: u32, step: u32, sa
     let mut out_sq = 0.0f32;
     let mut fate = Impact::Rest;
     if grain_draw(key, step, 1) <= p_reb {
-        let e = (0.87 - 0.72 * sin_t).clamp(0.0, 1.0);
+        let e = (REBOUND_E[0] - REBOUND_E[1] * sin_t).clamp(0.0, 1.0);
         let vout = e * s;
         if vout >= k.rest_speed {
-            let ez = 0.30 / sin_t - 0.15;
+            let ez = REBOUND_EZ[0] / sin_t - REBOUND_EZ[1];
             let vz = (ez * -vn).clamp(0.0, vout * 0.996_194_7); // sin 85°
             let vh = (vout * vout - vz * vz).max(0.0).sqrt();
             let tl = kernel::length(vt);

@@ -163,12 +163,6 @@ pub fn default_response_time(d: f64, m: &Materials) -> f64 {
     settling_speed(d, m) / GRAVITY
 }
 
-/// Rebound probability of an energetic impact, P = 0.95 [1 − exp(−2 v)] (Anderson & Haff 1991,
-/// as used in COMSALT). `v` in m s⁻¹.
-pub fn rebound_probability(v_impact: f64) -> f64 {
-    0.95 * (1.0 - (-2.0 * v_impact).exp())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

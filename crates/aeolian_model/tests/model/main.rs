@@ -302,8 +302,8 @@ fn splash_rebound_and_rest_follow_the_impact_rules() {
         // No sand in the cell: never a splash.
         assert!(!matches!(passes::paper_impact(&k, v, n, key, 7, false), passes::Impact::Splash(_)));
     }
-    // P(rebound) = 0.95 (1 − e^{−2·3.04}) = 0.948, so about 5 % splash.
-    assert!((60..150).contains(&splashes), "{splashes}");
+    // P(rebound) = 0.96 (1 − e^{−3.04}) = 0.914, so about 8.6 % splash (171 of 2000, σ ≈ 13).
+    assert!((130..215).contains(&splashes), "{splashes}");
     let _ = Particle::default();
 }
 

@@ -1,7 +1,9 @@
 //! Impact ripples form (issue 12's fast check): a 24 cm patch of Demo 1's sand at u* = 0.3 m/s
 //! under an 8× time-lapse grows transverse, asymmetric, downwind-migrating crests from
-//! 0.2 mm of noise in 800 s of bed time. The old physics (no downslope roll, cell-height
-//! normals, ejecta anywhere in the cell) gave isotropic noise here (A ≈ 0.45, grid noise 0.7).
+//! 0.2 mm of noise in 1600 s of bed time (800 s before the splash took the sand-on-sand
+//! restitution: with its slower rebounds ripples take about twice as long to appear). The old
+//! physics (no downslope roll, cell-height normals, ejecta anywhere in the cell) gave
+//! isotropic noise here (A ≈ 0.45, grid noise 0.7).
 
 use aeolian_model::analysis::{self, HeightGrid};
 use aeolian_model::*;
@@ -13,22 +15,31 @@ fn ripples_form_across_the_wind_with_a_steep_lee_and_migrate_downwind() {
     let mut sc = Scene::load(&path).expect("demo 1");
     (sc.grid, sc.friction_velocity_m_s) = ((96, 96), 0.3);
     sc.advanced.morphological_acceleration = 8;
-    let p = sc.params();
-    let mut sim = CpuSimulation::new(&p, sc.build_bed(path.parent().unwrap()).unwrap()).unwrap();
-    let total = sim.total_sand();
-    let grid = |sim: &CpuSimulation| HeightGrid::from_bed(&sim.bed, p.cell_size_m, p.advanced.sand_quantum_m);
-    sim.run_steps(10_000); // 50 s (400 s of bed time)
-    let early = grid(&sim);
-    sim.run_steps(10_000);
-    assert_eq!(sim.total_sand(), total);
-    let g = grid(&sim);
-    let m = analysis::measure(&g, 0.0);
-    let shift = analysis::migration_m(&early, &g, 0.0, m.wavelength_m);
-    eprintln!("{m:?}\nmigration {:.2} cm/min", shift / 50.0 * 6000.0);
-    assert!(m.anisotropy >= 0.75 && m.coherence >= 0.6, "{m:?}");
-    assert!(m.grid_noise_fraction <= 0.05, "{m:?}");
-    assert!(m.wavelength_m / p.cell_size_m >= 15.0 && (0.03..0.15).contains(&m.wavelength_m), "{m:?}");
-    assert!(m.orientation_deg.abs() < 10.0 && m.slope_skewness < -0.2, "{m:?}");
-    assert!((10.0..50.0).contains(&m.ripple_index), "{m:?}");
-    assert!(shift > 0.0, "crests move downwind: {shift}");
+    // Three seeds: on a patch of four wavelengths A and C vary by ±0.05 from seed to seed, so
+    // the pattern's quality is asserted on their mean and the ripple shape on each.
+    let (mut a_sum, mut c_sum) = (0.0, 0.0);
+    for seed in 1..=3u64 {
+        let mut p = sc.params();
+        p.seed = seed;
+        let mut sim = CpuSimulation::new(&p, sc.build_bed(path.parent().unwrap()).unwrap()).unwrap();
+        let total = sim.total_sand();
+        let grid = |sim: &CpuSimulation| HeightGrid::from_bed(&sim.bed, p.cell_size_m, p.advanced.sand_quantum_m);
+        sim.run_steps(20_000); // 100 s (800 s of bed time)
+        let early = grid(&sim);
+        sim.run_steps(20_000);
+        assert_eq!(sim.total_sand(), total);
+        let g = grid(&sim);
+        let m = analysis::measure(&g, 0.0);
+        let shift = analysis::migration_m(&early, &g, 0.0, m.wavelength_m);
+        eprintln!("seed {seed}: {m:?}\nmigration {:.2} cm/min", shift / 100.0 * 6000.0);
+        assert!(m.grid_noise_fraction <= 0.05, "seed {seed}: {m:?}");
+        assert!(m.wavelength_m / p.cell_size_m >= 15.0 && (0.03..0.15).contains(&m.wavelength_m), "seed {seed}: {m:?}");
+        assert!(m.orientation_deg.abs() < 10.0 && m.slope_skewness < -0.2, "seed {seed}: {m:?}");
+        assert!((10.0..50.0).contains(&m.ripple_index), "seed {seed}: {m:?}");
+        assert!(shift > 0.0, "seed {seed}: crests move downwind: {shift}");
+        (a_sum, c_sum) = (a_sum + m.anisotropy, c_sum + m.coherence);
+    }
+    let (a, c) = (a_sum / 3.0, c_sum / 3.0);
+    eprintln!("mean over seeds 1–3: A {a:.3}, C {c:.3}");
+    assert!(a >= 0.75 && c >= 0.6, "A {a}, C {c}");
 }

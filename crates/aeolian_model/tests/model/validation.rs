@@ -66,6 +66,58 @@ fn splash_statistics_match_the_literature_and_the_paper_rule_does_not() {
     assert!(ez_p < 1.0);
 }
 
+/// Measured sand-on-sand impacts: (impact angle °, rebound angle °, restitution e), series
+/// means as tabulated in docs/validation.md ("Splash"): Zhou et al. 2006, Rice et al. 1995
+/// (coarse, medium, fine), Chen et al. 2018, Willetts & Rice 1989 (coarse, medium, fine),
+/// Gordon & McKenna Neuman 2009.
+const SAND_IMPACTS: [(f32, f32, f32); 28] = [
+    (8.0, 46.97, 0.63), (11.5, 47.53, 0.61),
+    (14.62, 23.04, 0.57), (11.55, 30.22, 0.57), (10.52, 40.17, 0.553),
+    (23.2, 32.83, 0.38), (21.8, 35.59, 0.40), (21.9, 29.90, 0.45), (30.7, 43.0, 0.32), (30.6, 33.28, 0.37),
+    (37.6, 44.16, 0.27), (47.1, 57.62, 0.20), (46.6, 50.97, 0.19), (46.0, 39.88, 0.22),
+    (12.7, 19.1, 0.63), (17.8, 25.2, 0.57), (23.2, 21.4, 0.54), (27.7, 27.2, 0.46),
+    (11.7, 24.9, 0.61), (18.2, 33.4, 0.53), (21.4, 33.3, 0.50), (26.3, 44.7, 0.40),
+    (9.5, 38.8, 0.57), (15.4, 42.0, 0.50), (19.7, 42.2, 0.48), (24.9, 42.5, 0.46),
+    (8.5, 22.8, 0.79), (9.5, 18.0, 0.64),
+];
+
+/// The literature splash's rebound against the measured sand-on-sand impacts: rms error of
+/// the restitution e ≤ 0.06 and of the vertical restitution e_z = e sin θ_out / sin θ_in ≤
+/// 0.35 over the 28 series (the fit gives 0.048 and 0.30; Beladjine et al.'s bead
+/// coefficients 0.87 − 0.72 sin θ, 0.30/sin θ − 0.15 give 0.139 and 0.36 and fail), at
+/// 3 m/s on a flat bed and on a bed tilted by 10° (the law is in the bed's frame).
+#[test]
+fn rebound_restitution_matches_measured_sand_impacts() {
+    let p = SandParams::default();
+    let k = KernelParams::new(&p, 0.0);
+    for tilt in [0f32, 10.0] {
+        let t = tilt.to_radians();
+        let n = [-t.sin(), 0.0, t.cos()];
+        let (mut se, mut sz) = (0.0f64, 0.0f64);
+        for &(th_in, th_out, e_meas) in &SAND_IMPACTS {
+            // Impact at th_in to a stoss slope rising downwind by `tilt`.
+            let a = th_in.to_radians() - t;
+            let v = [3.0 * a.cos(), 0.0, -3.0 * a.sin()];
+            let vn = kernel::dot(v, n);
+            let o = (0..1000u32)
+                .find_map(|key| match passes::literature_impact(&k, v, n, key, 1, false).0 {
+                    Impact::Rebound(o) => Some(o),
+                    _ => None,
+                })
+                .expect("a 3 m/s impact rebounds within 1000 draws");
+            let e = kernel::length(o) / 3.0;
+            let ez = kernel::dot(o, n) / -vn;
+            let ez_meas = e_meas * th_out.to_radians().sin() / th_in.to_radians().sin();
+            se += ((e - e_meas) as f64).powi(2);
+            sz += ((ez - ez_meas) as f64).powi(2);
+        }
+        let (re, rz) = ((se / 28.0).sqrt(), (sz / 28.0).sqrt());
+        println!("bed tilted {tilt}°: rms e {re:.3}, rms e_z {rz:.3} over 28 sand-impact series");
+        assert!(re <= 0.06, "tilt {tilt}: rms e {re}");
+        assert!(rz <= 0.35, "tilt {tilt}: rms e_z {rz}");
+    }
+}
+
 /// REFERENCE item 2 test, calibrated mode: the steady flux ratio q(0.5)/q(0.3) on a flat bed
 /// is the scene's law's own ratio within 10 % (Kok 2012 with u*it = 0.8 u*ft: 3.85 for
 /// d = 0.25 mm; Bagnold: (5/3)³ = 4.63).

@@ -986,10 +986,11 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
                     var rests = true;
                     var vr = vec3<f32>(0.0);
                     if (grain_draw(part.key, step, 1u) <= p_reb) {
-                        let e = clamp(0.87 - 0.72 * sin_t, 0.0, 1.0);
+                        // passes::REBOUND_E and REBOUND_EZ (sand-on-sand fit).
+                        let e = clamp(0.76 - 0.78 * sin_t, 0.0, 1.0);
                         let vout = e * sp;
                         if (vout >= k.rest_speed) {
-                            let ez = 0.30 / sin_t - 0.15;
+                            let ez = 0.40 / sin_t - 0.39;
                             let vz = clamp(ez * -vn, 0.0, vout * 0.9961947);
                             let vh = sqrt(max(vout * vout - vz * vz, 0.0));
                             let tl = length(vt);
