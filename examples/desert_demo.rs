@@ -48,7 +48,8 @@ const USAGE: &str = "usage: desert_demo [--scene demo1|demo2|demo3|demo4|trunk|o
                    [--headless [--cpu-seconds C] --seconds S --screenshot PATH] [--frames N (window: quit after N frames)]
   --vertical-scale V: height exaggeration of the geometry (default 1), --normal-scale N: of the
     shading only (default 3: ripples are ~2 mm high); --old-look: the look before issue 15
-    (geometry 3×, no sky hemisphere, Lambert, no glints, no normal prefiltering; the shade
+    (geometry 3×, no sky hemisphere, Lambert, no glints, no normal prefiltering, no
+    fresh-deposit material; the shade
     pass's self-shadow stays), for before/after pictures
   --overlay none|height|wind|roughness|erosion/deposition, --sun-azimuth DEG, --streak-density F (headless)
   --editor: open the editor at start; --window-screenshot PATH (with --frames N): save the window at frame N − 5
@@ -425,6 +426,7 @@ fn demo_look(args: &Args, mut s: SandRenderSettings) -> SandRenderSettings {
         s.terrain_look.diffuse_roughness = 0.0;
         s.terrain_look.normal_prefilter = 0;
         s.terrain_look.glint_strength = 0.0;
+        s.terrain_look.fresh_lightness = 0.0;
     }
     s
 }

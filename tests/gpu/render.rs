@@ -60,7 +60,12 @@ fn still_field(w: u32, h: u32, cell: f64, base_m: f64, relief: impl Fn(u32, u32)
 /// One frame of a still field (`p` with no wind) drawn with `look` (streaks off, no albedo
 /// variation) under `sun`, by a camera with `camera` (its transform, and a projection etc.),
 /// into an image of `size`.
-fn still_frame(p: &SandParams, bed: &SandBed, mut look: SandRenderSettings, sun: (DirectionalLight, Transform), size: UVec2, camera: impl Bundle) -> Image {
+fn still_frame(p: &SandParams, bed: &SandBed, look: SandRenderSettings, sun: (DirectionalLight, Transform), size: UVec2, camera: impl Bundle) -> Image {
+    still_frame_edited(p, bed, look, sun, size, camera, &[])
+}
+
+/// [`still_frame`] with `edits` sent before the two steps of the frame.
+fn still_frame_edited(p: &SandParams, bed: &SandBed, mut look: SandRenderSettings, sun: (DirectionalLight, Transform), size: UVec2, camera: impl Bundle, edits: &[bevy_aeolian::edits::SandEdit]) -> Image {
     let mut app = render_app(1);
     look.particles = false;
     look.terrain_look.albedo_variation = 0.0;
@@ -72,8 +77,75 @@ fn still_frame(p: &SandParams, bed: &SandBed, mut look: SandRenderSettings, sun:
     app.world_mut().spawn(sun);
     let target = headless::image_target(&mut app, size);
     app.world_mut().spawn((Camera3d::default(), headless::image_render_target(&target), camera));
+    for &e in edits {
+        app.world_mut().write_message(e);
+    }
     headless::run_steps(&mut app, 2, |_| {}).unwrap();
     headless::capture(&mut app, &target).unwrap()
+}
+
+/// Issue 15 item 6: the material follows the simulation. A flat still field in which sand is
+/// added in one disc and removed from another (0.3 mm at their centres) just before the
+/// frame: seen from straight above under a high sun, the added disc — fresh deposit in the
+/// render field's recent-change channel — reads lighter than the untouched bed by about the
+/// look's `fresh_lightness` (8 %) and the stripped one darker, and with `fresh_lightness` 0
+/// all three match within 1 % (so the difference is the material, not the shading).
+pub fn fresh_deposits_read_lighter_than_eroding_sand() {
+    use bevy_aeolian::edits::{SandEdit, SandEditKind};
+    let (w, h, cell) = (64u32, 64u32, 0.01f64);
+    let (p, bed) = still_field(w, h, cell, 0.005, |_, _| 0.0);
+    let side = (w as f64 * cell) as f32;
+    let px = 128u32;
+    let (add, remove, plain) = (Vec2::new(0.16, 0.32), Vec2::new(0.48, 0.32), [Vec2::new(0.32, 0.06), Vec2::new(0.32, 0.58)]);
+    let edits = [
+        SandEdit { field: None, kind: SandEditKind::Add { center: Vec3::new(add.x, 0.0, add.y), radius_m: 0.12, depth_m: 0.0003 } },
+        SandEdit { field: None, kind: SandEditKind::Remove { center: Vec3::new(remove.x, 0.0, remove.y), radius_m: 0.12, depth_m: 0.0003 } },
+    ];
+    let shot = |lightness: f32| -> Vec<f32> {
+        let mut look = SandRenderSettings::default();
+        look.terrain_look.fast_lighting = 1;
+        look.terrain_look.glint_strength = 0.0;
+        look.terrain_look.fresh_lightness = lightness;
+        look.shade_interval_frames = 1;
+        let camera = (
+            Projection::Orthographic(OrthographicProjection { scaling_mode: ScalingMode::Fixed { width: side, height: side }, ..OrthographicProjection::default_3d() }),
+            Tonemapping::None,
+            DebandDither::Disabled,
+            // Looking down −y with screen-up = −z: column → +x, row → +z (field y).
+            Transform::from_xyz(side / 2.0, 1.0, side / 2.0).looking_at(Vec3::new(side / 2.0, 0.0, side / 2.0), Vec3::NEG_Z),
+        );
+        let img = still_frame_edited(&p, &bed, look, render::sun(60.0, 30.0, 4_000.0), UVec2::splat(px), camera, &edits);
+        if lightness > 0.0 {
+            keep(&img, "fresh_deposits.png");
+        }
+        luminance(&img)
+    };
+    // Mean luminance of the pixels within 5 cm of `c` (field metres).
+    let mean_near = |lum: &[f32], c: Vec2| -> f64 {
+        let (mut sum, mut n) = (0.0f64, 0usize);
+        for row in 0..px {
+            for col in 0..px {
+                let at = Vec2::new((col as f32 + 0.5) / px as f32 * side, (row as f32 + 0.5) / px as f32 * side);
+                if at.distance(c) < 0.05 {
+                    sum += lum[(row * px + col) as usize] as f64;
+                    n += 1;
+                }
+            }
+        }
+        sum / n as f64
+    };
+    for lightness in [0.08f32, 0.0] {
+        let lum = shot(lightness);
+        let reference = 0.5 * (mean_near(&lum, plain[0]) + mean_near(&lum, plain[1]));
+        let (fresh, eroded) = (mean_near(&lum, add) / reference, mean_near(&lum, remove) / reference);
+        println!("    fresh_lightness {lightness}: added disc {fresh:.4}, stripped disc {eroded:.4} of the untouched bed ({reference:.3})");
+        if lightness > 0.0 {
+            assert!((1.05..1.12).contains(&fresh), "fresh deposit not lighter by ~8 %: {fresh}");
+            assert!((0.88..0.95).contains(&eroded), "eroded sand not darker by ~8 %: {eroded}");
+        } else {
+            assert!((fresh - 1.0).abs() < 0.01 && (eroded - 1.0).abs() < 0.01, "without the material the discs differ: {fresh}, {eroded}");
+        }
+    }
 }
 
 /// A known bump (a 12 × 8-cell block raised by 3 cm) seen from straight above through an

@@ -92,10 +92,12 @@ fn shade_cells(@builtin(global_invocation_id) gid: vec3<u32>) {
 // ---------- the slope pyramid: box-filtered surface gradients for distant normals ----------
 //
 // Level 0 holds the centred-difference gradient (dz/dx, dz/dy, m per m) at each cell centre,
-// the same numbers the terrain's cell-level normals use; level k averages 2 × 2 texels of
-// level k − 1 (the last row or column of an odd size repeats). The terrain samples it
-// trilinearly at the pixel's footprint, so far pixels light the bed's mean slope over their
-// footprint instead of whichever cell their centre hits (aliasing).
+// the same numbers the terrain's cell-level normals use, and in b the render field's recent
+// surface change in µm (f16 keeps µm to 0.1 %); level k averages 2 × 2 texels of level
+// k − 1 (the last row or column of an odd size repeats). The terrain samples it trilinearly
+// at the pixel's footprint, so far pixels light the bed's mean slope over their footprint
+// instead of whichever cell their centre hits (aliasing), and reads the change smoothed over
+// a few cells for the fresh-deposit material.
 
 @group(0) @binding(3) var pyramid_src: texture_2d<f32>;
 @group(0) @binding(4) var pyramid_dst: texture_storage_2d<rgba16float, write>;
@@ -112,7 +114,8 @@ fn pyramid_base(@builtin(global_invocation_id) gid: vec3<u32>) {
     let y = i32(gid.y);
     // Centred differences over two cells, per cell (the cell size is applied by the terrain).
     let g = 0.5 * vec2<f32>(field_z(x + 1, y, size) - field_z(x - 1, y, size), field_z(x, y + 1, size) - field_z(x, y - 1, size));
-    textureStore(pyramid_dst, vec2<i32>(gid.xy), vec4<f32>(g, 0.0, 1.0));
+    let change_um = textureLoad(pyramid_src, vec2<i32>(x, y), 0).w * 1.0e6;
+    textureStore(pyramid_dst, vec2<i32>(gid.xy), vec4<f32>(g, change_um, 1.0));
 }
 
 @compute @workgroup_size(8, 8)
@@ -121,9 +124,9 @@ fn pyramid_down(@builtin(global_invocation_id) gid: vec3<u32>) {
     if (gid.x >= size.x || gid.y >= size.y) { return; }
     let src = vec2<i32>(textureDimensions(pyramid_src)) - 1;
     let p = vec2<i32>(gid.xy) * 2;
-    let a = textureLoad(pyramid_src, min(p, src), 0).xy;
-    let b = textureLoad(pyramid_src, min(p + vec2<i32>(1, 0), src), 0).xy;
-    let c = textureLoad(pyramid_src, min(p + vec2<i32>(0, 1), src), 0).xy;
-    let d = textureLoad(pyramid_src, min(p + vec2<i32>(1, 1), src), 0).xy;
-    textureStore(pyramid_dst, vec2<i32>(gid.xy), vec4<f32>(0.25 * (a + b + c + d), 0.0, 1.0));
+    let a = textureLoad(pyramid_src, min(p, src), 0).xyz;
+    let b = textureLoad(pyramid_src, min(p + vec2<i32>(1, 0), src), 0).xyz;
+    let c = textureLoad(pyramid_src, min(p + vec2<i32>(0, 1), src), 0).xyz;
+    let d = textureLoad(pyramid_src, min(p + vec2<i32>(1, 1), src), 0).xyz;
+    textureStore(pyramid_dst, vec2<i32>(gid.xy), vec4<f32>(0.25 * (a + b + c + d), 1.0));
 }

@@ -121,6 +121,16 @@ pub struct SandTerrainUniform {
     /// 1: where a pixel covers more than a cell, normals from the slope pyramid at the
     /// pixel's footprint (`render::shade`), not from the cells its centre hits (aliasing).
     pub normal_prefilter: u32,
+    /// Material from the simulation: relative albedo change of sand that is being buried
+    /// (lighter: loose, freshly sorted grains on top) or eroded (darker), at full strength
+    /// when the surface gains or loses one grain layer per `fresh_renewal_s`; 0: off. Read
+    /// from the render field's recent-change channel smoothed over ≥ 4 × 4 cells (the slope
+    /// pyramid), so it follows migrating ripples' lee faces. A look choice, not a measurement.
+    pub fresh_lightness: f32,
+    /// Time in which deposition of one grain layer makes the surface fully fresh, s.
+    pub fresh_renewal_s: f32,
+    /// Time scale of the recent-change channel, s (`gpu::FIELD_CHANGE_TAU_S`).
+    pub change_tau_s: f32,
 }
 
 /// Linear RGB of a clear sky's diffuse light with unit luminance: bluer than the sun
@@ -176,6 +186,9 @@ impl Default for SandTerrainUniform {
             glint_strength: 1.0,
             glint_facet_roughness: 1.0,
             normal_prefilter: 1,
+            fresh_lightness: 0.08,
+            fresh_renewal_s: 60.0,
+            change_tau_s: crate::gpu::FIELD_CHANGE_TAU_S as f32,
         }
     }
 }

@@ -45,6 +45,9 @@ struct SandTerrain {
     glint_strength: f32,
     glint_facet_roughness: f32,
     normal_prefilter: u32,
+    fresh_lightness: f32,
+    fresh_renewal_s: f32,
+    change_tau_s: f32,
 }
 
 @group(#{MATERIAL_BIND_GROUP}) @binding(100) var<uniform> terrain: SandTerrain;
@@ -347,6 +350,15 @@ fn fragment(in: VertexOutput, @builtin(front_facing) is_front: bool) -> Fragment
     // Smooth variation over ~3 and ~20 cells (no cell-sized blocks).
     let n = 0.5 * value_noise(x, z, 3.0) + 0.5 * value_noise(x + 17.0, z + 31.0, 20.0);
     var albedo = terrain.sand_albedo.rgb * (1.0 + terrain.albedo_variation * (n - 0.5));
+    // Fresh deposits lighter, eroding sand darker: the recent change (m over the last
+    // change_tau_s, smoothed over ≥ 4 × 4 cells by the slope pyramid) in grain layers per
+    // renewal time — a surface that gains one grain layer every fresh_renewal_s reads fully
+    // fresh — so migrating ripples show their lee faces as one moving field.
+    if (terrain.fresh_lightness != 0.0 && pyramid_ready) {
+        let change_m = 1.0e-6 * textureSampleLevel(slope_pyramid, slope_sampler, uv, max(lod, 2.0)).z;
+        let layer_m = terrain.grain_diameter_m * terrain.change_tau_s / max(terrain.fresh_renewal_s, 1.0e-3);
+        albedo = albedo * (1.0 + terrain.fresh_lightness * clamp(change_m / max(layer_m, 1.0e-12), -1.0, 1.0));
+    }
     // Bedrock shows where less than bedrock_reveal_m of sand is left.
     let bare = 1.0 - smoothstep(0.0, terrain.bedrock_reveal_m, f.y);
     albedo = mix(albedo, terrain.bedrock_albedo.rgb, bare);
