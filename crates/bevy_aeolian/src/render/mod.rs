@@ -381,6 +381,7 @@ fn sync_materials(
                     overlay_range: range,
                     fragment_normals: (terrain_segments(&textures, &settings) != cells) as u32,
                     grain_diameter_m: field.params.grain_diameter_m as f32,
+                    change_tau_s: crate::gpu::FIELD_CHANGE_TAU_S as f32,
                     ..look
                 };
                 m.extension.roughness = rough.image.clone();

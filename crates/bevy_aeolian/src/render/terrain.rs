@@ -129,7 +129,8 @@ pub struct SandTerrainUniform {
     pub fresh_lightness: f32,
     /// Time in which deposition of one grain layer makes the surface fully fresh, s.
     pub fresh_renewal_s: f32,
-    /// Time scale of the recent-change channel, s (`gpu::FIELD_CHANGE_TAU_S`).
+    /// Time scale of the recent-change channel, s: the render plugin sets it from the engine
+    /// (`gpu::FIELD_CHANGE_TAU_S`), as it sets `cells` and `grain_diameter_m`.
     pub change_tau_s: f32,
 }
 
