@@ -17,7 +17,7 @@ use bevy::prelude::*;
 use bevy::render::renderer::RenderAdapterInfo;
 use bevy_aeolian::headless::{self, HeadlessOptions};
 use bevy_aeolian::plugin::{AeolianPlugin, Sand, SandClock, SandField, SandStats, SandStatus};
-use bevy_aeolian::render::{self, SandRenderPlugin, SandRenderSettings};
+use bevy_aeolian::render::{self, SandRenderPlugin, SandRenderSettings, SandTerrain};
 use bevy_aeolian::editor::ui::{EditorUi, SandEditorPlugin};
 use bevy_aeolian::editor::{self, EditorScene};
 use bevy_egui::{egui, EguiContexts, EguiPlugin, EguiPrimaryContextPass};
@@ -44,8 +44,10 @@ const NORMAL_SCALE: f32 = 3.0;
 const SKY: Color = Color::srgb(0.62, 0.74, 0.88);
 
 const USAGE: &str = "usage: desert_demo [--scene demo1|demo2|demo3|demo4|trunk|open|1-6|PATH] [--substeps N] [--size WxH] [--mesh-segments N]
-                   [--fast-lighting | --pbr-lighting] [--no-particles] [--no-shadows] [--no-terrain]
+                   [--max-screen-error PX] [--fast-lighting | --pbr-lighting] [--no-particles] [--no-shadows] [--no-terrain]
                    [--headless [--cpu-seconds C] --seconds S --screenshot PATH] [--frames N (window: quit after N frames)]
+  --max-screen-error PX: the terrain mesh's level of detail (height error in pixels from the
+    camera; default 1, 0: always the finest mesh)
   --vertical-scale V: height exaggeration of the geometry (default 1), --normal-scale N: of the
     shading only (default 3: ripples are ~2 mm high); --old-look: the look before issue 15
     (geometry 3×, no sky hemisphere, Lambert, no glints, no normal prefiltering, no
@@ -73,6 +75,7 @@ struct Args {
     shadows: bool,
     terrain: bool,
     mesh_segments: Option<u32>,
+    max_screen_error_px: Option<f32>,
     lighting: Option<bool>,
     cpu_seconds: f64,
     /// Use the real-GPU look whatever the adapter (for stills).
@@ -105,7 +108,7 @@ fn scene_path(name: &str) -> PathBuf {
 }
 
 fn parse_args() -> Result<Args, String> {
-    let mut a = Args { scene: scene_path("demo1"), headless: false, seconds: 0.0, screenshot: None, size: None, substeps: None, frames: None, particles: true, shadows: true, terrain: true, mesh_segments: None, lighting: None, cpu_seconds: 0.0, hq: false, vertical_scale: VERTICAL_SCALE, normal_scale: NORMAL_SCALE, old_look: false, no_fresh: false, no_haze: false, overlay: None, sun_azimuth_deg: SUN_AZIMUTH_DEG, streak_density: None, editor_open: false, window_screenshot: None, time_lapse: None };
+    let mut a = Args { scene: scene_path("demo1"), headless: false, seconds: 0.0, screenshot: None, size: None, substeps: None, frames: None, particles: true, shadows: true, terrain: true, mesh_segments: None, max_screen_error_px: None, lighting: None, cpu_seconds: 0.0, hq: false, vertical_scale: VERTICAL_SCALE, normal_scale: NORMAL_SCALE, old_look: false, no_fresh: false, no_haze: false, overlay: None, sun_azimuth_deg: SUN_AZIMUTH_DEG, streak_density: None, editor_open: false, window_screenshot: None, time_lapse: None };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
         let mut val = || it.next().ok_or(format!("{flag} needs a value\n{USAGE}"));
@@ -132,6 +135,7 @@ fn parse_args() -> Result<Args, String> {
             "--no-haze" => a.no_haze = true,
             "--pbr-lighting" => a.lighting = Some(false),
             "--mesh-segments" => a.mesh_segments = Some(val()?.parse().map_err(|e| format!("--mesh-segments: {e}"))?),
+            "--max-screen-error" => a.max_screen_error_px = Some(val()?.parse().map_err(|e| format!("--max-screen-error: {e}"))?),
             "--seconds" => a.seconds = val()?.parse().map_err(|e| format!("--seconds: {e}"))?,
             "--cpu-seconds" => a.cpu_seconds = val()?.parse().map_err(|e| format!("--cpu-seconds: {e}"))?,
             "--screenshot" => a.screenshot = Some(PathBuf::from(val()?)),
@@ -199,7 +203,7 @@ struct Profile {
 
 fn profile_for(adapter: &str) -> Profile {
     if adapter.to_lowercase().contains("llvmpipe") {
-        Profile { max_steps: 8, frame_budget_s: Some(0.28), mesh_segments: 64, particle_density: 0.5, fast_lighting: true, msaa: Msaa::Off, window: UVec2::new(960, 540) }
+        Profile { max_steps: 8, frame_budget_s: Some(0.25), mesh_segments: 64, particle_density: 0.5, fast_lighting: true, msaa: Msaa::Off, window: UVec2::new(960, 540) }
     } else {
         Profile { max_steps: 16, frame_budget_s: Some(1.0 / 30.0), mesh_segments: 512, particle_density: 1.0, fast_lighting: false, msaa: Msaa::Sample4, window: UVec2::new(1280, 720) }
     }
@@ -334,8 +338,9 @@ fn run_headless(args: &Args) -> Result<(), String> {
     let sim_s = st.stats.step as f64 * loaded.dt_s;
     let flux = scene::mean_flux(&loaded.field.params, c.flux_pos_um, c.flux_neg_um, sim_s);
     let total = st.stats.counters.airborne();
+    let mesh = app.world_mut().query::<&SandTerrain>().iter(app.world()).map(|t| t.segments.x).max().unwrap_or(0);
     eprintln!(
-        "wrote {}: t = {sim_s:.1} s simulated in {sim_wall:.1} s wall; frame {frame_ms:.1} ms at {substeps:.1} steps/frame (sand at {speed:.3}× real time), {}×{} px; airborne {total}; mean flux {flux:.3e} kg/m/s; throttled {}",
+        "wrote {}: t = {sim_s:.1} s simulated in {sim_wall:.1} s wall; frame {frame_ms:.1} ms at {substeps:.1} steps/frame (sand at {speed:.3}× real time), {}×{} px, terrain mesh {mesh} segments; airborne {total}; mean flux {flux:.3e} kg/m/s; throttled {}",
         path.display(),
         size.x,
         size.y,
@@ -427,6 +432,9 @@ fn run_window(args: &Args) -> Result<(), String> {
 /// from the sun and Oren–Nayar sand (the defaults), or the look before issue 15.
 fn demo_look(args: &Args, mut s: SandRenderSettings) -> SandRenderSettings {
     s.vertical_scale = args.vertical_scale;
+    if let Some(px) = args.max_screen_error_px {
+        s.max_screen_error_px = px;
+    }
     s.terrain_look.normal_scale = args.normal_scale;
     if args.no_fresh {
         s.terrain_look.fresh_lightness = 0.0;

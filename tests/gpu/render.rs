@@ -811,3 +811,76 @@ pub fn saltation_haze_follows_the_grains_in_flight() {
     // The veil of a layer this thick (τ/μ ≈ 0.2) takes a fifth of the relief's detail.
     assert!((0.05..=0.5).contains(&drop), "the haze changes the bed's local contrast by {:.1} %: {c_off:.4} → {c_on:.4}", 100.0 * drop);
 }
+
+/// One frame like [`still_frame`], with the segments of the terrain mesh it was drawn with.
+fn still_frame_mesh(p: &SandParams, bed: &SandBed, mut look: SandRenderSettings, sun: (DirectionalLight, Transform), size: UVec2, camera: impl Bundle) -> (Image, UVec2) {
+    let mut app = render_app(1);
+    look.particles = false;
+    look.terrain_look.albedo_variation = 0.0;
+    app.insert_resource(look);
+    app.insert_resource(ClearColor(LOOK_CLEAR));
+    let status = headless::start(&mut app, SandField { params: p.clone(), initial_bed: bed.clone() });
+    assert!(matches!(status, SandStatus::Running { .. }), "{status:?}");
+    wait_for_terrain(&mut app);
+    app.world_mut().spawn(sun);
+    let target = headless::image_target(&mut app, size);
+    app.world_mut().spawn((Camera3d::default(), headless::image_render_target(&target), camera));
+    headless::run_steps(&mut app, 2, |_| {}).unwrap();
+    let img = headless::capture(&mut app, &target).unwrap();
+    let segments = app.world_mut().query::<&SandTerrain>().iter(app.world()).map(|t| t.segments).next().expect("a terrain");
+    (img, segments)
+}
+
+/// The terrain mesh's level of detail (`render::lod`) draws fewer triangles only where that
+/// cannot be seen. From one oblique camera (the bed's near edge ~0.7 m away): a bed of 1 mm
+/// ripples is drawn through a much coarser mesh than the finest and the frame matches the
+/// finest mesh's (mean |Δ luminance| < 0.3 % of the mean, < 0.5 % of pixels off by more
+/// than 3 %); a bed of 5 cm hills with a 2 cm block is drawn finer than a flat plane and
+/// also matches, while the same bed forced through one segment differs ≥ 5× more — so the
+/// comparison sees a mesh that is too coarse.
+pub fn terrain_level_of_detail_keeps_the_picture() {
+    let ripples = still_field(128, 128, 0.005, 0.02, |i, _| 0.001 * (i as f64 * 0.005 * std::f64::consts::TAU / 0.06).sin());
+    let hills = still_field(128, 128, 0.01, 0.06, |i, j| {
+        let (x, y) = (i as f64 * 0.01, j as f64 * 0.01);
+        let block = if (60..64).contains(&i) && (40..44).contains(&j) { 0.02 } else { 0.0 };
+        0.05 * (x * std::f64::consts::TAU / 0.64).sin() * (y * std::f64::consts::TAU / 0.64).cos() + block
+    });
+    let size = UVec2::new(240, 160);
+    let shot = |(p, bed): &(SandParams, SandBed), tolerance: f32, max_segments: u32| -> (Image, UVec2) {
+        let mut look = SandRenderSettings::default();
+        look.terrain_look.fast_lighting = 1;
+        look.terrain_look.glint_strength = 0.0;
+        look.max_screen_error_px = tolerance;
+        look.max_mesh_segments = max_segments;
+        let side = (p.width as f64 * p.cell_size_m) as f32;
+        let cam = Transform::from_xyz(0.5 * side, 0.45 * side, 1.45 * side).looking_at(Vec3::new(0.5 * side, 0.0, 0.45 * side), Vec3::Y);
+        still_frame_mesh(p, bed, look, render::sun(20.0, 30.0, 15_000.0), size, cam)
+    };
+    // (mean |Δ lum| / mean lum, fraction of pixels off by more than 3 % of the mean).
+    let compare = |a: &Image, b: &Image| -> (f64, f64) {
+        let (la, lb) = (luminance(a), luminance(b));
+        let mean = la.iter().map(|&v| v as f64).sum::<f64>() / la.len() as f64;
+        let diff: Vec<f64> = la.iter().zip(&lb).map(|(x, y)| (x - y).abs() as f64).collect();
+        (diff.iter().sum::<f64>() / diff.len() as f64 / mean, diff.iter().filter(|&&d| d > 0.03 * mean).count() as f64 / diff.len() as f64)
+    };
+    for (name, bed, coarse) in [("ripples", &ripples, true), ("hills", &hills, false)] {
+        let (finest, s_finest) = shot(bed, 0.0, 512);
+        let (lod, s_lod) = shot(bed, 1.0, 512);
+        keep(&lod, &format!("lod_{name}.png"));
+        let (mean, off) = compare(&lod, &finest);
+        println!("    {name}: mesh {} → {} segments, mean |Δ lum| {:.4} of the mean, {:.4} of pixels off by > 3 %", s_finest.x, s_lod.x, mean, off);
+        assert_eq!(s_finest, UVec2::splat(128), "{name}: without the level of detail, one vertex per cell");
+        if coarse {
+            assert!(s_lod.x * 4 <= s_finest.x, "{name}: 1 mm ripples seen from 0.7 m should take a mesh ≥ 4× coarser, got {s_lod}");
+        } else {
+            assert!(s_lod.x > 4, "{name}: 5 cm hills need more than {s_lod} segments");
+        }
+        assert!(mean < 0.003 && off < 0.005, "{name}: the coarser mesh changes the picture: mean {mean:.4}, {off:.4} of pixels");
+        if !coarse {
+            let (flat, _) = shot(bed, 0.0, 1);
+            let (mean_flat, _) = compare(&flat, &finest);
+            println!("    {name} through one segment: mean |Δ lum| {mean_flat:.4} of the mean");
+            assert!(mean_flat > 5.0 * mean.max(0.001), "{name}: one segment should show ({mean_flat:.4} vs {mean:.4}): the comparison cannot see a wrong mesh");
+        }
+    }
+}

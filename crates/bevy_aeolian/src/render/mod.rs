@@ -9,6 +9,7 @@
 //! plant bases and picking. Heights never travel to the CPU for drawing.
 
 pub mod haze;
+pub mod lod;
 pub mod particles;
 pub mod plants;
 pub mod shade;
@@ -40,6 +41,10 @@ pub struct SandRenderSettings {
     /// Most mesh segments per side (one per cell up to this; past it the mesh is coarser than
     /// the grid and the shader interpolates).
     pub max_mesh_segments: u32,
+    /// The terrain mesh is the coarsest of `max_mesh_segments` halved per side whose height
+    /// error seen from the nearest active camera is at most this many pixels ([`lod`]); 0:
+    /// always the finest.
+    pub max_screen_error_px: f32,
     /// Multiplies heights for drawing (1 = true scale).
     pub vertical_scale: f32,
     /// What the terrain shows over the sand colour.
@@ -82,6 +87,7 @@ impl Default for SandRenderSettings {
         Self {
             terrain: true,
             max_mesh_segments: 512,
+            max_screen_error_px: 1.0,
             vertical_scale: 1.0,
             overlay: SandOverlay::None,
             overlay_strength: 0.8,
@@ -199,7 +205,7 @@ impl Plugin for SandRenderPlugin {
             .register_required_components::<SandField, SandSurface>()
             .register_required_components::<SandField, SandRoughness>()
             .add_systems(Startup, plants::init_plant_assets)
-            .add_systems(Update, (shade::clear_due, spawn_field_entities, sync_meshes, update_roughness, update_surface, shade::update_shade, haze::update_haze, sync_materials, update_bounds, plants::sync_plant_visuals).chain().in_set(crate::plugin::SandSystems::Draw));
+            .add_systems(Update, (shade::clear_due, spawn_field_entities, lod::update_terrain_lod, sync_meshes, update_roughness, update_surface, shade::update_shade, haze::update_haze, sync_materials, update_bounds, plants::sync_plant_visuals).chain().in_set(crate::plugin::SandSystems::Draw));
         if let Some(render_app) = app.get_sub_app_mut(bevy::render::RenderApp) {
             render_app
                 .init_resource::<shade::ExtractedShades>()
@@ -293,6 +299,7 @@ fn spawn_field_entities(
         commands.spawn((
             Name::new("sand terrain"),
             SandTerrain { field, generation, segments: UVec2::ZERO },
+            lod::SandTerrainLod::default(),
             ChildOf(field),
             // Built by `sync_meshes`.
             Mesh3d(Handle::default()),
@@ -354,7 +361,8 @@ fn update_surface(
 #[allow(clippy::type_complexity)]
 fn sync_materials(
     settings: Res<SandRenderSettings>,
-    fields: Query<(Ref<SandTextures>, Ref<SandRoughness>, Ref<SandSurface>, Option<Ref<shade::SandShade>>, Option<Ref<haze::SandHaze>>, &SandField)>,
+    fields: Query<(Entity, Ref<SandTextures>, Ref<SandRoughness>, Ref<SandSurface>, Option<Ref<shade::SandShade>>, Option<Ref<haze::SandHaze>>, &SandField)>,
+    terrains: Query<Ref<SandTerrain>>,
     mut terrain_materials: ResMut<Assets<SandMaterial>>,
     mut particle_materials: ResMut<Assets<SandParticleMaterial>>,
     mut streaks: Query<&mut Visibility, With<SandStreaks>>,
@@ -367,10 +375,15 @@ fn sync_materials(
         let sun = brightest_sun(suns.iter().map(|(l, t)| (l.into_inner(), t.into_inner())));
         look.sky_illuminance = sun.map(|(lux, d)| clear_sky_illuminance(d.y.clamp(-1.0, 1.0).asin().to_degrees(), lux)).unwrap_or(Vec4::ZERO);
     }
-    for (textures, rough, surface, shade, haze, field) in &fields {
+    for (entity, textures, rough, surface, shade, haze, field) in &fields {
+        // The mesh it is drawn with (its level of detail): coarser than the cells, the
+        // fragments take their own normals.
+        let built = terrains.iter().filter(|t| t.field == entity && t.generation == textures.generation).max_by_key(|t| t.segments.x);
+        let mesh_changed = built.as_ref().is_some_and(|t| t.is_changed());
+        let segments = built.map_or_else(|| terrain_segments(&textures, &settings), |t| t.segments);
         let range_changed = surface.is_changed() && settings.overlay_range_m.is_none() && settings.overlay != SandOverlay::None;
         let pass_images_changed = shade.as_ref().is_some_and(|s| s.is_changed()) || haze.as_ref().is_some_and(|h| h.is_changed());
-        if !(settings.is_changed() || sun_changed || pass_images_changed || textures.is_changed() || rough.is_changed() || range_changed) || textures.generation == 0 {
+        if !(settings.is_changed() || sun_changed || pass_images_changed || mesh_changed || textures.is_changed() || rough.is_changed() || range_changed) || textures.generation == 0 {
             continue;
         }
         any = true;
@@ -394,7 +407,7 @@ fn sync_materials(
                     overlay: settings.overlay.code(),
                     overlay_strength: settings.overlay_strength,
                     overlay_range: range,
-                    fragment_normals: (terrain_segments(&textures, &settings) != cells) as u32,
+                    fragment_normals: (segments != cells) as u32,
                     grain_diameter_m: field.params.grain_diameter_m as f32,
                     change_tau_s: crate::gpu::FIELD_CHANGE_TAU_S as f32,
                     haze_tiles: UVec2::ZERO,
@@ -428,19 +441,20 @@ fn sync_materials(
 }
 
 /// (Re)builds the terrain and streak meshes when what they need differs from what they were
-/// built with: a new field, `max_mesh_segments`, or the streak density (vertex work is
+/// built with: a new field, the level of detail ([`lod`]), or the streak density (vertex work is
 /// proportional to the slots drawn, so the density control shrinks the mesh rather than
 /// discarding slots in the shader).
 fn sync_meshes(
     settings: Res<SandRenderSettings>,
     fields: Query<&SandTextures>,
     mut meshes: ResMut<Assets<Mesh>>,
-    mut terrain: Query<(&mut SandTerrain, &mut Mesh3d), Without<SandStreaks>>,
+    mut terrain: Query<(&mut SandTerrain, &mut Mesh3d, Option<&lod::SandTerrainLod>), Without<SandStreaks>>,
     mut streaks: Query<(&mut SandStreaks, &mut Mesh3d), Without<SandTerrain>>,
 ) {
-    for (mut t, mut m) in &mut terrain {
+    for (mut t, mut m, lod) in &mut terrain {
         let Ok(textures) = fields.get(t.field) else { continue };
-        let segments = terrain_segments(textures, &settings);
+        let finest = terrain_segments(textures, &settings);
+        let segments = lod.map(|l| l.segments).filter(|s| s.x > 0 && s.y > 0).map_or(finest, |s| s.min(finest));
         if t.segments != segments {
             let size = UVec2::new(textures.width, textures.height).as_vec2() * textures.cell_size_m;
             meshes.remove(&m.0);
