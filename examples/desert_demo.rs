@@ -338,9 +338,9 @@ fn run_headless(args: &Args) -> Result<(), String> {
     let sim_s = st.stats.step as f64 * loaded.dt_s;
     let flux = scene::mean_flux(&loaded.field.params, c.flux_pos_um, c.flux_neg_um, sim_s);
     let total = st.stats.counters.airborne();
-    let mesh = app.world_mut().query::<&SandTerrain>().iter(app.world()).map(|t| t.segments.x).max().unwrap_or(0);
+    let (mesh, quads) = app.world_mut().query::<&SandTerrain>().iter(app.world()).map(|t| (t.segments.x, t.quads)).max().unwrap_or((0, 0));
     eprintln!(
-        "wrote {}: t = {sim_s:.1} s simulated in {sim_wall:.1} s wall; frame {frame_ms:.1} ms at {substeps:.1} steps/frame (sand at {speed:.3}× real time), {}×{} px, terrain mesh {mesh} segments; airborne {total}; mean flux {flux:.3e} kg/m/s; throttled {}",
+        "wrote {}: t = {sim_s:.1} s simulated in {sim_wall:.1} s wall; frame {frame_ms:.1} ms at {substeps:.1} steps/frame (sand at {speed:.3}× real time), {}×{} px, terrain mesh {quads} quads ({mesh} segments where finest); airborne {total}; mean flux {flux:.3e} kg/m/s; throttled {}",
         path.display(),
         size.x,
         size.y,

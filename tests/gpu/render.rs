@@ -812,8 +812,9 @@ pub fn saltation_haze_follows_the_grains_in_flight() {
     assert!((0.05..=0.5).contains(&drop), "the haze changes the bed's local contrast by {:.1} %: {c_off:.4} → {c_on:.4}", 100.0 * drop);
 }
 
-/// One frame like [`still_frame`], with the segments of the terrain mesh it was drawn with.
-fn still_frame_mesh(p: &SandParams, bed: &SandBed, mut look: SandRenderSettings, sun: (DirectionalLight, Transform), size: UVec2, camera: impl Bundle) -> (Image, UVec2) {
+/// One frame like [`still_frame`], with the terrain mesh it was drawn with (segments of its
+/// finest part as over the whole field, surface quads).
+fn still_frame_mesh(p: &SandParams, bed: &SandBed, mut look: SandRenderSettings, sun: (DirectionalLight, Transform), size: UVec2, camera: impl Bundle) -> (Image, UVec2, u32) {
     let mut app = render_app(1);
     look.particles = false;
     look.terrain_look.albedo_variation = 0.0;
@@ -827,17 +828,19 @@ fn still_frame_mesh(p: &SandParams, bed: &SandBed, mut look: SandRenderSettings,
     app.world_mut().spawn((Camera3d::default(), headless::image_render_target(&target), camera));
     headless::run_steps(&mut app, 2, |_| {}).unwrap();
     let img = headless::capture(&mut app, &target).unwrap();
-    let segments = app.world_mut().query::<&SandTerrain>().iter(app.world()).map(|t| t.segments).next().expect("a terrain");
-    (img, segments)
+    let t = app.world_mut().query::<&SandTerrain>().iter(app.world()).next().expect("a terrain").clone();
+    (img, t.segments, t.quads)
 }
 
-/// The terrain mesh's level of detail (`render::lod`) draws fewer triangles only where that
-/// cannot be seen. From one oblique camera (the bed's near edge ~0.7 m away): a bed of 1 mm
-/// ripples is drawn through a much coarser mesh than the finest and the frame matches the
-/// finest mesh's (mean |Δ luminance| < 0.3 % of the mean, < 0.5 % of pixels off by more
-/// than 3 %); a bed of 5 cm hills with a 2 cm block is drawn finer than a flat plane and
-/// also matches, while the same bed forced through one segment differs ≥ 5× more — so the
-/// comparison sees a mesh that is too coarse.
+/// The terrain mesh's level of detail (`render::lod`: chunks of their own levels, edges
+/// snapped to the coarser neighbour's vertices) draws fewer triangles only where that cannot be seen: its contract is a
+/// height error of at most 1 px, so the frame it draws must differ from the finest mesh's by
+/// no more than the finest frame differs from itself under a one-pixel camera move (mean
+/// |Δ luminance| and pixels off by > 3 %; that the chunks' mesh has no cracks is the unit
+/// test `render::terrain::tests::chunked_mesh_is_watertight`). From one oblique camera (the bed's near edge ~0.4 m away): 1 mm
+/// ripples take ≥ 16× fewer quads than the finest mesh; 5 cm hills with a 2 cm block keep
+/// the finest mesh where they are nearest; and the hills forced through one segment differ
+/// ≥ 5× more than the level of detail's frame — the comparison sees a mesh that is too coarse.
 pub fn terrain_level_of_detail_keeps_the_picture() {
     let ripples = still_field(128, 128, 0.005, 0.02, |i, _| 0.001 * (i as f64 * 0.005 * std::f64::consts::TAU / 0.06).sin());
     let hills = still_field(128, 128, 0.01, 0.06, |i, j| {
@@ -846,14 +849,17 @@ pub fn terrain_level_of_detail_keeps_the_picture() {
         0.05 * (x * std::f64::consts::TAU / 0.64).sin() * (y * std::f64::consts::TAU / 0.64).cos() + block
     });
     let size = UVec2::new(240, 160);
-    let shot = |(p, bed): &(SandParams, SandBed), tolerance: f32, max_segments: u32| -> (Image, UVec2) {
+    let shot = |(p, bed): &(SandParams, SandBed), tolerance: f32, max_segments: u32, lift_px: f32| -> (Image, UVec2, u32) {
         let mut look = SandRenderSettings::default();
         look.terrain_look.fast_lighting = 1;
         look.terrain_look.glint_strength = 0.0;
         look.max_screen_error_px = tolerance;
         look.max_mesh_segments = max_segments;
         let side = (p.width as f64 * p.cell_size_m) as f32;
-        let cam = Transform::from_xyz(0.5 * side, 0.45 * side, 1.45 * side).looking_at(Vec3::new(0.5 * side, 0.0, 0.45 * side), Vec3::Y);
+        let (eye, at) = (Vec3::new(0.5 * side, 0.45 * side, 1.45 * side), Vec3::new(0.5 * side, 0.0, 0.45 * side));
+        // `lift_px` pixels at the point looked at (45° vertical field of view, 160 px).
+        let px = eye.distance(at) * 2.0 * (std::f32::consts::FRAC_PI_8).tan() / size.y as f32;
+        let cam = Transform::from_translation(eye + Vec3::Y * lift_px * px).looking_at(at + Vec3::Y * lift_px * px, Vec3::Y);
         still_frame_mesh(p, bed, look, render::sun(20.0, 30.0, 15_000.0), size, cam)
     };
     // (mean |Δ lum| / mean lum, fraction of pixels off by more than 3 % of the mean).
@@ -864,20 +870,22 @@ pub fn terrain_level_of_detail_keeps_the_picture() {
         (diff.iter().sum::<f64>() / diff.len() as f64 / mean, diff.iter().filter(|&&d| d > 0.03 * mean).count() as f64 / diff.len() as f64)
     };
     for (name, bed, coarse) in [("ripples", &ripples, true), ("hills", &hills, false)] {
-        let (finest, s_finest) = shot(bed, 0.0, 512);
-        let (lod, s_lod) = shot(bed, 1.0, 512);
+        let (finest, s_finest, q_finest) = shot(bed, 0.0, 512, 0.0);
+        let (moved, _, _) = shot(bed, 0.0, 512, 1.0);
+        let (lod, s_lod, q_lod) = shot(bed, 1.0, 512, 0.0);
         keep(&lod, &format!("lod_{name}.png"));
         let (mean, off) = compare(&lod, &finest);
-        println!("    {name}: mesh {} → {} segments, mean |Δ lum| {:.4} of the mean, {:.4} of pixels off by > 3 %", s_finest.x, s_lod.x, mean, off);
-        assert_eq!(s_finest, UVec2::splat(128), "{name}: without the level of detail, one vertex per cell");
+        let (mean_moved, off_moved) = compare(&moved, &finest);
+        println!("    {name}: {q_finest} → {q_lod} quads (finest part {} → {} segments); against the finest frame: mean |Δ lum| {mean:.4} of the mean, {off:.4} of pixels off by > 3 % (one-pixel camera move: {mean_moved:.4}, {off_moved:.4})", s_finest.x, s_lod.x);
+        assert!(s_finest == UVec2::splat(128) && q_finest == 128 * 128, "{name}: without the level of detail, one vertex per cell");
         if coarse {
-            assert!(s_lod.x * 4 <= s_finest.x, "{name}: 1 mm ripples seen from 0.7 m should take a mesh ≥ 4× coarser, got {s_lod}");
+            assert!(q_lod * 16 <= q_finest, "{name}: 1 mm ripples seen from 0.4 m should take ≥ 16× fewer quads, got {q_lod}");
         } else {
-            assert!(s_lod.x > 4, "{name}: 5 cm hills need more than {s_lod} segments");
+            assert!(s_lod.x >= 64, "{name}: 5 cm hills need a fine mesh where they are nearest, got {s_lod}");
         }
-        assert!(mean < 0.003 && off < 0.005, "{name}: the coarser mesh changes the picture: mean {mean:.4}, {off:.4} of pixels");
+        assert!(mean <= mean_moved && off <= off_moved, "{name}: the coarser mesh changes the picture more than a one-pixel camera move: mean {mean:.4} vs {mean_moved:.4}, {off:.4} vs {off_moved:.4} of pixels");
         if !coarse {
-            let (flat, _) = shot(bed, 0.0, 1);
+            let (flat, _, _) = shot(bed, 0.0, 1, 0.0);
             let (mean_flat, _) = compare(&flat, &finest);
             println!("    {name} through one segment: mean |Δ lum| {mean_flat:.4} of the mean");
             assert!(mean_flat > 5.0 * mean.max(0.001), "{name}: one segment should show ({mean_flat:.4} vs {mean:.4}): the comparison cannot see a wrong mesh");

@@ -4,16 +4,19 @@
 //! self-shadow, haze), so the mesh only has to put the surface at the right height. On a CPU
 //! rasteriser its cost grows with the triangle count (lavapipe: ~7 µs per quad of the
 //! terrain at 960 × 540, docs/benchmarks.md), while a rippled bed a few millimetres high
-//! looks the same through 8 segments as through 64. So the mesh is the coarsest of a chain
-//! of grids — the finest one, [`terrain_segments`](super::terrain_segments) (one vertex per
-//! cell corner up to `max_mesh_segments`), halved per side down to one segment — whose
-//! **height error**, the largest height difference from the finest mesh over the finest
-//! mesh's vertices (what the coarser mesh changes in the drawn surface), projects to at most
-//! [`SandRenderSettings::max_screen_error_px`] pixels at the nearest point of the
-//! terrain's bounds from any active camera (the error taken as if seen face-on: an upper
-//! bound). This is the screen-space-error rule of terrain renderers (Lindstrom et al. 1996,
-//! "Real-time, continuous level of detail rendering of height fields"; Ulrich 2002,
-//! "Rendering massive terrains using chunked level of detail control"), for one chunk.
+//! looks the same through 8 segments as through 64. So the terrain is cut into chunks
+//! ([`chunk_layout`]), and each is drawn at the coarsest of a chain of grids — its share of
+//! the finest mesh ([`terrain_segments`](super::terrain_segments): one vertex per cell corner
+//! up to `max_mesh_segments`), halved per side down to one segment — whose **height error**,
+//! the largest height difference from that finest mesh over its vertices (what the coarser
+//! mesh changes in the drawn surface), projects to at most
+//! [`SandRenderSettings::max_screen_error_px`] pixels at the nearest point of the chunk's
+//! bounds from any active camera (the error taken as if seen face-on: an upper bound). This
+//! is the screen-space-error rule of terrain renderers (Lindstrom et al. 1996, "Real-time,
+//! continuous level of detail rendering of height fields"; Ulrich 2002, "Rendering massive
+//! terrains using chunked level of detail control"). Where chunks of different levels meet,
+//! [`super::terrain::terrain_mesh_chunked`] snaps the finer edge onto the coarser one's
+//! vertices, so there are no cracks.
 //!
 //! The errors are measured on [`SandSurface`] (the CPU copy of the bed, read back every
 //! `surface_readback_frames`) whenever it changes; sculpting makes them unknown (the copy is
@@ -23,21 +26,65 @@
 use super::{terrain_segments, SandRenderSettings, SandSurface, SandTerrain};
 use crate::edits::{SandEdit, SandEditQueue};
 use crate::plugin::{SandSculpt, SandStats, SandTextures};
-use bevy::camera::primitives::Aabb;
 use bevy::prelude::*;
 
-/// Height error of each level of a terrain's mesh, and the level drawn (on the terrain entity).
+/// Most chunks per side, and the fewest cells a chunk spans per side.
+const MAX_CHUNKS: u32 = 8;
+const MIN_CHUNK_CELLS: u32 = 32;
+
+/// A rectangle of the terrain with its own level of detail.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TerrainChunk {
+    /// Cells it covers: x0, z0 (first) and x1, z1 (one past the last).
+    pub cells: UVec4,
+    /// Segments of its finest level: its share of the terrain's finest mesh.
+    pub finest: UVec2,
+    /// (segments, largest height error in field metres before the vertical scale), finest
+    /// first; empty while unknown (then the finest level is drawn).
+    pub errors: Vec<(UVec2, f32)>,
+    /// Segments to draw: chosen for the current cameras, the finest while the errors are unknown.
+    pub level: UVec2,
+    /// Whether `level` was chosen from known errors (so changes from it are damped).
+    chosen: bool,
+}
+
+impl TerrainChunk {
+    /// Origin and size in field metres.
+    pub fn rect_m(&self, cell_size_m: f32) -> (Vec2, Vec2) {
+        let c = self.cells;
+        (Vec2::new(c.x as f32, c.y as f32) * cell_size_m, Vec2::new((c.z - c.x) as f32, (c.w - c.y) as f32) * cell_size_m)
+    }
+}
+
+/// The chunks of a terrain of `cells` whose finest mesh has `finest` segments per side: up to
+/// [`MAX_CHUNKS`] per side of at least [`MIN_CHUNK_CELLS`] cells, each with its share of the
+/// finest segments (rounded up), row-major.
+pub fn chunk_layout(cells: UVec2, finest: UVec2) -> Vec<TerrainChunk> {
+    let count = |n: u32| (n / MIN_CHUNK_CELLS).clamp(1, MAX_CHUNKS);
+    let (cx, cz) = (count(cells.x), count(cells.y));
+    let mut out = Vec::with_capacity((cx * cz) as usize);
+    for j in 0..cz {
+        for i in 0..cx {
+            let (x0, x1) = (i * cells.x / cx, (i + 1) * cells.x / cx);
+            let (z0, z1) = (j * cells.y / cz, (j + 1) * cells.y / cz);
+            let share = |f: u32, n: u32, total: u32| (f * n).div_ceil(total).clamp(1, n);
+            let finest = UVec2::new(share(finest.x, x1 - x0, cells.x), share(finest.y, z1 - z0, cells.y));
+            out.push(TerrainChunk { cells: UVec4::new(x0, z0, x1, z1), finest, errors: Vec::new(), level: finest, chosen: false });
+        }
+    }
+    out
+}
+
+/// The level of detail of a terrain's mesh (on the terrain entity): its chunks, their errors
+/// and the levels drawn.
 #[derive(Component, Clone, Debug, Default)]
 pub struct SandTerrainLod {
-    /// (segments per side, largest height error in field metres before the vertical scale),
-    /// finest first; empty while unknown (then the finest mesh is drawn).
-    pub errors: Vec<(UVec2, f32)>,
-    /// The surface copy the errors belong to (generation, step).
-    pub measured: (u32, u64),
-    /// Segments to draw: chosen for the current cameras, the finest while the errors are unknown.
-    pub segments: UVec2,
-    /// Whether `segments` was chosen from known errors (so changes from it are damped).
-    pub(crate) chosen: bool,
+    /// Chunks per side.
+    pub grid: UVec2,
+    /// The chunks, row-major.
+    pub chunks: Vec<TerrainChunk>,
+    /// The terrain's finest segments the layout was made for.
+    pub(crate) finest: UVec2,
     /// Surface copies to skip before the errors are trusted again (after an edit).
     pub(crate) stale_copies: u32,
     /// The field's edit counters last seen (sculpted in, out, moved), to notice edits made
@@ -45,24 +92,31 @@ pub struct SandTerrainLod {
     pub(crate) edits_seen: (u64, u64, u64),
 }
 
-/// Vertex heights of a `segments` grid over the surface: the bilinear surface at each vertex,
-/// as the terrain's vertex shader samples it ([`SandSurface::height_at`]).
-fn vertex_heights(surface: &SandSurface, segments: UVec2) -> Vec<f32> {
-    let size = surface.size_m();
+impl SandTerrainLod {
+    /// The levels drawn, one per chunk.
+    pub fn levels(&self) -> Vec<UVec2> {
+        self.chunks.iter().map(|c| c.level).collect()
+    }
+}
+
+/// Vertex heights of a `segments` grid over the field rectangle at `origin` of `size`
+/// (metres): the bilinear surface at each vertex, as the terrain's vertex shader samples it
+/// ([`SandSurface::height_at`]).
+fn vertex_heights(surface: &SandSurface, origin: Vec2, size: Vec2, segments: UVec2) -> Vec<f32> {
     let (nx, nz) = (segments.x.max(1), segments.y.max(1));
     let mut v = Vec::with_capacity(((nx + 1) * (nz + 1)) as usize);
     for j in 0..=nz {
         for i in 0..=nx {
-            let (x, z) = (i as f32 / nx as f32 * size.x, j as f32 / nz as f32 * size.y);
+            let (x, z) = (origin.x + i as f32 / nx as f32 * size.x, origin.y + j as f32 / nz as f32 * size.y);
             v.push(surface.height_at(x, z).unwrap_or(0.0));
         }
     }
     v
 }
 
-/// Height of a `segments` mesh through `vertices` ([`vertex_heights`]) at field point (x, z):
-/// [`super::terrain_mesh`]'s grid, each quad split along its (i + 1, j) – (i, j + 1)
-/// diagonal.
+/// Height of a `segments` mesh through `vertices` ([`vertex_heights`]) at (x, z) relative to
+/// its rectangle's origin: [`super::terrain::terrain_mesh_chunked`]'s grid, each quad split
+/// along its (i + 1, j) – (i, j + 1) diagonal.
 fn mesh_height(vertices: &[f32], segments: UVec2, size: Vec2, x: f32, z: f32) -> f32 {
     let (nx, nz) = (segments.x.max(1), segments.y.max(1));
     let (fx, fz) = ((x / size.x * nx as f32).clamp(0.0, nx as f32), (z / size.y * nz as f32).clamp(0.0, nz as f32));
@@ -73,16 +127,16 @@ fn mesh_height(vertices: &[f32], segments: UVec2, size: Vec2, x: f32, z: f32) ->
     if u + v <= 1.0 { a + u * (b - a) + v * (c - a) } else { d + (1.0 - u) * (c - d) + (1.0 - v) * (b - d) }
 }
 
-/// The largest height difference between a `level` mesh and the `finest` one, over the finest
-/// mesh's vertices (where its own triangles are exact), field metres: what drawing the
-/// coarser mesh changes. The finest mesh is the reference — what is drawn without a level of
-/// detail (one vertex per cell corner, or `max_mesh_segments`).
-pub fn mesh_height_error(surface: &SandSurface, finest: UVec2, level: UVec2) -> f32 {
+/// The largest height difference between a `level` mesh and the `finest` one over the field
+/// rectangle at `origin` of `size` (metres), over the finest mesh's vertices (where its own
+/// triangles are exact), field metres: what drawing the coarser mesh changes. The finest mesh
+/// is the reference — what is drawn without a level of detail (one vertex per cell corner, or
+/// `max_mesh_segments`).
+pub fn mesh_height_error(surface: &SandSurface, origin: Vec2, size: Vec2, finest: UVec2, level: UVec2) -> f32 {
     if surface.surface_m.is_empty() || level == finest {
         return 0.0;
     }
-    let size = surface.size_m();
-    let (fine, coarse) = (vertex_heights(surface, finest), vertex_heights(surface, level));
+    let (fine, coarse) = (vertex_heights(surface, origin, size, finest), vertex_heights(surface, origin, size, level));
     let (nx, nz) = (finest.x.max(1), finest.y.max(1));
     let mut worst = 0.0f32;
     for j in 0..=nz {
@@ -95,12 +149,12 @@ pub fn mesh_height_error(surface: &SandSurface, finest: UVec2, level: UVec2) -> 
 }
 
 /// The chain of levels from `finest` (halved per side, rounded up, down to one segment) with
-/// each one's height error against the finest.
-pub fn level_errors(surface: &SandSurface, finest: UVec2) -> Vec<(UVec2, f32)> {
+/// each one's height error against the finest, over the rectangle at `origin` of `size`.
+pub fn level_errors(surface: &SandSurface, origin: Vec2, size: Vec2, finest: UVec2) -> Vec<(UVec2, f32)> {
     let mut out = Vec::new();
     let mut s = finest.max(UVec2::ONE);
     loop {
-        out.push((s, mesh_height_error(surface, finest, s)));
+        out.push((s, mesh_height_error(surface, origin, size, finest, s)));
         if s == UVec2::ONE {
             return out;
         }
@@ -144,70 +198,70 @@ pub fn choose_level(errors: &[(UVec2, f32)], metres_to_px: f32, tolerance_px: f3
     chosen
 }
 
-/// Measures each terrain's level errors when its field's surface copy changes, and picks the
-/// level for the active cameras every frame (before [`super::sync_meshes`] builds it).
+/// Measures each terrain chunk's level errors when its field's surface copy changes, and picks
+/// each chunk's level for the active cameras every frame (before [`super::sync_meshes`]
+/// builds the mesh).
 #[allow(clippy::type_complexity)]
 pub(crate) fn update_terrain_lod(
-    mut commands: Commands,
     settings: Res<SandRenderSettings>,
     fields: Query<(&SandTextures, Ref<SandSurface>, &SandSculpt, &SandEditQueue, &SandStats)>,
-    mut terrain: Query<(Entity, &SandTerrain, Option<&mut SandTerrainLod>, &GlobalTransform, Option<&Aabb>)>,
+    mut terrain: Query<(&SandTerrain, &mut SandTerrainLod, &GlobalTransform)>,
     cameras: Query<(&Camera, &GlobalTransform)>,
     mut edits: MessageReader<SandEdit>,
 ) {
     let edit_sent = edits.read().count() > 0;
-    for (entity, t, lod, at, aabb) in &mut terrain {
+    let views: Vec<(Mat4, f32, Vec3)> = cameras
+        .iter()
+        .filter(|(c, _)| c.is_active)
+        .filter_map(|(c, g)| Some((c.clip_from_view(), c.physical_viewport_size()?.y as f32, g.translation())))
+        .collect();
+    for (t, mut lod, at) in &mut terrain {
         let Ok((textures, surface, sculpt, queue, stats)) = fields.get(t.field) else { continue };
         let finest = terrain_segments(textures, &settings);
-        let Some(mut lod) = lod else {
-            commands.entity(entity).insert(SandTerrainLod::default());
-            continue;
-        };
+        let cells = UVec2::new(textures.width, textures.height);
+        if lod.finest != finest || lod.chunks.is_empty() {
+            lod.finest = finest;
+            lod.chunks = chunk_layout(cells, finest);
+            lod.grid = UVec2::new(lod.chunks.iter().filter(|c| c.cells.y == 0).count() as u32, lod.chunks.iter().filter(|c| c.cells.x == 0).count() as u32);
+        }
         // Edit counters only grow within a run (they restart at zero with the field).
         let counters = (stats.stats.sculpt_added, stats.stats.sculpt_removed, stats.stats.edit_moved);
         let seen = lod.edits_seen;
         let counted = counters.0 > seen.0 || counters.1 > seen.1 || counters.2 > seen.2;
         lod.edits_seen = counters;
         let ours = surface.generation == textures.generation && !surface.surface_m.is_empty();
+        let cell = textures.cell_size_m;
         if edit_sent || counted || !sculpt.pending.is_empty() || !queue.pending.is_empty() {
             // The copy predates the edit (and so may the next one, requested before it).
-            lod.errors.clear();
+            lod.chunks.iter_mut().for_each(|c| c.errors.clear());
             lod.stale_copies = 2;
         } else if surface.is_changed() && lod.stale_copies > 0 {
             lod.stale_copies -= 1;
-        } else if ours && lod.stale_copies == 0 && (lod.errors.is_empty() || surface.is_changed()) {
-            lod.errors = level_errors(&surface, finest);
-            lod.measured = (surface.generation, surface.step);
-        }
-        if lod.errors.first().is_some_and(|(s, _)| *s != finest) {
-            lod.errors.clear(); // the finest level changed (settings or field)
+        } else if ours && lod.stale_copies == 0 && (surface.is_changed() || lod.chunks.iter().any(|c| c.errors.is_empty())) {
+            for c in lod.chunks.iter_mut() {
+                let (origin, size) = c.rect_m(cell);
+                c.errors = level_errors(&surface, origin, size, c.finest);
+            }
         }
         let tolerance = settings.max_screen_error_px;
-        let segments = match (aabb, tolerance > 0.0 && !lod.errors.is_empty()) {
-            (Some(aabb), true) => {
-                // The terrain's bounds in world space (the box of its transformed corners).
-                let (lo, hi) = (Vec3::from(aabb.min()), Vec3::from(aabb.max()));
-                let corners = (0..8).map(|k| at.transform_point(Vec3::new(if k & 1 == 0 { lo.x } else { hi.x }, if k & 2 == 0 { lo.y } else { hi.y }, if k & 4 == 0 { lo.z } else { hi.z })));
-                let (bmin, bmax) = corners.fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(a, b), c| (a.min(c), b.max(c)));
-                // World metres per field metre of height: the vertical scale and the transform's.
-                let scale = settings.vertical_scale * at.affine().matrix3.y_axis.length();
-                let px_per_m = cameras
-                    .iter()
-                    .filter(|(c, _)| c.is_active)
-                    .filter_map(|(c, g)| Some(pixels_per_metre(c.clip_from_view(), c.physical_viewport_size()?.y as f32, g.translation(), bmin, bmax)))
-                    .fold(0.0f32, f32::max);
-                let drawn = lod.chosen.then_some(lod.segments);
-                lod.chosen = true;
-                if px_per_m > 0.0 { choose_level(&lod.errors, scale * px_per_m, tolerance, drawn) } else { drawn.unwrap_or(finest) }
+        // World metres per field metre of height: the vertical scale and the transform's.
+        let scale = settings.vertical_scale * at.affine().matrix3.y_axis.length();
+        let vs = settings.vertical_scale;
+        let (lo, hi) = (surface.min_m * vs, surface.max_m * vs);
+        for c in lod.chunks.iter_mut() {
+            if tolerance <= 0.0 || c.errors.is_empty() || views.is_empty() || !ours {
+                c.level = c.finest;
+                c.chosen = false;
+                continue;
             }
-            _ => {
-                lod.chosen = false;
-                finest
-            }
-        };
-        if lod.segments != segments {
-            debug!("sand terrain {entity}: mesh {} × {} segments (level errors {:?})", segments.x, segments.y, lod.errors);
-            lod.segments = segments;
+            // The chunk's bounds in world space (the box of its transformed corners).
+            let (o, sz) = c.rect_m(cell);
+            let corners = (0..8).map(|k| at.transform_point(Vec3::new(if k & 1 == 0 { o.x } else { o.x + sz.x }, if k & 2 == 0 { lo } else { hi }, if k & 4 == 0 { o.y } else { o.y + sz.y })));
+            let (bmin, bmax) = corners.fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(a, b), p| (a.min(p), b.max(p)));
+            let px_per_m = views.iter().map(|&(clip, h, eye)| pixels_per_metre(clip, h, eye, bmin, bmax)).fold(0.0f32, f32::max);
+            let drawn = c.chosen.then_some(c.level);
+            c.level = choose_level(&c.errors, scale * px_per_m, tolerance, drawn);
+            c.chosen = true;
         }
     }
 }
@@ -229,12 +283,12 @@ mod tests {
     #[test]
     fn height_error_is_the_distance_from_the_finest_mesh() {
         let flat = surface(64, 48, 0.01, |_, _| 0.2);
-        for (_, e) in level_errors(&flat, UVec2::new(64, 48)) {
+        for (_, e) in level_errors(&flat, Vec2::ZERO, flat.size_m(), UVec2::new(64, 48)) {
             assert!(e < 1e-6, "flat bed: error {e}");
         }
         let (l, a) = (0.64f32, 0.05f32);
         let hill = surface(64, 64, 0.01, |x, z| a * (std::f32::consts::TAU * x / l).sin() * (std::f32::consts::TAU * z / l).cos());
-        let errs = level_errors(&hill, UVec2::splat(64));
+        let errs = level_errors(&hill, Vec2::ZERO, hill.size_m(), UVec2::splat(64));
         println!("hill: {errs:?}");
         assert_eq!(errs.iter().map(|(s, _)| s.x).collect::<Vec<_>>(), [64, 32, 16, 8, 4, 2, 1]);
         assert_eq!(errs[0].1, 0.0);
@@ -244,13 +298,44 @@ mod tests {
         }
         assert!(errs.iter().all(|(_, e)| *e <= 2.0 * a + 1e-4));
         let spike = surface(64, 64, 0.01, |x, z| if (x - 0.315).abs() < 0.005 && (z - 0.315).abs() < 0.005 { 0.04 } else { 0.0 });
-        let errs = level_errors(&spike, UVec2::splat(64));
+        let errs = level_errors(&spike, Vec2::ZERO, spike.size_m(), UVec2::splat(64));
         println!("spike: {errs:?}");
         assert!(errs[2..].iter().all(|(_, e)| *e > 0.5 * 0.01), "coarse levels must see the spike: {errs:?}");
         // A finest mesh coarser than the cells (max_mesh_segments), and odd counts.
-        let errs = level_errors(&hill, UVec2::new(24, 17));
+        let errs = level_errors(&hill, Vec2::ZERO, hill.size_m(), UVec2::new(24, 17));
         assert_eq!(errs.iter().map(|(s, _)| (s.x, s.y)).collect::<Vec<_>>(), [(24, 17), (12, 9), (6, 5), (3, 3), (2, 2), (1, 1)]);
         assert!(errs.windows(2).all(|w| w[1].1 >= w[0].1 * 0.9), "{errs:?}");
+    }
+
+    /// Chunks tile the cells exactly, share the finest segments, and a chunk's errors are
+    /// its own: a hill in one corner leaves the other chunks' coarse levels exact.
+    #[test]
+    fn chunks_tile_the_terrain_and_measure_their_own_relief() {
+        for (cells, finest) in [(UVec2::new(256, 256), UVec2::splat(64)), (UVec2::new(96, 40), UVec2::new(64, 40)), (UVec2::new(20, 300), UVec2::new(20, 300))] {
+            let chunks = chunk_layout(cells, finest);
+            let area: u32 = chunks.iter().map(|c| (c.cells.z - c.cells.x) * (c.cells.w - c.cells.y)).sum();
+            assert_eq!(area, cells.x * cells.y, "{cells}: chunks must tile the cells");
+            assert!(chunks.len() as u32 <= MAX_CHUNKS * MAX_CHUNKS);
+            for c in &chunks {
+                assert!(c.finest.x >= 1 && c.finest.x <= c.cells.z - c.cells.x && c.finest.y <= c.cells.w - c.cells.y, "{c:?}");
+                let share = (finest.x as f32 * (c.cells.z - c.cells.x) as f32 / cells.x as f32).ceil() as u32;
+                assert_eq!(c.finest.x, share.min(c.cells.z - c.cells.x));
+            }
+        }
+        let hill = surface(128, 128, 0.01, |x, z| if x < 0.3 && z < 0.3 { 0.05 * (x * 20.0).sin() * (z * 20.0).sin() } else { 0.1 });
+        let chunks = chunk_layout(UVec2::splat(128), UVec2::splat(128));
+        assert_eq!(chunks.len(), 16);
+        for c in &chunks {
+            let (o, sz) = c.rect_m(0.01);
+            let errs = level_errors(&hill, o, sz, c.finest);
+            let worst = errs.iter().map(|e| e.1).fold(0.0, f32::max);
+            if c.cells.x == 0 && c.cells.y == 0 {
+                assert!(worst > 0.01, "the hill's chunk must see it: {errs:?}");
+            } else if (64..96).contains(&c.cells.x) || (64..96).contains(&c.cells.y) {
+                // (Away from the hill and from the periodic wrap, which samples across the edge.)
+                assert!(worst < 1e-6, "a flat chunk away from the hill: {c:?} {errs:?}");
+            }
+        }
     }
 
     /// The coarsest level within tolerance is chosen, a finer one when the camera comes closer,

@@ -26,7 +26,7 @@ use bevy::light::NotShadowCaster;
 use bevy::prelude::*;
 pub use particles::{SandParticleMaterial, SandParticleUniform};
 pub use plants::{PlantStyle, PlantVisual};
-pub use terrain::{clear_sky_illuminance, clear_sky_ratio, sand_base_material, terrain_mesh, SandMaterial, SandOverlay, SandTerrainExt, SandTerrainUniform, CLEAR_SKY_COLOR};
+pub use terrain::{clear_sky_illuminance, clear_sky_ratio, sand_base_material, terrain_mesh, terrain_mesh_chunked, SandMaterial, SandOverlay, SandTerrainExt, SandTerrainUniform, CLEAR_SKY_COLOR};
 
 /// Adds the terrain and streak materials, the automatic terrain/streak entities and plant
 /// visuals. Needs [`crate::plugin::AeolianPlugin`].
@@ -164,16 +164,21 @@ impl SandSurface {
     }
 }
 
-/// The terrain entity spawned for a running field (a child of the field entity); `segments`
-/// is what its mesh was built with (zero before the first build).
-#[derive(Component, Clone, Copy, Debug)]
+/// The terrain entity spawned for a running field (a child of the field entity), with what
+/// its mesh was built with (zero before the first build).
+#[derive(Component, Clone, Debug)]
 pub struct SandTerrain {
     /// The field entity it draws.
     pub field: Entity,
     /// The field generation it belongs to.
     pub generation: u32,
-    /// Mesh segments it was built with.
+    /// Mesh segments per side of its finest part, as for the whole field (the chunk nearest a
+    /// camera, [`lod`]).
     pub segments: UVec2,
+    /// Quads of the mesh.
+    pub quads: u32,
+    /// The chunk levels of the built mesh.
+    pub(crate) built: Vec<UVec2>,
 }
 
 /// The streak entity spawned for a running field (a child of it); `slots` is what its mesh
@@ -298,7 +303,7 @@ fn spawn_field_entities(
         let material = terrain_materials.add(SandMaterial { base: sand_base_material(), extension: ext });
         commands.spawn((
             Name::new("sand terrain"),
-            SandTerrain { field, generation, segments: UVec2::ZERO },
+            SandTerrain { field, generation, segments: UVec2::ZERO, quads: 0, built: Vec::new() },
             lod::SandTerrainLod::default(),
             ChildOf(field),
             // Built by `sync_meshes`.
@@ -378,9 +383,9 @@ fn sync_materials(
     for (entity, textures, rough, surface, shade, haze, field) in &fields {
         // The mesh it is drawn with (its level of detail): coarser than the cells, the
         // fragments take their own normals.
-        let built = terrains.iter().filter(|t| t.field == entity && t.generation == textures.generation).max_by_key(|t| t.segments.x);
+        let built = terrains.iter().find(|t| t.field == entity && t.generation == textures.generation);
         let mesh_changed = built.as_ref().is_some_and(|t| t.is_changed());
-        let segments = built.map_or_else(|| terrain_segments(&textures, &settings), |t| t.segments);
+        let per_cell = built.as_ref().is_some_and(|t| t.quads == textures.width * textures.height);
         let range_changed = surface.is_changed() && settings.overlay_range_m.is_none() && settings.overlay != SandOverlay::None;
         let pass_images_changed = shade.as_ref().is_some_and(|s| s.is_changed()) || haze.as_ref().is_some_and(|h| h.is_changed());
         if !(settings.is_changed() || sun_changed || pass_images_changed || mesh_changed || textures.is_changed() || rough.is_changed() || range_changed) || textures.generation == 0 {
@@ -407,7 +412,7 @@ fn sync_materials(
                     overlay: settings.overlay.code(),
                     overlay_strength: settings.overlay_strength,
                     overlay_range: range,
-                    fragment_normals: (segments != cells) as u32,
+                    fragment_normals: (!per_cell) as u32,
                     grain_diameter_m: field.params.grain_diameter_m as f32,
                     change_tau_s: crate::gpu::FIELD_CHANGE_TAU_S as f32,
                     haze_tiles: UVec2::ZERO,
@@ -448,18 +453,26 @@ fn sync_meshes(
     settings: Res<SandRenderSettings>,
     fields: Query<&SandTextures>,
     mut meshes: ResMut<Assets<Mesh>>,
-    mut terrain: Query<(&mut SandTerrain, &mut Mesh3d, Option<&lod::SandTerrainLod>), Without<SandStreaks>>,
+    mut terrain: Query<(&mut SandTerrain, &mut Mesh3d, &lod::SandTerrainLod), Without<SandStreaks>>,
     mut streaks: Query<(&mut SandStreaks, &mut Mesh3d), Without<SandTerrain>>,
 ) {
     for (mut t, mut m, lod) in &mut terrain {
         let Ok(textures) = fields.get(t.field) else { continue };
-        let finest = terrain_segments(textures, &settings);
-        let segments = lod.map(|l| l.segments).filter(|s| s.x > 0 && s.y > 0).map_or(finest, |s| s.min(finest));
-        if t.segments != segments {
-            let size = UVec2::new(textures.width, textures.height).as_vec2() * textures.cell_size_m;
+        if lod.chunks.is_empty() {
+            continue;
+        }
+        let levels = lod.levels();
+        if t.built != levels {
+            let cells = UVec2::new(textures.width, textures.height);
+            let chunks: Vec<(UVec4, UVec2)> = lod.chunks.iter().map(|c| (c.cells, c.level)).collect();
+            let (mesh, quads) = terrain_mesh_chunked(textures.cell_size_m, cells, lod.grid, &chunks);
             meshes.remove(&m.0);
-            m.0 = meshes.add(terrain_mesh(size, segments, false));
-            t.segments = segments;
+            m.0 = meshes.add(mesh);
+            // The finest part, as segments over the whole field.
+            let finest = lod.chunks.iter().map(|c| (c.level.as_vec2() * cells.as_vec2() / (c.cells.zw() - c.cells.xy()).as_vec2()).round().as_uvec2()).max_by_key(|s| s.x * s.y).unwrap_or(UVec2::ONE);
+            t.segments = finest;
+            t.quads = quads;
+            t.built = levels;
         }
     }
     for (mut s, mut m) in &mut streaks {

@@ -284,6 +284,68 @@ pub fn sand_base_material() -> StandardMaterial {
     StandardMaterial { base_color: Color::WHITE, perceptual_roughness: 0.93, reflectance: 0.25, metallic: 0.0, ..default() }
 }
 
+/// The terrain as chunks of their own levels of detail ([`super::lod`]): `chunks` is a
+/// row-major `grid` of `(cells x0, z0, x1, z1, segments)`, each a flat grid over its cells
+/// (`cell_size_m` each) like [`terrain_mesh`], UVs over the whole field of `cells`. Where a
+/// neighbour is coarser, the vertices of the shared edge snap along it to the neighbour's
+/// (positions computed in cell units, so both sides get the same floats): the vertex shader
+/// then gives both the same heights and the surface has no cracks (a few triangles by the
+/// edge degenerate to lines). Returns the mesh and its quads.
+pub fn terrain_mesh_chunked(cell_size_m: f32, cells: UVec2, grid: UVec2, chunks: &[(UVec4, UVec2)]) -> (Mesh, u32) {
+    let size = cells.as_vec2() * cell_size_m;
+    let (mut positions, mut uvs, mut indices) = (Vec::new(), Vec::new(), Vec::new());
+    let mut quads = 0;
+    let level = |ci: i64, cj: i64| -> Option<UVec2> {
+        (ci >= 0 && cj >= 0 && (ci as u32) < grid.x && (cj as u32) < grid.y).then(|| chunks[(cj as u32 * grid.x + ci as u32) as usize].1.max(UVec2::ONE))
+    };
+    for (k, &(c, segments)) in chunks.iter().enumerate() {
+        let (ci, cj) = ((k as u32 % grid.x) as i64, (k as u32 / grid.x) as i64);
+        let (nx, nz) = (segments.x.max(1), segments.y.max(1));
+        // Vertices along each edge: the coarser of this chunk's and the neighbour's.
+        let left = level(ci - 1, cj).map_or(nz, |l| l.y.min(nz));
+        let right = level(ci + 1, cj).map_or(nz, |l| l.y.min(nz));
+        let top = level(ci, cj - 1).map_or(nx, |l| l.x.min(nx));
+        let bottom = level(ci, cj + 1).map_or(nx, |l| l.x.min(nx));
+        let snap = |t: u32, n: u32, m: u32| -> f32 { if m == n { t as f32 / n as f32 } else { (t as f32 / n as f32 * m as f32).round() / m as f32 } };
+        let base = positions.len() as u32;
+        for j in 0..=nz {
+            for i in 0..=nx {
+                let (mut u, mut v) = (i as f32 / nx as f32, j as f32 / nz as f32);
+                if i == 0 {
+                    v = snap(j, nz, left);
+                } else if i == nx {
+                    v = snap(j, nz, right);
+                }
+                if j == 0 {
+                    u = snap(i, nx, top);
+                } else if j == nz {
+                    u = snap(i, nx, bottom);
+                }
+                let x = (c.x as f32 + (c.z - c.x) as f32 * u) * cell_size_m;
+                let z = (c.y as f32 + (c.w - c.y) as f32 * v) * cell_size_m;
+                positions.push([x, 0.0, z]);
+                uvs.push([x / size.x, z / size.y]);
+            }
+        }
+        for j in 0..nz {
+            for i in 0..nx {
+                let a = base + j * (nx + 1) + i;
+                let (b, cc, d) = (a + 1, a + nx + 1, a + nx + 2);
+                // Counter-clockwise seen from +y.
+                indices.extend_from_slice(&[a, cc, b, b, cc, d]);
+            }
+        }
+        quads += nx * nz;
+    }
+    let normals = vec![[0.0f32, 1.0, 0.0]; positions.len()];
+    let mesh = Mesh::new(PrimitiveTopology::TriangleList, RenderAssetUsages::RENDER_WORLD)
+        .with_inserted_attribute(Mesh::ATTRIBUTE_POSITION, positions)
+        .with_inserted_attribute(Mesh::ATTRIBUTE_NORMAL, normals)
+        .with_inserted_attribute(Mesh::ATTRIBUTE_UV_0, uvs)
+        .with_inserted_indices(Indices::U32(indices));
+    (mesh, quads)
+}
+
 /// A flat grid in the xz plane covering `[0, size.x] × [0, size.y]` metres with
 /// `(segments.x + 1) × (segments.y + 1)` vertices, up normals and UVs in [0, 1] (the shader
 /// displaces it). Main-world copy kept for ray casts only if `keep_on_cpu`.
@@ -314,4 +376,56 @@ pub fn terrain_mesh(size: Vec2, segments: UVec2, keep_on_cpu: bool) -> Mesh {
         .with_inserted_attribute(Mesh::ATTRIBUTE_NORMAL, normals)
         .with_inserted_attribute(Mesh::ATTRIBUTE_UV_0, uvs)
         .with_inserted_indices(Indices::U32(indices))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use bevy::mesh::VertexAttributeValues;
+    use std::collections::HashMap;
+
+    /// Chunks at any mix of levels make one closed surface: apart from the field's own
+    /// edges, every edge of a (non-degenerate) triangle is shared by exactly two triangles —
+    /// no T-junction where a finer chunk meets a coarser one, so no crack for the displaced
+    /// mesh to open. Without the edge snapping, the finer side's edges would each be used once.
+    #[test]
+    fn chunked_mesh_is_watertight() {
+        let (cells, grid, cell) = (UVec2::new(96, 64), UVec2::new(3, 2), 0.01f32);
+        for seed in 0..20u32 {
+            let chunks: Vec<(UVec4, UVec2)> = (0..grid.x * grid.y)
+                .map(|k| {
+                    let (i, j) = (k % grid.x, k / grid.x);
+                    let level = |r: u32| [1u32, 2, 3, 5, 8, 16, 32][(aeolian_model::rng::hash4(seed, k, r, 0) % 7) as usize];
+                    (UVec4::new(i * 32, j * 32, (i + 1) * 32, (j + 1) * 32), UVec2::new(level(0), level(1)))
+                })
+                .collect();
+            let (mesh, quads) = terrain_mesh_chunked(cell, cells, grid, &chunks);
+            assert_eq!(quads, chunks.iter().map(|c| c.1.x * c.1.y).sum::<u32>());
+            let Some(VertexAttributeValues::Float32x3(pos)) = mesh.attribute(Mesh::ATTRIBUTE_POSITION) else { panic!("positions") };
+            let idx: Vec<u32> = mesh.indices().expect("indices").iter().map(|i| i as u32).collect();
+            let key = |v: u32| (pos[v as usize][0].to_bits(), pos[v as usize][2].to_bits());
+            let mut edges: HashMap<((u32, u32), (u32, u32)), u32> = HashMap::new();
+            for t in idx.chunks_exact(3) {
+                let k = [key(t[0]), key(t[1]), key(t[2])];
+                if k[0] == k[1] || k[1] == k[2] || k[0] == k[2] {
+                    continue; // degenerate: two vertices snapped together
+                }
+                for (a, b) in [(k[0], k[1]), (k[1], k[2]), (k[2], k[0])] {
+                    *edges.entry(if a < b { (a, b) } else { (b, a) }).or_default() += 1;
+                }
+            }
+            let (lx, lz) = (cells.x as f32 * cell, cells.y as f32 * cell);
+            let on_border = |(x, z): (u32, u32)| {
+                let (x, z) = (f32::from_bits(x), f32::from_bits(z));
+                x == 0.0 || z == 0.0 || x == lx || z == lz
+            };
+            for ((a, b), n) in &edges {
+                if on_border(*a) && on_border(*b) && (f32::from_bits(a.0) == f32::from_bits(b.0) || f32::from_bits(a.1) == f32::from_bits(b.1)) {
+                    assert_eq!(*n, 1, "seed {seed}: a field-edge segment used {n} times");
+                } else {
+                    assert_eq!(*n, 2, "seed {seed}: edge ({}, {}) – ({}, {}) used {n} times: a crack", f32::from_bits(a.0), f32::from_bits(a.1), f32::from_bits(b.0), f32::from_bits(b.1));
+                }
+            }
+        }
+    }
 }
