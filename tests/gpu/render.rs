@@ -65,7 +65,13 @@ fn still_frame(p: &SandParams, bed: &SandBed, look: SandRenderSettings, sun: (Di
 }
 
 /// [`still_frame`] with `edits` sent before the two steps of the frame.
-fn still_frame_edited(p: &SandParams, bed: &SandBed, mut look: SandRenderSettings, sun: (DirectionalLight, Transform), size: UVec2, camera: impl Bundle, edits: &[bevy_aeolian::edits::SandEdit]) -> Image {
+fn still_frame_edited(p: &SandParams, bed: &SandBed, look: SandRenderSettings, sun: (DirectionalLight, Transform), size: UVec2, camera: impl Bundle, edits: &[bevy_aeolian::edits::SandEdit]) -> Image {
+    still_frame_with_mesh(p, bed, look, sun, size, camera, edits).0
+}
+
+/// [`still_frame_edited`], with the terrain mesh the frame was drawn with (segments of its
+/// finest part as over the whole field, quads).
+fn still_frame_with_mesh(p: &SandParams, bed: &SandBed, mut look: SandRenderSettings, sun: (DirectionalLight, Transform), size: UVec2, camera: impl Bundle, edits: &[bevy_aeolian::edits::SandEdit]) -> (Image, UVec2, u32) {
     let mut app = render_app(1);
     look.particles = false;
     look.terrain_look.albedo_variation = 0.0;
@@ -81,7 +87,9 @@ fn still_frame_edited(p: &SandParams, bed: &SandBed, mut look: SandRenderSetting
         app.world_mut().write_message(e);
     }
     headless::run_steps(&mut app, 2, |_| {}).unwrap();
-    headless::capture(&mut app, &target).unwrap()
+    let img = headless::capture(&mut app, &target).unwrap();
+    let t = app.world_mut().query::<&SandTerrain>().iter(app.world()).next().expect("a terrain").clone();
+    (img, t.segments, t.quads)
 }
 
 /// Issue 15 item 6: the material follows the simulation. A flat still field in which sand is
@@ -812,26 +820,6 @@ pub fn saltation_haze_follows_the_grains_in_flight() {
     assert!((0.05..=0.5).contains(&drop), "the haze changes the bed's local contrast by {:.1} %: {c_off:.4} → {c_on:.4}", 100.0 * drop);
 }
 
-/// One frame like [`still_frame`], with the terrain mesh it was drawn with (segments of its
-/// finest part as over the whole field, surface quads).
-fn still_frame_mesh(p: &SandParams, bed: &SandBed, mut look: SandRenderSettings, sun: (DirectionalLight, Transform), size: UVec2, camera: impl Bundle) -> (Image, UVec2, u32) {
-    let mut app = render_app(1);
-    look.particles = false;
-    look.terrain_look.albedo_variation = 0.0;
-    app.insert_resource(look);
-    app.insert_resource(ClearColor(LOOK_CLEAR));
-    let status = headless::start(&mut app, SandField { params: p.clone(), initial_bed: bed.clone() });
-    assert!(matches!(status, SandStatus::Running { .. }), "{status:?}");
-    wait_for_terrain(&mut app);
-    app.world_mut().spawn(sun);
-    let target = headless::image_target(&mut app, size);
-    app.world_mut().spawn((Camera3d::default(), headless::image_render_target(&target), camera));
-    headless::run_steps(&mut app, 2, |_| {}).unwrap();
-    let img = headless::capture(&mut app, &target).unwrap();
-    let t = app.world_mut().query::<&SandTerrain>().iter(app.world()).next().expect("a terrain").clone();
-    (img, t.segments, t.quads)
-}
-
 /// The terrain mesh's level of detail (`render::lod`: chunks of their own levels, edges
 /// snapped to the coarser neighbour's vertices) draws fewer triangles only where that cannot be seen: its contract is a
 /// height error of at most 1 px, so the frame it draws must differ from the finest mesh's by
@@ -860,7 +848,7 @@ pub fn terrain_level_of_detail_keeps_the_picture() {
         // `lift_px` pixels at the point looked at (45° vertical field of view, 160 px).
         let px = eye.distance(at) * 2.0 * (std::f32::consts::FRAC_PI_8).tan() / size.y as f32;
         let cam = Transform::from_translation(eye + Vec3::Y * lift_px * px).looking_at(at + Vec3::Y * lift_px * px, Vec3::Y);
-        still_frame_mesh(p, bed, look, render::sun(20.0, 30.0, 15_000.0), size, cam)
+        still_frame_with_mesh(p, bed, look, render::sun(20.0, 30.0, 15_000.0), size, cam, &[])
     };
     // (mean |Δ lum| / mean lum, fraction of pixels off by more than 3 % of the mean).
     let compare = |a: &Image, b: &Image| -> (f64, f64) {
