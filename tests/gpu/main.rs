@@ -547,7 +547,7 @@ fn clock_follows_time_at_any_frame_rate() {
 }
 
 fn main() {
-    let tests: [(&str, fn()); 37] = [
+    let tests: [(&str, fn()); 38] = [
         ("plants_round_trip_through_a_dynamic_world", editor::plants_round_trip_through_a_dynamic_world),
         ("scatter_and_pick_on_a_moved_field", editor::scatter_and_pick_on_a_moved_field),
         ("embedded_scene_assets_start_fields", fields::embedded_scene_assets_start_fields),
@@ -572,6 +572,7 @@ fn main() {
         ("fresh_deposits_read_lighter_than_eroding_sand", render::fresh_deposits_read_lighter_than_eroding_sand),
         ("saltation_haze_follows_the_grains_in_flight", render::saltation_haze_follows_the_grains_in_flight),
         ("terrain_level_of_detail_keeps_the_picture", render::terrain_level_of_detail_keeps_the_picture),
+        ("terrain_level_of_detail_follows_edits", render::terrain_level_of_detail_follows_edits),
         ("random_valid_scenes_conserve_on_gpu", random_valid_scenes_conserve_on_gpu),
         ("literature_splash_and_feedback_match_cpu", literature_splash_and_feedback_match_cpu),
         ("rng_and_entrainment_match_cpu_exactly", rng_and_entrainment_match_cpu_exactly),

@@ -880,3 +880,50 @@ pub fn terrain_level_of_detail_keeps_the_picture() {
         }
     }
 }
+
+/// The level of detail follows the bed when it is edited: a settled ripple bed is drawn with
+/// few quads; sand added in a 4 cm hill makes the errors unknown, so the next frames draw the
+/// finest mesh; fresh copies of the bed are asked for at once, and within 30 frames the
+/// terrain is coarse again except around the hill, whose chunk is finer than before.
+pub fn terrain_level_of_detail_follows_edits() {
+    use bevy_aeolian::edits::{SandEdit, SandEditKind};
+    use bevy_aeolian::render::lod::SandTerrainLod;
+    let (p, bed) = still_field(128, 128, 0.005, 0.02, |i, _| 0.001 * (i as f64 * 0.005 * std::f64::consts::TAU / 0.06).sin());
+    let mut app = render_app(1);
+    app.insert_resource(SandRenderSettings { particles: false, ..Default::default() });
+    let status = headless::start(&mut app, SandField { params: p.clone(), initial_bed: bed });
+    assert!(matches!(status, SandStatus::Running { .. }), "{status:?}");
+    wait_for_terrain(&mut app);
+    let target = headless::image_target(&mut app, UVec2::new(240, 160));
+    app.world_mut().spawn((Camera3d::default(), headless::image_render_target(&target), Transform::from_xyz(0.32, 0.29, 0.93).looking_at(Vec3::new(0.32, 0.0, 0.29), Vec3::Y)));
+    let mesh = |app: &mut App| -> (u32, Vec<UVec2>) {
+        let (t, lod) = app.world_mut().query::<(&SandTerrain, &SandTerrainLod)>().iter(app.world()).next().map(|(t, l)| (t.clone(), l.clone())).expect("a terrain");
+        (t.quads, lod.levels())
+    };
+    let settled = headless::frames_until(&mut app, 40, |a| a.world().iter_entities().any(|e| e.get::<SandTerrain>().is_some_and(|t| t.quads > 0 && t.quads * 16 <= 128 * 128)));
+    let (before, levels_before) = mesh(&mut app);
+    assert!(settled, "the ripple bed never took a coarse mesh: {before} quads");
+    // The hill's chunk: cells 64..96 (x) × 32..64 (z) of the 4 × 4 chunks.
+    let hill = (0.4f32, 0.24f32);
+    let chunk = (hill.1 / 0.005) as usize / 32 * 4 + (hill.0 / 0.005) as usize / 32;
+    app.world_mut().write_message(SandEdit { field: None, kind: SandEditKind::Add { center: Vec3::new(hill.0, 0.0, hill.1), radius_m: 0.04, depth_m: 0.02 } });
+    headless::frame(&mut app);
+    headless::frame(&mut app);
+    let (during, _) = mesh(&mut app);
+    let mut frames = 0;
+    let back = loop {
+        headless::frame(&mut app);
+        frames += 1;
+        let (q, levels) = mesh(&mut app);
+        if q * 4 <= 128 * 128 && levels[chunk].x > levels_before[chunk].x {
+            break Some((q, levels));
+        }
+        if frames >= 30 {
+            break None;
+        }
+    };
+    println!("    quads: settled {before}, after the edit {during}, {frames} frames later {:?}", back.as_ref().map(|b| b.0));
+    assert_eq!(during, 128 * 128, "right after an edit the errors are unknown: the finest mesh");
+    let (_, levels) = back.unwrap_or_else(|| panic!("no coarse mesh again within 30 frames after the edit: {:?}", mesh(&mut app)));
+    println!("    the hill's chunk: {} → {} segments", levels_before[chunk].x, levels[chunk].x);
+}

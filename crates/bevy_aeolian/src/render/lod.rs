@@ -20,12 +20,12 @@
 //!
 //! The errors are measured on [`SandSurface`] (the CPU copy of the bed, read back every
 //! `surface_readback_frames`) whenever it changes; sculpting makes them unknown (the copy is
-//! behind the edit), and the finest mesh is drawn until a copy taken after the last edit
-//! arrives.
+//! behind the edit), and the finest mesh is drawn until two copies taken after the last edit
+//! have arrived (asked for at once, not at the next periodic readback).
 
 use super::{terrain_segments, SandRenderSettings, SandSurface, SandTerrain};
 use crate::edits::{SandEdit, SandEditQueue};
-use crate::plugin::{SandSculpt, SandStats, SandTextures};
+use crate::plugin::{SandReadbackRequest, SandSculpt, SandStats, SandTextures};
 use bevy::prelude::*;
 
 /// Most chunks per side, and the fewest cells a chunk spans per side.
@@ -204,7 +204,7 @@ pub fn choose_level(errors: &[(UVec2, f32)], metres_to_px: f32, tolerance_px: f3
 #[allow(clippy::type_complexity)]
 pub(crate) fn update_terrain_lod(
     settings: Res<SandRenderSettings>,
-    fields: Query<(&SandTextures, Ref<SandSurface>, &SandSculpt, &SandEditQueue, &SandStats)>,
+    mut fields: Query<(&SandTextures, Ref<SandSurface>, &SandSculpt, &SandEditQueue, &SandStats, &mut SandReadbackRequest)>,
     mut terrain: Query<(&SandTerrain, &mut SandTerrainLod, &GlobalTransform)>,
     cameras: Query<(&Camera, &GlobalTransform)>,
     mut edits: MessageReader<SandEdit>,
@@ -216,7 +216,7 @@ pub(crate) fn update_terrain_lod(
         .filter_map(|(c, g)| Some((c.clip_from_view(), c.physical_viewport_size()?.y as f32, g.translation())))
         .collect();
     for (t, mut lod, at) in &mut terrain {
-        let Ok((textures, surface, sculpt, queue, stats)) = fields.get(t.field) else { continue };
+        let Ok((textures, surface, sculpt, queue, stats, mut request)) = fields.get_mut(t.field) else { continue };
         let finest = terrain_segments(textures, &settings);
         let cells = UVec2::new(textures.width, textures.height);
         if lod.finest != finest || lod.chunks.is_empty() {
@@ -237,6 +237,11 @@ pub(crate) fn update_terrain_lod(
             lod.stale_copies = 2;
         } else if surface.is_changed() && lod.stale_copies > 0 {
             lod.stale_copies -= 1;
+        }
+        if lod.stale_copies > 0 && !request.heights {
+            // Fresh copies now rather than at the next periodic readback (30 frames: seconds
+            // of the finest mesh on a CPU rasteriser after every stroke).
+            request.heights = true;
         } else if ours && lod.stale_copies == 0 && (surface.is_changed() || lod.chunks.iter().any(|c| c.errors.is_empty())) {
             for c in lod.chunks.iter_mut() {
                 let (origin, size) = c.rect_m(cell);
