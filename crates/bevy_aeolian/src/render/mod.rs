@@ -41,9 +41,9 @@ pub struct SandRenderSettings {
     /// Most mesh segments per side (one per cell up to this; past it the mesh is coarser than
     /// the grid and the shader interpolates).
     pub max_mesh_segments: u32,
-    /// The terrain mesh is the coarsest of `max_mesh_segments` halved per side whose height
-    /// error seen from the nearest active camera is at most this many pixels ([`lod`]); 0:
-    /// always the finest.
+    /// Each chunk of the terrain mesh is drawn at the coarsest of its share of
+    /// `max_mesh_segments`, halved per side, whose height error seen from the nearest active
+    /// camera is at most this many pixels ([`lod`]); 0: always the finest.
     pub max_screen_error_px: f32,
     /// Multiplies heights for drawing (1 = true scale).
     pub vertical_scale: f32,
