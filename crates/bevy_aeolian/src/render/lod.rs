@@ -58,8 +58,8 @@ impl TerrainChunk {
 
 /// The chunks of a terrain of `cells` whose finest mesh has `finest` segments per side: up to
 /// [`MAX_CHUNKS`] per side of at least [`MIN_CHUNK_CELLS`] cells, each with its share of the
-/// finest segments (rounded up), row-major.
-pub fn chunk_layout(cells: UVec2, finest: UVec2) -> Vec<TerrainChunk> {
+/// finest segments (rounded up); the chunks per side and the chunks, row-major.
+pub fn chunk_layout(cells: UVec2, finest: UVec2) -> (UVec2, Vec<TerrainChunk>) {
     let count = |n: u32| (n / MIN_CHUNK_CELLS).clamp(1, MAX_CHUNKS);
     let (cx, cz) = (count(cells.x), count(cells.y));
     let mut out = Vec::with_capacity((cx * cz) as usize);
@@ -72,7 +72,7 @@ pub fn chunk_layout(cells: UVec2, finest: UVec2) -> Vec<TerrainChunk> {
             out.push(TerrainChunk { cells: UVec4::new(x0, z0, x1, z1), finest, errors: Vec::new(), level: finest, chosen: false });
         }
     }
-    out
+    (UVec2::new(cx, cz), out)
 }
 
 /// The level of detail of a terrain's mesh (on the terrain entity): its chunks, their errors
@@ -182,6 +182,9 @@ pub fn pixels_per_metre(clip_from_view: Mat4, viewport_height_px: f32, camera_at
 /// first.
 pub fn choose_level(errors: &[(UVec2, f32)], metres_to_px: f32, tolerance_px: f32, current: Option<UVec2>) -> UVec2 {
     let Some(&(finest, _)) = errors.first() else { return current.unwrap_or(UVec2::ONE) };
+    if !metres_to_px.is_finite() {
+        return finest; // a camera inside the bounds: every error is too large
+    }
     let current = current.unwrap_or(UVec2::ZERO);
     let current_px = errors.iter().find(|(s, _)| *s == current).map(|(_, e)| e * metres_to_px);
     let mut chosen = finest;
@@ -221,8 +224,7 @@ pub(crate) fn update_terrain_lod(
         let cells = UVec2::new(textures.width, textures.height);
         if lod.finest != finest || lod.chunks.is_empty() {
             lod.finest = finest;
-            lod.chunks = chunk_layout(cells, finest);
-            lod.grid = UVec2::new(lod.chunks.iter().filter(|c| c.cells.y == 0).count() as u32, lod.chunks.iter().filter(|c| c.cells.x == 0).count() as u32);
+            (lod.grid, lod.chunks) = chunk_layout(cells, finest);
         }
         // Edit counters only grow within a run (they restart at zero with the field).
         let counters = (stats.stats.sculpt_added, stats.stats.sculpt_removed, stats.stats.edit_moved);
@@ -238,11 +240,13 @@ pub(crate) fn update_terrain_lod(
         } else if surface.is_changed() && lod.stale_copies > 0 {
             lod.stale_copies -= 1;
         }
-        if lod.stale_copies > 0 && !request.heights {
+        if lod.stale_copies > 0 {
             // Fresh copies now rather than at the next periodic readback (30 frames: seconds
             // of the finest mesh on a CPU rasteriser after every stroke).
-            request.heights = true;
-        } else if ours && lod.stale_copies == 0 && (surface.is_changed() || lod.chunks.iter().any(|c| c.errors.is_empty())) {
+            if !request.heights {
+                request.heights = true;
+            }
+        } else if ours && (surface.is_changed() || lod.chunks.iter().any(|c| c.errors.is_empty())) {
             for c in lod.chunks.iter_mut() {
                 let (origin, size) = c.rect_m(cell);
                 c.errors = level_errors(&surface, origin, size, c.finest);
@@ -317,7 +321,8 @@ mod tests {
     #[test]
     fn chunks_tile_the_terrain_and_measure_their_own_relief() {
         for (cells, finest) in [(UVec2::new(256, 256), UVec2::splat(64)), (UVec2::new(96, 40), UVec2::new(64, 40)), (UVec2::new(20, 300), UVec2::new(20, 300))] {
-            let chunks = chunk_layout(cells, finest);
+            let (grid, chunks) = chunk_layout(cells, finest);
+            assert_eq!(grid.x * grid.y, chunks.len() as u32);
             let area: u32 = chunks.iter().map(|c| (c.cells.z - c.cells.x) * (c.cells.w - c.cells.y)).sum();
             assert_eq!(area, cells.x * cells.y, "{cells}: chunks must tile the cells");
             assert!(chunks.len() as u32 <= MAX_CHUNKS * MAX_CHUNKS);
@@ -328,7 +333,7 @@ mod tests {
             }
         }
         let hill = surface(128, 128, 0.01, |x, z| if x < 0.3 && z < 0.3 { 0.05 * (x * 20.0).sin() * (z * 20.0).sin() } else { 0.1 });
-        let chunks = chunk_layout(UVec2::splat(128), UVec2::splat(128));
+        let (_, chunks) = chunk_layout(UVec2::splat(128), UVec2::splat(128));
         assert_eq!(chunks.len(), 16);
         for c in &chunks {
             let (o, sz) = c.rect_m(0.01);
@@ -356,6 +361,7 @@ mod tests {
         assert_eq!(choose_level(&errs, 1000.0, 0.5, at(32)), UVec2::splat(32));
         assert_eq!(choose_level(&errs, 100.0, 0.5, at(64)), UVec2::splat(16), "far: 0.16 px at 16, 0.64 at 8");
         assert_eq!(choose_level(&errs, 1.0e6, 0.5, at(8)), UVec2::splat(64), "too close for any level: the finest");
+        assert_eq!(choose_level(&errs, f32::INFINITY, 0.5, at(8)), UVec2::splat(64), "a camera inside the bounds: the finest");
     }
 
     /// Perspective: the focal scale over the distance to the nearest point of the box;

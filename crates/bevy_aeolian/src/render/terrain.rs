@@ -327,23 +327,34 @@ pub fn terrain_mesh_chunked(cell_size_m: f32, cells: UVec2, grid: UVec2, chunks:
                 uvs.push([x / size.x, z / size.y]);
             }
         }
-        for j in 0..nz {
-            for i in 0..nx {
-                let a = base + j * (nx + 1) + i;
-                let (b, cc, d) = (a + 1, a + nx + 1, a + nx + 2);
-                // Counter-clockwise seen from +y.
-                indices.extend_from_slice(&[a, cc, b, b, cc, d]);
-            }
-        }
+        push_grid_quads(&mut indices, base, nx, nz);
         quads += nx * nz;
     }
+    (flat_mesh(positions, uvs, indices, RenderAssetUsages::RENDER_WORLD), quads)
+}
+
+/// The two triangles of each quad of an `nx × nz` grid whose `(nx + 1) × (nz + 1)` vertices
+/// start at `base`, row-major, split along the (i + 1, j) – (i, j + 1) diagonal
+/// (`lod::mesh_height` interpolates the same way).
+fn push_grid_quads(indices: &mut Vec<u32>, base: u32, nx: u32, nz: u32) {
+    for j in 0..nz {
+        for i in 0..nx {
+            let a = base + j * (nx + 1) + i;
+            let (b, c, d) = (a + 1, a + nx + 1, a + nx + 2);
+            // Counter-clockwise seen from +y.
+            indices.extend_from_slice(&[a, c, b, b, c, d]);
+        }
+    }
+}
+
+/// A triangle list with up normals (the shader rebuilds them from the field).
+fn flat_mesh(positions: Vec<[f32; 3]>, uvs: Vec<[f32; 2]>, indices: Vec<u32>, usage: RenderAssetUsages) -> Mesh {
     let normals = vec![[0.0f32, 1.0, 0.0]; positions.len()];
-    let mesh = Mesh::new(PrimitiveTopology::TriangleList, RenderAssetUsages::RENDER_WORLD)
+    Mesh::new(PrimitiveTopology::TriangleList, usage)
         .with_inserted_attribute(Mesh::ATTRIBUTE_POSITION, positions)
         .with_inserted_attribute(Mesh::ATTRIBUTE_NORMAL, normals)
         .with_inserted_attribute(Mesh::ATTRIBUTE_UV_0, uvs)
-        .with_inserted_indices(Indices::U32(indices));
-    (mesh, quads)
+        .with_inserted_indices(Indices::U32(indices))
 }
 
 /// A flat grid in the xz plane covering `[0, size.x] × [0, size.y]` metres with
@@ -360,22 +371,10 @@ pub fn terrain_mesh(size: Vec2, segments: UVec2, keep_on_cpu: bool) -> Mesh {
             uvs.push([u, v]);
         }
     }
-    let normals = vec![[0.0f32, 1.0, 0.0]; positions.len()];
     let mut indices = Vec::with_capacity((nx * nz * 6) as usize);
-    for j in 0..nz {
-        for i in 0..nx {
-            let a = j * (nx + 1) + i;
-            let (b, c, d) = (a + 1, a + nx + 1, a + nx + 2);
-            // Counter-clockwise seen from +y.
-            indices.extend_from_slice(&[a, c, b, b, c, d]);
-        }
-    }
+    push_grid_quads(&mut indices, 0, nx, nz);
     let usage = if keep_on_cpu { RenderAssetUsages::default() } else { RenderAssetUsages::RENDER_WORLD };
-    Mesh::new(PrimitiveTopology::TriangleList, usage)
-        .with_inserted_attribute(Mesh::ATTRIBUTE_POSITION, positions)
-        .with_inserted_attribute(Mesh::ATTRIBUTE_NORMAL, normals)
-        .with_inserted_attribute(Mesh::ATTRIBUTE_UV_0, uvs)
-        .with_inserted_indices(Indices::U32(indices))
+    flat_mesh(positions, uvs, indices, usage)
 }
 
 #[cfg(test)]
