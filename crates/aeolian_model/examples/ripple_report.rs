@@ -33,13 +33,9 @@ fn main() -> Result<(), String> {
         }
     }
     let path = scene.ok_or("--scene PATH is required")?;
-    let mut text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
-    // --set advanced.FIELD=VALUE: appended to the scene's advanced block (RON), for knob sweeps.
-    for s in &sets {
-        let (field, value) = s.strip_prefix("advanced.").and_then(|f| f.split_once('=')).ok_or(format!("--set {s}: use advanced.FIELD=VALUE"))?;
-        let at = text.find("advanced: (").ok_or("--set needs an `advanced: (…)` block in the scene")? + "advanced: (".len();
-        text.insert_str(at, &format!("{field}: {value}, "));
-    }
+    let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    // --set advanced.FIELD=VALUE: knob sweeps.
+    let text = scene::with_advanced_overrides(&text, &sets)?;
     let base = path.parent().unwrap_or(Path::new("."));
     let mut sc = Scene::from_ron(&text, base).map_err(|e| e.to_string())?;
     if let Some(s) = seed {

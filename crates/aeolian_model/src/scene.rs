@@ -212,6 +212,32 @@ impl Scene {
     }
 }
 
+/// Scene text with `advanced.FIELD=VALUE` overrides applied (for knob sweeps in the report
+/// tools): a field the scene's `advanced: (…)` block already sets gets the new value, any
+/// other is added to the block.
+pub fn with_advanced_overrides(text: &str, sets: &[String]) -> Result<String, String> {
+    let mut text = text.to_string();
+    for s in sets {
+        let (field, value) = s.strip_prefix("advanced.").and_then(|f| f.split_once('=')).ok_or(format!("--set {s}: use advanced.FIELD=VALUE"))?;
+        let at = text.find("advanced: (").ok_or("--set needs an `advanced: (…)` block in the scene")? + "advanced: (".len();
+        let block_end = at + text[at..].find(')').unwrap_or(text.len() - at);
+        let key = format!("{field}:");
+        let existing = text[at..block_end].find(&key).map(|i| at + i + key.len()).filter(|&i| {
+            // a whole field name, not the tail of a longer one
+            let start = i - key.len();
+            start == at || !text.as_bytes()[start - 1].is_ascii_alphanumeric() && text.as_bytes()[start - 1] != b'_'
+        });
+        match existing {
+            Some(v) => {
+                let end = v + text[v..].find([',', ')']).unwrap_or(text.len() - v);
+                text.replace_range(v..end, &format!(" {value}"));
+            }
+            None => text.insert_str(at, &format!("{field}: {value}, ")),
+        }
+    }
+    Ok(text)
+}
+
 const BED_MAGIC: &[u8; 8] = b"AEOLBED1";
 
 /// Writes a bed exactly: magic `AEOLBED1`, width and height (u32 LE), then bedrock and sand
@@ -464,4 +490,19 @@ pub fn mean_flux(p: &SandParams, flux_pos_um: u64, flux_neg_um: u64, sim_seconds
     let disp_m = (flux_pos_um as f64 - flux_neg_um as f64) * 1e-6;
     let area = p.cell_count() as f64 * p.cell_size_m * p.cell_size_m;
     p.quantum_mass_kg() * disp_m / (area * sim_seconds)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn advanced_overrides_replace_a_set_field_and_add_a_new_one() {
+        let text = "(grid: (4, 4), advanced: (sand_quantum_m: 0.000008, max_sand_quantum_m: 1))";
+        let sets = ["advanced.sand_quantum_m=0.000002".to_string(), "advanced.ejecta_coefficient=0.03".to_string()];
+        let out = with_advanced_overrides(text, &sets).unwrap();
+        assert_eq!(out, "(grid: (4, 4), advanced: (ejecta_coefficient: 0.03, sand_quantum_m: 0.000002, max_sand_quantum_m: 1))");
+        assert!(with_advanced_overrides("(grid: (4, 4))", &sets).is_err());
+        assert!(with_advanced_overrides(text, &["sand_quantum_m=1".to_string()]).is_err());
+    }
 }

@@ -1,8 +1,10 @@
 //! Measurements on a height field: the 2-D ripple measures ([`ripples`]), the older
 //! row-averaged along-x spectrum (kept for the speed-vs-error report's λ column), rms relief,
 //! and the difference between two beds; the flux profile downwind of an open edge and its
-//! saturation length ([`flux_profile`]).
+//! saturation length ([`flux_profile`]); the bed's growth rate and phase speed per Fourier
+//! mode ([`dispersion`]).
 
+pub mod dispersion;
 pub mod fft;
 pub mod flux_profile;
 pub mod ripples;

@@ -43,3 +43,39 @@ fn ripples_form_across_the_wind_with_a_steep_lee_and_migrate_downwind() {
     eprintln!("mean over seeds 1–3: A {a:.3}, C {c:.3}");
     assert!(a >= 0.75 && c >= 0.6, "A {a}, C {c}");
 }
+
+/// The instability behind the ripples, measured directly (docs/validation.md, "Ripple growth
+/// rate"): small cosine modes on flat Demo 1 sand at u* = 0.3 m/s. Along the wind, modes of
+/// a few centimetres grow (impacts are denser on stoss faces and the splashed grains land
+/// downwind); across the wind nothing amplifies relief, so every mode decays; at the grid
+/// scale the downslope roll wins, so the bed does not grow cell-scale noise.
+#[test]
+fn flat_sand_is_unstable_along_the_wind_only_and_stable_at_the_grid_scale() {
+    use aeolian_model::analysis::dispersion;
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/scenes/demo1_ripples.ron");
+    let mut sc = Scene::load(&path).expect("demo 1");
+    (sc.grid, sc.friction_velocity_m_s, sc.terrain) = ((96, 96), 0.3, scene::Terrain::Flat { perturbation_m: 0.0 });
+    let p = sc.params();
+    let modes = dispersion::along_and_across(96);
+    let mut bed = sc.build_bed(path.parent().unwrap()).unwrap();
+    dispersion::seed_modes(&mut bed, &modes, 2e-4, p.advanced.sand_quantum_m);
+    let total = bed.total_sand();
+    let (r, sim) = dispersion::measure(&p, bed, &modes, 5.0, 60.0).unwrap();
+    assert_eq!(sim.total_sand(), total);
+    for m in &r {
+        eprintln!("{:?} λ {:.1} cm: σ {:+.4}/s, c {:+.3} cm/min", m.mode, m.wavelength_m * 100.0, m.growth_per_s, m.phase_speed_m_s * 6000.0);
+    }
+    let half = r.len() / 2;
+    let (along, across) = (&r[..half], &r[half..]);
+    // 6–12 cm along the wind: growing (the mean, as each mode also carries shot noise).
+    let growing: Vec<f64> = along.iter().filter(|m| (0.055..0.125).contains(&m.wavelength_m)).map(|m| m.growth_per_s).collect();
+    let mean = growing.iter().sum::<f64>() / growing.len() as f64;
+    assert!(growing.len() == 3 && mean > 5e-4, "along-wind 6–12 cm: {growing:?}");
+    assert!(across.iter().all(|m| m.growth_per_s < 0.0), "cross-wind modes decay: {across:?}");
+    // 8 cells (2 cm): decays both ways.
+    assert!(along.last().unwrap().growth_per_s < 0.0 && across.last().unwrap().growth_per_s < 0.0, "grid scale: {:?} {:?}", along.last(), across.last());
+    // Each mode decays or grows more slowly across the wind than along it.
+    for (a, c) in along.iter().zip(across) {
+        assert!(c.growth_per_s < a.growth_per_s, "{a:?} vs {c:?}");
+    }
+}
