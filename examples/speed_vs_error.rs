@@ -372,14 +372,20 @@ fn ripple_wind(md: &mut String, pr: &mut Progress, quick: bool) {
 
 /// Demo 1's grains and bed at u* = 0.3 m/s on a 32 cm periodic patch of `cell_m` cells, run
 /// for `bed_secs` of bed time with time-lapse `m` (so `bed_secs / m` simulated seconds) and
-/// the downslope roll `roll` (grain diameters); the 2-D ripple measures at the end.
-fn ripple_knob_run(cell_m: f64, m: u32, roll: f64, bed_secs: f64) -> (analysis::RippleMeasures, f64) {
+/// the downslope roll `roll` (grain diameters) and sand quantum `quantum_m` (the scene's 8 µm
+/// if None); the 2-D ripple measures at the end.
+fn ripple_knob_run(cell_m: f64, m: u32, roll: f64, quantum_m: Option<f64>, bed_secs: f64) -> (analysis::RippleMeasures, f64) {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/scenes/demo1_ripples.ron");
     let mut sc = Scene::load(&path).expect("demo 1 scene");
     let n = (0.32 / cell_m).round() as u32;
     (sc.grid, sc.cell_size_m, sc.friction_velocity_m_s) = ((n, n), cell_m, 0.3);
     sc.advanced.morphological_acceleration = m;
     sc.advanced.rest_roll_length_grains = roll;
+    if let Some(q) = quantum_m {
+        // The pool grows with the grains in flight (one per quantum).
+        sc.max_particles = (sc.max_particles as f64 * sc.advanced.sand_quantum_m / q).ceil() as u32;
+        sc.advanced.sand_quantum_m = q;
+    }
     let p = sc.params();
     let bed = sc.build_bed(path.parent().expect("scene dir")).expect("bed");
     let t = Instant::now();
@@ -389,11 +395,15 @@ fn ripple_knob_run(cell_m: f64, m: u32, roll: f64, bed_secs: f64) -> (analysis::
     (analysis::measure(&g, 0.0), t.elapsed().as_secs_f64())
 }
 
+/// Runs in section 9 (its progress ticks): the reference, four time-lapse factors, two
+/// rolls, two cell sizes, two quanta.
+const RIPPLE_KNOB_RUNS: usize = 11;
+
 fn ripple_knobs(md: &mut String, pr: &mut Progress, quick: bool) {
     let bed_secs = if quick { 100.0 } else { 400.0 };
-    writeln!(md, "## 9. Ripple knobs: time-lapse, downslope roll, cell size (issue 12)
+    writeln!(md, "## 9. Ripple knobs: time-lapse, downslope roll, cell size, sand quantum (issue 12)
 ").unwrap();
-    writeln!(md, "Demo 1's grains (d = 0.15 mm, 8 µm quanta) at u* = 0.3 m/s on a 32 cm periodic patch with 0.2 mm of noise, {bed_secs} s of *bed* time (time-lapse M runs {bed_secs}/M simulated seconds), CPU backend. Errors are against the reference row of each block (M = 1; then the default roll 10 d and 2.5 mm cells at M = 8); one seed, so part of every error is run-to-run noise.\n").unwrap();
+    writeln!(md, "Demo 1's grains (d = 0.15 mm, 8 µm quanta unless stated) at u* = 0.3 m/s on a 32 cm periodic patch with 0.2 mm of noise, {bed_secs} s of *bed* time (time-lapse M runs {bed_secs}/M simulated seconds), CPU backend. Errors are against the reference row of each block (M = 1 at 8 µm for the time-lapse and the quantum; the default roll 10 d and 2.5 mm cells at M = 8 for the roll and the cell size); one seed, so part of every error is run-to-run noise.\n").unwrap();
     writeln!(md, "| knob | value | λ (cm) | λ (cells) | A | C | defects/λ² | grid noise | ripple index | wall (s) | bed-s per wall-s | λ error | A error | index error |").unwrap();
     writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|").unwrap();
     let row = |md: &mut String, knob: &str, value: &str, cell: f64, r: &(analysis::RippleMeasures, f64), reference: &analysis::RippleMeasures| {
@@ -403,12 +413,12 @@ fn ripple_knobs(md: &mut String, pr: &mut Progress, quick: bool) {
             m.anisotropy, m.coherence, m.defects_per_lambda2, m.grid_noise_fraction, m.ripple_index, bed_secs / wall,
             err(m.wavelength_m, reference.wavelength_m), err(m.anisotropy, reference.anisotropy), err(m.ripple_index, reference.ripple_index)).unwrap();
     };
-    let reference = ripple_knob_run(0.0025, 1, 10.0, bed_secs);
+    let reference = ripple_knob_run(0.0025, 1, 10.0, None, bed_secs);
     pr.tick("ripple knobs: M = 1");
     row(md, "time-lapse M", "1", 0.0025, &reference, &reference.0);
     let mut m8 = reference;
     for m in [2u32, 4, 8, 16] {
-        let r = ripple_knob_run(0.0025, m, 10.0, bed_secs);
+        let r = ripple_knob_run(0.0025, m, 10.0, None, bed_secs);
         pr.tick(&format!("ripple knobs: M = {m}"));
         row(md, "time-lapse M", &m.to_string(), 0.0025, &r, &reference.0);
         if m == 8 {
@@ -416,19 +426,26 @@ fn ripple_knobs(md: &mut String, pr: &mut Progress, quick: bool) {
         }
     }
     for roll in [0.0, 40.0] {
-        let r = ripple_knob_run(0.0025, 8, roll, bed_secs);
+        let r = ripple_knob_run(0.0025, 8, roll, None, bed_secs);
         pr.tick(&format!("ripple knobs: roll {roll}"));
         row(md, "roll (d), M = 8", &format!("{roll}"), 0.0025, &r, &m8.0);
     }
     for cell in [0.005, 0.01] {
-        let r = ripple_knob_run(cell, 8, 10.0, bed_secs);
+        let r = ripple_knob_run(cell, 8, 10.0, None, bed_secs);
         pr.tick(&format!("ripple knobs: cell {cell}"));
         row(md, "cell (mm), M = 8", &format!("{}", cell * 1e3), cell, &r, &m8.0);
+    }
+    for q in [4e-6, 2e-6] {
+        let r = ripple_knob_run(0.0025, 1, 10.0, Some(q), bed_secs);
+        pr.tick(&format!("ripple knobs: quantum {q}"));
+        row(md, "quantum (µm), M = 1", &format!("{}", q * 1e6), 0.0025, &r, &reference.0);
     }
     writeln!(md, "\nTime-lapse multiplies the bed's shot noise: each event moves M quanta while the smoothing that balances it grows only as M, so the cell-scale rms grows as √M (test `time_lapse::the_bed_changes_m_times_faster_and_sand_stays_exact`). \
         In the early, noise-seeded stage that larger noise seeds the instability at a larger amplitude, so relief grows sooner: \
         the ripple index and λ of M > 1 are not those of the M = 1 bed at the same bed time, while the pattern's organisation (A, C) stays within a few per cent. \
-        The roll trades grid noise against relief; cells of 5 mm and 1 cm resolve λ by 7 and 3.5 cells, and at 1 cm the pattern loses its orientation (A 0.59).\n").unwrap();
+        The roll trades grid noise against relief; cells of 5 mm and 1 cm resolve λ by 7 and 3.5 cells, and at 1 cm the pattern loses its orientation (A 0.59). \
+        A smaller quantum makes each simulated grain a smaller parcel of real grains (2.5 mm cells: 8 µm ≈ 17 grains, 2 µm ≈ 4) and so less shot noise for the same physics (the growth rates are the same: docs/validation.md, \"Ripple growth rate and shot noise\"): \
+        at the same bed time the crests are straighter and the grid noise lower, at a cost that grows as 1/quantum.\n").unwrap();
 }
 
 fn backends(md: &mut String, pr: &mut Progress, quick: bool) -> Result<(), String> {
@@ -478,7 +495,7 @@ fn backends(md: &mut String, pr: &mut Progress, quick: bool) -> Result<(), Strin
 /// Reruns one CPU-only section and replaces it (from its `## N.` heading to the next `## `)
 /// in `OUT/speed-vs-error.md`, so a changed knob does not need the whole 30-minute report.
 fn splice_section(n: &str, out: &str, quick: bool) -> Result<(), String> {
-    let mut pr = Progress { done: 0, total: 9, t0: Instant::now() };
+    let mut pr = Progress { done: 0, total: RIPPLE_KNOB_RUNS, t0: Instant::now() };
     let mut section = String::new();
     match n {
         "2" => flux(&mut section, &mut pr, quick),
@@ -555,7 +572,7 @@ fn main() -> Result<(), String> {
         return splice_section(n, &out, quick);
     }
     headless::check_vulkan_available()?;
-    let mut pr = Progress { done: 0, total: 1 + 21 + 6 + 7 + 10 + 5 + 3 + 2 + 4 + 9, t0: Instant::now() };
+    let mut pr = Progress { done: 0, total: 1 + 21 + 6 + 7 + 10 + 5 + 3 + 2 + 4 + RIPPLE_KNOB_RUNS, t0: Instant::now() };
     let mut md = String::new();
     writeln!(md, "# Speed against error\n").unwrap();
     writeln!(md, "Generated by `cargo run --release --example speed_vs_error{}` on {} CPU threads{}. Every number below was measured by that run; \
