@@ -220,7 +220,12 @@ pub fn with_advanced_overrides(text: &str, sets: &[String]) -> Result<String, St
     for s in sets {
         let (field, value) = s.strip_prefix("advanced.").and_then(|f| f.split_once('=')).ok_or(format!("--set {s}: use advanced.FIELD=VALUE"))?;
         let at = text.find("advanced: (").ok_or("--set needs an `advanced: (…)` block in the scene")? + "advanced: (".len();
-        let block_end = at + text[at..].find(')').unwrap_or(text.len() - at);
+        // The block's closing parenthesis (fields like `materials: (…)` nest).
+        let mut depth = 0i32;
+        let block_end = at + text[at..].find(|c: char| {
+            depth += match c { '(' => 1, ')' => -1, _ => 0 };
+            depth < 0
+        }).unwrap_or(text.len() - at);
         let key = format!("{field}:");
         let existing = text[at..block_end].find(&key).map(|i| at + i + key.len()).filter(|&i| {
             // a whole field name, not the tail of a longer one
@@ -498,10 +503,10 @@ mod tests {
 
     #[test]
     fn advanced_overrides_replace_a_set_field_and_add_a_new_one() {
-        let text = "(grid: (4, 4), advanced: (sand_quantum_m: 0.000008, max_sand_quantum_m: 1))";
+        let text = "(grid: (4, 4), advanced: (materials: (a: 1), sand_quantum_m: 0.000008, max_sand_quantum_m: 1))";
         let sets = ["advanced.sand_quantum_m=0.000002".to_string(), "advanced.ejecta_coefficient=0.03".to_string()];
         let out = with_advanced_overrides(text, &sets).unwrap();
-        assert_eq!(out, "(grid: (4, 4), advanced: (ejecta_coefficient: 0.03, sand_quantum_m: 0.000002, max_sand_quantum_m: 1))");
+        assert_eq!(out, "(grid: (4, 4), advanced: (ejecta_coefficient: 0.03, materials: (a: 1), sand_quantum_m: 0.000002, max_sand_quantum_m: 1))");
         assert!(with_advanced_overrides("(grid: (4, 4))", &sets).is_err());
         assert!(with_advanced_overrides(text, &["sand_quantum_m=1".to_string()]).is_err());
     }
