@@ -7,7 +7,10 @@
 //! - saltation in steady state: particle-steps/s, ms per step, and GPU time per pass from
 //!   timestamp queries (where the adapter has them);
 //! - cost against the airborne count (three pool sizes) and an idle field (u* below threshold);
-//! - collapse: an over-steep random bed, u* = 0 → cell-updates/s.
+//! - collapse: an over-steep random bed, u* = 0 → cell-updates/s;
+//! - the wind bake (`wind_bake.wgsl`) of 10, 100, 1 000 tussocks and trunks on the scene's
+//!   grid at u* = 0.5 m/s: a full bake and a re-bake after one plant moved, wall time from
+//!   submission to the device going idle (uploads included), best of 5. `--bake` runs only it.
 //!
 //! Timings, not tests: nothing here passes or fails.
 
@@ -31,6 +34,10 @@ fn main() -> Result<(), String> {
     let mut app = headless::build_app(&HeadlessOptions { substeps_per_frame: 100, log: false, ..Default::default() })?;
     println!("adapter: {}", app.world().get_resource::<RenderAdapterInfo>().map(|a| a.0.name.clone()).unwrap_or_default());
     let anchor = bare_kernel_rate(&app, 24_576, if quick { 200 } else { 1000 });
+    if std::env::args().any(|a| a == "--bake") {
+        wind_bake_times(&app, &scene);
+        return Ok(());
+    }
     println!("anchor: bare drag-and-gravity kernel, 24 576 grains, one dispatch per step → {:.2} M particle-steps/s", anchor / 1e6);
 
     // Saltation in steady state on the benchmark scene.
@@ -62,8 +69,29 @@ fn main() -> Result<(), String> {
     // An idle field: u* below the fluid threshold, nothing flies.
     let mut q = p.clone();
     q.friction_velocity_m_s = 0.1;
-    let idle = saltation(&mut app, &q, &bed, 10, steps, false)?;
-    println!("idle (u* = 0.1 m/s < u*t): {:.3} ms per step = {:.2} % of the active field's", idle.ms_per_step, 100.0 * idle.ms_per_step / r.ms_per_step);
+    let idle = saltation(&mut app, &q, &bed, 10, steps, true)?;
+    println!("idle (u* = 0.1 m/s < u*t): {:.3} ms per step (wall) = {:.2} % of the active field's", idle.ms_per_step, 100.0 * idle.ms_per_step / r.ms_per_step);
+    // The field's own GPU work: each profiled frame's steps after the sampled ones run in one
+    // timed pass, as they do unprofiled (an idle field's batched end steps).
+    let batch = |s: &Saltation| s.times.as_ref().filter(|t| t.batch_steps > 0).map(|t| t.batch_seconds * 1e3 / t.batch_steps as f64);
+    if let (Some(a), Some(i)) = (batch(&r), batch(&idle)) {
+        println!("  GPU time of the field's steps (timestamps, unsplit): active {a:.4} ms, idle {i:.5} ms per step = {:.3} %", 100.0 * i / a);
+    }
+    // What a frame costs with no field at all: the app's own update, extraction and
+    // submission, which an idle field's wall time above includes.
+    if let Some(e) = headless::field_entity(&app) {
+        app.world_mut().despawn(e);
+    }
+    for _ in 0..5 {
+        headless::frame(&mut app);
+    }
+    let frames = 50;
+    let t = Instant::now();
+    for _ in 0..frames {
+        headless::frame(&mut app);
+    }
+    let empty_ms = t.elapsed().as_secs_f64() * 1e3 / frames as f64;
+    println!("  a frame without any field: {empty_ms:.2} ms; the idle field's frame of 100 steps: {:.2} ms", idle.ms_per_step * 100.0);
 
     // Collapse.
     let mut q = scene.params();
@@ -82,6 +110,7 @@ fn main() -> Result<(), String> {
     let s = t.elapsed().as_secs_f64();
     let iters = headless::stats(&app).stats.counters.collapse_iterations - it0;
     println!("collapse: {iters} iterations over {} cells in {s:.2} s → {:.1} M cell-updates/s", q.cell_count(), iters as f64 * q.cell_count() as f64 / s / 1e6);
+    wind_bake_times(&app, &scene);
     Ok(())
 }
 
@@ -155,6 +184,50 @@ fn bare(@builtin(global_invocation_id) gid: vec3<u32>) {
     parts[i] = q;
 }
 "#;
+
+/// The GPU wind bake's wall time: full bakes and one-plant re-bakes (bench_vegetation's plants).
+fn wind_bake_times(app: &App, scene: &Scene) {
+    use aeolian_model::vegetation::{PlantKind, PlantSpec};
+    use bevy_aeolian::wind_bake::{bake_blocking, GpuWindBaker};
+    let device = app.world().resource::<RenderDevice>();
+    let queue = app.world().resource::<RenderQueue>();
+    let mut p = scene.params();
+    p.friction_velocity_m_s = 0.5;
+    let (lx, ly) = (p.width as f64 * p.cell_size_m, p.height as f64 * p.cell_size_m);
+    println!("wind bake on {}×{} cells ({lx:.2} × {ly:.2} m), wall ms from submission to idle, best of 5:", p.width, p.height);
+    for n in [10usize, 100, 1000] {
+        let plants: Vec<PlantSpec> = (0..n)
+            .map(|i| {
+                let h = rng::hash4(11, i as u32, 0, 0);
+                PlantSpec {
+                    kind: if i % 4 == 0 { PlantKind::Trunk } else { PlantKind::Porous },
+                    position_m: ((h % 2560) as f64 * 1e-3 * lx / 2.56, ((h >> 12) % 2560) as f64 * 1e-3 * ly / 2.56),
+                    height_m: 0.1,
+                    breadth_m: 0.08,
+                    porosity: 0.5,
+                    drag_coefficient: None,
+                }
+            })
+            .collect();
+        let mut baker = GpuWindBaker::new(device, p.cell_count() as u32, None);
+        bake_blocking(&mut baker, device, queue, &p, &plants);
+        let (mut full_ms, mut move_ms) = (f64::MAX, f64::MAX);
+        let mut moved = plants.clone();
+        for rep in 0..5 {
+            let mut fresh = GpuWindBaker::new(device, p.cell_count() as u32, None);
+            let t = Instant::now();
+            let (_, stats) = bake_blocking(&mut fresh, device, queue, &p, &plants);
+            full_ms = full_ms.min(t.elapsed().as_secs_f64() * 1e3);
+            assert!(stats.full);
+            moved[n / 2].position_m.0 += 0.013 * (rep as f64 + 1.0);
+            let t = Instant::now();
+            let (_, stats) = bake_blocking(&mut baker, device, queue, &p, &moved);
+            move_ms = move_ms.min(t.elapsed().as_secs_f64() * 1e3);
+            assert!(n == 1 || !stats.full);
+        }
+        println!("  {n:5} plants: full bake {full_ms:.2} ms, one plant moved {move_ms:.2} ms");
+    }
+}
 
 fn bare_kernel_rate(app: &App, grains: u32, steps: u32) -> f64 {
     let device = app.world().resource::<RenderDevice>();

@@ -13,6 +13,7 @@ use std::time::Instant;
 mod editor;
 mod fields;
 mod render;
+mod wind_bake;
 
 struct GpuRun {
     sand_q: Vec<i32>,
@@ -547,7 +548,9 @@ fn clock_follows_time_at_any_frame_rate() {
 }
 
 fn main() {
-    let tests: [(&str, fn()); 38] = [
+    let tests: [(&str, fn()); 40] = [
+        ("wind_bake_matches_the_cpu_twin", wind_bake::wind_bake_matches_the_cpu_twin),
+        ("gpu_rebakes_equal_a_fresh_gpu_bake", wind_bake::gpu_rebakes_equal_a_fresh_gpu_bake),
         ("plants_round_trip_through_a_dynamic_world", editor::plants_round_trip_through_a_dynamic_world),
         ("scatter_and_pick_on_a_moved_field", editor::scatter_and_pick_on_a_moved_field),
         ("embedded_scene_assets_start_fields", fields::embedded_scene_assets_start_fields),

@@ -479,9 +479,9 @@ impl GpuSandEngine {
 
     /// Records `n` simulation steps. `saltation` false skips entrain/advance/deposit (the
     /// caller knows no cell can entrain and nothing is airborne). With an armed
-    /// [`PassProfiler`] the first steps of the frame are recorded one compute pass per pass
-    /// kind, each bracketed by timestamps; the rest (and every step without a profiler) go
-    /// into one compute pass.
+    /// [`PassProfiler`] the first steps of the frame (at most half) are recorded one compute
+    /// pass per pass kind, each bracketed by timestamps, and the rest in one timed pass; every
+    /// step without a profiler goes into one compute pass.
     pub fn record_steps(&mut self, encoder: &mut CommandEncoder, n: u32, saltation: bool) {
         if n == 0 {
             return;
@@ -491,14 +491,17 @@ impl GpuSandEngine {
         if let Some(p) = self.profiler.as_mut() {
             p.collect();
         }
-        if let Some(prof) = self.profiler.as_mut().filter(|p| p.can_record()) {
+        let armed = self.profiler.as_ref().is_some_and(|p| p.can_record());
+        if let Some(prof) = self.profiler.as_mut().filter(|_| armed) {
             prof.begin_frame();
-            while profiled < n && prof.room_for_step() {
+            // At most half the frame's steps (of two or more) are split and timed pass by
+            // pass; the rest run as usual in one timed pass.
+            while profiled < n.div_ceil(2) && prof.room_for_step() {
                 for kind in StepPass::ALL {
                     if !Self::pass_runs(&self.setup, self.steps_recorded, kind, saltation) {
                         continue;
                     }
-                    let writes = prof.next_pair(kind);
+                    let writes = prof.next_pair(Some(kind));
                     let mut pass = encoder.begin_compute_pass(&ComputePassDescriptor { label: Some(kind.name()), timestamp_writes: Some(writes) });
                     pass.set_bind_group(0, &self.main_group, &[]);
                     Self::dispatch_pass(&self.pipelines, &self.setup, &self.args_group, [&self.collapse_args, &self.list_args], &mut pass, kind);
@@ -506,36 +509,40 @@ impl GpuSandEngine {
                 self.steps_recorded += 1;
                 profiled += 1;
             }
-            prof.end_frame(encoder, profiled);
         }
-        if profiled == n {
-            return;
+        if profiled < n {
+            // The rest of the frame's steps in one pass; when profiling, timed as a whole (the
+            // steps as they run unprofiled: an idle field's batched `end_idle_steps` included).
+            let writes = self.profiler.as_mut().filter(|_| armed).map(|p| p.next_pair(None));
+            let mut pass = encoder.begin_compute_pass(&ComputePassDescriptor { label: Some("aeolian steps"), timestamp_writes: writes });
+            pass.set_bind_group(0, &self.main_group, &[]);
+            let mut left = n - profiled;
+            while left > 0 {
+                if !saltation {
+                    // Idle: the steps up to the next collapse step only end themselves, so one
+                    // `end_idle_steps` dispatch ends them all (the same sequence of end-step bodies).
+                    let interval = self.setup.params.advanced.collapse_interval_steps as u64;
+                    let to_collapse = interval - self.steps_recorded % interval;
+                    let run = (to_collapse - 1).min(left as u64).min(65_535) as u32; // workgroup-count limit
+                    if run > 1 {
+                        pass.set_pipeline(&self.pipelines.end_idle_steps);
+                        pass.dispatch_workgroups(run, 1, 1);
+                        self.steps_recorded += run as u64;
+                        left -= run;
+                        continue;
+                    }
+                }
+                for kind in StepPass::ALL {
+                    if Self::pass_runs(&self.setup, self.steps_recorded, kind, saltation) {
+                        Self::dispatch_pass(&self.pipelines, &self.setup, &self.args_group, [&self.collapse_args, &self.list_args], &mut pass, kind);
+                    }
+                }
+                self.steps_recorded += 1;
+                left -= 1;
+            }
         }
-        let mut pass = encoder.begin_compute_pass(&ComputePassDescriptor { label: Some("aeolian steps"), timestamp_writes: None });
-        pass.set_bind_group(0, &self.main_group, &[]);
-        let mut left = n - profiled;
-        while left > 0 {
-            if !saltation {
-                // Idle: the steps up to the next collapse step only end themselves, so one
-                // `end_idle_steps` dispatch ends them all (the same sequence of end-step bodies).
-                let interval = self.setup.params.advanced.collapse_interval_steps as u64;
-                let to_collapse = interval - self.steps_recorded % interval;
-                let run = (to_collapse - 1).min(left as u64).min(65_535) as u32; // workgroup-count limit
-                if run > 1 {
-                    pass.set_pipeline(&self.pipelines.end_idle_steps);
-                    pass.dispatch_workgroups(run, 1, 1);
-                    self.steps_recorded += run as u64;
-                    left -= run;
-                    continue;
-                }
-            }
-            for kind in StepPass::ALL {
-                if Self::pass_runs(&self.setup, self.steps_recorded, kind, saltation) {
-                    Self::dispatch_pass(&self.pipelines, &self.setup, &self.args_group, [&self.collapse_args, &self.list_args], &mut pass, kind);
-                }
-            }
-            self.steps_recorded += 1;
-            left -= 1;
+        if let Some(prof) = self.profiler.as_mut().filter(|_| armed) {
+            prof.end_frame(encoder, profiled, n - profiled);
         }
     }
 
@@ -953,6 +960,11 @@ pub struct PassTimes {
     pub count: [u64; 5],
     /// Steps recorded with timestamps.
     pub steps: u64,
+    /// GPU seconds of the rest of the profiled frames' steps, each frame's in one timed pass
+    /// as they run without a profiler (an idle field's batched end steps included).
+    pub batch_seconds: f64,
+    /// Steps in [`Self::batch_seconds`].
+    pub batch_steps: u64,
 }
 
 /// Timestamp queries around each pass of the first steps of a frame (adapter feature
@@ -964,17 +976,17 @@ pub struct PassProfiler {
     resolve: Buffer,
     staging: Staging,
     period_ns: f64,
-    /// Pass kind of each (begin, end) pair written this frame.
-    pairs: Vec<StepPass>,
-    /// Pairs waiting in the staging buffer, with their step count.
-    in_flight: Vec<StepPass>,
-    in_flight_steps: u64,
+    /// Pass kind of each (begin, end) pair written this frame (`None`: the batch of the rest).
+    pairs: Vec<Option<StepPass>>,
+    /// Pairs waiting in the staging buffer, with their step counts (profiled, batched).
+    in_flight: Vec<Option<StepPass>>,
+    in_flight_steps: (u64, u64),
     /// What was measured so far.
     pub totals: PassTimes,
 }
 
-/// Query pairs per frame: room for 64 steps of all five kinds.
-const PROFILE_PAIRS: u32 = 64 * 5;
+/// Query pairs per frame: room for 64 steps of all five kinds and the batch of the rest.
+const PROFILE_PAIRS: u32 = 64 * 5 + 1;
 
 impl PassProfiler {
     fn new(device: &RenderDevice, queue: &RenderQueue) -> Option<Self> {
@@ -984,7 +996,7 @@ impl PassProfiler {
         let query_set = device.wgpu_device().create_query_set(&wgpu::QuerySetDescriptor { label: Some("aeolian pass timestamps"), ty: wgpu::QueryType::Timestamp, count: 2 * PROFILE_PAIRS });
         let bytes = 2 * PROFILE_PAIRS as u64 * 8;
         let resolve = device.create_buffer(&BufferDescriptor { label: Some("aeolian timestamp resolve"), size: bytes, usage: BufferUsages::QUERY_RESOLVE | BufferUsages::COPY_SRC, mapped_at_creation: false });
-        Some(Self { query_set, resolve, staging: Staging::new(device, "aeolian timestamp staging", bytes), period_ns: queue.get_timestamp_period() as f64, pairs: Vec::new(), in_flight: Vec::new(), in_flight_steps: 0, totals: PassTimes::default() })
+        Some(Self { query_set, resolve, staging: Staging::new(device, "aeolian timestamp staging", bytes), period_ns: queue.get_timestamp_period() as f64, pairs: Vec::new(), in_flight: Vec::new(), in_flight_steps: (0, 0), totals: PassTimes::default() })
     }
 
     /// The previous frame's timestamps were read (or none are pending).
@@ -997,16 +1009,17 @@ impl PassProfiler {
     }
 
     fn room_for_step(&self) -> bool {
-        self.pairs.len() + StepPass::ALL.len() <= PROFILE_PAIRS as usize
+        // One pair stays free for the batch.
+        self.pairs.len() + StepPass::ALL.len() < PROFILE_PAIRS as usize
     }
 
-    fn next_pair(&mut self, kind: StepPass) -> ComputePassTimestampWrites<'_> {
+    fn next_pair(&mut self, kind: Option<StepPass>) -> ComputePassTimestampWrites<'_> {
         let i = self.pairs.len() as u32;
         self.pairs.push(kind);
         ComputePassTimestampWrites { query_set: &self.query_set, beginning_of_pass_write_index: Some(2 * i), end_of_pass_write_index: Some(2 * i + 1) }
     }
 
-    fn end_frame(&mut self, encoder: &mut CommandEncoder, steps: u32) {
+    fn end_frame(&mut self, encoder: &mut CommandEncoder, steps: u32, batched: u32) {
         if self.pairs.is_empty() {
             return;
         }
@@ -1015,7 +1028,7 @@ impl PassProfiler {
         encoder.copy_buffer_to_buffer(&self.resolve, 0, &self.staging.buffer, 0, self.staging.size);
         self.staging.state.store(COPIED, Ordering::Release);
         self.in_flight = std::mem::take(&mut self.pairs);
-        self.in_flight_steps = steps as u64;
+        self.in_flight_steps = (steps as u64, batched as u64);
     }
 
     /// Adds the timestamps of the last profiled frame to the totals, once they are mapped.
@@ -1023,13 +1036,19 @@ impl PassProfiler {
         let Some(bytes) = self.staging.take() else { return };
         let ts: &[u64] = bytemuck::cast_slice(&bytes);
         for (i, kind) in self.in_flight.iter().enumerate() {
-            let j = StepPass::ALL.iter().position(|k| k == kind).unwrap_or(0);
             let dt = ts[2 * i + 1].saturating_sub(ts[2 * i]) as f64 * self.period_ns * 1e-9;
-            self.totals.seconds[j] += dt;
-            self.totals.count[j] += 1;
+            match kind {
+                Some(kind) => {
+                    let j = StepPass::ALL.iter().position(|k| k == kind).unwrap_or(0);
+                    self.totals.seconds[j] += dt;
+                    self.totals.count[j] += 1;
+                }
+                None => self.totals.batch_seconds += dt,
+            }
         }
-        self.totals.steps += self.in_flight_steps;
+        self.totals.steps += self.in_flight_steps.0;
+        self.totals.batch_steps += self.in_flight_steps.1;
         self.in_flight.clear();
-        self.in_flight_steps = 0;
+        self.in_flight_steps = (0, 0);
     }
 }

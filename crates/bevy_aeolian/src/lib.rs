@@ -32,6 +32,7 @@ pub mod query;
 #[cfg(feature = "render")]
 pub mod render;
 pub mod scene_asset;
+pub mod wind_bake;
 
 pub use aeolian_model;
 

@@ -26,41 +26,41 @@ use rayon::prelude::*;
 /// 0.29), for nodes × plants work (2 300 × 1 000 for 1 000 tussocks of 10 cm on 2.56 m).
 const COVER_NODES_PER_RADIUS: f64 = 32.0;
 /// Fixed-point scale of the per-cell sums of −ln(wind factor).
-const LOG_UNITS: f64 = 4_294_967_296.0;
+pub(super) const LOG_UNITS: f64 = 4_294_967_296.0;
 /// Largest −ln term one plant adds to a cell: a porous canopy of porosity 0 stops the wind to
 /// e⁻⁴⁰ (a factor of 4 × 10⁻¹⁸, zero for every use of it).
-const MAX_LOG_TERM: f64 = 40.0;
+pub const MAX_LOG_TERM: f64 = 40.0;
 
 /// One live plant in field coordinates, with what its splat needs.
 #[derive(Clone, Copy, Debug)]
-struct Placed {
-    x: f64,
-    y: f64,
-    r: f64,
-    h: f64,
-    breadth: f64,
-    cd: f64,
-    trunk: bool,
+pub(super) struct Placed {
+    pub(super) x: f64,
+    pub(super) y: f64,
+    pub(super) r: f64,
+    pub(super) h: f64,
+    pub(super) breadth: f64,
+    pub(super) cd: f64,
+    pub(super) trunk: bool,
     /// −ln of the wind factor inside a porous canopy, −ln β^0.4.
-    canopy_log: f64,
+    pub(super) canopy_log: f64,
     /// Wake length (m).
-    length: f64,
+    pub(super) length: f64,
 }
 
 /// The geometry every part of the bake shares.
-struct Grid {
-    w: usize,
-    h: usize,
-    dx: f64,
-    lx: f64,
-    ly: f64,
-    wx: f64,
-    wy: f64,
-    open: bool,
+pub(super) struct Grid {
+    pub(super) w: usize,
+    pub(super) h: usize,
+    pub(super) dx: f64,
+    pub(super) lx: f64,
+    pub(super) ly: f64,
+    pub(super) wx: f64,
+    pub(super) wy: f64,
+    pub(super) open: bool,
 }
 
 impl Grid {
-    fn new(p: &SandParams) -> Self {
+    pub(super) fn new(p: &SandParams) -> Self {
         let (w, h, dx) = (p.width as usize, p.height as usize, p.cell_size_m);
         let dir = p.wind_direction_deg.to_radians();
         Self { w, h, dx, lx: w as f64 * dx, ly: h as f64 * dx, wx: dir.cos(), wy: dir.sin(), open: p.advanced.edges == Edges::Open }
@@ -71,7 +71,7 @@ impl Grid {
         if self.open { d } else { min_image(d, len) }
     }
 
-    fn place(&self, s: &PlantSpec) -> Placed {
+    pub(super) fn place(&self, s: &PlantSpec) -> Placed {
         let (x, y) = if self.open { s.position_m } else { (s.position_m.0.rem_euclid(self.lx), s.position_m.1.rem_euclid(self.ly)) };
         let length = if self.open { WAKE_LENGTH_HEIGHTS * s.height_m } else { (WAKE_LENGTH_HEIGHTS * s.height_m).min(0.5 * self.lx.max(self.ly)) };
         Placed {
@@ -87,22 +87,25 @@ impl Grid {
         }
     }
 
+    /// The unwrapped cell range [lo, hi) covering [a, b] on an axis of `n` cells: clipped to the
+    /// field when open, at most `n` cells (centred) when periodic, so each cell comes once.
+    pub(super) fn span(&self, a: f64, b: f64, n: usize) -> (i64, i64) {
+        let (lo, hi) = ((a / self.dx).floor() as i64, (b / self.dx).floor() as i64 + 1);
+        if self.open {
+            (lo.max(0), hi.min(n as i64))
+        } else if hi - lo > n as i64 {
+            let mid = (lo + hi) / 2;
+            (mid - n as i64 / 2, mid - n as i64 / 2 + n as i64)
+        } else {
+            (lo, hi)
+        }
+    }
+
     /// The cells (wrapped indices) within the axis-aligned box [x0, x1] × [y0, y1] around a
     /// plant, each once: on a periodic field at most one field width and height of them.
     fn cells_in(&self, x0: f64, x1: f64, y0: f64, y1: f64, mut visit: impl FnMut(usize, usize)) {
-        let span = |a: f64, b: f64, n: usize| -> (i64, i64) {
-            let (lo, hi) = ((a / self.dx).floor() as i64, (b / self.dx).floor() as i64 + 1);
-            if self.open {
-                (lo.max(0), hi.min(n as i64))
-            } else if hi - lo > n as i64 {
-                let mid = (lo + hi) / 2;
-                (mid - n as i64 / 2, mid - n as i64 / 2 + n as i64)
-            } else {
-                (lo, hi)
-            }
-        };
-        let (xa, xb) = span(x0, x1, self.w);
-        let (ya, yb) = span(y0, y1, self.h);
+        let (xa, xb) = self.span(x0, x1, self.w);
+        let (ya, yb) = self.span(y0, y1, self.h);
         for ry in ya..yb {
             let gy = ry.rem_euclid(self.h as i64) as usize;
             for rx in xa..xb {
@@ -118,10 +121,9 @@ impl Grid {
         (ddx * self.wx + ddy * self.wy, -ddx * self.wy + ddy * self.wx, (ddx * ddx + ddy * ddy).sqrt())
     }
 
-    /// Adds `sign` × this plant's −ln(factor) terms (wake and canopy) to `log_sum`. Trunk
-    /// cells add nothing here: their factor is set to 0 from the footprint pass.
-    fn splat(&self, pl: &Placed, sign: i64, log_sum: &mut [i64]) {
-        // The wake lies in along ∈ (0, length), |across| < b(length); the canopy in the disc r.
+    /// The wake's half-width at its end and the box [x0, x1, y0, y1] (m) holding the wake
+    /// (along ∈ (0, length), |across| < b(length)) and the canopy disc, padded by a cell.
+    pub(super) fn wake_box(&self, pl: &Placed) -> (f64, [f64; 4]) {
         let b_end = 10f64.sqrt() * WAKE_BETA * (pl.length * pl.cd * pl.breadth).sqrt();
         let (ex, ey) = (pl.length * self.wx, pl.length * self.wy);
         let (nx, ny) = (-self.wy * b_end, self.wx * b_end);
@@ -132,6 +134,18 @@ impl Grid {
         let x1 = xs.iter().copied().fold(f64::MIN, f64::max).max(pad) + pl.x;
         let y0 = ys.iter().copied().fold(f64::MAX, f64::min).min(-pad) + pl.y;
         let y1 = ys.iter().copied().fold(f64::MIN, f64::max).max(pad) + pl.y;
+        (b_end, [x0, x1, y0, y1])
+    }
+
+    /// Footprint reach of a plant: cells within it map to the plant for collisions.
+    pub(super) fn foot_reach(&self, pl: &Placed) -> f64 {
+        pl.r + 0.75 * self.dx
+    }
+
+    /// Adds `sign` × this plant's −ln(factor) terms (wake and canopy) to `log_sum`. Trunk
+    /// cells add nothing here: their factor is set to 0 from the footprint pass.
+    fn splat(&self, pl: &Placed, sign: i64, log_sum: &mut [i64]) {
+        let (b_end, [x0, x1, y0, y1]) = self.wake_box(pl);
         self.cells_in(x0, x1, y0, y1, |gx, gy| {
             let (along, across, dist) = self.offset(pl, gx, gy);
             let term = if dist <= pl.r {
@@ -155,24 +169,24 @@ impl Grid {
 }
 
 /// Fixed-point scale of the cover-node sums (Σ w b h in m², Σ w b h² in m³).
-const COVER_UNITS: f64 = 4_294_967_296.0;
+pub(super) const COVER_UNITS: f64 = 4_294_967_296.0;
 
 /// The frontal-area sums Σ w b h and Σ w b h² of the biweight window, exact at coarse nodes
 /// (spacing R/[`COVER_NODES_PER_RADIUS`], at least one cell) and bilinear between them. The
 /// sums are fixed point, one rounded term per plant and node, so a moved plant's terms are
 /// taken out and put back exactly, as the wake sums are.
 #[derive(Clone, Debug)]
-struct CoverNodes {
-    mx: usize,
-    my: usize,
-    sx: f64,
-    sy: f64,
-    window: f64,
-    sums: Vec<[i64; 2]>,
+pub(super) struct CoverNodes {
+    pub(super) mx: usize,
+    pub(super) my: usize,
+    pub(super) sx: f64,
+    pub(super) sy: f64,
+    pub(super) window: f64,
+    pub(super) sums: Vec<[i64; 2]>,
 }
 
 impl CoverNodes {
-    fn empty(g: &Grid, window: f64) -> Self {
+    pub(super) fn empty(g: &Grid, window: f64) -> Self {
         let spacing = (window / COVER_NODES_PER_RADIUS).max(g.dx);
         // Periodic: nodes wrap (n per axis, spacing L/n); open: n + 1 nodes from edge to edge.
         let count = |len: f64| ((len / spacing).round() as usize).max(1);
@@ -250,7 +264,7 @@ impl CoverNodes {
 
 /// The biweight window's radius and area for `live` plants (10 mean plant heights, at least
 /// a cell; the window has the area of that disc).
-fn cover_window(g: &Grid, live: &[PlantSpec]) -> (f64, f64) {
+pub(super) fn cover_window(g: &Grid, live: &[PlantSpec]) -> (f64, f64) {
     let mean_h = live.iter().map(|s| s.height_m).sum::<f64>() / live.len().max(1) as f64;
     let disc = (ROUGHNESS_WINDOW_HEIGHTS * mean_h).max(g.dx);
     (3f64.sqrt() * disc, std::f64::consts::PI * disc * disc)
@@ -346,7 +360,7 @@ fn finish(p: &SandParams, g: &Grid, live: &[PlantSpec], placed: &[Placed], log_s
     let mut flags = vec![0u32; n];
     let mut plant_of_cell = vec![-1i32; n];
     for (pi, pl) in placed.iter().enumerate() {
-        let reach = pl.r + 0.75 * g.dx;
+        let reach = g.foot_reach(pl);
         g.cells_in(pl.x - reach - g.dx, pl.x + reach + g.dx, pl.y - reach - g.dx, pl.y + reach + g.dx, |gx, gy| {
             let (_, _, dist) = g.offset(pl, gx, gy);
             let i = gy * g.w + gx;
@@ -382,8 +396,13 @@ fn finish(p: &SandParams, g: &Grid, live: &[PlantSpec], placed: &[Placed], log_s
             [factor as f32, z0 as f32, ratio as f32, f32::from_bits(flags[i])]
         })
         .collect();
-    let plants = live
-        .iter()
+    let plants = sim_plants(live, placed);
+    WindField { cells, plant_of_cell, plants }
+}
+
+/// The plants as the saltation kernels see them (collisions and trapping).
+pub(super) fn sim_plants(live: &[PlantSpec], placed: &[Placed]) -> Vec<GpuPlant> {
+    live.iter()
         .zip(placed)
         .map(|(s, pl)| GpuPlant {
             x: pl.x as f32,
@@ -394,8 +413,7 @@ fn finish(p: &SandParams, g: &Grid, live: &[PlantSpec], placed: &[Placed], log_s
             kind: if pl.trunk { 0 } else { 1 },
             _pad: [0; 2],
         })
-        .collect();
-    WindField { cells, plant_of_cell, plants }
+        .collect()
 }
 
 #[cfg(test)]

@@ -1,6 +1,7 @@
 //! Plants and the wind field they make (paper 2.2–2.3, corrected per REFERENCE items 5–7).
 //!
-//! The field is baked on the CPU whenever plants or wind change ([`bake`], [`WindBaker`]),
+//! The field is baked whenever plants or wind change ([`bake`], [`WindBaker`]; its GPU twin,
+//! `bevy_aeolian::wind_bake`, takes [`GpuBakeInputs`]),
 //! into per-cell values both backends read: a wind-speed factor (Schlichting far wakes with
 //! Okin's near-ground recovery, combined multiplicatively so the wind never reverses), the
 //! local roughness length (Lettau), the launch-rate ratio of the local flux law (with
@@ -10,8 +11,10 @@
 //! for its cost.
 
 mod bake;
+mod gpu_inputs;
 
-pub use bake::{BakeStats, WindBaker};
+pub use bake::{BakeStats, WindBaker, MAX_LOG_TERM};
+pub use gpu_inputs::{GpuBakeGrid, GpuBakeInputs, GpuBakePlant};
 
 use crate::params::{Edges, ParamError, SandParams};
 use crate::physics;

@@ -1,0 +1,191 @@
+//! What the GPU wind bake (`bevy_aeolian::wind_bake`, `wind_bake.wgsl`) is given: every live
+//! plant placed on the grid with the cell boxes of its wake and footprint, and the grid's
+//! constants. Boxes, window and cover nodes come from the code the CPU bake
+//! ([`super::WindBaker`], the twin) uses, so both visit the same cells and nodes; only the
+//! per-cell arithmetic is the shader's (f32).
+
+use super::bake::{cover_window, CoverNodes, Grid, Placed, MAX_LOG_TERM};
+use super::*;
+
+/// One plant as `wind_bake.wgsl` sees it (96 bytes, WGSL `Plant`).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct GpuBakePlant {
+    /// The cell holding the plant's centre, and the centre's place in it (cells, [0, 1)):
+    /// the shader forms offsets from integer cell differences, so f32 keeps sub-micrometre
+    /// precision on any field size and the disc and wake edges fall on the CPU's cells.
+    pub cell: [i32; 2],
+    pub frac: [f32; 2],
+    /// Centre (m from the field's corner), for the cover nodes.
+    pub pos_m: [f32; 2],
+    pub radius: f32,
+    pub height: f32,
+    pub breadth: f32,
+    pub cd: f32,
+    /// −ln of the wind factor inside a porous canopy (capped as on the CPU).
+    pub canopy_log: f32,
+    /// Wake length (m) and its half-width at the end (m).
+    pub length: f32,
+    pub b_end: f32,
+    /// 1 for a trunk.
+    pub trunk: u32,
+    /// Index among the live plants (the cell → plant map holds the lowest).
+    pub index: u32,
+    /// +1 adds the plant's terms, −1 takes them out (a moved plant's old place).
+    pub sign: i32,
+    /// Unwrapped cell boxes (x0, y0, nx, ny) of the wake with the canopy, and of the footprint.
+    pub wake_box: [i32; 4],
+    pub foot_box: [i32; 4],
+}
+
+/// The grid and flux constants of a bake (96 bytes, WGSL `Grid`). `entries` and `plants` are
+/// filled in per dispatch by the baker.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct GpuBakeGrid {
+    pub width: u32,
+    pub height: u32,
+    pub open: u32,
+    /// 0 Bagnold, 1 Kawamura, 2 Kok et al. (2012).
+    pub flux_law: u32,
+    pub node_mx: u32,
+    pub node_my: u32,
+    pub entries: u32,
+    pub plants: u32,
+    pub dx: f32,
+    pub wx: f32,
+    pub wy: f32,
+    /// Cover window radius (m) and area (m²).
+    pub window: f32,
+    pub node_sx: f32,
+    pub node_sy: f32,
+    pub window_area: f32,
+    pub z0_bare: f32,
+    pub u_star: f32,
+    /// Fluid threshold of the open field.
+    pub u_t: f32,
+    /// Whether the open field's flux is positive (else every launch ratio is 0).
+    pub q_ref_positive: u32,
+    pub _pad: [u32; 5],
+}
+
+/// Everything one GPU bake uploads.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GpuBakeInputs {
+    pub grid: GpuBakeGrid,
+    /// The live plants, in order, each with sign +1.
+    pub plants: Vec<GpuBakePlant>,
+    /// The plants as the saltation kernels see them ([`WindField::plants`]).
+    pub sim_plants: Vec<GpuPlant>,
+
+}
+
+impl GpuBakeInputs {
+    /// The inputs for `plants` (valid per [`PlantSpec::validate`]; inert ones are skipped, as
+    /// the CPU bake skips them) on the grid of `p`.
+    pub fn new(p: &SandParams, plants: &[PlantSpec]) -> Self {
+        let live: Vec<PlantSpec> = plants.iter().filter(|s| !s.is_inert()).cloned().collect();
+        let g = Grid::new(p);
+        let (window, window_area) = cover_window(&g, &live);
+        let nodes = CoverNodes::empty(&g, window);
+        let cells_box = |x0: f64, x1: f64, y0: f64, y1: f64| -> [i32; 4] {
+            let (xa, xb) = g.span(x0, x1, g.w);
+            let (ya, yb) = g.span(y0, y1, g.h);
+            [xa as i32, ya as i32, (xb - xa).max(0) as i32, (yb - ya).max(0) as i32]
+        };
+        let placed: Vec<Placed> = live.iter().map(|s| g.place(s)).collect();
+        let plants: Vec<GpuBakePlant> = placed
+            .iter()
+            .enumerate()
+            .map(|(i, pl)| {
+                let (b_end, [x0, x1, y0, y1]) = g.wake_box(pl);
+                let reach = g.foot_reach(pl) + g.dx;
+                let (cx, cy) = (pl.x / g.dx, pl.y / g.dx);
+                GpuBakePlant {
+                    cell: [cx.floor() as i32, cy.floor() as i32],
+                    frac: [(cx - cx.floor()) as f32, (cy - cy.floor()) as f32],
+                    pos_m: [pl.x as f32, pl.y as f32],
+                    radius: pl.r as f32,
+                    height: pl.h as f32,
+                    breadth: pl.breadth as f32,
+                    cd: pl.cd as f32,
+                    canopy_log: pl.canopy_log.min(MAX_LOG_TERM) as f32,
+                    length: pl.length as f32,
+                    b_end: b_end as f32,
+                    trunk: u32::from(pl.trunk),
+                    index: i as u32,
+                    sign: 1,
+                    wake_box: cells_box(x0, x1, y0, y1),
+                    foot_box: cells_box(pl.x - reach, pl.x + reach, pl.y - reach, pl.y + reach),
+                }
+            })
+            .collect();
+        let ut = p.threshold();
+        let m = &p.advanced.materials;
+        let q_ref = physics::saturated_flux(p.advanced.flux_law, p.friction_velocity_m_s, ut, p.grain_diameter_m, m);
+        let grid = GpuBakeGrid {
+            width: p.width,
+            height: p.height,
+            open: u32::from(g.open),
+            flux_law: match p.advanced.flux_law {
+                physics::FluxLaw::Bagnold => 0,
+                physics::FluxLaw::Kawamura => 1,
+                physics::FluxLaw::Kok2012 => 2,
+            },
+            node_mx: nodes.mx as u32,
+            node_my: nodes.my as u32,
+            entries: 0,
+            plants: plants.len() as u32,
+            dx: g.dx as f32,
+            wx: g.wx as f32,
+            wy: g.wy as f32,
+            window: window as f32,
+            node_sx: nodes.sx as f32,
+            node_sy: nodes.sy as f32,
+            window_area: window_area as f32,
+            z0_bare: p.z0() as f32,
+            u_star: p.friction_velocity_m_s as f32,
+            u_t: ut as f32,
+            q_ref_positive: u32::from(q_ref > 0.0),
+            _pad: [0; 5],
+        };
+        let sim_plants = bake::sim_plants(&live, &placed);
+        Self { grid, plants, sim_plants }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The boxes stay within one field width (periodic: each cell once) and inside the field
+    /// when it is open; the centre's cell and offset give back its position; inert plants are
+    /// left out.
+    #[test]
+    fn boxes_and_centres_follow_the_cpu_geometry() {
+        let plant = |x: f64, y: f64, h: f64| PlantSpec { kind: PlantKind::Porous, position_m: (x, y), height_m: h, breadth_m: 0.08, porosity: 0.5, drag_coefficient: None };
+        for open in [false, true] {
+            let mut p = SandParams { width: 64, height: 48, cell_size_m: 0.02, wind_direction_deg: 30.0, ..Default::default() };
+            if open {
+                p.advanced.edges = Edges::Open;
+            }
+            let inputs = GpuBakeInputs::new(&p, &[plant(0.31, 0.47, 0.1), plant(1.2, 0.1, 2.0), plant(0.5, 0.5, 0.0)]);
+            assert_eq!(inputs.plants.len(), 2, "the inert plant is skipped");
+            for q in &inputs.plants {
+                let x = (q.cell[0] as f64 + q.frac[0] as f64) * p.cell_size_m;
+                assert!((x - q.pos_m[0] as f64).abs() < 1e-6 && (0.0..1.0).contains(&q.frac[0]));
+                assert!(q.wake_box[2] as u32 <= p.width && q.wake_box[3] as u32 <= p.height);
+                if open {
+                    assert!(q.wake_box[0] >= 0 && q.wake_box[0] + q.wake_box[2] <= p.width as i32);
+                }
+            }
+            // The 2 m plant's wake (40 m downwind on an open field; on a periodic one capped at
+            // half the field, 0.64 m) is clipped at the field's downwind edges.
+            let b = inputs.plants[1].wake_box;
+            if open {
+                assert_eq!((b[0] + b[2]) as u32, p.width);
+                assert_eq!((b[1] + b[3]) as u32, p.height);
+            }
+        }
+    }
+}

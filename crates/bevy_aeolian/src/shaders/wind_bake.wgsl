@@ -1,0 +1,371 @@
+// The wind field of a set of plants, baked on the GPU. Dispatched by `wind_bake.rs`; the CPU
+// twin is `aeolian_model::vegetation::WindBaker` (same cells, same fixed-point sums, f64 there
+// and f32 here). Four passes:
+//   splat_wakes  each plant (entry) adds ± its −ln(wind factor) terms over its wake box to a
+//                per-cell 64-bit fixed-point sum (atomic lo/hi: the sum is exact and does not
+//                depend on the order, so a moved plant is taken out and put back exactly);
+//   cover_nodes  each cover node adds ± every entry's biweight frontal-area terms (Σ w b h,
+//                Σ w b h², 64-bit fixed point, one thread per node, no atomics);
+//   footprints   every live plant marks its trunk cells and claims the cells of its disc for
+//                the cell → plant map (lowest index wins, as on the CPU);
+//   finish       every cell's wind factor, z0 (Lettau, blended in), launch ratio (flux law at
+//                the local u* and the drag-partition threshold) and flags.
+
+struct Grid {
+    width: u32,
+    height: u32,
+    open: u32,
+    flux_law: u32,
+    node_mx: u32,
+    node_my: u32,
+    entries: u32,
+    plants: u32,
+    dx: f32,
+    wx: f32,
+    wy: f32,
+    window: f32,
+    node_sx: f32,
+    node_sy: f32,
+    window_area: f32,
+    z0_bare: f32,
+    u_star: f32,
+    u_t: f32,
+    q_ref_positive: u32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
+    _pad3: u32,
+    _pad4: u32,
+}
+
+struct Plant {
+    cell: vec2<i32>,
+    frac: vec2<f32>,
+    pos: vec2<f32>,
+    radius: f32,
+    height: f32,
+    breadth: f32,
+    cd: f32,
+    canopy_log: f32,
+    length: f32,
+    b_end: f32,
+    trunk: u32,
+    index: u32,
+    sign: i32,
+    wake_box: vec4<i32>,
+    foot_box: vec4<i32>,
+}
+
+@group(0) @binding(0) var<uniform> grid: Grid;
+// Plants to splat, signed (a full bake: all, +1; a re-bake: the changed ones' old −1, new +1).
+@group(0) @binding(1) var<storage, read> entries: array<Plant>;
+// All live plants, for the footprints.
+@group(0) @binding(2) var<storage, read> plants: array<Plant>;
+// The entries as the cover nodes need them: (x, y, b h, h) in m, m², m; b h < 0 for sign −1.
+@group(0) @binding(8) var<storage, read> entry_cover: array<vec4<f32>>;
+// Per cell: Σ −ln(factor) × 2³², lo and hi words.
+@group(0) @binding(3) var<storage, read_write> log_sum: array<atomic<u32>>;
+// Per node: (Σ w b h lo, hi, Σ w b h² lo, hi) × 2³².
+@group(0) @binding(4) var<storage, read_write> cover: array<vec4<u32>>;
+// Per cell: (0xFFFFFFFF − lowest plant index claiming it, or 0), flags.
+@group(0) @binding(5) var<storage, read_write> foot: array<atomic<u32>>;
+@group(0) @binding(6) var<storage, read_write> cells: array<vec4<f32>>;
+@group(0) @binding(7) var<storage, read_write> plant_of_cell: array<i32>;
+
+const WG: u32 = 64u;
+const UNITS: f32 = 4294967296.0;
+// aeolian_model::vegetation's constants; wind_bake.rs's test `shader_constants_match_the_model`
+// checks each against the model.
+const WAKE_BETA: f32 = 0.18;
+const WAKE_MAX_DEFICIT: f32 = 0.9;
+const LEE_RECOVERY_HEIGHTS: f32 = 4.8;
+const MAX_LOG_TERM: f32 = 40.0;
+const LETTAU_LAMBDA_MIN: f32 = 0.005;
+const LETTAU_LAMBDA_MAX: f32 = 0.1;
+const CELL_TRUNK: u32 = 1u;
+// Kok et al.'s impact threshold over the fluid one (physics::impact_threshold).
+const IMPACT_RATIO: f32 = 0.8;
+
+// v ≥ 0 in fixed point (× 2³², rounded) as (lo, hi).
+fn to_fixed(v: f32) -> vec2<u32> {
+    let t = round(v * UNITS);
+    let hi = floor(t / UNITS);
+    return vec2<u32>(u32(t - hi * UNITS), u32(hi));
+}
+
+fn negate64(a: vec2<u32>) -> vec2<u32> {
+    let lo = ~a.x + 1u;
+    return vec2<u32>(lo, ~a.y + select(0u, 1u, lo == 0u));
+}
+
+fn signed_fixed(v: f32, sign: i32) -> vec2<u32> {
+    let t = to_fixed(v);
+    return select(t, negate64(t), sign < 0);
+}
+
+fn add64(a: vec2<u32>, b: vec2<u32>) -> vec2<u32> {
+    let lo = a.x + b.x;
+    return vec2<u32>(lo, a.y + b.y + select(0u, 1u, lo < a.x));
+}
+
+fn fixed_to_f32(a: vec2<u32>) -> f32 {
+    return f32(bitcast<i32>(a.y)) + f32(a.x) / UNITS;
+}
+
+// Rust's f64::round (half away from zero), for the minimal image.
+fn round_away(x: f32) -> f32 {
+    return sign(x) * floor(abs(x) + 0.5);
+}
+
+// An unwrapped cell index of a box (within one field length of the field) wrapped into
+// [0, n): selects, not a modulo (integer division is slow on GPUs and scalar on lavapipe).
+fn wrap(r: i32, n: u32) -> u32 {
+    let m = i32(n);
+    return u32(r + select(0, m, r < 0) - select(0, m, r >= m));
+}
+
+// (along, across, distance) of cell (gx, gy)'s centre from a plant, in metres.
+fn offset(p: Plant, gx: u32, gy: u32) -> vec3<f32> {
+    var u = f32(i32(gx) - p.cell.x) + 0.5 - p.frac.x;
+    var v = f32(i32(gy) - p.cell.y) + 0.5 - p.frac.y;
+    if (grid.open == 0u) {
+        u = u - round_away(u / f32(grid.width)) * f32(grid.width);
+        v = v - round_away(v / f32(grid.height)) * f32(grid.height);
+    }
+    let ddx = u * grid.dx;
+    let ddy = v * grid.dx;
+    return vec3<f32>(ddx * grid.wx + ddy * grid.wy, -ddx * grid.wy + ddy * grid.wx, sqrt(ddx * ddx + ddy * ddy));
+}
+
+// vegetation::wake_deficit: Schlichting's far wake, capped by tanh, Okin's near-ground
+// recovery, faded out over the last fifth of the wake.
+fn wake_deficit(p: Plant, x: f32, y: f32) -> f32 {
+    if (!(x > 0.0) || p.cd <= 0.0 || p.breadth <= 0.0 || x >= p.length) {
+        return 0.0;
+    }
+    let cdd = p.cd * p.breadth;
+    let b = sqrt(10.0) * WAKE_BETA * sqrt(x * cdd);
+    let eta = abs(y) / b;
+    if (eta >= 1.0) {
+        return 0.0;
+    }
+    let s = 1.0 - eta * sqrt(eta);
+    let raw = sqrt(10.0) / (18.0 * WAKE_BETA) * sqrt(cdd / x) * s * s;
+    // tanh saturates to 1 in f32 long before 20; the clamp keeps exp() in tanh finite.
+    let capped = WAKE_MAX_DEFICIT * tanh(min(raw / WAKE_MAX_DEFICIT, 20.0));
+    let t = clamp((x / p.length - 0.8) / 0.2, 0.0, 1.0);
+    let fade = 1.0 - t * t * (3.0 - 2.0 * t);
+    return capped * exp(-x / (LEE_RECOVERY_HEIGHTS * p.height)) * fade;
+}
+
+// The plant's −ln(factor) term at a cell: its canopy inside the disc (trunks: none, their
+// factor is 0 from the footprint), its wake outside; 0 where it has no effect.
+fn wake_term(p: Plant, gx: u32, gy: u32) -> f32 {
+    let o = offset(p, gx, gy);
+    if (o.z <= p.radius) {
+        return select(p.canopy_log, 0.0, p.trunk == 1u);
+    }
+    if (!(o.x > 0.0 && o.x < p.length && abs(o.y) < p.b_end)) {
+        return 0.0;
+    }
+    let d = wake_deficit(p, o.x, o.y);
+    if (d <= 0.0) {
+        return 0.0;
+    }
+    return min(-log(1.0 - d), MAX_LOG_TERM);
+}
+
+// Per-plant passes: one workgroup per plant (z + 65 535 y), its lanes striding over the box's
+// columns, row by row. The plant is loaded once per lane, not once per cell (on lavapipe a
+// struct load costs more than a cell's arithmetic).
+fn plant_of_group(wg: vec3<u32>) -> u32 {
+    return wg.x + 65535u * wg.y;
+}
+
+@compute @workgroup_size(64)
+fn splat_wakes(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lane: u32) {
+    let e = plant_of_group(wg);
+    if (e >= grid.entries) {
+        return;
+    }
+    let p = entries[e];
+    let nx = u32(p.wake_box.z);
+    let ny = u32(p.wake_box.w);
+    for (var ry = 0u; ry < ny; ry++) {
+        let gy = wrap(p.wake_box.y + i32(ry), grid.height);
+        for (var rx = lane; rx < nx; rx += WG) {
+            let gx = wrap(p.wake_box.x + i32(rx), grid.width);
+            let term = wake_term(p, gx, gy);
+            if (term > 0.0) {
+                let v = signed_fixed(term, p.sign);
+                let i = gy * grid.width + gx;
+                let old = atomicAdd(&log_sum[2u * i], v.x);
+                atomicAdd(&log_sum[2u * i + 1u], v.y + select(0u, 1u, old + v.x < old));
+            }
+        }
+    }
+}
+
+fn image(d: f32, len: f32) -> f32 {
+    return select(d - round_away(d / len) * len, d, grid.open == 1u);
+}
+
+@compute @workgroup_size(64)
+fn cover_nodes(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let j = gid.x + gid.y * nwg.x * WG;
+    if (j >= grid.node_mx * grid.node_my) {
+        return;
+    }
+    let x = f32(j % grid.node_mx) * grid.node_sx;
+    let y = f32(j / grid.node_mx) * grid.node_sy;
+    let lx = f32(grid.width) * grid.dx;
+    let ly = f32(grid.height) * grid.dx;
+    var acc = cover[j];
+    var front = acc.xy;
+    var front_h = acc.zw;
+    for (var e = 0u; e < grid.entries; e++) {
+        let c = entry_cover[e];
+        let ox = image(x - c.x, lx);
+        let oy = image(y - c.y, ly);
+        let d2 = (ox * ox + oy * oy) / (grid.window * grid.window);
+        if (d2 >= 1.0) {
+            continue;
+        }
+        let sign = select(1, -1, c.z < 0.0);
+        let a = (1.0 - d2) * (1.0 - d2) * abs(c.z);
+        front = add64(front, signed_fixed(a, sign));
+        front_h = add64(front_h, signed_fixed(a * c.w, sign));
+    }
+    cover[j] = vec4<u32>(front, front_h);
+}
+
+@compute @workgroup_size(64)
+fn footprints(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lane: u32) {
+    let e = plant_of_group(wg);
+    if (e >= grid.plants) {
+        return;
+    }
+    let p = plants[e];
+    let reach = p.radius + 0.75 * grid.dx;
+    let nx = u32(p.foot_box.z);
+    let ny = u32(p.foot_box.w);
+    for (var ry = 0u; ry < ny; ry++) {
+        let gy = wrap(p.foot_box.y + i32(ry), grid.height);
+        for (var rx = lane; rx < nx; rx += WG) {
+            let gx = wrap(p.foot_box.x + i32(rx), grid.width);
+            let dist = offset(p, gx, gy).z;
+            let i = gy * grid.width + gx;
+            if (dist <= p.radius && p.trunk == 1u) {
+                atomicOr(&foot[2u * i + 1u], CELL_TRUNK);
+            }
+            if (dist <= reach) {
+                atomicMax(&foot[2u * i], 0xFFFFFFFFu - p.index);
+            }
+        }
+    }
+}
+
+fn smooth01(t: f32) -> f32 {
+    let c = clamp(t, 0.0, 1.0);
+    return c * c * (3.0 - 2.0 * c);
+}
+
+// vegetation::cover_weight.
+fn cover_weight(lambda: f32) -> f32 {
+    return smooth01((lambda - LETTAU_LAMBDA_MIN) / LETTAU_LAMBDA_MIN);
+}
+
+// vegetation::cover_z0: Lettau's 0.5 h̄ λ blended in ln z0 from λ_min to 2 λ_min.
+fn cover_z0(hbar: f32, lambda: f32) -> f32 {
+    let s = cover_weight(lambda);
+    if (s <= 0.0) {
+        return grid.z0_bare;
+    }
+    let lettau = max(grid.z0_bare, 0.5 * hbar * min(lambda, LETTAU_LAMBDA_MAX));
+    return exp(log(grid.z0_bare) + s * (log(lettau) - log(grid.z0_bare)));
+}
+
+// vegetation::threshold_multiplier (Raupach, Gillette & Leys 1993; m = 0.5, σ = 1, β = 90).
+const RAUPACH_M_SIGMA: f32 = 0.5;
+const RAUPACH_M_BETA: f32 = 45.0;
+fn threshold_multiplier(lambda: f32) -> f32 {
+    return sqrt(max(1.0 - RAUPACH_M_SIGMA * lambda, 1e-3) * (1.0 + RAUPACH_M_BETA * lambda));
+}
+
+// q(u, ut) / q(u*, u*t) of the scene's flux law times vegetation::threshold_taper, clamped to
+// [0, 1]; u > ut here. The laws' constants cancel in the ratio.
+fn launch_ratio(u: f32, ut: f32) -> f32 {
+    let us = grid.u_star;
+    let uto = grid.u_t;
+    var r = 0.0;
+    if (grid.flux_law == 0u) {
+        r = (u / us) * (u / us) * (u / us);
+        if (us > uto) {
+            r = r * (1.0 - (ut / u) * (ut / u)) / (1.0 - (uto / us) * (uto / us));
+        }
+    } else if (grid.flux_law == 1u) {
+        r = (u - ut) * (u + ut) * (u + ut) / ((us - uto) * (us + uto) * (us + uto));
+    } else {
+        let uit = IMPACT_RATIO * ut;
+        let uito = IMPACT_RATIO * uto;
+        r = uit * (u * u - uit * uit) / (uito * (us * us - uito * uito));
+    }
+    return clamp(r, 0.0, 1.0);
+}
+
+fn node_value(j: u32) -> vec2<f32> {
+    let c = cover[j];
+    return vec2<f32>(fixed_to_f32(c.xy), fixed_to_f32(c.zw));
+}
+
+// One thread per cell, x along a row and y the row (no integer division: slow on GPUs and
+// scalar on lavapipe).
+@compute @workgroup_size(64)
+fn finish(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let cx = gid.x;
+    let cy = gid.y;
+    if (cx >= grid.width || cy >= grid.height) {
+        return;
+    }
+    let i = cy * grid.width + cx;
+    let owner = atomicLoad(&foot[2u * i]);
+    let flags = atomicLoad(&foot[2u * i + 1u]);
+    let trunk = (flags & CELL_TRUNK) != 0u;
+    let ls = fixed_to_f32(vec2<u32>(atomicLoad(&log_sum[2u * i]), atomicLoad(&log_sum[2u * i + 1u])));
+    let factor = select(min(exp(-ls), 1.0), 0.0, trunk);
+    // The cover sums, bilinear between the nodes (periodic: wrapping; open: clamped).
+    let mx = grid.node_mx;
+    let my = grid.node_my;
+    let fy = (f32(cy) + 0.5) * grid.dx / grid.node_sy;
+    let fx = (f32(cx) + 0.5) * grid.dx / grid.node_sx;
+    let iy = u32(floor(fy));
+    let ix = u32(floor(fx));
+    let ty = fy - floor(fy);
+    let tx = fx - floor(fx);
+    // Periodic: the cell centres lie below the last node + one spacing, so ix < mx.
+    var y0 = min(iy, my - 1u);
+    var y1 = select(y0 + 1u, 0u, y0 + 1u >= my);
+    var x0 = min(ix, mx - 1u);
+    var x1 = select(x0 + 1u, 0u, x0 + 1u >= mx);
+    if (grid.open == 1u) {
+        y0 = min(iy, my - 1u);
+        y1 = min(iy + 1u, my - 1u);
+        x0 = min(ix, mx - 1u);
+        x1 = min(ix + 1u, mx - 1u);
+    }
+    let f = (1.0 - tx) * (1.0 - ty) * node_value(y0 * mx + x0) + tx * (1.0 - ty) * node_value(y0 * mx + x1)
+        + (1.0 - tx) * ty * node_value(y1 * mx + x0) + tx * ty * node_value(y1 * mx + x1);
+    let lambda = f.x / grid.window_area;
+    var z0 = grid.z0_bare;
+    if (f.x > 0.0) {
+        z0 = cover_z0(f.y / f.x, lambda);
+    }
+    let u_loc = grid.u_star * factor;
+    let ut_loc = grid.u_t * threshold_multiplier(min(cover_weight(lambda) * lambda, LETTAU_LAMBDA_MAX));
+    var ratio = 0.0;
+    if (!trunk && u_loc > ut_loc && grid.q_ref_positive == 1u) {
+        ratio = launch_ratio(u_loc, ut_loc);
+    }
+    cells[i] = vec4<f32>(factor, z0, ratio, bitcast<f32>(flags));
+    plant_of_cell[i] = select(-1, i32(0xFFFFFFFFu - owner), owner != 0u);
+}

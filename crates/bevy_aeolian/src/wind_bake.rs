@@ -1,0 +1,286 @@
+//! The wind field of a field's plants, baked in compute passes (`shaders/wind_bake.wgsl`):
+//! each plant splats its wake and canopy, its frontal area onto the cover nodes and its
+//! footprint; then every cell's wind factor, z0, launch ratio and flags are finished. The CPU
+//! twin is [`aeolian_model::vegetation::WindBaker`] (test `wind_bake_matches_the_cpu_twin`:
+//! same cells, same values within f32 rounding).
+//!
+//! Like the CPU baker, this one keeps its sums: when the grid and the plant count are
+//! unchanged and at most half the plants changed, only the changed plants are splatted (old
+//! place −1, new +1, in 64-bit fixed point, so the result equals a fresh bake bit for bit).
+//! Footprints and the finish run over the whole field every time; `docs/benchmarks.md` has
+//! their cost.
+
+use aeolian_model::vegetation::{BakeStats, GpuBakeGrid, GpuBakeInputs, GpuBakePlant, GpuPlant, PlantSpec};
+use aeolian_model::SandParams;
+use bevy::render::render_resource::*;
+use bevy::render::renderer::{RenderDevice, RenderQueue};
+
+/// WGSL source of the bake.
+pub const WIND_BAKE_WGSL: &str = include_str!("shaders/wind_bake.wgsl");
+
+/// Workgroup size of every pass (`WG` in the shader).
+const WG: u32 = 64;
+/// Most workgroups per dispatch dimension (wgpu's default limit).
+const MAX_GROUPS: u32 = 65_535;
+
+// The shader's copies of the model's constants.
+const _: () = {
+    assert!(aeolian_model::vegetation::CELL_TRUNK == 1);
+    assert!(std::mem::size_of::<GpuBakePlant>() == 96 && std::mem::size_of::<GpuBakeGrid>() == 96);
+};
+
+/// Per-cell output of a bake: [wind factor, z0, launch ratio, flags] and the cell → plant map,
+/// the layout of [`aeolian_model::vegetation::WindField`] and of the saltation kernels' inputs.
+pub struct BakeOutputs {
+    /// `array<vec4<f32>>`, one per cell.
+    pub cells: Buffer,
+    /// `array<i32>`, one per cell: index of the live plant, or −1.
+    pub plant_of_cell: Buffer,
+}
+
+struct Pipelines {
+    splat_wakes: ComputePipeline,
+    cover_nodes: ComputePipeline,
+    footprints: ComputePipeline,
+    finish: ComputePipeline,
+}
+
+/// One field's GPU bake and the sums it keeps between bakes.
+pub struct GpuWindBaker {
+    layout: BindGroupLayout,
+    pipelines: Pipelines,
+    grid: Buffer,
+    entries: Buffer,
+    /// (x, y, ± b h, h) of each entry: what the cover nodes read, 16 bytes instead of 96.
+    entry_cover: Buffer,
+    entries_capacity: usize,
+    plants: Buffer,
+    plants_capacity: usize,
+    log_sum: Buffer,
+    cover: Buffer,
+    cover_capacity: u64,
+    foot: Buffer,
+    /// Where the bake writes (the engine's own wind buffers, or buffers of the baker's).
+    pub outputs: BakeOutputs,
+    group: BindGroup,
+    cell_count: u32,
+    /// The inputs the sums hold, if any bake ran.
+    last: Option<GpuBakeInputs>,
+}
+
+fn storage_buffer(device: &RenderDevice, label: &'static str, size: u64, extra: BufferUsages) -> Buffer {
+    device.create_buffer(&BufferDescriptor { label: Some(label), size: size.max(16), usage: BufferUsages::STORAGE | BufferUsages::COPY_DST | extra, mapped_at_creation: false })
+}
+
+impl GpuWindBaker {
+    /// A baker for fields of `cell_count` cells writing into `outputs` (None: buffers of its
+    /// own, which can be copied from: tests and benchmarks read them back).
+    pub fn new(device: &RenderDevice, cell_count: u32, outputs: Option<BakeOutputs>) -> Self {
+        let module = device.create_and_validate_shader_module(ShaderModuleDescriptor { label: Some("aeolian wind_bake.wgsl"), source: ShaderSource::Wgsl(WIND_BAKE_WGSL.into()) });
+        let storage = |binding: u32, read_only: bool| BindGroupLayoutEntry {
+            binding,
+            visibility: ShaderStages::COMPUTE,
+            ty: BindingType::Buffer { ty: BufferBindingType::Storage { read_only }, has_dynamic_offset: false, min_binding_size: None },
+            count: None,
+        };
+        let mut entries = vec![BindGroupLayoutEntry {
+            binding: 0,
+            visibility: ShaderStages::COMPUTE,
+            ty: BindingType::Buffer { ty: BufferBindingType::Uniform, has_dynamic_offset: false, min_binding_size: None },
+            count: None,
+        }];
+        entries.extend([storage(1, true), storage(2, true)]);
+        entries.extend((3..8).map(|b| storage(b, false)));
+        entries.push(storage(8, true));
+        let layout = device.create_bind_group_layout("aeolian wind bake layout", &entries);
+        let pl = device.create_pipeline_layout(&PipelineLayoutDescriptor { label: Some("aeolian wind bake"), bind_group_layouts: &[Some(&layout)], immediate_size: 0 });
+        let make = |name: &'static str| device.create_compute_pipeline(&RawComputePipelineDescriptor { label: Some(name), layout: Some(&pl), module: &module, entry_point: Some(name), compilation_options: Default::default(), cache: None });
+        let pipelines = Pipelines { splat_wakes: make("splat_wakes"), cover_nodes: make("cover_nodes"), footprints: make("footprints"), finish: make("finish") };
+        let n = cell_count.max(1) as u64;
+        let grid = device.create_buffer(&BufferDescriptor { label: Some("aeolian bake grid"), size: std::mem::size_of::<GpuBakeGrid>() as u64, usage: BufferUsages::UNIFORM | BufferUsages::COPY_DST, mapped_at_creation: false });
+        let plant_bytes = std::mem::size_of::<GpuBakePlant>() as u64;
+        let outputs = outputs.unwrap_or_else(|| BakeOutputs {
+            cells: storage_buffer(device, "aeolian bake cells", 16 * n, BufferUsages::COPY_SRC),
+            plant_of_cell: storage_buffer(device, "aeolian bake plant of cell", 4 * n, BufferUsages::COPY_SRC),
+        });
+        let entries = storage_buffer(device, "aeolian bake entries", 64 * plant_bytes, BufferUsages::empty());
+        let entry_cover = storage_buffer(device, "aeolian bake entry cover", 64 * 16, BufferUsages::empty());
+        let plants = storage_buffer(device, "aeolian bake plants", 64 * plant_bytes, BufferUsages::empty());
+        let log_sum = storage_buffer(device, "aeolian bake wake sums", 8 * n, BufferUsages::empty());
+        let foot = storage_buffer(device, "aeolian bake footprints", 8 * n, BufferUsages::empty());
+        let cover = storage_buffer(device, "aeolian bake cover nodes", 16 * 1024, BufferUsages::empty());
+        let group = Self::make_group(device, &layout, [&grid, &entries, &plants, &log_sum, &cover, &foot, &outputs.cells, &outputs.plant_of_cell, &entry_cover]);
+        Self {
+            layout,
+            pipelines,
+            grid,
+            entries,
+            entry_cover,
+            entries_capacity: 64,
+            plants,
+            plants_capacity: 64,
+            log_sum,
+            cover,
+            cover_capacity: 1024,
+            foot,
+            outputs,
+            group,
+            cell_count,
+            last: None,
+        }
+    }
+
+    fn make_group(device: &RenderDevice, layout: &BindGroupLayout, b: [&Buffer; 9]) -> BindGroup {
+        let entries: Vec<BindGroupEntry> = b.iter().enumerate().map(|(i, buf)| BindGroupEntry { binding: i as u32, resource: buf.as_entire_binding() }).collect();
+        device.create_bind_group("aeolian wind bake group", layout, &entries)
+    }
+
+    fn rebind(&mut self, device: &RenderDevice) {
+        self.group = Self::make_group(device, &self.layout, [&self.grid, &self.entries, &self.plants, &self.log_sum, &self.cover, &self.foot, &self.outputs.cells, &self.outputs.plant_of_cell, &self.entry_cover]);
+    }
+
+    /// Records the bake of `plants` (valid per `PlantSpec::validate`; inert ones are skipped)
+    /// over the grid of `p` into `encoder`, and uploads its inputs through `queue`: one bake
+    /// per submission (the uploads of a second one would overwrite the first's before it
+    /// ran). Returns the plants the kernels collide with (empty: no live plant, the outputs
+    /// are not written) and what was splatted.
+    pub fn bake(&mut self, device: &RenderDevice, queue: &RenderQueue, encoder: &mut CommandEncoder, p: &SandParams, plants: &[PlantSpec]) -> (Vec<GpuPlant>, BakeStats) {
+        assert_eq!(p.cell_count() as u32, self.cell_count, "a baker bakes fields of the grid it was made for");
+        let inputs = GpuBakeInputs::new(p, plants);
+        let n = inputs.plants.len();
+        let same_setup = self.last.as_ref().is_some_and(|l| l.grid == inputs.grid && l.plants.len() == n);
+        let changed: Vec<usize> = match (&self.last, same_setup) {
+            (Some(l), true) => (0..n).filter(|&i| l.plants[i] != inputs.plants[i]).collect(),
+            _ => Vec::new(),
+        };
+        let mut stats = BakeStats::default();
+        let entries: Vec<GpuBakePlant> = if same_setup && 2 * changed.len() <= n {
+            let old = &self.last.as_ref().expect("same_setup has a last bake").plants;
+            changed.iter().flat_map(|&i| [GpuBakePlant { sign: -1, ..old[i] }, inputs.plants[i]]).collect()
+        } else {
+            stats.full = true;
+            inputs.plants.clone()
+        };
+        stats.plants_splatted = entries.len();
+        let nodes = (inputs.grid.node_mx * inputs.grid.node_my) as u64;
+        let mut grown = false;
+        if entries.len() > self.entries_capacity {
+            self.entries_capacity = entries.len().next_power_of_two();
+            self.entries = storage_buffer(device, "aeolian bake entries", (self.entries_capacity * 96) as u64, BufferUsages::empty());
+            self.entry_cover = storage_buffer(device, "aeolian bake entry cover", (self.entries_capacity * 16) as u64, BufferUsages::empty());
+            grown = true;
+        }
+        if n > self.plants_capacity {
+            self.plants_capacity = n.next_power_of_two();
+            self.plants = storage_buffer(device, "aeolian bake plants", (self.plants_capacity * 96) as u64, BufferUsages::empty());
+            grown = true;
+        }
+        if nodes > self.cover_capacity {
+            // A new node layout means a new window: always a full bake, the sums start at 0.
+            self.cover_capacity = nodes.next_power_of_two();
+            self.cover = storage_buffer(device, "aeolian bake cover nodes", 16 * self.cover_capacity, BufferUsages::empty());
+            grown = true;
+        }
+        if grown {
+            self.rebind(device);
+        }
+        let sim_plants = inputs.sim_plants.clone();
+        let grid = GpuBakeGrid { entries: entries.len() as u32, plants: n as u32, ..inputs.grid };
+        self.last = Some(inputs);
+        if stats.full {
+            encoder.clear_buffer(&self.log_sum, 0, None);
+            encoder.clear_buffer(&self.cover, 0, None);
+        }
+        if n == 0 {
+            return (sim_plants, stats);
+        }
+        queue.write_buffer(&self.grid, 0, bytemuck::bytes_of(&grid));
+        if !entries.is_empty() {
+            queue.write_buffer(&self.entries, 0, bytemuck::cast_slice(&entries));
+            let cover: Vec<[f32; 4]> = entries.iter().map(|e| [e.pos_m[0], e.pos_m[1], e.sign as f32 * e.breadth * e.height, e.height]).collect();
+            queue.write_buffer(&self.entry_cover, 0, bytemuck::cast_slice(&cover));
+        }
+        queue.write_buffer(&self.plants, 0, bytemuck::cast_slice(&self.last.as_ref().expect("set above").plants));
+        encoder.clear_buffer(&self.foot, 0, None);
+        let mut pass = encoder.begin_compute_pass(&ComputePassDescriptor { label: Some("aeolian wind bake"), timestamp_writes: None });
+        pass.set_bind_group(0, &self.group, &[]);
+        // Per-plant passes: a workgroup per plant, x + 65 535 y.
+        let per_plant = |count: usize| ((count as u32).min(MAX_GROUPS), (count as u32).div_ceil(MAX_GROUPS), 1);
+        let per_item = |count: u64| {
+            let groups = count.div_ceil(WG as u64) as u32;
+            (groups.min(MAX_GROUPS), groups.div_ceil(MAX_GROUPS))
+        };
+        if !entries.is_empty() {
+            let (x, y, z) = per_plant(entries.len());
+            pass.set_pipeline(&self.pipelines.splat_wakes);
+            pass.dispatch_workgroups(x, y, z);
+            let (x, y) = per_item(nodes);
+            pass.set_pipeline(&self.pipelines.cover_nodes);
+            pass.dispatch_workgroups(x, y, 1);
+        }
+        let (x, y, z) = per_plant(n);
+        pass.set_pipeline(&self.pipelines.footprints);
+        pass.dispatch_workgroups(x, y, z);
+        pass.set_pipeline(&self.pipelines.finish);
+        pass.dispatch_workgroups(p.width.div_ceil(WG), p.height, 1);
+        (sim_plants, stats)
+    }
+}
+
+/// A bake read back: per-cell [factor, z0, ratio, flags] and the cell → plant map.
+pub type BakedCells = (Vec<[f32; 4]>, Vec<i32>);
+
+/// Bakes and waits for the device, then reads the outputs back, or `None` when no plant is
+/// live. Blocks; for tests, benchmarks and tools, not for a frame.
+pub fn bake_blocking(baker: &mut GpuWindBaker, device: &RenderDevice, queue: &RenderQueue, p: &SandParams, plants: &[PlantSpec]) -> (Option<BakedCells>, BakeStats) {
+    let mut encoder = device.create_command_encoder(&CommandEncoderDescriptor { label: Some("aeolian wind bake") });
+    let (live, stats) = baker.bake(device, queue, &mut encoder, p, plants);
+    if live.is_empty() {
+        queue.submit([encoder.finish()]);
+        return (None, stats);
+    }
+    let n = baker.cell_count as u64;
+    let staging = device.create_buffer(&BufferDescriptor { label: Some("aeolian bake readback"), size: 20 * n, usage: BufferUsages::MAP_READ | BufferUsages::COPY_DST, mapped_at_creation: false });
+    encoder.copy_buffer_to_buffer(&baker.outputs.cells, 0, &staging, 0, 16 * n);
+    encoder.copy_buffer_to_buffer(&baker.outputs.plant_of_cell, 0, &staging, 16 * n, 4 * n);
+    queue.submit([encoder.finish()]);
+    staging.slice(..).map_async(MapMode::Read, |_| {});
+    let _ = device.poll(PollType::wait_indefinitely());
+    let bytes = staging.slice(..).get_mapped_range().to_vec();
+    let cells = bytemuck::cast_slice::<u8, [f32; 4]>(&bytes[..16 * n as usize]).to_vec();
+    let owners = bytemuck::cast_slice::<u8, i32>(&bytes[16 * n as usize..]).to_vec();
+    (Some((cells, owners)), stats)
+}
+
+#[cfg(test)]
+mod tests {
+    use aeolian_model::physics;
+    use aeolian_model::vegetation::*;
+
+    /// The value of `const NAME: f32 = V;` (or `u32`, `1u`) in the shader.
+    fn shader_const(name: &str) -> f64 {
+        let line = super::WIND_BAKE_WGSL.lines().find(|l| l.starts_with(&format!("const {name}:"))).unwrap_or_else(|| panic!("no const {name} in wind_bake.wgsl"));
+        let v = line.split('=').nth(1).expect("a value").trim().trim_end_matches(';').trim_end_matches('u');
+        v.parse().unwrap_or_else(|e| panic!("{name} = {v}: {e}"))
+    }
+
+    /// The shader's copies of the model's constants are the model's (an edit to one side only
+    /// would make the GPU bake drift from its twin only where that constant matters).
+    #[test]
+    fn shader_constants_match_the_model() {
+        let f32_eq = |name: &str, v: f64| assert_eq!(shader_const(name) as f32, v as f32, "{name}");
+        f32_eq("WAKE_BETA", WAKE_BETA);
+        f32_eq("WAKE_MAX_DEFICIT", WAKE_MAX_DEFICIT);
+        f32_eq("LEE_RECOVERY_HEIGHTS", LEE_RECOVERY_HEIGHTS);
+        f32_eq("MAX_LOG_TERM", MAX_LOG_TERM);
+        f32_eq("LETTAU_LAMBDA_MIN", LETTAU_LAMBDA_MIN);
+        f32_eq("LETTAU_LAMBDA_MAX", LETTAU_LAMBDA_MAX);
+        f32_eq("CELL_TRUNK", CELL_TRUNK as f64);
+        f32_eq("IMPACT_RATIO", physics::impact_threshold(1.0));
+        // Raupach's multiplier at two λ pins m σ and m β.
+        for lambda in [0.01, 0.1] {
+            let shader = ((1.0 - shader_const("RAUPACH_M_SIGMA") * lambda).max(1e-3) * (1.0 + shader_const("RAUPACH_M_BETA") * lambda)).sqrt();
+            assert!((shader - threshold_multiplier(lambda)).abs() < 1e-12, "Raupach's constants at λ = {lambda}");
+        }
+    }
+}

@@ -1,0 +1,133 @@
+//! The GPU wind bake against its CPU twin (`vegetation::WindBaker`), and its re-bakes against
+//! a fresh GPU bake.
+
+use aeolian_model::physics::FluxLaw;
+use aeolian_model::vegetation::{self, PlantKind, PlantSpec};
+use aeolian_model::*;
+use bevy::render::renderer::{RenderDevice, RenderQueue};
+use bevy_aeolian::headless::{self, HeadlessOptions};
+use bevy_aeolian::wind_bake::{bake_blocking, GpuWindBaker};
+
+fn random_plants(n: u32, seed: u32, side_x: f64, side_y: f64) -> Vec<PlantSpec> {
+    (0..n)
+        .map(|i| {
+            let r = |j: u32| rng::unit_open0(rng::hash4(seed, i, j, 0)) as f64;
+            let trunk = i % 5 == 0;
+            PlantSpec {
+                kind: if trunk { PlantKind::Trunk } else { PlantKind::Porous },
+                // A few past the field's edges (−10 % … 110 %): wrapped or cut at open edges.
+                position_m: ((1.2 * r(0) - 0.1) * side_x, (1.2 * r(1) - 0.1) * side_y),
+                height_m: 0.03 + 0.12 * r(2),
+                breadth_m: 0.03 + 0.09 * r(3),
+                porosity: if trunk { 0.0 } else { 0.2 + 0.6 * r(4) },
+                drag_coefficient: None,
+            }
+        })
+        .collect()
+}
+
+struct Case {
+    name: String,
+    p: SandParams,
+    plants: Vec<PlantSpec>,
+}
+
+fn cases() -> Vec<Case> {
+    let mut out = Vec::new();
+    for (k, (open, dir, law, count, u_star)) in [
+        (false, 0.0, FluxLaw::Bagnold, 40, 0.3),
+        (true, 30.0, FluxLaw::Kawamura, 40, 0.45),
+        (false, 200.0, FluxLaw::Kok2012, 120, 0.5),
+        (true, 275.0, FluxLaw::Bagnold, 6, 0.25),
+        (false, 137.0, FluxLaw::Kawamura, 3, 0.2),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let (w, h) = if k % 2 == 0 { (96, 64) } else { (80, 112) };
+        let mut p = SandParams { width: w, height: h, cell_size_m: 0.02, wind_direction_deg: dir, friction_velocity_m_s: u_star, ..Default::default() };
+        p.advanced.flux_law = law;
+        if open {
+            p.advanced.edges = params::Edges::Open;
+        }
+        let mut plants = random_plants(count, 17 + k as u32, w as f64 * 0.02, h as f64 * 0.02);
+        // Hard cases: a plant on a cell corner, one on a cell centre, one whose wake is longer
+        // than the field, an inert one.
+        let c = 0.02 * 10.0;
+        plants.push(PlantSpec { position_m: (c, c), ..plants[1].clone() });
+        plants.push(PlantSpec { position_m: (c + 0.01, 2.0 * c + 0.01), ..plants[2].clone() });
+        plants.push(PlantSpec { height_m: 1.5, breadth_m: 0.2, ..plants[3].clone() });
+        plants.push(PlantSpec { height_m: 0.0, ..plants[4].clone() });
+        out.push(Case { name: format!("{w}×{h}, edges open {open}, wind {dir}°, {law:?}, {} plants", plants.len()), p, plants });
+    }
+    out
+}
+
+fn device(app: &bevy::app::App) -> (RenderDevice, RenderQueue) {
+    (app.world().resource::<RenderDevice>().clone(), app.world().resource::<RenderQueue>().clone())
+}
+
+/// Every cell of the GPU bake against the CPU bake: the same footprints, trunk flags and
+/// cell → plant map exactly, wind factor, z0 and launch ratio within f32 rounding — periodic
+/// and open, five wind directions, three flux laws, sparse to dense covers (λ across Lettau's
+/// blend), plants across the edges, on cell corners and centres, a wake longer than the field.
+pub fn wind_bake_matches_the_cpu_twin() {
+    let app = headless::build_app(&HeadlessOptions { log: false, ..Default::default() }).unwrap_or_else(|e| panic!("{e}"));
+    let (device, queue) = device(&app);
+    let mut partial_total = 0;
+    for case in cases() {
+        let cpu = vegetation::bake(&case.p, &case.plants).expect("live plants");
+        let mut baker = GpuWindBaker::new(&device, case.p.cell_count() as u32, None);
+        let (gpu, stats) = bake_blocking(&mut baker, &device, &queue, &case.p, &case.plants);
+        let (cells, owners) = gpu.expect("live plants");
+        assert!(stats.full);
+        let (mut d_factor, mut d_lnz0, mut d_ratio, mut max_z0, mut partial) = (0.0f32, 0.0f32, 0.0f32, 0.0f32, 0usize);
+        for i in 0..cells.len() {
+            let (g, c) = (cells[i], cpu.cells[i]);
+            assert!(g.iter().all(|v| v.is_finite()), "{}: cell {i} not finite: {g:?}", case.name);
+            assert_eq!(owners[i], cpu.plant_of_cell[i], "{}: cell {i}'s plant", case.name);
+            assert_eq!(g[3].to_bits(), c[3].to_bits(), "{}: cell {i}'s flags", case.name);
+            d_factor = d_factor.max((g[0] - c[0]).abs());
+            d_lnz0 = d_lnz0.max((g[1].ln() - c[1].ln()).abs());
+            d_ratio = d_ratio.max((g[2] - c[2]).abs());
+            max_z0 = max_z0.max(c[1]);
+            partial += usize::from(c[2] > 0.0 && c[2] < 1.0);
+        }
+        partial_total += partial;
+        println!("  {}: |Δ factor| ≤ {d_factor:.1e}, |Δ ln z0| ≤ {d_lnz0:.1e} (z0 up to {max_z0:.2e} m), |Δ ratio| ≤ {d_ratio:.1e} ({partial} cells with a ratio in (0, 1))", case.name);
+        assert!(d_factor <= 5e-6 && d_lnz0 <= 5e-5 && d_ratio <= 2e-5, "{}: GPU bake differs from the CPU twin beyond f32 rounding", case.name);
+    }
+    assert!(partial_total > 1000, "the cases must exercise the launch ratio between 0 and 1 ({partial_total} cells did)");
+}
+
+/// Moving, resizing and swapping plants one at a time through one GPU baker gives bit for bit
+/// what a fresh GPU bake of the final set gives (64-bit fixed-point sums), splatting only the
+/// changed plant; changing the mean height (the cover window) or most plants bakes afresh.
+pub fn gpu_rebakes_equal_a_fresh_gpu_bake() {
+    let app = headless::build_app(&HeadlessOptions { log: false, ..Default::default() }).unwrap_or_else(|e| panic!("{e}"));
+    let (device, queue) = device(&app);
+    for case in cases().into_iter().take(3) {
+        let mut plants = case.plants.clone();
+        let mut kept = GpuWindBaker::new(&device, case.p.cell_count() as u32, None);
+        let (_, first) = bake_blocking(&mut kept, &device, &queue, &case.p, &plants);
+        assert!(first.full);
+        for step in 0..8u32 {
+            let i = (step as usize * 7) % (plants.len() - 1);
+            plants[i].position_m.0 += 0.037 * (step as f64 - 3.0);
+            plants[i].position_m.1 -= 0.051;
+            if step == 5 {
+                plants[i].porosity = 1.0 - plants[i].porosity;
+            }
+            let (moved, stats) = bake_blocking(&mut kept, &device, &queue, &case.p, &plants);
+            assert!(!stats.full && stats.plants_splatted == 2, "{}, step {step}: {stats:?}", case.name);
+            let mut fresh_baker = GpuWindBaker::new(&device, case.p.cell_count() as u32, None);
+            let (fresh, _) = bake_blocking(&mut fresh_baker, &device, &queue, &case.p, &plants);
+            let ((a, ao), (b, bo)) = (moved.unwrap(), fresh.unwrap());
+            assert!(ao == bo && a.iter().zip(&b).all(|(x, y)| x.iter().zip(y).all(|(u, v)| u.to_bits() == v.to_bits())), "{}, step {step}: re-bake differs from a fresh bake", case.name);
+        }
+        // A changed height moves the window: a full bake.
+        plants[0].height_m *= 2.0;
+        let (_, stats) = bake_blocking(&mut kept, &device, &queue, &case.p, &plants);
+        assert!(stats.full, "{}: a new cover window must re-bake everything", case.name);
+    }
+}
