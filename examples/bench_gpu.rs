@@ -10,7 +10,8 @@
 //! - collapse: an over-steep random bed, u* = 0 → cell-updates/s;
 //! - the wind bake (`wind_bake.wgsl`) of 10, 100, 1 000 tussocks and trunks on the scene's
 //!   grid at u* = 0.5 m/s: a full bake and a re-bake after one plant moved, wall time from
-//!   submission to the device going idle (uploads included), best of 5. `--bake` runs only it.
+//!   submission to the device going idle (uploads included), best of 5; and what dragging one
+//!   of 1 000 plants costs a frame of the app (the plugin's CPU bake). `--bake` runs only these.
 //!
 //! Timings, not tests: nothing here passes or fails.
 
@@ -36,7 +37,7 @@ fn main() -> Result<(), String> {
     let anchor = bare_kernel_rate(&app, 24_576, if quick { 200 } else { 1000 });
     if std::env::args().any(|a| a == "--bake") {
         wind_bake_times(&app, &scene);
-        return Ok(());
+        return drag_cost(&mut app, &scene, &bed);
     }
     println!("anchor: bare drag-and-gravity kernel, 24 576 grains, one dispatch per step → {:.2} M particle-steps/s", anchor / 1e6);
 
@@ -111,7 +112,7 @@ fn main() -> Result<(), String> {
     let iters = headless::stats(&app).stats.counters.collapse_iterations - it0;
     println!("collapse: {iters} iterations over {} cells in {s:.2} s → {:.1} M cell-updates/s", q.cell_count(), iters as f64 * q.cell_count() as f64 / s / 1e6);
     wind_bake_times(&app, &scene);
-    Ok(())
+    drag_cost(&mut app, &scene, &bed)
 }
 
 struct Saltation {
@@ -209,12 +210,12 @@ fn wind_bake_times(app: &App, scene: &Scene) {
                 }
             })
             .collect();
-        let mut baker = GpuWindBaker::new(device, p.cell_count() as u32, None);
+        let mut baker = GpuWindBaker::new(device, p.cell_count() as u32);
         bake_blocking(&mut baker, device, queue, &p, &plants);
         let (mut full_ms, mut move_ms) = (f64::MAX, f64::MAX);
         let mut moved = plants.clone();
         for rep in 0..5 {
-            let mut fresh = GpuWindBaker::new(device, p.cell_count() as u32, None);
+            let mut fresh = GpuWindBaker::new(device, p.cell_count() as u32);
             let t = Instant::now();
             let (_, stats) = bake_blocking(&mut fresh, device, queue, &p, &plants);
             full_ms = full_ms.min(t.elapsed().as_secs_f64() * 1e3);
@@ -227,6 +228,52 @@ fn wind_bake_times(app: &App, scene: &Scene) {
         }
         println!("  {n:5} plants: full bake {full_ms:.2} ms, one plant moved {move_ms:.2} ms");
     }
+}
+
+/// What dragging a plant costs the app (GPU backend, the plugin's CPU bake and its uploads):
+/// frames with one of 1 000 plants moved each frame against frames with none moved.
+fn drag_cost(app: &mut App, scene: &Scene, bed: &SandBed) -> Result<(), String> {
+    use aeolian_model::vegetation::{PlantKind, PlantSpec};
+    use bevy_aeolian::plugin::{Plant, SandVegetation};
+    let mut p = scene.params();
+    p.friction_velocity_m_s = 0.5;
+    let plants: Vec<PlantSpec> = (0..1000usize)
+        .map(|i| {
+            let h = rng::hash4(11, i as u32, 0, 0);
+            PlantSpec {
+                kind: if i % 4 == 0 { PlantKind::Trunk } else { PlantKind::Porous },
+                position_m: ((h % 2560) as f64 * 1e-3, ((h >> 12) % 2560) as f64 * 1e-3),
+                height_m: 0.1,
+                breadth_m: 0.08,
+                porosity: 0.5,
+                drag_coefficient: None,
+            }
+        })
+        .collect();
+    headless::spawn_plants(app, &plants);
+    headless::start(app, SandField { params: p, initial_bed: bed.clone() });
+    headless::run_steps(app, 200, |_| {})?;
+    let mut plant_query = app.world_mut().query_filtered::<&mut Transform, With<Plant>>();
+    let frames = 20;
+    let mut time_frames = |app: &mut App, drag: bool| -> (f64, f64) {
+        let (mut total, mut bake) = (0.0, 0.0);
+        for f in 0..frames {
+            if drag {
+                if let Some(mut t) = plant_query.iter_mut(app.world_mut()).next() {
+                    t.translation.x += if f % 2 == 0 { 0.013 } else { -0.011 };
+                }
+            }
+            let t = Instant::now();
+            headless::frame(app);
+            total += t.elapsed().as_secs_f64();
+            bake += headless::field_component::<SandVegetation>(app).map_or(0.0, |v| v.bake_seconds);
+        }
+        (total * 1e3 / frames as f64, bake * 1e3 / frames as f64)
+    };
+    let (still, _) = time_frames(app, false);
+    let (dragged, bake) = time_frames(app, true);
+    println!("dragging one of 1 000 plants (GPU backend, CPU bake): {dragged:.1} ms per frame against {still:.1} ms with none moved (+{:.1} ms; the bake itself {bake:.1} ms)", dragged - still);
+    Ok(())
 }
 
 fn bare_kernel_rate(app: &App, grains: u32, steps: u32) -> f64 {

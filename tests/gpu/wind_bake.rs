@@ -70,14 +70,16 @@ fn device(app: &bevy::app::App) -> (RenderDevice, RenderQueue) {
 /// Every cell of the GPU bake against the CPU bake: the same footprints, trunk flags and
 /// cell → plant map exactly, wind factor, z0 and launch ratio within f32 rounding — periodic
 /// and open, five wind directions, three flux laws, sparse to dense covers (λ across Lettau's
-/// blend), plants across the edges, on cell corners and centres, a wake longer than the field.
+/// blend), plants across the edges, on cell corners and centres, a wake longer than the field;
+/// one baker moving from grid to grid.
 pub fn wind_bake_matches_the_cpu_twin() {
     let app = headless::build_app(&HeadlessOptions { log: false, ..Default::default() }).unwrap_or_else(|e| panic!("{e}"));
     let (device, queue) = device(&app);
     let mut partial_total = 0;
+    // One baker for all cases: each new grid re-allocates its buffers and bakes afresh.
+    let mut baker = GpuWindBaker::new(&device, 16);
     for case in cases() {
         let cpu = vegetation::bake(&case.p, &case.plants).expect("live plants");
-        let mut baker = GpuWindBaker::new(&device, case.p.cell_count() as u32, None);
         let (gpu, stats) = bake_blocking(&mut baker, &device, &queue, &case.p, &case.plants);
         let (cells, owners) = gpu.expect("live plants");
         assert!(stats.full);
@@ -108,7 +110,7 @@ pub fn gpu_rebakes_equal_a_fresh_gpu_bake() {
     let (device, queue) = device(&app);
     for case in cases().into_iter().take(3) {
         let mut plants = case.plants.clone();
-        let mut kept = GpuWindBaker::new(&device, case.p.cell_count() as u32, None);
+        let mut kept = GpuWindBaker::new(&device, case.p.cell_count() as u32);
         let (_, first) = bake_blocking(&mut kept, &device, &queue, &case.p, &plants);
         assert!(first.full);
         for step in 0..8u32 {
@@ -120,7 +122,7 @@ pub fn gpu_rebakes_equal_a_fresh_gpu_bake() {
             }
             let (moved, stats) = bake_blocking(&mut kept, &device, &queue, &case.p, &plants);
             assert!(!stats.full && stats.plants_splatted == 2, "{}, step {step}: {stats:?}", case.name);
-            let mut fresh_baker = GpuWindBaker::new(&device, case.p.cell_count() as u32, None);
+            let mut fresh_baker = GpuWindBaker::new(&device, case.p.cell_count() as u32);
             let (fresh, _) = bake_blocking(&mut fresh_baker, &device, &queue, &case.p, &plants);
             let ((a, ao), (b, bo)) = (moved.unwrap(), fresh.unwrap());
             assert!(ao == bo && a.iter().zip(&b).all(|(x, y)| x.iter().zip(y).all(|(u, v)| u.to_bits() == v.to_bits())), "{}, step {step}: re-bake differs from a fresh bake", case.name);

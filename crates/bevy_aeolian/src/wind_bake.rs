@@ -60,7 +60,7 @@ pub struct GpuWindBaker {
     cover: Buffer,
     cover_capacity: u64,
     foot: Buffer,
-    /// Where the bake writes (the engine's own wind buffers, or buffers of the baker's).
+    /// Where the bake writes.
     pub outputs: BakeOutputs,
     group: BindGroup,
     cell_count: u32,
@@ -73,9 +73,9 @@ fn storage_buffer(device: &RenderDevice, label: &'static str, size: u64, extra: 
 }
 
 impl GpuWindBaker {
-    /// A baker for fields of `cell_count` cells writing into `outputs` (None: buffers of its
-    /// own, which can be copied from: tests and benchmarks read them back).
-    pub fn new(device: &RenderDevice, cell_count: u32, outputs: Option<BakeOutputs>) -> Self {
+    /// A baker, its per-cell buffers sized for `cell_count` cells (they follow the grid of
+    /// each bake: a field of another size re-allocates them and bakes afresh).
+    pub fn new(device: &RenderDevice, cell_count: u32) -> Self {
         let module = device.create_and_validate_shader_module(ShaderModuleDescriptor { label: Some("aeolian wind_bake.wgsl"), source: ShaderSource::Wgsl(WIND_BAKE_WGSL.into()) });
         let storage = |binding: u32, read_only: bool| BindGroupLayoutEntry {
             binding,
@@ -96,18 +96,13 @@ impl GpuWindBaker {
         let pl = device.create_pipeline_layout(&PipelineLayoutDescriptor { label: Some("aeolian wind bake"), bind_group_layouts: &[Some(&layout)], immediate_size: 0 });
         let make = |name: &'static str| device.create_compute_pipeline(&RawComputePipelineDescriptor { label: Some(name), layout: Some(&pl), module: &module, entry_point: Some(name), compilation_options: Default::default(), cache: None });
         let pipelines = Pipelines { splat_wakes: make("splat_wakes"), cover_nodes: make("cover_nodes"), footprints: make("footprints"), finish: make("finish") };
-        let n = cell_count.max(1) as u64;
         let grid = device.create_buffer(&BufferDescriptor { label: Some("aeolian bake grid"), size: std::mem::size_of::<GpuBakeGrid>() as u64, usage: BufferUsages::UNIFORM | BufferUsages::COPY_DST, mapped_at_creation: false });
         let plant_bytes = std::mem::size_of::<GpuBakePlant>() as u64;
-        let outputs = outputs.unwrap_or_else(|| BakeOutputs {
-            cells: storage_buffer(device, "aeolian bake cells", 16 * n, BufferUsages::COPY_SRC),
-            plant_of_cell: storage_buffer(device, "aeolian bake plant of cell", 4 * n, BufferUsages::COPY_SRC),
-        });
+        let [log_sum, foot, cells, plant_of_cell] = Self::cell_buffers(device, cell_count);
+        let outputs = BakeOutputs { cells, plant_of_cell };
         let entries = storage_buffer(device, "aeolian bake entries", 64 * plant_bytes, BufferUsages::empty());
         let entry_cover = storage_buffer(device, "aeolian bake entry cover", 64 * 16, BufferUsages::empty());
         let plants = storage_buffer(device, "aeolian bake plants", 64 * plant_bytes, BufferUsages::empty());
-        let log_sum = storage_buffer(device, "aeolian bake wake sums", 8 * n, BufferUsages::empty());
-        let foot = storage_buffer(device, "aeolian bake footprints", 8 * n, BufferUsages::empty());
         let cover = storage_buffer(device, "aeolian bake cover nodes", 16 * 1024, BufferUsages::empty());
         let group = Self::make_group(device, &layout, [&grid, &entries, &plants, &log_sum, &cover, &foot, &outputs.cells, &outputs.plant_of_cell, &entry_cover]);
         Self {
@@ -130,6 +125,17 @@ impl GpuWindBaker {
         }
     }
 
+    /// Wake sums and footprints (two words a cell), cells and the cell → plant map.
+    fn cell_buffers(device: &RenderDevice, cell_count: u32) -> [Buffer; 4] {
+        let n = cell_count.max(1) as u64;
+        [
+            storage_buffer(device, "aeolian bake wake sums", 8 * n, BufferUsages::empty()),
+            storage_buffer(device, "aeolian bake footprints", 8 * n, BufferUsages::empty()),
+            storage_buffer(device, "aeolian bake cells", 16 * n, BufferUsages::COPY_SRC),
+            storage_buffer(device, "aeolian bake plant of cell", 4 * n, BufferUsages::COPY_SRC),
+        ]
+    }
+
     fn make_group(device: &RenderDevice, layout: &BindGroupLayout, b: [&Buffer; 9]) -> BindGroup {
         let entries: Vec<BindGroupEntry> = b.iter().enumerate().map(|(i, buf)| BindGroupEntry { binding: i as u32, resource: buf.as_entire_binding() }).collect();
         device.create_bind_group("aeolian wind bake group", layout, &entries)
@@ -145,8 +151,17 @@ impl GpuWindBaker {
     /// ran). Returns the plants the kernels collide with (empty: no live plant, the outputs
     /// are not written) and what was splatted.
     pub fn bake(&mut self, device: &RenderDevice, queue: &RenderQueue, encoder: &mut CommandEncoder, p: &SandParams, plants: &[PlantSpec]) -> (Vec<GpuPlant>, BakeStats) {
-        assert_eq!(p.cell_count() as u32, self.cell_count, "a baker bakes fields of the grid it was made for");
         let inputs = GpuBakeInputs::new(p, plants);
+        let mut grown = false;
+        if p.cell_count() as u32 != self.cell_count {
+            // Another grid: new per-cell buffers, and a full bake (the grid differs from the
+            // last bake's, so `same_setup` below is false).
+            self.cell_count = p.cell_count() as u32;
+            let [log_sum, foot, cells, plant_of_cell] = Self::cell_buffers(device, self.cell_count);
+            (self.log_sum, self.foot) = (log_sum, foot);
+            self.outputs = BakeOutputs { cells, plant_of_cell };
+            grown = true;
+        }
         let n = inputs.plants.len();
         let same_setup = self.last.as_ref().is_some_and(|l| l.grid == inputs.grid && l.plants.len() == n);
         let changed: Vec<usize> = match (&self.last, same_setup) {
@@ -163,7 +178,6 @@ impl GpuWindBaker {
         };
         stats.plants_splatted = entries.len();
         let nodes = (inputs.grid.node_mx * inputs.grid.node_my) as u64;
-        let mut grown = false;
         if entries.len() > self.entries_capacity {
             self.entries_capacity = entries.len().next_power_of_two();
             self.entries = storage_buffer(device, "aeolian bake entries", (self.entries_capacity * 96) as u64, BufferUsages::empty());
