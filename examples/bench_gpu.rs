@@ -188,7 +188,7 @@ fn bare(@builtin(global_invocation_id) gid: vec3<u32>) {
 
 /// The GPU wind bake's wall time: full bakes and one-plant re-bakes (bench_vegetation's plants).
 fn wind_bake_times(app: &App, scene: &Scene) {
-    use aeolian_model::vegetation::{PlantKind, PlantSpec};
+    use aeolian_model::vegetation::benchmark_cover;
     use bevy_aeolian::wind_bake::{bake_blocking, GpuWindBaker};
     let device = app.world().resource::<RenderDevice>();
     let queue = app.world().resource::<RenderQueue>();
@@ -197,19 +197,7 @@ fn wind_bake_times(app: &App, scene: &Scene) {
     let (lx, ly) = (p.width as f64 * p.cell_size_m, p.height as f64 * p.cell_size_m);
     println!("wind bake on {}×{} cells ({lx:.2} × {ly:.2} m), wall ms from submission to idle, best of 5:", p.width, p.height);
     for n in [10usize, 100, 1000] {
-        let plants: Vec<PlantSpec> = (0..n)
-            .map(|i| {
-                let h = rng::hash4(11, i as u32, 0, 0);
-                PlantSpec {
-                    kind: if i % 4 == 0 { PlantKind::Trunk } else { PlantKind::Porous },
-                    position_m: ((h % 2560) as f64 * 1e-3 * lx / 2.56, ((h >> 12) % 2560) as f64 * 1e-3 * ly / 2.56),
-                    height_m: 0.1,
-                    breadth_m: 0.08,
-                    porosity: 0.5,
-                    drag_coefficient: None,
-                }
-            })
-            .collect();
+        let plants = benchmark_cover(n, lx, ly);
         let mut baker = GpuWindBaker::new(device, p.cell_count() as u32);
         bake_blocking(&mut baker, device, queue, &p, &plants);
         let (mut full_ms, mut move_ms) = (f64::MAX, f64::MAX);
@@ -233,23 +221,11 @@ fn wind_bake_times(app: &App, scene: &Scene) {
 /// What dragging a plant costs the app (GPU backend, the plugin's CPU bake and its uploads):
 /// frames with one of 1 000 plants moved each frame against frames with none moved.
 fn drag_cost(app: &mut App, scene: &Scene, bed: &SandBed) -> Result<(), String> {
-    use aeolian_model::vegetation::{PlantKind, PlantSpec};
+    use aeolian_model::vegetation::benchmark_cover;
     use bevy_aeolian::plugin::{Plant, SandVegetation};
     let mut p = scene.params();
     p.friction_velocity_m_s = 0.5;
-    let plants: Vec<PlantSpec> = (0..1000usize)
-        .map(|i| {
-            let h = rng::hash4(11, i as u32, 0, 0);
-            PlantSpec {
-                kind: if i % 4 == 0 { PlantKind::Trunk } else { PlantKind::Porous },
-                position_m: ((h % 2560) as f64 * 1e-3, ((h >> 12) % 2560) as f64 * 1e-3),
-                height_m: 0.1,
-                breadth_m: 0.08,
-                porosity: 0.5,
-                drag_coefficient: None,
-            }
-        })
-        .collect();
+    let plants = benchmark_cover(1000, 2.56, 2.56);
     headless::spawn_plants(app, &plants);
     headless::start(app, SandField { params: p, initial_bed: bed.clone() });
     headless::run_steps(app, 200, |_| {})?;

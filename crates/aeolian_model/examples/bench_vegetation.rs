@@ -15,19 +15,7 @@ fn main() {
     println!("| plants | full bake (ms) | one plant moved (ms) | saltation, 500 steps after a 1000-step spin-up (s) | particle-steps/s |");
     println!("|---|---|---|---|---|");
     for n in [0usize, 10, 100, 1000] {
-        let plants: Vec<PlantSpec> = (0..n)
-            .map(|i| {
-                let h = rng::hash4(11, i as u32, 0, 0);
-                PlantSpec {
-                    kind: if i % 4 == 0 { PlantKind::Trunk } else { PlantKind::Porous },
-                    position_m: ((h % 2560) as f64 * 1e-3, ((h >> 12) % 2560) as f64 * 1e-3),
-                    height_m: 0.1,
-                    breadth_m: 0.08,
-                    porosity: 0.5,
-                    drag_coefficient: None,
-                }
-            })
-            .collect();
+        let plants = vegetation::benchmark_cover(n, 2.56, 2.56);
         // Best of 3 (the VM's timings vary run to run).
         let mut baker = vegetation::WindBaker::default();
         let (mut bake_ms, mut move_ms) = (f64::MAX, f64::MAX);

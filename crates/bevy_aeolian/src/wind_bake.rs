@@ -23,7 +23,7 @@ const WG: u32 = 64;
 /// Most workgroups per dispatch dimension (wgpu's default limit).
 const MAX_GROUPS: u32 = 65_535;
 
-// The shader's copies of the model's constants.
+// The shader's struct layouts (its copies of the model's constants: the test below).
 const _: () = {
     assert!(aeolian_model::vegetation::CELL_TRUNK == 1);
     assert!(std::mem::size_of::<GpuBakePlant>() == 96 && std::mem::size_of::<GpuBakeGrid>() == 96);

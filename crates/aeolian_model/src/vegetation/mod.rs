@@ -241,6 +241,24 @@ pub fn threshold_taper(law: physics::FluxLaw, u_loc: f64, ut_loc: f64, u_open: f
     (1.0 - (ut_loc / u_loc).powi(2)) / (1.0 - (ut_open / u_open).powi(2))
 }
 
+/// The benchmarks' cover (`bench_vegetation`, `bench_gpu`): `n` plants of 10 cm × 8 cm,
+/// β = 0.5, every fourth a trunk, at hashed places over an `lx` × `ly` m field.
+pub fn benchmark_cover(n: usize, lx: f64, ly: f64) -> Vec<PlantSpec> {
+    (0..n)
+        .map(|i| {
+            let h = crate::rng::hash4(11, i as u32, 0, 0);
+            PlantSpec {
+                kind: if i % 4 == 0 { PlantKind::Trunk } else { PlantKind::Porous },
+                position_m: ((h % 2560) as f64 / 2560.0 * lx, ((h >> 12) % 2560) as f64 / 2560.0 * ly),
+                height_m: 0.1,
+                breadth_m: 0.08,
+                porosity: 0.5,
+                drag_coefficient: None,
+            }
+        })
+        .collect()
+}
+
 /// Bakes the field for `plants` over the grid of `p`. Plants must be valid
 /// ([`PlantSpec::validate`]); inert plants are skipped. Returns `None` if no plant is left.
 /// A fresh [`WindBaker`]; keep one to re-bake a few moved plants cheaply.
