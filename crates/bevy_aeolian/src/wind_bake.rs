@@ -151,7 +151,7 @@ impl GpuWindBaker {
     /// ran). Returns the plants the kernels collide with (empty: no live plant, the outputs
     /// are not written) and what was splatted.
     pub fn bake(&mut self, device: &RenderDevice, queue: &RenderQueue, encoder: &mut CommandEncoder, p: &SandParams, plants: &[PlantSpec]) -> (Vec<GpuPlant>, BakeStats) {
-        let inputs = GpuBakeInputs::new(p, plants);
+        let mut inputs = GpuBakeInputs::new(p, plants);
         let mut grown = false;
         if p.cell_count() as u32 != self.cell_count {
             // Another grid: new per-cell buffers, and a full bake (the grid differs from the
@@ -198,7 +198,8 @@ impl GpuWindBaker {
         if grown {
             self.rebind(device);
         }
-        let sim_plants = inputs.sim_plants.clone();
+        // The sums keep the plants they hold; the kernels' copy goes to the caller.
+        let sim_plants = std::mem::take(&mut inputs.sim_plants);
         let grid = GpuBakeGrid { entries: entries.len() as u32, plants: n as u32, ..inputs.grid };
         self.last = Some(inputs);
         if stats.full {

@@ -26,7 +26,7 @@ use rayon::prelude::*;
 /// 0.29), for nodes × plants work (2 300 × 1 000 for 1 000 tussocks of 10 cm on 2.56 m).
 const COVER_NODES_PER_RADIUS: f64 = 32.0;
 /// Fixed-point scale of the per-cell sums of −ln(wind factor).
-pub(super) const LOG_UNITS: f64 = 4_294_967_296.0;
+const LOG_UNITS: f64 = 4_294_967_296.0;
 /// Largest −ln term one plant adds to a cell: a porous canopy of porosity 0 stops the wind to
 /// e⁻⁴⁰ (a factor of 4 × 10⁻¹⁸, zero for every use of it).
 pub const MAX_LOG_TERM: f64 = 40.0;
@@ -52,8 +52,8 @@ pub(super) struct Grid {
     pub(super) w: usize,
     pub(super) h: usize,
     pub(super) dx: f64,
-    pub(super) lx: f64,
-    pub(super) ly: f64,
+    lx: f64,
+    ly: f64,
     pub(super) wx: f64,
     pub(super) wy: f64,
     pub(super) open: bool,
@@ -169,7 +169,7 @@ impl Grid {
 }
 
 /// Fixed-point scale of the cover-node sums (Σ w b h in m², Σ w b h² in m³).
-pub(super) const COVER_UNITS: f64 = 4_294_967_296.0;
+const COVER_UNITS: f64 = 4_294_967_296.0;
 
 /// The frontal-area sums Σ w b h and Σ w b h² of the biweight window, exact at coarse nodes
 /// (spacing R/[`COVER_NODES_PER_RADIUS`], at least one cell) and bilinear between them. The
@@ -181,8 +181,8 @@ pub(super) struct CoverNodes {
     pub(super) my: usize,
     pub(super) sx: f64,
     pub(super) sy: f64,
-    pub(super) window: f64,
-    pub(super) sums: Vec<[i64; 2]>,
+    window: f64,
+    sums: Vec<[i64; 2]>,
 }
 
 impl CoverNodes {

@@ -4,7 +4,7 @@
 //! ([`super::WindBaker`], the twin) uses, so both visit the same cells and nodes; only the
 //! per-cell arithmetic is the shader's (f32).
 
-use super::bake::{cover_window, CoverNodes, Grid, Placed, MAX_LOG_TERM};
+use super::bake::{cover_window, CoverNodes, Grid, Placed};
 use super::*;
 
 /// One plant as `wind_bake.wgsl` sees it (96 bytes, WGSL `Plant`).
@@ -22,7 +22,8 @@ pub struct GpuBakePlant {
     pub height: f32,
     pub breadth: f32,
     pub cd: f32,
-    /// −ln of the wind factor inside a porous canopy (capped as on the CPU).
+    /// −ln of the wind factor inside a porous canopy (capped at `MAX_LOG_TERM` by the CPU's
+    /// placement).
     pub canopy_log: f32,
     /// Wake length (m) and its half-width at the end (m).
     pub length: f32,
@@ -109,7 +110,7 @@ impl GpuBakeInputs {
                     height: pl.h as f32,
                     breadth: pl.breadth as f32,
                     cd: pl.cd as f32,
-                    canopy_log: pl.canopy_log.min(MAX_LOG_TERM) as f32,
+                    canopy_log: pl.canopy_log as f32,
                     length: pl.length as f32,
                     b_end: b_end as f32,
                     trunk: u32::from(pl.trunk),
