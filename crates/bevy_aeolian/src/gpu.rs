@@ -1052,3 +1052,53 @@ impl PassProfiler {
         self.in_flight_steps = (0, 0);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use aeolian_model::{feedback, kernel, passes, physics, vegetation};
+
+    fn shader_const(name: &str) -> f64 {
+        crate::wgsl_consts::wgsl_const(SAND_WGSL, "sand.wgsl", name)
+    }
+
+    /// `sand.wgsl`'s copies of the model's constants and of this file's buffer layout are the
+    /// Rust ones: a value edited on one side only would make a GPU pass drift from its CPU
+    /// twin only where that constant matters (a march bound, the slope fit's spread floor), or
+    /// read the wrong stats word.
+    #[test]
+    fn sand_shader_constants_match_the_model_and_the_layout() {
+        let int = |name: &str, v: usize| assert_eq!(shader_const(name), v as f64, "{name}");
+        let float = |name: &str, v: f32| assert_eq!(shader_const(name) as f32, v, "{name}");
+        // Slot states and tags (passes.rs).
+        for (name, v) in [("FREE", passes::FREE), ("AIRBORNE", passes::AIRBORNE), ("RESTING", passes::RESTING), ("TAG_SKIP", passes::TAG_SKIP), ("TAG_BIRTH", passes::TAG_BIRTH), ("TAG_INFLOW", passes::TAG_INFLOW)] {
+            int(name, v as usize);
+        }
+        // Counters and the stats layout.
+        int("N_COUNTERS", passes::COUNTER_COUNT);
+        assert!(SAND_WGSL.contains(&format!("select(i, i + {}u, i >= 17u)", passes::GPU_COUNTER_INDEX[17] - 17)), "counter_index: the open-edge pair's 64-bit index (passes::GPU_COUNTER_INDEX)");
+        for (name, v) in [("S_STEP", S_STEP), ("S_DIRTY", S_DIRTY), ("S_GATE", S_GATE), ("S_BED_SHEAR", S_BED_SHEAR), ("S_EDIT_GIVEN", S_EDIT_GIVEN), ("S_EDIT_WEIGHT", S_EDIT_GIVEN + MAX_MOVES_PER_BATCH), ("C_EDIT_MOVED", S_EDIT_MOVED / 2), ("C_SCULPT_ADDED", S_SCULPT / 2), ("C_SCULPT_REMOVED", S_SCULPT / 2 + 1)] {
+            int(name, v);
+        }
+        for (name, v) in [("FB_MAX_TILES", FB_MAX_TILES), ("S_FB", S_FB), ("FBW_DRAG", S_FB), ("FBW_TAU", S_FB + 64 * FB_MAX_TILES), ("FBW_RATIO", FB_RATIO), ("FBW_SHEAR", FB_SHEAR), ("FBW_FACTOR", FB_FACTOR), ("FB_BINS", FEEDBACK_BINS), ("WG", WG as usize)] {
+            int(name, v);
+        }
+        assert_eq!(FB_MAX_TILES, feedback::MAX_TILES);
+        // The model's constants.
+        int("MAX_COLUMN_QUANTA", kernel::MAX_COLUMN_QUANTA as usize);
+        float("FB_Z_MIN", kernel::FEEDBACK_Z_MIN_M);
+        float("FB_RATIO", kernel::FEEDBACK_BIN_RATIO);
+        float("KARMAN", physics::KARMAN as f32);
+        int("CELL_TRUNK", vegetation::CELL_TRUNK as usize);
+        int("COLLAPSE_W_AXIS", kernel::COLLAPSE_W_AXIS as usize);
+        int("COLLAPSE_W_DIAG", kernel::COLLAPSE_W_DIAG as usize);
+        int("COLLAPSE_DEN", kernel::COLLAPSE_DEN as usize);
+        int("DRAG_TABLE_LEN", kernel::DRAG_TABLE_LEN);
+        float("DRAG_TABLE_DRE", kernel::DRAG_TABLE_DRE);
+        float("MARCH_SLOPE_BOUND", passes::MARCH_SLOPE_BOUND);
+        int("MARCH_MAX_SAMPLES", passes::MARCH_MAX_SAMPLES as usize);
+        float("IMPACT_POINT_UNITS", passes::IMPACT_POINT_UNITS);
+        int("SLOPE_WINDOW_MAX_CELLS", passes::SLOPE_WINDOW_MAX_CELLS);
+        float("SLOPE_MIN_SPREAD", passes::SLOPE_MIN_SPREAD);
+    }
+}

@@ -33,6 +33,8 @@ pub mod query;
 pub mod render;
 pub mod scene_asset;
 pub mod wind_bake;
+#[cfg(test)]
+mod wgsl_consts;
 
 pub use aeolian_model;
 

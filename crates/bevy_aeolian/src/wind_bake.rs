@@ -272,11 +272,8 @@ mod tests {
     use aeolian_model::physics;
     use aeolian_model::vegetation::*;
 
-    /// The value of `const NAME: f32 = V;` (or `u32`, `1u`) in the shader.
     fn shader_const(name: &str) -> f64 {
-        let line = super::WIND_BAKE_WGSL.lines().find(|l| l.starts_with(&format!("const {name}:"))).unwrap_or_else(|| panic!("no const {name} in wind_bake.wgsl"));
-        let v = line.split('=').nth(1).expect("a value").trim().trim_end_matches(';').trim_end_matches('u');
-        v.parse().unwrap_or_else(|e| panic!("{name} = {v}: {e}"))
+        crate::wgsl_consts::wgsl_const(super::WIND_BAKE_WGSL, "wind_bake.wgsl", name)
     }
 
     /// The shader's copies of the model's constants are the model's (an edit to one side only
