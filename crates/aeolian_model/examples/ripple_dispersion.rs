@@ -5,10 +5,11 @@
 //! shot noise that decides what a 400 s bed looks like.
 //!
 //! cargo run --release -p aeolian_model --example ripple_dispersion -- --scene PATH
-//!     [--grid N] [--seconds S] [--amplitude M] [--seed N] [--u-star U] [--set advanced.FIELD=VALUE ...]
+//!     [--grid N] [--cell-size M] [--seconds S] [--amplitude M] [--seed N] [--u-star U]
+//!     [--set advanced.FIELD=VALUE ...]
 //!
-//! The scene's wind direction is set to +x, its terrain to a flat bed (its grid size, cell
-//! size, sand, wind strength (unless `--u-star`) and advanced settings are kept).
+//! The scene's wind direction is set to +x, its terrain to a flat bed (its sand, cell size
+//! (unless `--cell-size`), wind strength (unless `--u-star`) and advanced settings are kept).
 
 use aeolian_model::analysis::dispersion;
 use aeolian_model::scene::{self, Terrain};
@@ -18,7 +19,7 @@ use std::time::Instant;
 
 fn main() -> Result<(), String> {
     let mut it = std::env::args().skip(1);
-    let (mut path, mut n, mut seconds, mut amplitude, mut seed, mut u_star, mut sets) = (None, 96u32, 60.0f64, 2e-4f64, None, None::<f64>, Vec::new());
+    let (mut path, mut n, mut seconds, mut amplitude, mut seed, mut u_star, mut sets, mut cell) = (None, 96u32, 60.0f64, 2e-4f64, None, None::<f64>, Vec::new(), None::<f64>);
     while let Some(a) = it.next() {
         let mut val = || it.next().ok_or(format!("{a} needs a value"));
         match a.as_str() {
@@ -28,6 +29,7 @@ fn main() -> Result<(), String> {
             "--amplitude" => amplitude = val()?.parse().map_err(|e| format!("--amplitude: {e}"))?,
             "--seed" => seed = Some(val()?.parse::<u64>().map_err(|e| format!("--seed: {e}"))?),
             "--u-star" => u_star = Some(val()?.parse().map_err(|e| format!("--u-star: {e}"))?),
+            "--cell-size" => cell = Some(val()?.parse().map_err(|e| format!("--cell-size: {e}"))?),
             "--set" => sets.push(val()?),
             other => return Err(format!("unknown argument {other}")),
         }
@@ -44,6 +46,10 @@ fn main() -> Result<(), String> {
     if let Some(u) = u_star {
         sc.friction_velocity_m_s = u;
     }
+    if let Some(c) = cell {
+        sc.cell_size_m = c;
+    }
+    sc.validate().map_err(|e| e.to_string())?;
     let p = sc.params();
     let modes = dispersion::along_and_across(n);
     let mut bed = sc.build_bed(base).map_err(|e| e.to_string())?;

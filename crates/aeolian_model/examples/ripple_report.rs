@@ -3,8 +3,11 @@
 //! hillshade of the bed at each time (a Fig. 5-style series).
 //!
 //! cargo run --release -p aeolian_model --example ripple_report -- --scene PATH
-//!     [--seed N] [--times 50,100,200,400] [--out DIR] [--set advanced.FIELD=VALUE ...]
-//!     [--save NAME]
+//!     [--seed N] [--grid N] [--cell-size M] [--times 50,100,200,400] [--out DIR]
+//!     [--set advanced.FIELD=VALUE ...] [--save NAME]
+//!
+//! `--grid N` makes the field N × N and `--cell-size M` its cells M metres (patches of a
+//! scene's sand at other resolutions).
 //!
 //! Prints one markdown table row per time; writes DIR/shade_<t>s.png and all of them side by
 //! side as DIR/series.png. `--save NAME` also
@@ -20,6 +23,7 @@ use std::time::Instant;
 fn main() -> Result<(), String> {
     let mut it = std::env::args().skip(1);
     let (mut scene, mut seed, mut times, mut out, mut sets, mut save) = (None, None, vec![50.0, 100.0, 200.0, 400.0], PathBuf::from("target/ripple_report"), Vec::new(), None::<String>);
+    let (mut grid, mut cell) = (None::<u32>, None::<f64>);
     while let Some(a) = it.next() {
         let mut val = || it.next().ok_or(format!("{a} needs a value"));
         match a.as_str() {
@@ -29,6 +33,8 @@ fn main() -> Result<(), String> {
             "--out" => out = PathBuf::from(val()?),
             "--set" => sets.push(val()?),
             "--save" => save = Some(val()?),
+            "--grid" => grid = Some(val()?.parse().map_err(|e| format!("--grid: {e}"))?),
+            "--cell-size" => cell = Some(val()?.parse().map_err(|e| format!("--cell-size: {e}"))?),
             other => return Err(format!("unknown argument {other}")),
         }
     }
@@ -41,6 +47,13 @@ fn main() -> Result<(), String> {
     if let Some(s) = seed {
         sc.seed = s;
     }
+    if let Some(n) = grid {
+        sc.grid = (n, n);
+    }
+    if let Some(c) = cell {
+        sc.cell_size_m = c;
+    }
+    sc.validate().map_err(|e| e.to_string())?;
     let params = sc.params();
     let bed = sc.build_bed(base).map_err(|e| e.to_string())?;
     let mut sim = CpuSimulation::new(&params, bed).map_err(|e| e.to_string())?;

@@ -13,7 +13,9 @@ use std::path::Path;
 fn ripples_form_across_the_wind_with_a_steep_lee_and_migrate_downwind() {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/scenes/demo1_ripples.ron");
     let mut sc = Scene::load(&path).expect("demo 1");
-    (sc.grid, sc.friction_velocity_m_s) = ((96, 96), 0.3);
+    // 2.5 mm cells (Demo 1 before it moved to 1.25 mm): the 24 cm patch this check and its
+    // numbers in docs/validation.md were made on, at a quarter of the cost.
+    (sc.grid, sc.cell_size_m, sc.friction_velocity_m_s) = ((96, 96), 0.0025, 0.3);
     sc.advanced.morphological_acceleration = 8;
     // Three seeds: on a patch of four wavelengths A and C vary by ±0.05 from seed to seed, so
     // the pattern's quality is asserted on their mean and the ripple shape on each.
@@ -54,7 +56,8 @@ fn flat_sand_is_unstable_along_the_wind_only_and_stable_at_the_grid_scale() {
     use aeolian_model::analysis::dispersion;
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/scenes/demo1_ripples.ron");
     let mut sc = Scene::load(&path).expect("demo 1");
-    (sc.grid, sc.friction_velocity_m_s, sc.terrain) = ((96, 96), 0.3, scene::Terrain::Flat { perturbation_m: 0.0 });
+    // 2.5 mm cells, a 24 cm patch, as in docs/validation.md's dispersion tables.
+    (sc.grid, sc.cell_size_m, sc.friction_velocity_m_s, sc.terrain) = ((96, 96), 0.0025, 0.3, scene::Terrain::Flat { perturbation_m: 0.0 });
     let p = sc.params();
     let modes = dispersion::along_and_across(96);
     let mut bed = sc.build_bed(path.parent().unwrap()).unwrap();
