@@ -49,7 +49,6 @@ fn main() -> Result<(), String> {
     if let Some(c) = cell {
         sc.cell_size_m = c;
     }
-    sc.validate().map_err(|e| e.to_string())?;
     let p = sc.params();
     let modes = dispersion::along_and_across(n);
     let mut bed = sc.build_bed(base).map_err(|e| e.to_string())?;

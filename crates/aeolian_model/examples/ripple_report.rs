@@ -53,7 +53,6 @@ fn main() -> Result<(), String> {
     if let Some(c) = cell {
         sc.cell_size_m = c;
     }
-    sc.validate().map_err(|e| e.to_string())?;
     let params = sc.params();
     let bed = sc.build_bed(base).map_err(|e| e.to_string())?;
     let mut sim = CpuSimulation::new(&params, bed).map_err(|e| e.to_string())?;
