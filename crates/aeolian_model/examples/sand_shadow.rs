@@ -3,7 +3,8 @@
 //! heights (the distance downwind of the canopy over which the mean deposit, in a strip one
 //! breadth wide and averaged over 5 cm along the wind, exceeds the open-field mean by more
 //! than a quarter of its peak lee excess), and the mean change in boxes upwind, in the lee
-//! and beside both (what the centre line does not see).
+//! and beside both (what the centre line does not see), with the same boxes around plant-free
+//! points as the noise floor those box means are to be read against.
 //! `cargo run --release -p aeolian_model --example sand_shadow -- assets/scenes/trunk_and_tussock.ron [seconds]`
 
 use aeolian_model::*;
@@ -28,21 +29,48 @@ fn main() -> Result<(), String> {
     let change = |i: usize| (sim.bed.sand_q[i] - bed0.sand_q[i]) as f64 * p.advanced.sand_quantum_m * 1e3; // mm
     let open: f64 = (0..w * h).map(change).sum::<f64>() / (w * h) as f64;
     let dir = p.wind_direction_deg.to_radians();
-    for pl in scene.plants.iter().filter(|pl| pl.kind == PlantKind::Porous) {
-        // The change (mm) at a point `along` the wind from the plant's centre and `across` it.
-        let change_at = |along: f64, across: f64| {
-            let x = pl.position_m.0 + along * dir.cos() - across * dir.sin();
-            let y = pl.position_m.1 + along * dir.sin() + across * dir.cos();
-            let cx = ((x / dx).floor() as i64).rem_euclid(w as i64) as usize;
-            let cy = ((y / dx).floor() as i64).rem_euclid(h as i64) as usize;
-            change(cy * w + cx)
+    // The change (mm) at a point `along` the wind from `centre` and `across` it.
+    let change_at = |centre: (f64, f64), along: f64, across: f64| {
+        let x = centre.0 + along * dir.cos() - across * dir.sin();
+        let y = centre.1 + along * dir.sin() + across * dir.cos();
+        let cx = ((x / dx).floor() as i64).rem_euclid(w as i64) as usize;
+        let cy = ((y / dx).floor() as i64).rem_euclid(h as i64) as usize;
+        change(cy * w + cx)
+    };
+    // Mean change over the open-field mean in the six boxes around `centre` for a plant of
+    // breadth `b`: upwind, lee, lee flanks, upwind flanks (along 0.1–0.5 m, across ±b/2 or
+    // b/2 … b/2 + 0.1 m), mm.
+    let boxes = |centre: (f64, f64), b: f64| -> [f64; 6] {
+        let boxed = |along: (f64, f64), across: (f64, f64)| {
+            let (mut sum, mut n) = (0.0, 0usize);
+            let mut a = along.0;
+            while a < along.1 {
+                let mut c = across.0;
+                while c < across.1 {
+                    sum += change_at(centre, a, c);
+                    n += 1;
+                    c += dx;
+                }
+                a += dx;
+            }
+            sum / n.max(1) as f64 - open
         };
+        [
+            boxed((-0.5, -0.1), (-0.5 * b, 0.5 * b)),
+            boxed((0.1, 0.5), (-0.5 * b, 0.5 * b)),
+            boxed((0.1, 0.5), (-0.5 * b - 0.1, -0.5 * b)),
+            boxed((0.1, 0.5), (0.5 * b, 0.5 * b + 0.1)),
+            boxed((-0.5, -0.1), (-0.5 * b - 0.1, -0.5 * b)),
+            boxed((-0.5, -0.1), (0.5 * b, 0.5 * b + 0.1)),
+        ]
+    };
+    for pl in scene.plants.iter().filter(|pl| pl.kind == PlantKind::Porous) {
         let mut profile = Vec::new();
         for step in 1..=((0.5 * w as f64 * dx) / dx) as usize {
             let along = step as f64 * dx;
             let (mut sum, mut n) = (0.0, 0);
             for k in -3..=3 {
-                sum += change_at(along, k as f64 / 6.0 * 0.5 * pl.breadth_m);
+                sum += change_at(pl.position_m, along, k as f64 / 6.0 * 0.5 * pl.breadth_m);
                 n += 1;
             }
             profile.push((along, sum / n as f64 - open));
@@ -63,32 +91,58 @@ fn main() -> Result<(), String> {
         println!("porous plant at {:?}, h = {} m: peak lee excess {:.3} mm (5 cm mean), shadow length {:.2} m = {:.1} plant heights", pl.position_m, pl.height_m, peak, len, len / pl.height_m);
         let samples: Vec<String> = profile.iter().step_by(5).take(20).map(|(a, d)| format!("{a:.2} m: {d:+.3}")).collect();
         println!("  lee excess deposit (mm) by distance: {}", samples.join(", "));
-        // The bed around the plant beyond its centre line: mean change over the open-field
-        // mean in boxes (along the wind from the plant's centre, across it), mm.
-        let boxed = |along: (f64, f64), across: (f64, f64)| {
-            let (mut sum, mut n) = (0.0, 0usize);
-            let mut a = along.0;
-            while a < along.1 {
-                let mut c = across.0;
-                while c < across.1 {
-                    sum += change_at(a, c);
-                    n += 1;
-                    c += dx;
-                }
-                a += dx;
-            }
-            sum / n.max(1) as f64 - open
-        };
-        let b = pl.breadth_m;
+        // The bed around the plant beyond its centre line.
+        let v = boxes(pl.position_m, pl.breadth_m);
         println!(
             "  around it (mm over the open field; boxes 0.1–0.5 m along the wind, ±b/2 or b/2–b/2+0.1 m across): upwind {:+.3}, lee {:+.3}, lee flanks {:+.3} / {:+.3}, upwind flanks {:+.3} / {:+.3}",
-            boxed((-0.5, -0.1), (-0.5 * b, 0.5 * b)),
-            boxed((0.1, 0.5), (-0.5 * b, 0.5 * b)),
-            boxed((0.1, 0.5), (-0.5 * b - 0.1, -0.5 * b)),
-            boxed((0.1, 0.5), (0.5 * b, 0.5 * b + 0.1)),
-            boxed((-0.5, -0.1), (-0.5 * b - 0.1, -0.5 * b)),
-            boxed((-0.5, -0.1), (0.5 * b, 0.5 * b + 0.1)),
+            v[0], v[1], v[2], v[3], v[4], v[5]
         );
+    }
+    // The noise floor: the same boxes around plant-free points, on a 0.1 m lattice, whose
+    // boxes lie 0.1 m or more across the wind from every plant's flank boxes (a plant's row
+    // is its wake's, which wraps round a periodic field; minimal image there), with every
+    // porous plant's breadth in turn.
+    let (lx, ly) = (w as f64 * dx, h as f64 * dx);
+    let periodic = p.advanced.edges == Edges::Periodic;
+    let image = |d: f64, len: f64| if periodic { d - len * (d / len).round() } else { d };
+    let porous: Vec<&PlantSpec> = scene.plants.iter().filter(|pl| pl.kind == PlantKind::Porous).collect();
+    let bmax = porous.iter().map(|pl| pl.breadth_m).fold(0.0, f64::max);
+    let mut ghosts = Vec::new();
+    let mut gy = 0.05;
+    while gy < ly {
+        let mut gx = 0.05;
+        while gx < lx {
+            let clear = scene.plants.iter().all(|pl| {
+                let (ox, oy) = (image(gx - pl.position_m.0, lx), image(gy - pl.position_m.1, ly));
+                let across = -ox * dir.sin() + oy * dir.cos();
+                across.abs() > 0.5 * (pl.breadth_m + bmax) + 0.3
+            });
+            let inside = periodic || (gx > 0.6 && gx < lx - 0.6 && gy > 0.6 && gy < ly - 0.6);
+            if clear && inside {
+                ghosts.push((gx, gy));
+            }
+            gx += 0.1;
+        }
+        gy += 0.1;
+    }
+    if porous.is_empty() || ghosts.is_empty() {
+        println!("noise floor: no plant-free points far enough from the plants on this field");
+    } else {
+        let names = ["upwind", "lee", "lee flanks", "lee flanks", "upwind flanks", "upwind flanks"];
+        let mut all: Vec<[f64; 6]> = Vec::new();
+        for pl in &porous {
+            all.extend(ghosts.iter().map(|&c| boxes(c, pl.breadth_m)));
+        }
+        let stats: Vec<String> = (0..6)
+            .map(|j| {
+                let n = all.len() as f64;
+                let mean = all.iter().map(|v| v[j]).sum::<f64>() / n;
+                let sd = (all.iter().map(|v| (v[j] - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0)).sqrt();
+                let worst = all.iter().map(|v| v[j].abs()).fold(0.0, f64::max);
+                format!("{} {mean:+.3} ± {sd:.3} (largest |·| {worst:.3})", names[j])
+            })
+            .collect();
+        println!("noise floor ({} plant-free points, mm, mean ± sd of the same boxes): {}", ghosts.len(), stats.join(", "));
     }
     Ok(())
 }

@@ -1,0 +1,72 @@
+//! How much a scene's plants attenuate transport, against what Raupach's drag partition
+//! predicts for their frontal-area index (issue 13 item 2): runs the scene on the CPU with
+//! its plants and again without them (same seed and bed), and compares the mean sand flux and
+//! the airborne grain-steps over the last third of the run.
+//! `cargo run --release -p aeolian_model --example cover_attenuation -- assets/scenes/demo4_vegetation_cover.ron [seconds, default 150]`
+
+use aeolian_model::*;
+use std::path::Path;
+
+/// Mean flux (kg m⁻¹ s⁻¹) and airborne grain-steps over the last third of `seconds`.
+fn run(scene: &Scene, dir: &Path, with_plants: bool, seconds: f64) -> Result<(f64, u64), String> {
+    let bed0 = scene.build_bed(dir).map_err(|e| e.to_string())?;
+    let p = scene.params();
+    let mut sim = CpuSimulation::new(&p, bed0.clone()).map_err(|e| e.to_string())?;
+    if with_plants {
+        sim.set_plants(&scene.plants).map_err(|e| e.to_string())?;
+    }
+    let steps = (seconds / scene.dt_s).round() as u32;
+    let spin_up = steps * 2 / 3;
+    sim.run_steps(spin_up);
+    let c0 = sim.counters;
+    sim.run_steps(steps - spin_up);
+    let c1 = sim.counters;
+    if sim.total_sand() != bed0.total_sand() {
+        return Err("sand not conserved".into());
+    }
+    let window_s = (steps - spin_up) as f64 * scene.dt_s;
+    let flux = scene::mean_flux(&p, c1.flux_pos_um - c0.flux_pos_um, c1.flux_neg_um - c0.flux_neg_um, window_s);
+    Ok((flux, c1.particle_steps - c0.particle_steps))
+}
+
+fn main() -> Result<(), String> {
+    let args: Vec<String> = std::env::args().collect();
+    let path = Path::new(args.get(1).map(String::as_str).unwrap_or("assets/scenes/demo4_vegetation_cover.ron"));
+    let seconds: f64 = args.get(2).map_or(Ok(150.0), |s| s.parse().map_err(|e| format!("{e}")))?;
+    let scene = Scene::load(path).map_err(|e| e.to_string())?;
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let p = scene.params();
+    let area = p.width as f64 * p.height as f64 * p.cell_size_m * p.cell_size_m;
+    let live: Vec<&PlantSpec> = scene.plants.iter().filter(|s| !s.is_inert()).collect();
+    let lambda = live.iter().map(|s| s.breadth_m * s.height_m).sum::<f64>() / area;
+    let (u, ut) = (p.friction_velocity_m_s, p.threshold());
+    let r = vegetation::threshold_multiplier(lambda.min(vegetation::LETTAU_LAMBDA_MAX));
+    let (law, d, m) = (p.advanced.flux_law, p.grain_diameter_m, &p.advanced.materials);
+    let q_open = physics::saturated_flux(law, u, ut, d, m);
+    // The bake's launch ratio for open sand under the cover's threshold (Bagnold's law has no
+    // threshold term: the bake tapers it, vegetation::threshold_taper).
+    let predicted = if !(q_open > 0.0) {
+        f64::NAN
+    } else if u <= ut * r {
+        0.0
+    } else {
+        physics::saturated_flux(law, u, ut * r, d, m) / q_open * vegetation::threshold_taper(law, u, ut * r, u, ut)
+    };
+    println!(
+        "{}: {} plants, λ = Σ b h / A = {lambda:.4}; Raupach's partition raises the threshold × {r:.3} ({ut:.3} → {:.3} m/s at u* {u} m/s): predicted flux ratio {predicted:.3} ({law:?} law)",
+        scene.name,
+        live.len(),
+        ut * r
+    );
+    let t = std::time::Instant::now();
+    let (q_plants, steps_plants) = run(&scene, dir, true, seconds)?;
+    let (q_bare, steps_bare) = run(&scene, dir, false, seconds)?;
+    let ratio = |a: f64, b: f64| if b > 0.0 { format!("{:.3}", a / b) } else { "– (no transport without plants)".into() };
+    println!(
+        "measured over the last third of {seconds} s ({:.0} s wall; sand conserved): flux {q_plants:.3e} with plants, {q_bare:.3e} kg/m/s bare, ratio {}; airborne grain-steps {steps_plants} / {steps_bare}, ratio {}",
+        t.elapsed().as_secs_f64(),
+        ratio(q_plants, q_bare),
+        ratio(steps_plants as f64, steps_bare as f64)
+    );
+    Ok(())
+}
