@@ -39,19 +39,11 @@ fn main() -> Result<(), String> {
     let area = p.width as f64 * p.height as f64 * p.cell_size_m * p.cell_size_m;
     let live: Vec<&PlantSpec> = scene.plants.iter().filter(|s| !s.is_inert()).collect();
     let lambda = live.iter().map(|s| s.breadth_m * s.height_m).sum::<f64>() / area;
-    let (u, ut) = (p.friction_velocity_m_s, p.threshold());
+    let open = vegetation::OpenSand::new(&p);
+    let (u, ut, law) = (p.friction_velocity_m_s, open.threshold, p.advanced.flux_law);
     let r = vegetation::threshold_multiplier(lambda.min(vegetation::LETTAU_LAMBDA_MAX));
-    let (law, d, m) = (p.advanced.flux_law, p.grain_diameter_m, &p.advanced.materials);
-    let q_open = physics::saturated_flux(law, u, ut, d, m);
-    // The bake's launch ratio for open sand under the cover's threshold (Bagnold's law has no
-    // threshold term: the bake tapers it, vegetation::threshold_taper).
-    let predicted = if !(q_open > 0.0) {
-        f64::NAN
-    } else if u <= ut * r {
-        0.0
-    } else {
-        physics::saturated_flux(law, u, ut * r, d, m) / q_open * vegetation::threshold_taper(law, u, ut * r, u, ut)
-    };
+    // The bake's launch ratio for open sand under the cover's threshold.
+    let predicted = open.launch_ratio(u, ut * r);
     println!(
         "{}: {} plants, λ = Σ b h / A = {lambda:.4}; Raupach's partition raises the threshold × {r:.3} ({ut:.3} → {:.3} m/s at u* {u} m/s): predicted flux ratio {predicted:.3} ({law:?} law)",
         scene.name,

@@ -375,9 +375,7 @@ fn finish(p: &SandParams, g: &Grid, live: &[PlantSpec], placed: &[Placed], log_s
     let (_, window_area) = cover_window(g, live);
     let (frontal, frontal_h) = cover.at_cells(g);
     let z0_bare = p.z0();
-    let m = &p.advanced.materials;
-    let ut = p.threshold();
-    let q_ref = physics::saturated_flux(p.advanced.flux_law, p.friction_velocity_m_s, ut, p.grain_diameter_m, m);
+    let open = OpenSand::new(p);
     let cells = (0..n)
         .into_par_iter()
         .map(|i| {
@@ -386,13 +384,8 @@ fn finish(p: &SandParams, g: &Grid, live: &[PlantSpec], placed: &[Placed], log_s
             let z0 = if frontal[i] > 0.0 { cover_z0(z0_bare, frontal_h[i] / frontal[i], lambda) } else { z0_bare };
             let u_loc = p.friction_velocity_m_s * factor;
             // The drag partition acts for a cover, not for isolated plants (their wakes do).
-            let ut_loc = ut * threshold_multiplier((cover_weight(lambda) * lambda).min(LETTAU_LAMBDA_MAX));
-            let ratio = if flags[i] & CELL_TRUNK != 0 || u_loc <= ut_loc || q_ref <= 0.0 {
-                0.0
-            } else {
-                let q = physics::saturated_flux(p.advanced.flux_law, u_loc, ut_loc, p.grain_diameter_m, m);
-                (q / q_ref * threshold_taper(p.advanced.flux_law, u_loc, ut_loc, p.friction_velocity_m_s, ut)).clamp(0.0, 1.0)
-            };
+            let ut_loc = open.threshold * threshold_multiplier((cover_weight(lambda) * lambda).min(LETTAU_LAMBDA_MAX));
+            let ratio = if flags[i] & CELL_TRUNK != 0 { 0.0 } else { open.launch_ratio(u_loc, ut_loc) };
             [factor as f32, z0 as f32, ratio as f32, f32::from_bits(flags[i])]
         })
         .collect();

@@ -241,6 +241,35 @@ pub fn threshold_taper(law: physics::FluxLaw, u_loc: f64, ut_loc: f64, u_open: f
     (1.0 - (ut_loc / u_loc).powi(2)) / (1.0 - (ut_open / u_open).powi(2))
 }
 
+/// Open sand's saturated flux, against which a cell's launch ratio is taken (the bake's
+/// finish, and `cover_attenuation`'s prediction for a cover's raised threshold).
+pub struct OpenSand<'a> {
+    p: &'a SandParams,
+    /// The open field's fluid threshold u*t, m s⁻¹.
+    pub threshold: f64,
+    flux: f64,
+}
+
+impl<'a> OpenSand<'a> {
+    pub fn new(p: &'a SandParams) -> Self {
+        let threshold = p.threshold();
+        let flux = physics::saturated_flux(p.advanced.flux_law, p.friction_velocity_m_s, threshold, p.grain_diameter_m, &p.advanced.materials);
+        Self { p, threshold, flux }
+    }
+
+    /// The share of the open field's launch rate at local shear `u_loc` and threshold `ut_loc`:
+    /// the local saturated flux over the open field's (Bagnold's law tapered, [`threshold_taper`]),
+    /// 0 at or below the local threshold, at most 1.
+    pub fn launch_ratio(&self, u_loc: f64, ut_loc: f64) -> f64 {
+        let p = self.p;
+        if u_loc <= ut_loc || self.flux <= 0.0 {
+            return 0.0;
+        }
+        let q = physics::saturated_flux(p.advanced.flux_law, u_loc, ut_loc, p.grain_diameter_m, &p.advanced.materials);
+        (q / self.flux * threshold_taper(p.advanced.flux_law, u_loc, ut_loc, p.friction_velocity_m_s, self.threshold)).clamp(0.0, 1.0)
+    }
+}
+
 /// The benchmarks' cover (`bench_vegetation`, `bench_gpu`): `n` plants of 10 cm × 8 cm,
 /// β = 0.5, every fourth a trunk, at hashed places over an `lx` × `ly` m field.
 pub fn benchmark_cover(n: usize, lx: f64, ly: f64) -> Vec<PlantSpec> {
