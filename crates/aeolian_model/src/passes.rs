@@ -725,6 +725,18 @@ struct GroupState {
     attempts: u32,
 }
 
+/// The aerodynamic launch speed in air of wind factor `factor` over roughness `z0`:
+/// launch_speed_factor × f (u*/κ) ln(z_ref/z0), the plant-free [`KernelParams::launch_speed`]
+/// (`SandParams::launch_speed`) with the cell's shelter and roughness; 0 where z_ref ≤ z0.
+#[inline]
+pub fn launch_speed_in(k: &KernelParams, factor: f32, z0: f32) -> f32 {
+    if k.reference_height > z0 {
+        k.launch_speed_factor * factor * k.u_star_over_kappa * (k.reference_height.ln() - z0.ln())
+    } else {
+        0.0
+    }
+}
+
 /// Launches one grain from `cell` into the group's next free slot: an ejectum (literature
 /// splash, from the impact point `ejected_at` in 1/1024 cell) or an aerodynamic launch at the
 /// local wind's launch speed from a random point of the cell, kept with probability `share`
@@ -750,9 +762,10 @@ fn launch_one(k: &KernelParams, step: u32, g: u32, cell: usize, nslots: u32, st:
         if r(4) > ratio * share {
             return Launch::None;
         }
-        let (cx, cy) = ((cell as u32 % k.width) as f32, (cell as u32 / k.width) as f32);
-        let fa = kernel::feedback_at(k, (cx + 0.5) * k.cell_size, (cy + 0.5) * k.cell_size);
-        speed = k.launch_speed_factor * kernel::wind_speed(k, &view.fb.wind_ratio, &WindEnv::local(0.0, factor, z0).at(fa), k.reference_height);
+        // The bare rule's launch speed (the undisturbed wind at the reference height, not the
+        // fed one) in the cell's sheltered, rougher air, so a plant changes launches only
+        // where its wake and cover reach (test a_negligible_plant_changes_nothing_far_from_it).
+        speed = launch_speed_in(k, factor, z0);
         if !(speed >= k.rest_speed) {
             return Launch::None;
         }

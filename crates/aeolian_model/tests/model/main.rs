@@ -354,6 +354,35 @@ fn no_plants_is_bit_identical_to_no_vegetation() {
     assert_eq!(a.counters, b.counters);
 }
 
+/// A plant changes the wind only where its wake, canopy and cover reach: far from one
+/// negligible plant (1 cm, 90 % porous) the sand moves as on the same field without it. Any
+/// plant puts the kernels in the vegetation mode; this holds only if that mode launches
+/// grains by the same rule as the bare one (before, it launched from the fed wind, the bare
+/// mode from the undisturbed one: 1.8 × the flux on Demo 4's rough bed). Rough bed (z0 =
+/// 4 mm, Demo 4's) and u* = 1.12 u*t, where launch speeds decide most.
+#[test]
+fn a_negligible_plant_changes_nothing_far_from_it() {
+    let mut p = SandParams { width: 64, height: 64, cell_size_m: 0.01, friction_velocity_m_s: 0.2, roughness_length_m: Some(0.004), max_particles: 65536, ..Default::default() };
+    p.advanced.sand_quantum_m = 8.0e-6;
+    let run = |plants: &[PlantSpec]| {
+        let mut sim = CpuSimulation::new(&p, flat_bed(64, 64, 2_500, 7)).unwrap();
+        sim.set_plants(plants).unwrap();
+        sim.run_steps(3000);
+        let c0 = sim.counters;
+        sim.run_steps(1000);
+        let c1 = sim.counters;
+        ((c1.particle_steps - c0.particle_steps) as f64, (c1.flux_pos_um as f64 - c1.flux_neg_um as f64) - (c0.flux_pos_um as f64 - c0.flux_neg_um as f64))
+    };
+    let bare = run(&[]);
+    let tiny = PlantSpec { drag_coefficient: Some(0.1), ..plant(PlantKind::Porous, 0.005, 0.005, 0.01, 0.01, 0.9) };
+    let with = run(&[tiny]);
+    println!("grain-steps {} vs {} bare, net displacement {:.3e} vs {:.3e}", with.0, bare.0, with.1, bare.1);
+    assert!(bare.0 > 1.0e5 && bare.1 > 0.0, "the bare field moves sand: {bare:?}");
+    for (name, a, b) in [("grain-steps", with.0, bare.0), ("flux", with.1, bare.1)] {
+        assert!((a / b - 1.0).abs() < 0.05, "{name}: {a:.4e} with one negligible plant against {b:.4e} without");
+    }
+}
+
 #[test]
 fn tussock_casts_a_sand_shadow_in_its_lee() {
     let (p, bed, mut sim) = plant_sim(7, &[plant(PlantKind::Porous, 0.6, 0.64, 0.2, 0.2, 0.5)]);

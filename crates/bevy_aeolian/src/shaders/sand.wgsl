@@ -678,6 +678,15 @@ fn ejecta_velocity(r_speed: f32, r_angle: f32, r_azimuth: f32) -> vec3<f32> {
     return directed_velocity(speed, alpha, delta_az);
 }
 
+// passes::launch_speed_in: the plant-free rule's launch speed (the undisturbed wind at the
+// reference height) in air of wind factor `factor` over roughness `z0`.
+fn launch_speed_in(factor: f32, z0: f32) -> f32 {
+    if (k.reference_height > z0) {
+        return k.launch_speed_factor * factor * k.u_star_over_kappa * (log(k.reference_height) - log(z0));
+    }
+    return 0.0;
+}
+
 // passes::Launch
 const LAUNCH_DONE: u32 = 0u;
 const LAUNCH_NO_SLOT: u32 = 1u;
@@ -697,8 +706,7 @@ fn launch_one(step: u32, g: u32, cell: u32, nslots: u32, ejectum: bool, at: vec2
     if (VEGETATION == 1u && !ejectum) {
         let c = wind_cells[cell];
         if (unit_open0(hash4(key, 4u, 0u, 0u)) > c.z * share) { return LAUNCH_NONE; }
-        let fa = feedback_at((f32(cell % k.width) + 0.5) * k.cell_size, (f32(cell / k.width) + 0.5) * k.cell_size);
-        speed = k.launch_speed_factor * wind_speed(WindEnv(0.0, c.x, c.y, log(c.y), fa), k.reference_height);
+        speed = launch_speed_in(c.x, c.y);
         if (!(speed >= k.rest_speed)) { return LAUNCH_NONE; }
     }
     loop {
