@@ -78,7 +78,13 @@ pub const ROUGHNESS_WINDOW_HEIGHTS: f64 = 10.0;
 /// Below this λ the cover is a few isolated plants, which act through their wakes: Lettau's
 /// cover roughness is not applied (otherwise a lone tussock would raise z0 over a 10 h disc and
 /// double-count its own wake). It comes in smoothly: ln z0 moves from the bare value to
-/// Lettau's by a smoothstep of (λ − λ_min)/λ_min (full at 2 λ_min).
+/// Lettau's by a smoothstep of (λ − λ_min)/λ_min (full at 2 λ_min). Why there: plants act
+/// as one rough surface once their wakes interfere (Morris 1955's isolated → wake-interference
+/// regimes), i.e. once their spacing S falls below the lee recovery length; Okin's recovery
+/// (c = 4.8) reaches 90 % at c h ln 10 = 11 h, and λ = b h / S² puts S = 11 h at λ = 0.0066
+/// for the demos' tussocks (b/h = 0.8), inside the blend (S = 12.6 h → 8.9 h). The bake's own
+/// wakes recover to 90 % sooner (5–7 h), so the blend errs towards counting a cover early
+/// (docs/validation.md, "Sand shadows in the default mode").
 pub const LETTAU_LAMBDA_MIN: f64 = 0.005;
 
 /// Biweight window weight at distance `dist` of a window of radius `radius`.
