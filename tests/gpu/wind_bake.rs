@@ -69,7 +69,7 @@ fn device(app: &bevy::app::App) -> (RenderDevice, RenderQueue) {
 
 /// Every cell of the GPU bake against the CPU bake: the same footprints, trunk flags and
 /// cell → plant map exactly, wind factor, z0 and launch ratio within f32 rounding — periodic
-/// and open, five wind directions, three flux laws, sparse to dense covers (λ across Lettau's
+/// and open, five wind directions, three flux laws, sparse to dense covers (λ across the cover's
 /// blend), plants across the edges, on cell corners and centres, a wake longer than the field;
 /// one baker moving from grid to grid.
 pub fn wind_bake_matches_the_cpu_twin() {
@@ -125,6 +125,9 @@ pub fn gpu_rebakes_equal_a_fresh_gpu_bake() {
             let mut fresh_baker = GpuWindBaker::new(&device, case.p.cell_count() as u32);
             let (fresh, _) = bake_blocking(&mut fresh_baker, &device, &queue, &case.p, &plants);
             let ((a, ao), (b, bo)) = (moved.unwrap(), fresh.unwrap());
+            // Against the CPU twin too, so two equally wrong GPU bakes (a shader that did not
+            // build leaves its buffers unwritten) cannot pass.
+            assert!(bo == vegetation::bake(&case.p, &plants).expect("live plants").plant_of_cell, "{}, step {step}: the GPU bake's plant map is not the CPU twin's", case.name);
             assert!(ao == bo && a.iter().zip(&b).all(|(x, y)| x.iter().zip(y).all(|(u, v)| u.to_bits() == v.to_bits())), "{}, step {step}: re-bake differs from a fresh bake", case.name);
         }
         // A changed height moves the window: a full bake.

@@ -1,16 +1,19 @@
 //! How much a scene's plants attenuate transport, against what Raupach's drag partition
 //! predicts for their frontal-area index (issue 13 item 2): runs the scene on the CPU with
 //! its plants and again without them (same seed and bed), and compares the mean sand flux and
-//! the airborne grain-steps over the last third of the run.
+//! the airborne grain-steps over the last third of the run; a third run, bare sand at the
+//! share of the wind's stress the partition leaves the sand (u* × R_t), is the prediction in
+//! the model's own flux law.
 //! `cargo run --release -p aeolian_model --example cover_attenuation -- assets/scenes/demo4_vegetation_cover.ron [seconds, default 150]`
 
 use aeolian_model::*;
 use std::path::Path;
 
 /// Mean flux (kg m⁻¹ s⁻¹) and airborne grain-steps over the last third of `seconds`.
-fn run(scene: &Scene, dir: &Path, with_plants: bool, seconds: f64) -> Result<(f64, u64), String> {
+fn run(scene: &Scene, dir: &Path, with_plants: bool, u_star_scale: f64, seconds: f64) -> Result<(f64, u64), String> {
     let bed0 = scene.build_bed(dir).map_err(|e| e.to_string())?;
-    let p = scene.params();
+    let mut p = scene.params();
+    p.friction_velocity_m_s *= u_star_scale;
     let mut sim = CpuSimulation::new(&p, bed0.clone()).map_err(|e| e.to_string())?;
     if with_plants {
         sim.set_plants(&scene.plants).map_err(|e| e.to_string())?;
@@ -41,24 +44,36 @@ fn main() -> Result<(), String> {
     let lambda = live.iter().map(|s| s.breadth_m * s.height_m).sum::<f64>() / area;
     let open = vegetation::OpenSand::new(&p);
     let (u, ut, law) = (p.friction_velocity_m_s, open.threshold, p.advanced.flux_law);
-    let r = vegetation::threshold_multiplier(lambda.min(vegetation::LETTAU_LAMBDA_MAX));
-    // The bake's launch ratio for open sand under the cover's threshold.
-    let predicted = open.launch_ratio(u, ut * r);
+    // The part of λ the bake counts as a cover (none for isolated plants, all above 2 λ_min).
+    let weight = vegetation::cover_weight(lambda);
+    let r = vegetation::threshold_multiplier((weight * lambda).min(vegetation::COVER_LAMBDA_MAX));
+    // The bake's launch ratio for open sand at the share of the stress the cover leaves it
+    // (u* R_t: the onset is R93's raised threshold u*t / R_t).
+    let predicted = open.launch_ratio(u / r, ut);
     println!(
-        "{}: {} plants, λ = Σ b h / A = {lambda:.4}; Raupach's partition raises the threshold × {r:.3} ({ut:.3} → {:.3} m/s at u* {u} m/s): predicted flux ratio {predicted:.3} ({law:?} law)",
+        "{}: {} plants, λ = Σ b h / A = {lambda:.4}, cover weight {weight:.3}; Raupach's partition leaves the sand R_t² = {:.3} of the stress (u* {u} → {:.3} m/s; the threshold × {r:.3}, {ut:.3} → {:.3} m/s): predicted flux ratio {predicted:.3} ({law:?} law)",
         scene.name,
         live.len(),
+        1.0 / (r * r),
+        u / r,
         ut * r
     );
     let t = std::time::Instant::now();
-    let (q_plants, steps_plants) = run(&scene, dir, true, seconds)?;
-    let (q_bare, steps_bare) = run(&scene, dir, false, seconds)?;
+    let (q_plants, steps_plants) = run(&scene, dir, true, 1.0, seconds)?;
+    let (q_bare, steps_bare) = run(&scene, dir, false, 1.0, seconds)?;
+    let (q_share, steps_share) = run(&scene, dir, false, 1.0 / r, seconds)?;
     let ratio = |a: f64, b: f64| if b > 0.0 { format!("{:.3}", a / b) } else { "– (no transport without plants)".into() };
     println!(
         "measured over the last third of {seconds} s ({:.0} s wall; sand conserved): flux {q_plants:.3e} with plants, {q_bare:.3e} kg/m/s bare, ratio {}; airborne grain-steps {steps_plants} / {steps_bare}, ratio {}",
         t.elapsed().as_secs_f64(),
         ratio(q_plants, q_bare),
         ratio(steps_plants as f64, steps_bare as f64)
+    );
+    println!(
+        "bare sand at u* × R_t = {:.3} m/s (the partition's prediction in the model's own flux law): flux {q_share:.3e} kg/m/s, ratio to bare {}; airborne grain-steps {steps_share}, ratio {}",
+        u / r,
+        ratio(q_share, q_bare),
+        ratio(steps_share as f64, steps_bare as f64)
     );
     Ok(())
 }

@@ -51,7 +51,7 @@ pub struct GpuWindBaker {
     pipelines: Pipelines,
     grid: Buffer,
     entries: Buffer,
-    /// (x, y, ± b h, h) of each entry: what the cover nodes read, 16 bytes instead of 96.
+    /// (x, y, ± b h, 0) of each entry: what the cover nodes read, 16 bytes instead of 96.
     entry_cover: Buffer,
     entries_capacity: usize,
     plants: Buffer,
@@ -103,7 +103,7 @@ impl GpuWindBaker {
         let entries = storage_buffer(device, "aeolian bake entries", 64 * plant_bytes, BufferUsages::empty());
         let entry_cover = storage_buffer(device, "aeolian bake entry cover", 64 * 16, BufferUsages::empty());
         let plants = storage_buffer(device, "aeolian bake plants", 64 * plant_bytes, BufferUsages::empty());
-        let cover = storage_buffer(device, "aeolian bake cover nodes", 16 * 1024, BufferUsages::empty());
+        let cover = storage_buffer(device, "aeolian bake cover nodes", 8 * 1024, BufferUsages::empty());
         let group = Self::make_group(device, &layout, [&grid, &entries, &plants, &log_sum, &cover, &foot, &outputs.cells, &outputs.plant_of_cell, &entry_cover]);
         Self {
             layout,
@@ -192,7 +192,7 @@ impl GpuWindBaker {
         if nodes > self.cover_capacity {
             // A new node layout means a new window: always a full bake, the sums start at 0.
             self.cover_capacity = nodes.next_power_of_two();
-            self.cover = storage_buffer(device, "aeolian bake cover nodes", 16 * self.cover_capacity, BufferUsages::empty());
+            self.cover = storage_buffer(device, "aeolian bake cover nodes", 8 * self.cover_capacity, BufferUsages::empty());
             grown = true;
         }
         if grown {
@@ -212,7 +212,7 @@ impl GpuWindBaker {
         queue.write_buffer(&self.grid, 0, bytemuck::bytes_of(&grid));
         if !entries.is_empty() {
             queue.write_buffer(&self.entries, 0, bytemuck::cast_slice(&entries));
-            let cover: Vec<[f32; 4]> = entries.iter().map(|e| [e.pos_m[0], e.pos_m[1], e.sign as f32 * e.breadth * e.height, e.height]).collect();
+            let cover: Vec<[f32; 4]> = entries.iter().map(|e| [e.pos_m[0], e.pos_m[1], e.sign as f32 * e.breadth * e.height, 0.0]).collect();
             queue.write_buffer(&self.entry_cover, 0, bytemuck::cast_slice(&cover));
         }
         queue.write_buffer(&self.plants, 0, bytemuck::cast_slice(&self.last.as_ref().expect("set above").plants));
@@ -285,8 +285,8 @@ mod tests {
         f32_eq("WAKE_MAX_DEFICIT", WAKE_MAX_DEFICIT);
         f32_eq("LEE_RECOVERY_HEIGHTS", LEE_RECOVERY_HEIGHTS);
         f32_eq("MAX_LOG_TERM", MAX_LOG_TERM);
-        f32_eq("LETTAU_LAMBDA_MIN", LETTAU_LAMBDA_MIN);
-        f32_eq("LETTAU_LAMBDA_MAX", LETTAU_LAMBDA_MAX);
+        f32_eq("COVER_LAMBDA_MIN", COVER_LAMBDA_MIN);
+        f32_eq("COVER_LAMBDA_MAX", COVER_LAMBDA_MAX);
         f32_eq("CELL_TRUNK", CELL_TRUNK as f64);
         f32_eq("IMPACT_RATIO", physics::impact_threshold(1.0));
         // Raupach's multiplier at two λ pins m σ and m β.

@@ -15,15 +15,16 @@
 //! - **Footprints** (trunk flags, the cell → plant map for collisions) are rebuilt from the
 //!   plants' discs every time; they are a few cells per plant.
 //!
-//! Then every cell's z0, threshold and launch ratio are finalised from λ and the factor.
+//! Then every cell's wind factor (the wakes' times the share of the stress the cover leaves
+//! the sand) and launch ratio are finalised from λ and the wake sums.
 
 use super::*;
 use rayon::prelude::*;
 
-/// Cover-sum nodes per window radius. The bilinear error falls as the spacing squared; λ is
-/// steepest in z0 where the cover comes in (λ_min … 2 λ_min): 32 keeps ln z0 within 0.08 of
-/// the exact window on the Demo 4 cover (test `coarse_cover_matches_the_exact_window`; 8 gave
-/// 0.29), for nodes × plants work (2 300 × 1 000 for 1 000 tussocks of 10 cm on 2.56 m).
+/// Cover-sum nodes per window radius. The bilinear error falls as the spacing squared: 32
+/// keeps λ within 0.7 % of the exact window on the Demo 4 cover (test
+/// `coarse_cover_matches_the_exact_window`), for nodes × plants work (2 300 × 1 000 for
+/// 1 000 tussocks of 10 cm on 2.56 m).
 const COVER_NODES_PER_RADIUS: f64 = 32.0;
 /// Fixed-point scale of the per-cell sums of −ln(wind factor).
 const LOG_UNITS: f64 = 4_294_967_296.0;
@@ -168,10 +169,10 @@ impl Grid {
     }
 }
 
-/// Fixed-point scale of the cover-node sums (Σ w b h in m², Σ w b h² in m³).
+/// Fixed-point scale of the cover-node sums (Σ w b h, m²).
 const COVER_UNITS: f64 = 4_294_967_296.0;
 
-/// The frontal-area sums Σ w b h and Σ w b h² of the biweight window, exact at coarse nodes
+/// The frontal-area sum Σ w b h of the biweight window, exact at coarse nodes
 /// (spacing R/[`COVER_NODES_PER_RADIUS`], at least one cell) and bilinear between them. The
 /// sums are fixed point, one rounded term per plant and node, so a moved plant's terms are
 /// taken out and put back exactly, as the wake sums are.
@@ -182,7 +183,7 @@ pub(super) struct CoverNodes {
     pub(super) sx: f64,
     pub(super) sy: f64,
     window: f64,
-    sums: Vec<[i64; 2]>,
+    sums: Vec<i64>,
 }
 
 impl CoverNodes {
@@ -192,54 +193,40 @@ impl CoverNodes {
         let count = |len: f64| ((len / spacing).round() as usize).max(1);
         let (nx, ny) = (count(g.lx), count(g.ly));
         let (mx, my) = if g.open { (nx + 1, ny + 1) } else { (nx, ny) };
-        Self { mx, my, sx: g.lx / nx as f64, sy: g.ly / ny as f64, window, sums: vec![[0; 2]; mx * my] }
+        Self { mx, my, sx: g.lx / nx as f64, sy: g.ly / ny as f64, window, sums: vec![0; mx * my] }
     }
 
     /// Every plant's terms at every node (in parallel over the nodes).
     fn full(g: &Grid, plants: &[Placed], window: f64) -> Self {
         let mut c = Self::empty(g, window);
-        let sums: Vec<[i64; 2]> = (0..c.sums.len())
-            .into_par_iter()
-            .map(|j| {
-                let mut acc = [0i64; 2];
-                for pl in plants {
-                    let t = c.term(g, pl, j);
-                    acc[0] += t[0];
-                    acc[1] += t[1];
-                }
-                acc
-            })
-            .collect();
+        let sums: Vec<i64> = (0..c.sums.len()).into_par_iter().map(|j| plants.iter().map(|pl| c.term(g, pl, j)).sum()).collect();
         c.sums = sums;
         c
     }
 
     /// One plant's fixed-point terms at node `j`.
-    fn term(&self, g: &Grid, pl: &Placed, j: usize) -> [i64; 2] {
+    fn term(&self, g: &Grid, pl: &Placed, j: usize) -> i64 {
         let (x, y) = ((j % self.mx) as f64 * self.sx, (j / self.mx) as f64 * self.sy);
         let (ox, oy) = (g.image(x - pl.x, g.lx), g.image(y - pl.y, g.ly));
         let wgt = window_weight((ox * ox + oy * oy).sqrt(), self.window);
         if wgt <= 0.0 {
-            return [0; 2];
+            return 0;
         }
-        let a = wgt * pl.breadth * pl.h;
-        [(a * COVER_UNITS).round() as i64, (a * pl.h * COVER_UNITS).round() as i64]
+        (wgt * pl.breadth * pl.h * COVER_UNITS).round() as i64
     }
 
     /// Adds `sign` × one plant's terms at every node.
     fn add(&mut self, g: &Grid, pl: &Placed, sign: i64) {
         for j in 0..self.sums.len() {
-            let t = self.term(g, pl, j);
-            self.sums[j][0] += sign * t[0];
-            self.sums[j][1] += sign * t[1];
+            self.sums[j] += sign * self.term(g, pl, j);
         }
     }
 
-    /// (Σ w b h, Σ w b h²) at every cell centre, bilinear between the nodes.
-    fn at_cells(&self, g: &Grid) -> (Vec<f64>, Vec<f64>) {
+    /// Σ w b h at every cell centre, bilinear between the nodes.
+    fn at_cells(&self, g: &Grid) -> Vec<f64> {
         let (mx, my) = (self.mx, self.my);
         let n = g.w * g.h;
-        let (mut front, mut front_h) = (vec![0.0; n], vec![0.0; n]);
+        let mut front = vec![0.0; n];
         for cy in 0..g.h {
             let fy = (cy as f64 + 0.5) * g.dx / self.sy;
             let (iy, ty) = (fy.floor() as usize, fy - fy.floor());
@@ -253,12 +240,11 @@ impl CoverNodes {
                 let vals = [at(x0, y0), at(x1, y0), at(x0, y1), at(x1, y1)];
                 let i = cy * g.w + cx;
                 for (wt, v) in wts.iter().zip(vals) {
-                    front[i] += wt * v[0] as f64 / COVER_UNITS;
-                    front_h[i] += wt * v[1] as f64 / COVER_UNITS;
+                    front[i] += wt * v as f64 / COVER_UNITS;
                 }
             }
         }
-        (front, front_h)
+        front
     }
 }
 
@@ -373,20 +359,20 @@ fn finish(p: &SandParams, g: &Grid, live: &[PlantSpec], placed: &[Placed], log_s
         });
     }
     let (_, window_area) = cover_window(g, live);
-    let (frontal, frontal_h) = cover.at_cells(g);
-    let z0_bare = p.z0();
+    let frontal = cover.at_cells(g);
+    // The grains fly in the air between the plants, which carries the sand's share of the
+    // stress over the sand's own roughness; Lettau's z0 = 0.5 h λ is the cover's roughness for
+    // the wind above it, and with the partition in the factor it would count the cover twice.
+    let z0 = p.z0() as f32;
     let open = OpenSand::new(p);
     let cells = (0..n)
         .into_par_iter()
         .map(|i| {
-            let factor = if flags[i] & CELL_TRUNK != 0 { 0.0 } else { (-(log_sum[i] as f64) / LOG_UNITS).exp().min(1.0) };
             let lambda = frontal[i] / window_area;
-            let z0 = if frontal[i] > 0.0 { cover_z0(z0_bare, frontal_h[i] / frontal[i], lambda) } else { z0_bare };
+            let factor = if flags[i] & CELL_TRUNK != 0 { 0.0 } else { (-(log_sum[i] as f64) / LOG_UNITS).exp().min(1.0) * cover_stress_share(lambda).sqrt() };
             let u_loc = p.friction_velocity_m_s * factor;
-            // The drag partition acts for a cover, not for isolated plants (their wakes do).
-            let ut_loc = open.threshold * threshold_multiplier((cover_weight(lambda) * lambda).min(LETTAU_LAMBDA_MAX));
-            let ratio = if flags[i] & CELL_TRUNK != 0 { 0.0 } else { open.launch_ratio(u_loc, ut_loc) };
-            [factor as f32, z0 as f32, ratio as f32, f32::from_bits(flags[i])]
+            let ratio = if flags[i] & CELL_TRUNK != 0 { 0.0 } else { open.launch_ratio(u_loc, open.threshold) };
+            [factor as f32, z0, ratio as f32, f32::from_bits(flags[i])]
         })
         .collect();
     let plants = sim_plants(live, placed);
@@ -461,11 +447,11 @@ mod tests {
     }
 
     /// The coarse cover sums against the exact window sum at every cell: λ within 1 % of the
-    /// largest λ and ln z0 within 0.1 — for the Demo 4 plants and random covers of small and
-    /// large plants, periodic and open. Measured: open fields 0.07–0.08 % and ≤ 0.02; periodic
-    /// Demo 4 0.61 % and 0.077, where the window (1.9 m) is wider than half the field and the
-    /// minimal-image distance has a kink that bilinear nodes round off (first order in the
-    /// spacing there, second order elsewhere).
+    /// largest λ and the cover's wind factor R_t within 0.5 % — for the Demo 4 plants and
+    /// random covers of small and large plants, periodic and open. Measured: λ on open fields
+    /// 0.07–0.08 %; periodic Demo 4 0.61 %, where the window (1.9 m) is wider than half the
+    /// field and the minimal-image distance has a kink that bilinear nodes round off (first
+    /// order in the spacing there, second order elsewhere).
     #[test]
     fn coarse_cover_matches_the_exact_window() {
         let demo4 = [(0.4, 0.4, 0.1, 0.08), (1.2, 0.5, 0.12, 0.1), (2.0, 0.35, 0.1, 0.08), (0.8, 1.2, 0.11, 0.09), (1.7, 1.3, 0.12, 0.1), (0.3, 2.0, 0.1, 0.08), (1.3, 2.1, 0.12, 0.1), (2.2, 1.9, 0.1, 0.08)];
@@ -484,30 +470,25 @@ mod tests {
                 let g = Grid::new(&p);
                 let placed: Vec<Placed> = plants.iter().map(|s| g.place(s)).collect();
                 let (window, area) = cover_window(&g, plants);
-                let (coarse, coarse_h) = CoverNodes::full(&g, &placed, window).at_cells(&g);
-                let (mut worst_l, mut worst_z, mut max_l) = (0.0f64, 0.0f64, 0.0f64);
+                let coarse = CoverNodes::full(&g, &placed, window).at_cells(&g);
+                let (mut worst_l, mut worst_r, mut max_l) = (0.0f64, 0.0f64, 0.0f64);
                 for gy in 0..g.h {
                     for gx in 0..g.w {
-                        let (mut f, mut fh) = (0.0, 0.0);
+                        let mut f = 0.0;
                         for pl in &placed {
                             let (_, _, dist) = g.offset(pl, gx, gy);
-                            let a = window_weight(dist, window) * pl.breadth * pl.h;
-                            f += a;
-                            fh += a * pl.h;
+                            f += window_weight(dist, window) * pl.breadth * pl.h;
                         }
                         let i = gy * g.w + gx;
                         max_l = max_l.max(f / area);
                         worst_l = worst_l.max((coarse[i] - f).abs() / area);
-                        if f > 0.0 && coarse[i] > 0.0 {
-                            let z_exact = cover_z0(p.z0(), fh / f, f / area).ln();
-                            let z_coarse = cover_z0(p.z0(), coarse_h[i] / coarse[i], coarse[i] / area).ln();
-                            worst_z = worst_z.max((z_exact - z_coarse).abs());
-                        }
+                        let (r_exact, r_coarse) = (cover_stress_share(f / area).sqrt(), cover_stress_share(coarse[i] / area).sqrt());
+                        worst_r = worst_r.max((r_exact - r_coarse).abs() / r_exact);
                     }
                 }
-                println!("{name}, open {open}: λ max {max_l:.4}, worst |Δλ| {worst_l:.2e} ({:.2} %), worst |Δ ln z0| {worst_z:.4}", 100.0 * worst_l / max_l);
+                println!("{name}, open {open}: λ max {max_l:.4}, worst |Δλ| {worst_l:.2e} ({:.2} %), worst |ΔR_t|/R_t {:.3} %", 100.0 * worst_l / max_l, 100.0 * worst_r);
                 assert!(worst_l <= 0.01 * max_l, "{name}, open {open}: λ error {worst_l} of {max_l}");
-                assert!(worst_z <= 0.1, "{name}, open {open}: ln z0 error {worst_z}");
+                assert!(worst_r <= 0.005, "{name}, open {open}: cover factor error {worst_r}");
             }
         }
     }

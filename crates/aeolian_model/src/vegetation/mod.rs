@@ -3,9 +3,9 @@
 //! The field is baked whenever plants or wind change ([`bake`], [`WindBaker`]; its GPU twin,
 //! `bevy_aeolian::wind_bake`, takes [`GpuBakeInputs`]),
 //! into per-cell values both backends read: a wind-speed factor (Schlichting far wakes with
-//! Okin's near-ground recovery, combined multiplicatively so the wind never reverses), the
-//! local roughness length (Lettau), the launch-rate ratio of the local flux law (with
-//! Raupach's drag partition raising the threshold), trunk cells, and a cell → plant map for
+//! Okin's near-ground recovery, combined multiplicatively so the wind never reverses, times
+//! the share of the stress a cover leaves the sand: Raupach's drag partition), the
+//! roughness length of the sand, the launch-rate ratio of the local flux law, trunk cells, and a cell → plant map for
 //! grain–plant collisions. The bake runs only on change, a moved plant re-bakes only its own
 //! wake (exactly), and its result is identical on both backends; see `docs/benchmarks.md`
 //! for its cost.
@@ -75,17 +75,17 @@ pub const LEE_RECOVERY_HEIGHTS: f64 = 4.8;
 /// to zero with zero slope at its edge — so λ, z0 and the threshold change smoothly instead of
 /// stepping at a disc edge.
 pub const ROUGHNESS_WINDOW_HEIGHTS: f64 = 10.0;
-/// Below this λ the cover is a few isolated plants, which act through their wakes: Lettau's
-/// cover roughness is not applied (otherwise a lone tussock would raise z0 over a 10 h disc and
-/// double-count its own wake). It comes in smoothly: ln z0 moves from the bare value to
-/// Lettau's by a smoothstep of (λ − λ_min)/λ_min (full at 2 λ_min). Why there: plants act
-/// as one rough surface once their wakes interfere (Morris 1955's isolated → wake-interference
-/// regimes), i.e. once their spacing S falls below the lee recovery length; Okin's recovery
-/// (c = 4.8) reaches 90 % at c h ln 10 = 11 h, and λ = b h / S² puts S = 11 h at λ = 0.0066
-/// for the demos' tussocks (b/h = 0.8), inside the blend (S = 12.6 h → 8.9 h). The bake's own
-/// wakes recover to 90 % sooner (5–7 h), so the blend errs towards counting a cover early
+/// Below this λ the cover is a few isolated plants, which act through their wakes alone:
+/// Raupach's drag partition ([`cover_stress_share`]) is not applied (otherwise a lone tussock
+/// would lower the wind over a 10 h disc and double-count its own wake). It comes in by a
+/// smoothstep of (λ − λ_min)/λ_min (full at 2 λ_min). Why there: plants act as one rough
+/// surface once their wakes interfere (Morris 1955's isolated → wake-interference regimes),
+/// i.e. once their spacing S falls below the lee recovery length; Okin's recovery (c = 4.8)
+/// reaches 90 % at c h ln 10 = 11 h, and λ = b h / S² puts S = 11 h at λ = 0.0066 for the
+/// demos' tussocks (b/h = 0.8), inside the blend (S = 12.6 h → 8.9 h). The bake's own wakes
+/// recover to 90 % sooner (5–7 h), so the blend errs towards counting a cover early
 /// (docs/validation.md, "Sand shadows in the default mode").
-pub const LETTAU_LAMBDA_MIN: f64 = 0.005;
+pub const COVER_LAMBDA_MIN: f64 = 0.005;
 
 /// Biweight window weight at distance `dist` of a window of radius `radius`.
 pub fn window_weight(dist: f64, radius: f64) -> f64 {
@@ -96,26 +96,18 @@ pub fn window_weight(dist: f64, radius: f64) -> f64 {
     t * t
 }
 
-/// How much of λ acts as a cover (for Lettau's z0 and Raupach's drag partition): none below
+/// How much of λ acts as a cover (for Raupach's drag partition): none below
 /// λ_min (isolated plants act through their wakes; counting their drag again as a cover
 /// would double count it), all of it above 2 λ_min, a smoothstep between.
 pub fn cover_weight(lambda: f64) -> f64 {
-    let t = ((lambda - LETTAU_LAMBDA_MIN) / LETTAU_LAMBDA_MIN).clamp(0.0, 1.0);
+    let t = ((lambda - COVER_LAMBDA_MIN) / COVER_LAMBDA_MIN).clamp(0.0, 1.0);
     t * t * (3.0 - 2.0 * t)
 }
 
-/// The local roughness length: bare sand below λ_min, Lettau's 0.5 h̄ λ (λ ≤ λ_max) above
-/// 2 λ_min, blended in ln z0 between (the wind is logarithmic in z0).
-pub fn cover_z0(z0_bare: f64, hbar: f64, lambda: f64) -> f64 {
-    let s = cover_weight(lambda);
-    if s <= 0.0 {
-        return z0_bare;
-    }
-    let lettau = z0_bare.max(0.5 * hbar * lambda.min(LETTAU_LAMBDA_MAX));
-    (z0_bare.ln() + s * (lettau.ln() - z0_bare.ln())).exp()
-}
-/// Lettau's z0 = 0.5 h λ is valid only for sparse cover: λ is capped here (REFERENCE item 5).
-pub const LETTAU_LAMBDA_MAX: f64 = 0.1;
+/// The partition is applied up to this λ: Raupach, Gillette & Leys (1993) verified it on
+/// sparse covers, and Lettau's sparse-array description, which λ comes from, holds to
+/// λ ≈ 0.1 (REFERENCE item 5).
+pub const COVER_LAMBDA_MAX: f64 = 0.1;
 
 impl PlantSpec {
     /// Checks the plant; the field is named `plants[index].field`.
@@ -224,6 +216,19 @@ impl WindField {
 /// Minimal-image offset on a periodic axis of length `len`.
 fn min_image(d: f64, len: f64) -> f64 {
     d - (d / len).round() * len
+}
+
+/// The share of the wind's stress that a cover of frontal-area index `lambda` leaves to the
+/// sand between its plants, R_t² = 1/[(1 − mσλ)(1 + mβλ)] (Raupach, Gillette & Leys 1993) for
+/// the cover part of λ ([`cover_weight`]; isolated plants act through their wakes alone).
+/// The bake multiplies the wind factor by R_t, so everything that reads the near-bed wind —
+/// the launch threshold (exceeded exactly where R93's raised threshold u*t/R_t is), the grains'
+/// flight and Owen's feedback, whose grains can then draw only that share from the air — sees
+/// the partition. Raising only the launch threshold (as before) left the splash cascade,
+/// which the threshold does not gate, carrying bare sand's flux over a cover.
+pub fn cover_stress_share(lambda: f64) -> f64 {
+    let t = threshold_multiplier((cover_weight(lambda) * lambda).min(COVER_LAMBDA_MAX));
+    1.0 / (t * t)
 }
 
 /// Drag-partition threshold multiplier 1/R_t = [(1 − mσλ)(1 + mβλ)]^{1/2} (Raupach, Gillette &
@@ -415,12 +420,12 @@ mod tests {
 
     /// No steps from the bake (issue 13 item 3). A step between neighbouring cells keeps its
     /// size when the grid is refined; a continuous field's jumps halve. So, beyond 5 plant
-    /// heights from every stem, the largest neighbour jump of the wind factor, of ln z0 and of
-    /// the launch ratio at 5 mm cells must be at most 0.65 × that at 1 cm (plus 1e-3), the
-    /// first two below 0.06 / 0.14 at 1 cm — for the Demo 3 and Demo 4 plants and a random
+    /// heights from every stem, the largest neighbour jump of the wind factor (wakes and the
+    /// cover's partition) and of the launch ratio at 5 mm cells must be at most 0.65 × that at
+    /// 1 cm (plus 1e-3), the factor's below 0.06 at 1 cm — for the Demo 3 and Demo 4 plants and a random
     /// cover, in three wind directions, Bagnold's law, u* = 0.2 and 0.3 m/s.
-    /// The old top-hat window with a hard λ_min switch stepped z0 by ×60 at its disc edge
-    /// (ln z0 jump 4.1 at any resolution).
+    /// The old top-hat window with a hard λ_min switch stepped the cover's z0 by ×60 at its
+    /// disc edge (ln z0 jump 4.1 at any resolution).
     #[test]
     fn bake_is_continuous_away_from_stems() {
         let demo3 = [(0.5, 0.64, 0.12, 0.1), (0.6, 1.9, 0.1, 0.08), (1.4, 1.3, 0.15, 0.12)];
@@ -431,7 +436,7 @@ mod tests {
                 (r(0) * 2.56, r(1) * 2.56, 0.05 + 0.1 * r(2), 0.04 + 0.08 * r(3))
             })
             .collect();
-        let jumps = |plants: &[PlantSpec], n: usize, dir: f64, u: f64| -> (f64, f64, f64) {
+        let jumps = |plants: &[PlantSpec], n: usize, dir: f64, u: f64| -> (f64, f64) {
             let dx = 2.56 / n as f64;
             let mut p = SandParams { width: n as u32, height: n as u32, cell_size_m: dx, wind_direction_deg: dir, friction_velocity_m_s: u, ..Default::default() };
             p.advanced.flux_law = crate::physics::FluxLaw::Bagnold;
@@ -443,7 +448,7 @@ mod tests {
                     (ox * ox + oy * oy).sqrt() > 5.0 * s.height_m
                 })
             };
-            let (mut jf, mut jz, mut jr) = (0.0f64, 0.0f64, 0.0f64);
+            let (mut jf, mut jr) = (0.0f64, 0.0f64);
             for cy in 0..n {
                 for cx in 0..n {
                     let (nx, ny) = ((cx + 1) % n, (cy + 1) % n);
@@ -453,12 +458,11 @@ mod tests {
                     let a = f.cells[cy * n + cx];
                     for b in [f.cells[cy * n + nx], f.cells[ny * n + cx]] {
                         jf = jf.max((a[0] - b[0]).abs() as f64);
-                        jz = jz.max((a[1].ln() - b[1].ln()).abs() as f64);
                         jr = jr.max((a[2] - b[2]).abs() as f64);
                     }
                 }
             }
-            (jf, jz, jr)
+            (jf, jr)
         };
         for (name, set) in [("demo3", &demo3[..]), ("demo4", &demo4[..]), ("random", &random[..])] {
             let plants: Vec<PlantSpec> = set
@@ -467,10 +471,10 @@ mod tests {
                 .collect();
             // u* = 0.2 m/s (Demo 3's) puts the threshold contour of the launch ratio in the far wake.
             for (dir, u) in [(0.0, 0.2), (30.0, 0.3), (200.0, 0.2)] {
-                let (cf, cz, cr) = jumps(&plants, 256, dir, u);
-                let (ff, fz, fr) = jumps(&plants, 512, dir, u);
-                assert!(cf < 0.06 && cz < 0.14, "{name}, wind {dir}°: jump at 1 cm: factor {cf:.4}, ln z0 {cz:.3}");
-                assert!(ff <= 0.65 * cf + 1e-3 && fz <= 0.65 * cz + 1e-3, "{name}, wind {dir}°: jumps do not shrink with the cell: factor {cf:.4} → {ff:.4}, ln z0 {cz:.4} → {fz:.4}");
+                let (cf, cr) = jumps(&plants, 256, dir, u);
+                let (ff, fr) = jumps(&plants, 512, dir, u);
+                assert!(cf < 0.06, "{name}, wind {dir}°: factor jump at 1 cm {cf:.4}");
+                assert!(ff <= 0.65 * cf + 1e-3, "{name}, wind {dir}°: factor jumps do not shrink with the cell: {cf:.4} → {ff:.4}");
                 assert!(fr <= 0.65 * cr + 1e-3, "{name}, wind {dir}°, u* {u}: launch-ratio jumps do not shrink with the cell: {cr:.4} → {fr:.4}");
             }
         }

@@ -383,6 +383,41 @@ fn a_negligible_plant_changes_nothing_far_from_it() {
     }
 }
 
+/// A cover takes its drag-partition share of the wind's stress from the sand, also once the
+/// splash cascade carries the transport: over a uniform cover of small, nearly transparent
+/// plants (wakes ≈ 0, λ = 0.012 so Raupach's partition leaves R_t² = 0.66 of the stress) at
+/// u* = 0.3 m/s the flux is that of bare sand at u* × R_t (measured within 0.2 %), not bare
+/// sand's at u*. When the partition only raised the launch threshold (and Lettau's z0 lowered
+/// the near-bed wind as well), it was 0.89 of it here, and on Demo 4's rough bed, where
+/// Lettau's z0 is below the bed's, the cascade, which no threshold gates, kept 0.99 of bare
+/// sand's flux. (On a rough bed, where aerodynamic launches carry the transport, the launch
+/// ratio's flux-law scaling falls short of a bare bed's calibrated rate: docs/validation.md.)
+#[test]
+fn a_cover_takes_its_share_of_the_stress_from_the_flux() {
+    let run = |u: f64, plants: &[PlantSpec]| {
+        let mut p = SandParams { width: 64, height: 64, cell_size_m: 0.01, friction_velocity_m_s: u, max_particles: 65536, ..Default::default() };
+        p.advanced.sand_quantum_m = 8.0e-6;
+        let mut sim = CpuSimulation::new(&p, flat_bed(64, 64, 2_500, 3)).unwrap();
+        sim.set_plants(plants).unwrap();
+        sim.run_steps(2000);
+        let c0 = sim.counters;
+        sim.run_steps(1500);
+        let c1 = sim.counters;
+        assert_eq!(sim.total_sand(), flat_bed(64, 64, 2_500, 3).total_sand());
+        (c1.flux_pos_um as f64 - c1.flux_neg_um as f64) - (c0.flux_pos_um as f64 - c0.flux_neg_um as f64)
+    };
+    // 16 plants 2 cm tall, 1.5 cm wide, 8 plant heights apart (λ = 16 × 3e-4 / 0.4096 m²).
+    let cover: Vec<PlantSpec> = (0..16)
+        .map(|i| PlantSpec { drag_coefficient: Some(0.02), ..plant(PlantKind::Porous, 0.08 + 0.16 * (i % 4) as f64, 0.08 + 0.16 * (i / 4) as f64, 0.02, 0.015, 0.95) })
+        .collect();
+    let lambda = 16.0 * 0.02 * 0.015 / (0.64 * 0.64);
+    let r = 1.0 / vegetation::threshold_multiplier(lambda);
+    let (covered, bare, share) = (run(0.3, &cover), run(0.3, &[]), run(0.3 * r, &[]));
+    println!("λ {lambda:.4}, R_t {r:.3}: net displacement {covered:.4e} over the cover, {bare:.4e} bare, {share:.4e} bare at u* R_t");
+    assert!(share > 0.0 && share < 0.8 * bare, "bare sand moves less at u* R_t: {share:.3e} vs {bare:.3e}");
+    assert!((covered / share - 1.0).abs() < 0.05, "the cover's flux {covered:.4e} is not bare sand's at u* R_t ({share:.4e}; at u*: {bare:.4e})");
+}
+
 #[test]
 fn tussock_casts_a_sand_shadow_in_its_lee() {
     let (p, bed, mut sim) = plant_sim(7, &[plant(PlantKind::Porous, 0.6, 0.64, 0.2, 0.2, 0.5)]);

@@ -5,11 +5,11 @@
 //                per-cell 64-bit fixed-point sum (atomic lo/hi: the sum is exact and does not
 //                depend on the order, so a moved plant is taken out and put back exactly);
 //   cover_nodes  each cover node adds ± every entry's biweight frontal-area terms (Σ w b h,
-//                Σ w b h², 64-bit fixed point, one thread per node, no atomics);
+//                64-bit fixed point, one thread per node, no atomics);
 //   footprints   every live plant marks its trunk cells and claims the cells of its disc for
 //                the cell → plant map (lowest index wins, as on the CPU);
-//   finish       every cell's wind factor, z0 (Lettau, blended in), launch ratio (flux law at
-//                the local u* and the drag-partition threshold) and flags.
+//   finish       every cell's wind factor (the wakes' times the drag partition's R_t),
+//                z0 (the sand's), launch ratio (flux law at the local u*) and flags.
 
 struct Grid {
     width: u32,
@@ -61,12 +61,12 @@ struct Plant {
 @group(0) @binding(1) var<storage, read> entries: array<Plant>;
 // All live plants, for the footprints.
 @group(0) @binding(2) var<storage, read> plants: array<Plant>;
-// The entries as the cover nodes need them: (x, y, b h, h) in m, m², m; b h < 0 for sign −1.
+// The entries as the cover nodes need them: (x, y, b h, 0) in m, m²; b h < 0 for sign −1.
 @group(0) @binding(8) var<storage, read> entry_cover: array<vec4<f32>>;
 // Per cell: Σ −ln(factor) × 2³², lo and hi words.
 @group(0) @binding(3) var<storage, read_write> log_sum: array<atomic<u32>>;
-// Per node: (Σ w b h lo, hi, Σ w b h² lo, hi) × 2³².
-@group(0) @binding(4) var<storage, read_write> cover: array<vec4<u32>>;
+// Per node: (Σ w b h lo, hi) × 2³².
+@group(0) @binding(4) var<storage, read_write> cover: array<vec2<u32>>;
 // Per cell: (0xFFFFFFFF − lowest plant index claiming it, or 0), flags.
 @group(0) @binding(5) var<storage, read_write> foot: array<atomic<u32>>;
 @group(0) @binding(6) var<storage, read_write> cells: array<vec4<f32>>;
@@ -80,8 +80,8 @@ const WAKE_BETA: f32 = 0.18;
 const WAKE_MAX_DEFICIT: f32 = 0.9;
 const LEE_RECOVERY_HEIGHTS: f32 = 4.8;
 const MAX_LOG_TERM: f32 = 40.0;
-const LETTAU_LAMBDA_MIN: f32 = 0.005;
-const LETTAU_LAMBDA_MAX: f32 = 0.1;
+const COVER_LAMBDA_MIN: f32 = 0.005;
+const COVER_LAMBDA_MAX: f32 = 0.1;
 const CELL_TRUNK: u32 = 1u;
 // Kok et al.'s impact threshold over the fluid one (physics::impact_threshold).
 const IMPACT_RATIO: f32 = 0.8;
@@ -220,9 +220,7 @@ fn cover_nodes(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
     let y = f32(j / grid.node_mx) * grid.node_sy;
     let lx = f32(grid.width) * grid.dx;
     let ly = f32(grid.height) * grid.dx;
-    var acc = cover[j];
-    var front = acc.xy;
-    var front_h = acc.zw;
+    var front = cover[j];
     for (var e = 0u; e < grid.entries; e++) {
         let c = entry_cover[e];
         let ox = image(x - c.x, lx);
@@ -234,9 +232,8 @@ fn cover_nodes(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
         let sign = select(1, -1, c.z < 0.0);
         let a = (1.0 - d2) * (1.0 - d2) * abs(c.z);
         front = add64(front, signed_fixed(a, sign));
-        front_h = add64(front_h, signed_fixed(a * c.w, sign));
     }
-    cover[j] = vec4<u32>(front, front_h);
+    cover[j] = front;
 }
 
 @compute @workgroup_size(64)
@@ -272,17 +269,7 @@ fn smooth01(t: f32) -> f32 {
 
 // vegetation::cover_weight.
 fn cover_weight(lambda: f32) -> f32 {
-    return smooth01((lambda - LETTAU_LAMBDA_MIN) / LETTAU_LAMBDA_MIN);
-}
-
-// vegetation::cover_z0: Lettau's 0.5 h̄ λ blended in ln z0 from λ_min to 2 λ_min.
-fn cover_z0(hbar: f32, lambda: f32) -> f32 {
-    let s = cover_weight(lambda);
-    if (s <= 0.0) {
-        return grid.z0_bare;
-    }
-    let lettau = max(grid.z0_bare, 0.5 * hbar * min(lambda, LETTAU_LAMBDA_MAX));
-    return exp(log(grid.z0_bare) + s * (log(lettau) - log(grid.z0_bare)));
+    return smooth01((lambda - COVER_LAMBDA_MIN) / COVER_LAMBDA_MIN);
 }
 
 // vegetation::threshold_multiplier (Raupach, Gillette & Leys 1993; m = 0.5, σ = 1, β = 90).
@@ -313,9 +300,8 @@ fn launch_ratio(u: f32, ut: f32) -> f32 {
     return clamp(r, 0.0, 1.0);
 }
 
-fn node_value(j: u32) -> vec2<f32> {
-    let c = cover[j];
-    return vec2<f32>(fixed_to_f32(c.xy), fixed_to_f32(c.zw));
+fn node_value(j: u32) -> f32 {
+    return fixed_to_f32(cover[j]);
 }
 
 // One thread per cell, x along a row and y the row (no integer division: slow on GPUs and
@@ -332,7 +318,7 @@ fn finish(@builtin(global_invocation_id) gid: vec3<u32>) {
     let flags = atomicLoad(&foot[2u * i + 1u]);
     let trunk = (flags & CELL_TRUNK) != 0u;
     let ls = fixed_to_f32(vec2<u32>(atomicLoad(&log_sum[2u * i]), atomicLoad(&log_sum[2u * i + 1u])));
-    let factor = select(min(exp(-ls), 1.0), 0.0, trunk);
+    let wake_factor = select(min(exp(-ls), 1.0), 0.0, trunk);
     // The cover sums, bilinear between the nodes (periodic: wrapping; open: clamped).
     let mx = grid.node_mx;
     let my = grid.node_my;
@@ -355,17 +341,16 @@ fn finish(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let f = (1.0 - tx) * (1.0 - ty) * node_value(y0 * mx + x0) + tx * (1.0 - ty) * node_value(y0 * mx + x1)
         + (1.0 - tx) * ty * node_value(y1 * mx + x0) + tx * ty * node_value(y1 * mx + x1);
-    let lambda = f.x / grid.window_area;
-    var z0 = grid.z0_bare;
-    if (f.x > 0.0) {
-        z0 = cover_z0(f.y / f.x, lambda);
-    }
+    let lambda = f / grid.window_area;
+    // vegetation::cover_stress_share: the cover leaves the sand R_t² of the stress, so the
+    // near-bed wind is R_t of the wake's (Raupach, Gillette & Leys 1993).
+    let factor = wake_factor / threshold_multiplier(min(cover_weight(lambda) * lambda, COVER_LAMBDA_MAX));
     let u_loc = grid.u_star * factor;
-    let ut_loc = grid.u_t * threshold_multiplier(min(cover_weight(lambda) * lambda, LETTAU_LAMBDA_MAX));
     var ratio = 0.0;
-    if (!trunk && u_loc > ut_loc && grid.q_ref_positive == 1u) {
-        ratio = launch_ratio(u_loc, ut_loc);
+    if (!trunk && u_loc > grid.u_t && grid.q_ref_positive == 1u) {
+        ratio = launch_ratio(u_loc, grid.u_t);
     }
-    cells[i] = vec4<f32>(factor, z0, ratio, bitcast<f32>(flags));
+    // The sand's own roughness: the grains fly in the air between the plants (bake.rs).
+    cells[i] = vec4<f32>(factor, grid.z0_bare, ratio, bitcast<f32>(flags));
     plant_of_cell[i] = select(-1, i32(0xFFFFFFFFu - owner), owner != 0u);
 }
