@@ -7,7 +7,7 @@
 //!   exactly by subtracting its old terms and adding its new ones ([`WindBaker`]), and the
 //!   plants can be summed in parallel. A plant visits only the cells of its wake's bounding
 //!   rectangle (wind frame) and canopy, not a square of its whole reach.
-//! - **Cover roughness** (λ, the frontal-area index in the biweight window of radius
+//! - **The cover** (λ, the frontal-area index in the biweight window of radius
 //!   √3 × 10 h̄): the window is much wider than a cell (1.7 m for 10 cm tussocks), so it is
 //!   summed exactly at coarse nodes R/32 apart and interpolated bilinearly to the cells
 //!   (error measured in the tests), in fixed point too, so a moved plant's node terms are

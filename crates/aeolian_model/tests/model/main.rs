@@ -354,6 +354,21 @@ fn no_plants_is_bit_identical_to_no_vegetation() {
     assert_eq!(a.counters, b.counters);
 }
 
+/// Runs a 64² flat bed (seed `seed`) with `plants` for `spin` steps, then `steps` more, and
+/// returns the airborne grain-steps and the net downwind displacement (µm) of the second
+/// window, with the sand checked exactly conserved.
+fn measured_window(p: &SandParams, seed: u32, plants: &[PlantSpec], spin: u32, steps: u32) -> (f64, f64) {
+    let bed = flat_bed(64, 64, 2_500, seed);
+    let mut sim = CpuSimulation::new(p, bed.clone()).unwrap();
+    sim.set_plants(plants).unwrap();
+    sim.run_steps(spin);
+    let c0 = sim.counters;
+    sim.run_steps(steps);
+    let c1 = sim.counters;
+    assert_eq!(sim.total_sand(), bed.total_sand());
+    ((c1.particle_steps - c0.particle_steps) as f64, (c1.flux_pos_um as f64 - c1.flux_neg_um as f64) - (c0.flux_pos_um as f64 - c0.flux_neg_um as f64))
+}
+
 /// A plant changes the wind only where its wake, canopy and cover reach: far from one
 /// negligible plant (1 cm, 90 % porous) the sand moves as on the same field without it. Any
 /// plant puts the kernels in the vegetation mode; this holds only if that mode launches
@@ -364,15 +379,7 @@ fn no_plants_is_bit_identical_to_no_vegetation() {
 fn a_negligible_plant_changes_nothing_far_from_it() {
     let mut p = SandParams { width: 64, height: 64, cell_size_m: 0.01, friction_velocity_m_s: 0.2, roughness_length_m: Some(0.004), max_particles: 65536, ..Default::default() };
     p.advanced.sand_quantum_m = 8.0e-6;
-    let run = |plants: &[PlantSpec]| {
-        let mut sim = CpuSimulation::new(&p, flat_bed(64, 64, 2_500, 7)).unwrap();
-        sim.set_plants(plants).unwrap();
-        sim.run_steps(3000);
-        let c0 = sim.counters;
-        sim.run_steps(1000);
-        let c1 = sim.counters;
-        ((c1.particle_steps - c0.particle_steps) as f64, (c1.flux_pos_um as f64 - c1.flux_neg_um as f64) - (c0.flux_pos_um as f64 - c0.flux_neg_um as f64))
-    };
+    let run = |plants: &[PlantSpec]| measured_window(&p, 7, plants, 3000, 1000);
     let bare = run(&[]);
     let tiny = PlantSpec { drag_coefficient: Some(0.1), ..plant(PlantKind::Porous, 0.005, 0.005, 0.01, 0.01, 0.9) };
     let with = run(&[tiny]);
@@ -397,14 +404,7 @@ fn a_cover_takes_its_share_of_the_stress_from_the_flux() {
     let run = |u: f64, plants: &[PlantSpec]| {
         let mut p = SandParams { width: 64, height: 64, cell_size_m: 0.01, friction_velocity_m_s: u, max_particles: 65536, ..Default::default() };
         p.advanced.sand_quantum_m = 8.0e-6;
-        let mut sim = CpuSimulation::new(&p, flat_bed(64, 64, 2_500, 3)).unwrap();
-        sim.set_plants(plants).unwrap();
-        sim.run_steps(2000);
-        let c0 = sim.counters;
-        sim.run_steps(1500);
-        let c1 = sim.counters;
-        assert_eq!(sim.total_sand(), flat_bed(64, 64, 2_500, 3).total_sand());
-        (c1.flux_pos_um as f64 - c1.flux_neg_um as f64) - (c0.flux_pos_um as f64 - c0.flux_neg_um as f64)
+        measured_window(&p, 3, plants, 2000, 1500).1
     };
     // 16 plants 2 cm tall, 1.5 cm wide, 8 plant heights apart (λ = 16 × 3e-4 / 0.4096 m²).
     let cover: Vec<PlantSpec> = (0..16)

@@ -235,7 +235,7 @@ pub struct SandRoughness {
     pub image: Handle<Image>,
 }
 
-/// Uploads z0 per cell after each bake (the plants' cover roughness, else the bed's z0).
+/// Uploads z0 per cell after each bake (the baked z0 the grains fly over, else the bed's z0).
 fn update_roughness(mut fields: Query<(&SandField, Ref<SandVegetation>, Ref<SandTextures>, &mut SandRoughness)>, mut images: ResMut<Assets<Image>>) {
     for (field, veg, textures, mut rough) in &mut fields {
         if !(veg.is_changed() || textures.is_changed()) {
