@@ -369,7 +369,7 @@ fn finish(p: &SandParams, g: &Grid, live: &[PlantSpec], placed: &[Placed], log_s
         .into_par_iter()
         .map(|i| {
             let lambda = frontal[i] / window_area;
-            let factor = if flags[i] & CELL_TRUNK != 0 { 0.0 } else { (-(log_sum[i] as f64) / LOG_UNITS).exp().min(1.0) * cover_stress_share(lambda).sqrt() };
+            let factor = if flags[i] & CELL_TRUNK != 0 { 0.0 } else { (-(log_sum[i] as f64) / LOG_UNITS).exp().min(1.0) * cover_wind_factor(lambda) };
             let u_loc = p.friction_velocity_m_s * factor;
             let ratio = if flags[i] & CELL_TRUNK != 0 { 0.0 } else { open.launch_ratio(u_loc, open.threshold) };
             [factor as f32, z0, ratio as f32, f32::from_bits(flags[i])]
@@ -482,7 +482,7 @@ mod tests {
                         let i = gy * g.w + gx;
                         max_l = max_l.max(f / area);
                         worst_l = worst_l.max((coarse[i] - f).abs() / area);
-                        let (r_exact, r_coarse) = (cover_stress_share(f / area).sqrt(), cover_stress_share(coarse[i] / area).sqrt());
+                        let (r_exact, r_coarse) = (cover_wind_factor(f / area), cover_wind_factor(coarse[i] / area));
                         worst_r = worst_r.max((r_exact - r_coarse).abs() / r_exact);
                     }
                 }

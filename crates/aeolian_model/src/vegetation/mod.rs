@@ -4,9 +4,9 @@
 //! `bevy_aeolian::wind_bake`, takes [`GpuBakeInputs`]),
 //! into per-cell values both backends read: a wind-speed factor (Schlichting far wakes with
 //! Okin's near-ground recovery, combined multiplicatively so the wind never reverses, times
-//! the share of the stress a cover leaves the sand: Raupach's drag partition), the
-//! roughness length of the sand, the launch-rate ratio of the local flux law, trunk cells, and a cell → plant map for
-//! grain–plant collisions. The bake runs only on change, a moved plant re-bakes only its own
+//! the wind a cover leaves the sand: Raupach's drag partition), the sand's roughness
+//! length, the launch-rate ratio of the local flux law, trunk cells, and a cell → plant map
+//! for grain–plant collisions. The bake runs only on change, a moved plant re-bakes only its own
 //! wake (exactly), and its result is identical on both backends; see `docs/benchmarks.md`
 //! for its cost.
 
@@ -72,11 +72,11 @@ pub const LEE_RECOVERY_HEIGHTS: f64 = 4.8;
 /// Radius (in mean plant heights) of the disc whose area the local frontal-area index λ is
 /// averaged over. The window itself is a biweight (1 − r²/R²)² of radius √3 × this, which has
 /// the same area (πR²/3) and weighs a plant at the centre the same as the disc did, but fades
-/// to zero with zero slope at its edge — so λ, z0 and the threshold change smoothly instead of
-/// stepping at a disc edge.
+/// to zero with zero slope at its edge — so λ and the cover's wind factor change smoothly
+/// instead of stepping at a disc edge.
 pub const ROUGHNESS_WINDOW_HEIGHTS: f64 = 10.0;
 /// Below this λ the cover is a few isolated plants, which act through their wakes alone:
-/// Raupach's drag partition ([`cover_stress_share`]) is not applied (otherwise a lone tussock
+/// Raupach's drag partition ([`cover_wind_factor`]) is not applied (otherwise a lone tussock
 /// would lower the wind over a 10 h disc and double-count its own wake). It comes in by a
 /// smoothstep of (λ − λ_min)/λ_min (full at 2 λ_min). Why there: plants act as one rough
 /// surface once their wakes interfere (Morris 1955's isolated → wake-interference regimes),
@@ -218,17 +218,16 @@ fn min_image(d: f64, len: f64) -> f64 {
     d - (d / len).round() * len
 }
 
-/// The share of the wind's stress that a cover of frontal-area index `lambda` leaves to the
-/// sand between its plants, R_t² = 1/[(1 − mσλ)(1 + mβλ)] (Raupach, Gillette & Leys 1993) for
-/// the cover part of λ ([`cover_weight`]; isolated plants act through their wakes alone).
-/// The bake multiplies the wind factor by R_t, so everything that reads the near-bed wind —
+/// The wind factor R_t a cover of frontal-area index `lambda` leaves the sand between its
+/// plants: they take all but R_t² = 1/[(1 − mσλ)(1 + mβλ)] of the wind's stress (Raupach,
+/// Gillette & Leys 1993), for the cover part of λ ([`cover_weight`]; isolated plants act
+/// through their wakes alone). The bake multiplies the wind factor by R_t, so everything that reads the near-bed wind —
 /// the launch threshold (exceeded exactly where R93's raised threshold u*t/R_t is), the grains'
 /// flight and Owen's feedback, whose grains can then draw only that share from the air — sees
 /// the partition. Raising only the launch threshold (as before) left the splash cascade,
 /// which the threshold does not gate, carrying bare sand's flux over a cover.
-pub fn cover_stress_share(lambda: f64) -> f64 {
-    let t = threshold_multiplier((cover_weight(lambda) * lambda).min(COVER_LAMBDA_MAX));
-    1.0 / (t * t)
+pub fn cover_wind_factor(lambda: f64) -> f64 {
+    1.0 / threshold_multiplier((cover_weight(lambda) * lambda).min(COVER_LAMBDA_MAX))
 }
 
 /// Drag-partition threshold multiplier 1/R_t = [(1 − mσλ)(1 + mβλ)]^{1/2} (Raupach, Gillette &
@@ -422,8 +421,8 @@ mod tests {
     /// size when the grid is refined; a continuous field's jumps halve. So, beyond 5 plant
     /// heights from every stem, the largest neighbour jump of the wind factor (wakes and the
     /// cover's partition) and of the launch ratio at 5 mm cells must be at most 0.65 × that at
-    /// 1 cm (plus 1e-3), the factor's below 0.06 at 1 cm — for the Demo 3 and Demo 4 plants and a random
-    /// cover, in three wind directions, Bagnold's law, u* = 0.2 and 0.3 m/s.
+    /// 1 cm (plus 1e-3), the factor's below 0.06 at 1 cm — for the Demo 3 and Demo 4 plants and
+    /// a random cover, in three wind directions, Bagnold's law, u* = 0.2 and 0.3 m/s.
     /// The old top-hat window with a hard λ_min switch stepped the cover's z0 by ×60 at its
     /// disc edge (ln z0 jump 4.1 at any resolution).
     #[test]

@@ -342,7 +342,7 @@ fn finish(@builtin(global_invocation_id) gid: vec3<u32>) {
     let f = (1.0 - tx) * (1.0 - ty) * node_value(y0 * mx + x0) + tx * (1.0 - ty) * node_value(y0 * mx + x1)
         + (1.0 - tx) * ty * node_value(y1 * mx + x0) + tx * ty * node_value(y1 * mx + x1);
     let lambda = f / grid.window_area;
-    // vegetation::cover_stress_share: the cover leaves the sand R_t² of the stress, so the
+    // vegetation::cover_wind_factor: the cover leaves the sand R_t² of the stress, so the
     // near-bed wind is R_t of the wake's (Raupach, Gillette & Leys 1993).
     let factor = wake_factor / threshold_multiplier(min(cover_weight(lambda) * lambda, COVER_LAMBDA_MAX));
     let u_loc = grid.u_star * factor;
