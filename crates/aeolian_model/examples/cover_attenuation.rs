@@ -49,7 +49,7 @@ fn main() -> Result<(), String> {
     let r = vegetation::threshold_multiplier((weight * lambda).min(vegetation::COVER_LAMBDA_MAX));
     // The bake's launch ratio for open sand at the share of the stress the cover leaves it
     // (u* R_t: the onset is R93's raised threshold u*t / R_t).
-    let predicted = open.launch_ratio(u / r, ut);
+    let predicted = open.launch_ratio(u / r);
     println!(
         "{}: {} plants, λ = Σ b h / A = {lambda:.4}, cover weight {weight:.3}; Raupach's partition leaves the sand R_t² = {:.3} of the stress (u* {u} → {:.3} m/s; the threshold × {r:.3}, {ut:.3} → {:.3} m/s): predicted flux ratio {predicted:.3} ({law:?} law)",
         scene.name,

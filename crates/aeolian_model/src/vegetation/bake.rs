@@ -371,7 +371,7 @@ fn finish(p: &SandParams, g: &Grid, live: &[PlantSpec], placed: &[Placed], log_s
             let lambda = frontal[i] / window_area;
             let factor = if flags[i] & CELL_TRUNK != 0 { 0.0 } else { (-(log_sum[i] as f64) / LOG_UNITS).exp().min(1.0) * cover_wind_factor(lambda) };
             let u_loc = p.friction_velocity_m_s * factor;
-            let ratio = if flags[i] & CELL_TRUNK != 0 { 0.0 } else { open.launch_ratio(u_loc, open.threshold) };
+            let ratio = if flags[i] & CELL_TRUNK != 0 { 0.0 } else { open.launch_ratio(u_loc) };
             [factor as f32, z0, ratio as f32, f32::from_bits(flags[i])]
         })
         .collect();

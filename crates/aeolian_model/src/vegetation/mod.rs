@@ -241,18 +241,18 @@ pub fn threshold_multiplier(lambda: f64) -> f64 {
 /// ratio would step from (u*t/u*)³ of the open field's to 0 along the wake contour where the
 /// wind factor crosses u*t/u* (the Demo 3 renders showed that contour as a line in the bed).
 /// So the ratio is tapered with Owen's threshold factor 1 − u*t²/u*² (REFERENCE item 2),
-/// normalised at the open field's u* and u*t: open sand keeps ratio 1 (the calibrated flux is
-/// unchanged) and the ratio falls continuously to 0 at the local threshold. The other laws
+/// normalised at the open field's u*: open sand keeps ratio 1 (the calibrated flux is
+/// unchanged) and the ratio falls continuously to 0 at the threshold `ut`. The other laws
 /// already vanish continuously there (factor 1).
-pub fn threshold_taper(law: physics::FluxLaw, u_loc: f64, ut_loc: f64, u_open: f64, ut_open: f64) -> f64 {
-    if law != physics::FluxLaw::Bagnold || !(u_loc > ut_loc) || !(u_open > ut_open) {
+pub fn threshold_taper(law: physics::FluxLaw, u_loc: f64, u_open: f64, ut: f64) -> f64 {
+    if law != physics::FluxLaw::Bagnold || !(u_loc > ut) || !(u_open > ut) {
         return 1.0;
     }
-    (1.0 - (ut_loc / u_loc).powi(2)) / (1.0 - (ut_open / u_open).powi(2))
+    (1.0 - (ut / u_loc).powi(2)) / (1.0 - (ut / u_open).powi(2))
 }
 
 /// Open sand's saturated flux, against which a cell's launch ratio is taken (the bake's
-/// finish, and `cover_attenuation`'s prediction for a cover's raised threshold).
+/// finish, and `cover_attenuation`'s prediction for a cover).
 pub struct OpenSand<'a> {
     p: &'a SandParams,
     /// The open field's fluid threshold u*t, m s⁻¹.
@@ -267,16 +267,17 @@ impl<'a> OpenSand<'a> {
         Self { p, threshold, flux }
     }
 
-    /// The share of the open field's launch rate at local shear `u_loc` and threshold `ut_loc`:
-    /// the local saturated flux over the open field's (Bagnold's law tapered, [`threshold_taper`]),
-    /// 0 at or below the local threshold, at most 1.
-    pub fn launch_ratio(&self, u_loc: f64, ut_loc: f64) -> f64 {
-        let p = self.p;
-        if u_loc <= ut_loc || self.flux <= 0.0 {
+    /// The share of the open field's launch rate at local shear `u_loc` (the sand's threshold
+    /// everywhere: a cover lowers the shear, [`cover_wind_factor`]): the local saturated flux
+    /// over the open field's (Bagnold's law tapered, [`threshold_taper`]), 0 at or below the
+    /// threshold, at most 1.
+    pub fn launch_ratio(&self, u_loc: f64) -> f64 {
+        let (p, ut) = (self.p, self.threshold);
+        if u_loc <= ut || self.flux <= 0.0 {
             return 0.0;
         }
-        let q = physics::saturated_flux(p.advanced.flux_law, u_loc, ut_loc, p.grain_diameter_m, &p.advanced.materials);
-        (q / self.flux * threshold_taper(p.advanced.flux_law, u_loc, ut_loc, p.friction_velocity_m_s, self.threshold)).clamp(0.0, 1.0)
+        let q = physics::saturated_flux(p.advanced.flux_law, u_loc, ut, p.grain_diameter_m, &p.advanced.materials);
+        (q / self.flux * threshold_taper(p.advanced.flux_law, u_loc, p.friction_velocity_m_s, ut)).clamp(0.0, 1.0)
     }
 }
 

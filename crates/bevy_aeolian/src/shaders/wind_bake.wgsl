@@ -279,23 +279,22 @@ fn threshold_multiplier(lambda: f32) -> f32 {
     return sqrt(max(1.0 - RAUPACH_M_SIGMA * lambda, 1e-3) * (1.0 + RAUPACH_M_BETA * lambda));
 }
 
-// q(u, ut) / q(u*, u*t) of the scene's flux law times vegetation::threshold_taper, clamped to
-// [0, 1]; u > ut here. The laws' constants cancel in the ratio.
-fn launch_ratio(u: f32, ut: f32) -> f32 {
+// vegetation::OpenSand::launch_ratio: q(u, u*t) / q(u*, u*t) of the scene's flux law times
+// vegetation::threshold_taper, clamped to [0, 1]; u > u*t here. The laws' constants cancel.
+fn launch_ratio(u: f32) -> f32 {
     let us = grid.u_star;
-    let uto = grid.u_t;
+    let ut = grid.u_t;
     var r = 0.0;
     if (grid.flux_law == 0u) {
         r = (u / us) * (u / us) * (u / us);
-        if (us > uto) {
-            r = r * (1.0 - (ut / u) * (ut / u)) / (1.0 - (uto / us) * (uto / us));
+        if (us > ut) {
+            r = r * (1.0 - (ut / u) * (ut / u)) / (1.0 - (ut / us) * (ut / us));
         }
     } else if (grid.flux_law == 1u) {
-        r = (u - ut) * (u + ut) * (u + ut) / ((us - uto) * (us + uto) * (us + uto));
+        r = (u - ut) * (u + ut) * (u + ut) / ((us - ut) * (us + ut) * (us + ut));
     } else {
         let uit = IMPACT_RATIO * ut;
-        let uito = IMPACT_RATIO * uto;
-        r = uit * (u * u - uit * uit) / (uito * (us * us - uito * uito));
+        r = (u * u - uit * uit) / (us * us - uit * uit);
     }
     return clamp(r, 0.0, 1.0);
 }
@@ -348,7 +347,7 @@ fn finish(@builtin(global_invocation_id) gid: vec3<u32>) {
     let u_loc = grid.u_star * factor;
     var ratio = 0.0;
     if (!trunk && u_loc > grid.u_t && grid.q_ref_positive == 1u) {
-        ratio = launch_ratio(u_loc, grid.u_t);
+        ratio = launch_ratio(u_loc);
     }
     // The sand's own roughness: the grains fly in the air between the plants (bake.rs).
     cells[i] = vec4<f32>(factor, grid.z0_bare, ratio, bitcast<f32>(flags));
