@@ -34,12 +34,15 @@ struct Case {
 
 fn cases() -> Vec<Case> {
     let mut out = Vec::new();
-    for (k, (open, dir, law, count, u_star)) in [
-        (false, 0.0, FluxLaw::Bagnold, 40, 0.3),
-        (true, 30.0, FluxLaw::Kawamura, 40, 0.45),
-        (false, 200.0, FluxLaw::Kok2012, 120, 0.5),
-        (true, 275.0, FluxLaw::Bagnold, 6, 0.25),
-        (false, 137.0, FluxLaw::Kawamura, 3, 0.2),
+    // (open edges, wind direction, flux law, plants, u*, calibrated mode: the launch ratio's
+    // Bagnold taper)
+    for (k, (open, dir, law, count, u_star, calibrated)) in [
+        (false, 0.0, FluxLaw::Bagnold, 40, 0.3, false),
+        (true, 30.0, FluxLaw::Kawamura, 40, 0.45, false),
+        (false, 200.0, FluxLaw::Kok2012, 120, 0.5, false),
+        (true, 275.0, FluxLaw::Bagnold, 6, 0.25, false),
+        (false, 137.0, FluxLaw::Kawamura, 3, 0.2, false),
+        (false, 60.0, FluxLaw::Bagnold, 30, 0.5, true),
     ]
     .into_iter()
     .enumerate()
@@ -47,6 +50,10 @@ fn cases() -> Vec<Case> {
         let (w, h) = if k % 2 == 0 { (96, 64) } else { (80, 112) };
         let mut p = SandParams { width: w, height: h, cell_size_m: 0.02, wind_direction_deg: dir, friction_velocity_m_s: u_star, ..Default::default() };
         p.advanced.flux_law = law;
+        if calibrated {
+            p.advanced.splash = params::SplashModel::Paper;
+            p.advanced.wind_feedback = false;
+        }
         if open {
             p.advanced.edges = params::Edges::Open;
         }
@@ -58,7 +65,7 @@ fn cases() -> Vec<Case> {
         plants.push(PlantSpec { position_m: (c + 0.01, 2.0 * c + 0.01), ..plants[2].clone() });
         plants.push(PlantSpec { height_m: 1.5, breadth_m: 0.2, ..plants[3].clone() });
         plants.push(PlantSpec { height_m: 0.0, ..plants[4].clone() });
-        out.push(Case { name: format!("{w}×{h}, edges open {open}, wind {dir}°, {law:?}, {} plants", plants.len()), p, plants });
+        out.push(Case { name: format!("{w}×{h}, edges open {open}, wind {dir}°, {law:?}, calibrated {calibrated}, {} plants", plants.len()), p, plants });
     }
     out
 }
@@ -69,9 +76,9 @@ fn device(app: &bevy::app::App) -> (RenderDevice, RenderQueue) {
 
 /// Every cell of the GPU bake against the CPU bake: the same footprints, trunk flags and
 /// cell → plant map exactly, wind factor, z0 and launch ratio within f32 rounding — periodic
-/// and open, five wind directions, three flux laws, sparse to dense covers (λ across the cover's
-/// blend), plants across the edges, on cell corners and centres, a wake longer than the field;
-/// one baker moving from grid to grid.
+/// and open, six wind directions, three flux laws (and Bagnold's taper in the calibrated mode),
+/// sparse to dense covers (λ across the cover's blend), plants across the edges, on cell
+/// corners and centres, a wake longer than the field; one baker moving from grid to grid.
 pub fn wind_bake_matches_the_cpu_twin() {
     let app = headless::build_app(&HeadlessOptions { log: false, ..Default::default() }).unwrap_or_else(|e| panic!("{e}"));
     let (device, queue) = device(&app);

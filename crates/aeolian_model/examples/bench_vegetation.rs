@@ -1,7 +1,8 @@
 //! Vegetation cost: wind-field bake time (a full bake, and re-baking after one plant moved,
 //! through a kept `WindBaker`) and CPU saltation cost with 0, 10, 100, 1000 plants
 //! on Demo 1's 256 × 256 grid at u* = 0.5 m/s (at Demo 1's 0.2 m/s a cover of 100 tussocks on
-//! 6.5 m² raises the threshold above u* and stops transport, so there is nothing to time).
+//! 6.5 m² raises the threshold above u* and stops transport, so there is nothing to time),
+//! and the launch-ratio table a field's first bake calibrates (`vegetation::LaunchRatioTable`).
 //! `cargo run --release -p aeolian_model --example bench_vegetation`
 
 use aeolian_model::*;
@@ -12,6 +13,23 @@ fn main() {
     let mut p = scene.params();
     p.friction_velocity_m_s = 0.5;
     p.max_particles = 262_144;
+    // The launch-ratio table a field's first bake calibrates (kept for the process after):
+    // this benchmark's settings and the vegetation demos'.
+    println!("| settings | launch-ratio table, first bake (ms) |");
+    println!("|---|---|");
+    let scenes = concat!(env!("CARGO_MANIFEST_DIR"), "/../../assets/scenes/");
+    let mut settings = vec![("bench_demo1_1cm at u* = 0.5 m/s".to_string(), p.clone())];
+    for name in ["demo3_sand_shadow", "demo4_vegetation_cover", "trunk_and_tussock"] {
+        if let Ok(s) = Scene::load(&std::path::Path::new(scenes).join(format!("{name}.ron"))) {
+            settings.push((name.to_string(), s.params()));
+        }
+    }
+    for (name, q) in &settings {
+        let t = Instant::now();
+        let table = vegetation::LaunchRatioTable::new(q);
+        println!("| {name} | {:.0} (u*t {:.3}, u* {:.3} m/s) |", t.elapsed().as_secs_f64() * 1e3, table.u_t, table.u_star);
+    }
+    println!();
     println!("| plants | full bake (ms) | one plant moved (ms) | saltation, 500 steps after a 1000-step spin-up (s) | particle-steps/s |");
     println!("|---|---|---|---|---|");
     for n in [0usize, 10, 100, 1000] {

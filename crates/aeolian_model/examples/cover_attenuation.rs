@@ -42,14 +42,14 @@ fn main() -> Result<(), String> {
     let area = p.width as f64 * p.height as f64 * p.cell_size_m * p.cell_size_m;
     let live: Vec<&PlantSpec> = scene.plants.iter().filter(|s| !s.is_inert()).collect();
     let lambda = live.iter().map(|s| s.breadth_m * s.height_m).sum::<f64>() / area;
-    let open = vegetation::OpenSand::new(&p);
-    let (u, ut, law) = (p.friction_velocity_m_s, open.threshold, p.advanced.flux_law);
+    let (u, ut, law) = (p.friction_velocity_m_s, p.threshold(), p.advanced.flux_law);
     // The part of λ the bake counts as a cover (none for isolated plants, all above 2 λ_min).
     let weight = vegetation::cover_weight(lambda);
     let r = vegetation::threshold_multiplier((weight * lambda).min(vegetation::COVER_LAMBDA_MAX));
-    // The bake's launch ratio for open sand at the share of the stress the cover leaves it
-    // (u* R_t: the onset is R93's raised threshold u*t / R_t).
-    let predicted = open.launch_ratio(u / r);
+    // The flux law at the share of the stress the cover leaves the sand (u* R_t: the onset is
+    // R93's raised threshold u*t / R_t) over the law at u*.
+    let q = |us: f64| physics::saturated_flux(law, us, ut, p.grain_diameter_m, &p.advanced.materials);
+    let predicted = if u / r > ut && q(u) > 0.0 { q(u / r) / q(u) } else { 0.0 };
     println!(
         "{}: {} plants, λ = Σ b h / A = {lambda:.4}, cover weight {weight:.3}; Raupach's partition leaves the sand R_t² = {:.3} of the stress (u* {u} → {:.3} m/s; the threshold × {r:.3}, {ut:.3} → {:.3} m/s): predicted flux ratio {predicted:.3} ({law:?} law)",
         scene.name,

@@ -80,7 +80,9 @@ impl FeedbackState {
             }
             self.bed_shear[t] = uf[0];
             shear_sum += uf[0];
-            open |= uf[0] > k.fluid_threshold;
+            // A cell launches where its own fed shear, f_c/f_t of the tile's, is above the
+            // threshold ([`Self::cell_launch_share`]); cells' factors are at most 1.
+            open |= uf[0] > k.fluid_threshold * self.tile_factor[t];
             let ratio = &mut self.wind_ratio[t * FEEDBACK_BINS..(t + 1) * FEEDBACK_BINS];
             let mut z = kernel::FEEDBACK_Z_MIN_M;
             let mut u = if z > k.z0 { (uf[0] / kappa) * (z / k.z0).ln() } else { 0.0 };
@@ -107,6 +109,41 @@ impl FeedbackState {
         }
         let us = self.tile_factor[t] * k.u_star;
         ((ub * ub - ut * ut) / (us * us - ut * ut)).min(1.0)
+    }
+
+    /// Tile `t`'s fed bed stress as a fraction of its grain-free air's, g² = u_b²/(f u*)² in
+    /// [0, 1] (1 while no grains fly; 0 in a tile without air).
+    #[inline]
+    pub fn tile_fed_fraction(&self, k: &KernelParams, t: usize) -> f32 {
+        let us = self.tile_factor[t] * k.u_star;
+        if !(us > 0.0) {
+            return 0.0;
+        }
+        let ub = self.bed_shear[t];
+        ((ub * ub) / (us * us)).min(1.0)
+    }
+
+    /// The share of the undisturbed aerodynamic launch rate of a cell whose baked wind factor
+    /// is `f_c` (vegetation): the cell's own excess bed stress over its grain-free air's,
+    /// with the grain-borne part of the stress the tiles' (their fed fraction g², bilinear):
+    /// (g² u² − u*t²)/(u² − u*t²) at u = f_c u*, in [0, 1] (Anderson & Haff 1991, as
+    /// [`Self::tile_launch_share`], which it equals where f_c is the tile's mean factor). A
+    /// wake cell's launches then fall continuously to 0 where its fed shear g u reaches the
+    /// threshold, whatever the tile's mean shelter.
+    #[inline]
+    pub fn cell_launch_share(&self, k: &KernelParams, fa: &FeedbackAt, f_c: f32) -> f32 {
+        let g2 = if self.bed_shear.len() == 1 {
+            self.tile_fed_fraction(k, 0)
+        } else {
+            let g = |j: usize| self.tile_fed_fraction(k, fa.tile[j] as usize);
+            g(0) * fa.w[0] + g(1) * fa.w[1] + g(2) * fa.w[2] + g(3) * fa.w[3]
+        };
+        let (u, ut) = (f_c * k.u_star, k.fluid_threshold);
+        let ub2 = g2 * u * u;
+        if !(ub2 > ut * ut) {
+            return 0.0;
+        }
+        ((ub2 - ut * ut) / (u * u - ut * ut)).min(1.0)
     }
 
     /// The share of the undisturbed aerodynamic launch rate at a point: [`Self::tile_launch_share`]

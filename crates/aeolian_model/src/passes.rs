@@ -597,14 +597,19 @@ struct GroupView<'a> {
 
 /// With wind feedback, the share of the undisturbed aerodynamic launch rate at `cell`'s
 /// centre ([`FeedbackState::launch_share_at`]: the excess bed stress, bilinear between tile
-/// centres); 1 without feedback.
+/// centres; with plants [`FeedbackState::cell_launch_share`], the cell's own excess stress
+/// under its baked wind factor); 1 without feedback.
 #[inline]
-fn launch_share(k: &KernelParams, fb: &FeedbackState, cell: usize) -> f32 {
+fn launch_share(k: &KernelParams, fb: &FeedbackState, veg: Option<&WindField>, cell: usize) -> f32 {
     if k.feedback != 1 {
         return 1.0;
     }
     let (cx, cy) = ((cell as u32 % k.width) as f32, (cell as u32 / k.width) as f32);
-    fb.launch_share_at(k, &kernel::feedback_at(k, (cx + 0.5) * k.cell_size, (cy + 0.5) * k.cell_size))
+    let fa = kernel::feedback_at(k, (cx + 0.5) * k.cell_size, (cy + 0.5) * k.cell_size);
+    match veg {
+        Some(f) => fb.cell_launch_share(k, &fa, f.cells[cell][0]),
+        None => fb.launch_share_at(k, &fa),
+    }
 }
 
 /// Why a launch did or did not happen.
@@ -688,7 +693,7 @@ fn entrain_group(k: &KernelParams, step: u32, g: u32, view: &mut GroupView, ejec
             let cell = (g + i * gc) as usize;
             let n = n_full.min(k.max_launches_per_cell);
             c.throttled += (n_full - n) as u64;
-            let share = launch_share(k, view.fb, cell);
+            let share = launch_share(k, view.fb, view.veg, cell);
             if !(share > 0.0) {
                 continue;
             }
@@ -709,7 +714,7 @@ fn entrain_group(k: &KernelParams, step: u32, g: u32, view: &mut GroupView, ejec
                 break;
             }
             let cell = (g + i as u32 * gc) as usize;
-            let share = launch_share(k, view.fb, cell);
+            let share = launch_share(k, view.fb, view.veg, cell);
             if !(share > 0.0) {
                 continue;
             }

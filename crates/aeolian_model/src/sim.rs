@@ -74,6 +74,17 @@ pub fn calibrate(p: &SandParams) -> Calibration {
     }
 }
 
+/// The calibrated launch rate (launches m⁻² s⁻¹) of open sand of `p` at friction velocity
+/// `u_star` instead of the scene's, from `chains` launch chains (the same chains at every
+/// u*, so rates at neighbouring u* share their Monte-Carlo noise). What a sheltered cell
+/// launches: [`crate::vegetation::LaunchRatioTable`].
+pub fn launch_rate_at(p: &SandParams, u_star: f64, chains: u32) -> f64 {
+    let mut q = p.clone();
+    q.friction_velocity_m_s = u_star;
+    q.advanced.calibration_chains = chains;
+    calibrate(&q).launch_rate_m2_s
+}
+
 /// Flies `chains` launch chains over a flat, sand-covered bed at z = 0 with the run's own
 /// integrator, dt and impact rules; returns the mean downwind distance per chain. With the
 /// literature splash only the launched grain's own hops count (its ejecta are not flown):

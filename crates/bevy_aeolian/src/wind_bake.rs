@@ -26,7 +26,8 @@ const MAX_GROUPS: u32 = 65_535;
 // The shader's struct layouts (its copies of the model's constants: the test below).
 const _: () = {
     assert!(aeolian_model::vegetation::CELL_TRUNK == 1);
-    assert!(std::mem::size_of::<GpuBakePlant>() == 96 && std::mem::size_of::<GpuBakeGrid>() == 96);
+    assert!(aeolian_model::vegetation::LAUNCH_RATIO_NODES >= 2 && aeolian_model::vegetation::LAUNCH_RATIO_NODES <= 20);
+    assert!(std::mem::size_of::<GpuBakePlant>() == 96 && std::mem::size_of::<GpuBakeGrid>() == 176);
 };
 
 /// Per-cell output of a bake: [wind factor, z0, launch ratio, flags] and the cell → plant map,
@@ -269,7 +270,6 @@ pub fn bake_blocking(baker: &mut GpuWindBaker, device: &RenderDevice, queue: &Re
 
 #[cfg(test)]
 mod tests {
-    use aeolian_model::physics;
     use aeolian_model::vegetation::*;
 
     fn shader_const(name: &str) -> f64 {
@@ -288,7 +288,6 @@ mod tests {
         f32_eq("COVER_LAMBDA_MIN", COVER_LAMBDA_MIN);
         f32_eq("COVER_LAMBDA_MAX", COVER_LAMBDA_MAX);
         f32_eq("CELL_TRUNK", CELL_TRUNK as f64);
-        f32_eq("IMPACT_RATIO", physics::impact_threshold(1.0));
         // Raupach's multiplier at two λ pins m σ and m β.
         for lambda in [0.01, 0.1] {
             let shader = ((1.0 - shader_const("RAUPACH_M_SIGMA") * lambda).max(1e-3) * (1.0 + shader_const("RAUPACH_M_BETA") * lambda)).sqrt();

@@ -39,16 +39,16 @@ pub struct GpuBakePlant {
     pub foot_box: [i32; 4],
 }
 
-/// The grid and flux constants of a bake (96 bytes, WGSL `Grid`). `entries` and `plants` are
-/// filled in per dispatch by the baker.
+/// The grid and launch constants of a bake (176 bytes, WGSL `Grid`). `entries` and `plants`
+/// are filled in per dispatch by the baker.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
 pub struct GpuBakeGrid {
     pub width: u32,
     pub height: u32,
     pub open: u32,
-    /// 0 Bagnold, 1 Kawamura, 2 Kok et al. (2012).
-    pub flux_law: u32,
+    /// Nodes of `launch_ratio` ([`LAUNCH_RATIO_NODES`]).
+    pub ratio_nodes: u32,
     pub node_mx: u32,
     pub node_my: u32,
     pub entries: u32,
@@ -63,11 +63,15 @@ pub struct GpuBakeGrid {
     pub window_area: f32,
     pub z0_bare: f32,
     pub u_star: f32,
-    /// Fluid threshold of the open field.
+    /// Fluid threshold of the open field (the launch-ratio table's node 0).
     pub u_t: f32,
-    /// Whether the open field's flux is positive (else every launch ratio is 0).
-    pub q_ref_positive: u32,
-    pub _pad: [u32; 5],
+    /// Node spacing of the launch-ratio table in u, m s⁻¹ (0: every ratio is 0).
+    pub ratio_du: f32,
+    /// 1: the ratio is tapered by Owen's factor (Bagnold's law without feedback).
+    pub ratio_taper: u32,
+    pub _pad: [u32; 4],
+    /// [`LaunchRatioTable::ratio`] in f32, padded to whole vec4s.
+    pub launch_ratio: [f32; 20],
 }
 
 /// Everything one GPU bake uploads.
@@ -121,18 +125,16 @@ impl GpuBakeInputs {
                 }
             })
             .collect();
-        let ut = p.threshold();
-        let m = &p.advanced.materials;
-        let q_ref = physics::saturated_flux(p.advanced.flux_law, p.friction_velocity_m_s, ut, p.grain_diameter_m, m);
+        let table = LaunchRatioTable::of(p);
+        let mut launch_ratio = [0.0f32; 20];
+        for (r, &v) in launch_ratio.iter_mut().zip(&table.ratio) {
+            *r = v as f32;
+        }
         let grid = GpuBakeGrid {
             width: p.width,
             height: p.height,
             open: u32::from(g.open),
-            flux_law: match p.advanced.flux_law {
-                physics::FluxLaw::Bagnold => 0,
-                physics::FluxLaw::Kawamura => 1,
-                physics::FluxLaw::Kok2012 => 2,
-            },
+            ratio_nodes: LAUNCH_RATIO_NODES as u32,
             node_mx: nodes.mx as u32,
             node_my: nodes.my as u32,
             entries: 0,
@@ -146,9 +148,11 @@ impl GpuBakeInputs {
             window_area: window_area as f32,
             z0_bare: p.z0() as f32,
             u_star: p.friction_velocity_m_s as f32,
-            u_t: ut as f32,
-            q_ref_positive: u32::from(q_ref > 0.0),
-            _pad: [0; 5],
+            u_t: table.u_t as f32,
+            ratio_du: table.du as f32,
+            ratio_taper: u32::from(table.taper),
+            _pad: [0; 4],
+            launch_ratio,
         };
         let sim_plants = bake::sim_plants(&live, &placed);
         Self { grid, plants, sim_plants }

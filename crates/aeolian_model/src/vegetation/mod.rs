@@ -5,7 +5,7 @@
 //! into per-cell values both backends read: a wind-speed factor (Schlichting far wakes with
 //! Okin's near-ground recovery, combined multiplicatively so the wind never reverses, times
 //! the wind a cover leaves the sand: Raupach's drag partition), the sand's roughness
-//! length, the launch-rate ratio of the local flux law, trunk cells, and a cell → plant map
+//! length, the launch-rate ratio of open sand at the local shear, trunk cells, and a cell → plant map
 //! for grain–plant collisions. The bake runs only on change, a moved plant re-bakes only its own
 //! wake (exactly), and its result is identical on both backends; see `docs/benchmarks.md`
 //! for its cost.
@@ -237,13 +237,15 @@ pub fn threshold_multiplier(lambda: f64) -> f64 {
     ((1.0 - m * sigma * lambda).max(1e-3) * (1.0 + m * beta * lambda)).sqrt()
 }
 
-/// Bagnold's law (the paper's) has no threshold term: cut at the threshold, the local launch
-/// ratio would step from (u*t/u*)³ of the open field's to 0 along the wake contour where the
-/// wind factor crosses u*t/u* (the Demo 3 renders showed that contour as a line in the bed).
-/// So the ratio is tapered with Owen's threshold factor 1 − u*t²/u*² (REFERENCE item 2),
-/// normalised at the open field's u*: open sand keeps ratio 1 (the calibrated flux is
-/// unchanged) and the ratio falls continuously to 0 at the threshold `ut`. The other laws
-/// already vanish continuously there (factor 1).
+/// Bagnold's law (the paper's) has no threshold term: its launch rate does not fall to 0 at
+/// the threshold, and a cut there stepped the local launch ratio from a finite value to 0
+/// along the wake contour where the wind factor crosses u*t/u* (the Demo 3 renders showed
+/// that contour as a line in the bed). Where nothing else thins launches near the threshold
+/// (the calibrated mode: no wind feedback) the ratio is tapered with Owen's threshold
+/// factor 1 − u*t²/u*² (REFERENCE item 2), normalised at the open field's u*: open sand
+/// keeps ratio 1 and the ratio falls continuously to 0 at the threshold `ut`. The other
+/// laws vanish continuously there (factor 1); with the feedback, the excess bed stress of
+/// each cell thins its launches ([`crate::feedback::FeedbackState::cell_launch_share`]).
 pub fn threshold_taper(law: physics::FluxLaw, u_loc: f64, u_open: f64, ut: f64) -> f64 {
     if law != physics::FluxLaw::Bagnold || !(u_loc > ut) || !(u_open > ut) {
         return 1.0;
@@ -251,33 +253,163 @@ pub fn threshold_taper(law: physics::FluxLaw, u_loc: f64, u_open: f64, ut: f64) 
     (1.0 - (ut / u_loc).powi(2)) / (1.0 - (ut / u_open).powi(2))
 }
 
-/// Open sand's saturated flux, against which a cell's launch ratio is taken (the bake's
-/// finish, and `cover_attenuation`'s prediction for a cover).
-pub struct OpenSand<'a> {
-    p: &'a SandParams,
-    /// The open field's fluid threshold u*t, m s⁻¹.
-    pub threshold: f64,
-    flux: f64,
+/// Nodes of a [`LaunchRatioTable`]: u*t + (u* − u*t) j / 16, j = 0 … 16.
+pub const LAUNCH_RATIO_NODES: usize = 17;
+
+/// A sheltered cell's aerodynamic launch rate as a share of the open field's: rate(u)/rate(u*)
+/// at the local shear u, where rate(u) = q(u)/(m L(u)) is the launch rate that open sand
+/// at u* = u is calibrated to ([`crate::sim::calibrate`]: the flux law over the mean
+/// transport length of a launch). So a cover that leaves the sand the shear u*R_t launches
+/// what bare sand at u*R_t launches, on any bed. (The ratio used to be the flux law's
+/// q(u)/q(u*), which assumes L does not change with u: on Demo 4's 4 mm bed, where
+/// launches carry the transport, a cover then moved 0.48 of bare sand's flux at u*R_t, and
+/// 0.71 in the calibrated mode on a grain bed: test `a_cover_takes_its_share_of_the_stress_from_the_flux`.)
+///
+/// The rate is calibrated at the 16 nodes above the threshold, each with a quarter of the
+/// scene's calibration chains (the same chains at every node, so their noise is shared), and
+/// a least-squares cubic in u through them takes out the rest of the Monte-Carlo noise (a
+/// noisy node's kink would show as a line along the wake contour where u crosses it); the
+/// table holds the cubic over its value at u*, at the 17 nodes, clamped to [0, 1] (a rate
+/// above the open field's — the literature mode's own-hop transport length gives one just
+/// above the threshold on a grain bed — cannot be drawn by thinning the open field's
+/// launches), and is read linearly between nodes, 0 at and below the threshold. Bagnold's
+/// law is tapered on top of it in the calibrated mode ([`threshold_taper`]). A table is
+/// computed once per set of parameters in a process and kept ([`LaunchRatioTable::of`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct LaunchRatioTable {
+    /// The open field's fluid threshold u*t (node 0), m s⁻¹.
+    pub u_t: f64,
+    /// The open field's u* (node 16), m s⁻¹.
+    pub u_star: f64,
+    /// Node spacing in u, m s⁻¹ (0 when the open field is at or below the threshold).
+    pub du: f64,
+    /// The ratio at each node (before the taper); node 16 is 1 unless nothing launches.
+    pub ratio: [f64; LAUNCH_RATIO_NODES],
+    /// Whether Bagnold's law is tapered ([`threshold_taper`]: the calibrated mode).
+    pub taper: bool,
 }
 
-impl<'a> OpenSand<'a> {
-    pub fn new(p: &'a SandParams) -> Self {
-        let threshold = p.threshold();
-        let flux = physics::saturated_flux(p.advanced.flux_law, p.friction_velocity_m_s, threshold, p.grain_diameter_m, &p.advanced.materials);
-        Self { p, threshold, flux }
+impl LaunchRatioTable {
+    /// Calibrates the table of `p` (the cost of ~4 calibrations; [`Self::of`] keeps it).
+    pub fn new(p: &SandParams) -> Self {
+        use rayon::prelude::*;
+        let (ut, u) = (p.threshold(), p.friction_velocity_m_s);
+        let taper = !p.advanced.wind_feedback && p.advanced.flux_law == physics::FluxLaw::Bagnold;
+        let mut ratio = [0.0; LAUNCH_RATIO_NODES];
+        let last = LAUNCH_RATIO_NODES - 1;
+        if !(u > ut) {
+            return Self { u_t: ut, u_star: u, du: 0.0, ratio, taper };
+        }
+        let du = (u - ut) / last as f64;
+        let chains = (p.advanced.calibration_chains / 4).max(64);
+        let rates: Vec<f64> = (1..=last).into_par_iter().map(|j| crate::sim::launch_rate_at(p, if j == last { u } else { ut + du * j as f64 }, chains)).collect();
+        if let Some(c) = cubic_fit(&rates) {
+            let fit = |x: f64| c[0] + x * (c[1] + x * (c[2] + x * c[3]));
+            let top = fit(1.0);
+            if top > 0.0 && top.is_finite() {
+                for (j, r) in ratio.iter_mut().enumerate() {
+                    *r = if j == last { 1.0 } else { (fit(j as f64 / last as f64) / top).clamp(0.0, 1.0) };
+                }
+            }
+        }
+        Self { u_t: ut, u_star: u, du, ratio, taper }
+    }
+
+    /// The table of `p`, calibrated on first use in this process and kept (the last few).
+    pub fn of(p: &SandParams) -> std::sync::Arc<Self> {
+        use std::sync::{Arc, Mutex};
+        static KEPT: Mutex<Vec<(SandParams, Arc<LaunchRatioTable>)>> = Mutex::new(Vec::new());
+        if let Some(t) = KEPT.lock().ok().and_then(|k| k.iter().find(|(q, _)| q == p).map(|(_, t)| t.clone())) {
+            return t;
+        }
+        let t = Arc::new(Self::new(p));
+        if let Ok(mut k) = KEPT.lock() {
+            if k.len() >= 8 {
+                k.remove(0);
+            }
+            k.push((p.clone(), t.clone()));
+        }
+        t
+    }
+
+    /// The ratio at local shear `u` (linear between nodes, tapered where [`Self::taper`]; 0
+    /// at or below the threshold, at most 1).
+    pub fn at(&self, u: f64) -> f64 {
+        if !(u > self.u_t) || !(self.du > 0.0) {
+            return 0.0;
+        }
+        let last = LAUNCH_RATIO_NODES - 1;
+        let f = ((u - self.u_t) / self.du).min(last as f64);
+        let i = (f.floor() as usize).min(last - 1);
+        let t = f - i as f64;
+        let r = self.ratio[i] + t * (self.ratio[i + 1] - self.ratio[i]);
+        if self.taper { (r * threshold_taper(physics::FluxLaw::Bagnold, u, self.u_star, self.u_t)).min(1.0) } else { r }
+    }
+}
+
+/// Least-squares cubic c0 + c1 x + c2 x² + c3 x³ through `y[j]` at x = (j + 1)/n (the nodes
+/// above the threshold); `None` if the system is singular or a value is not finite.
+fn cubic_fit(y: &[f64]) -> Option<[f64; 4]> {
+    let n = y.len() as f64;
+    let (mut a, mut b) = ([[0.0f64; 4]; 4], [0.0f64; 4]);
+    for (j, &v) in y.iter().enumerate() {
+        if !v.is_finite() {
+            return None;
+        }
+        let x = (j + 1) as f64 / n;
+        let pw = [1.0, x, x * x, x * x * x];
+        for r in 0..4 {
+            b[r] += pw[r] * v;
+            for c in 0..4 {
+                a[r][c] += pw[r] * pw[c];
+            }
+        }
+    }
+    // Gaussian elimination with partial pivoting.
+    for col in 0..4 {
+        let piv = (col..4).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))?;
+        if !(a[piv][col].abs() > 1e-12) {
+            return None;
+        }
+        a.swap(col, piv);
+        b.swap(col, piv);
+        for r in col + 1..4 {
+            let f = a[r][col] / a[col][col];
+            for c in col..4 {
+                a[r][c] -= f * a[col][c];
+            }
+            b[r] -= f * b[col];
+        }
+    }
+    let mut c = [0.0f64; 4];
+    for r in (0..4).rev() {
+        c[r] = (b[r] - (r + 1..4).map(|k| a[r][k] * c[k]).sum::<f64>()) / a[r][r];
+    }
+    c.iter().all(|v| v.is_finite()).then_some(c)
+}
+
+/// Open sand's launches, against which a cell's launch ratio is taken (the bake's finish).
+pub struct OpenSand {
+    /// The open field's fluid threshold u*t, m s⁻¹.
+    pub threshold: f64,
+    table: std::sync::Arc<LaunchRatioTable>,
+}
+
+impl OpenSand {
+    pub fn new(p: &SandParams) -> Self {
+        let table = LaunchRatioTable::of(p);
+        Self { threshold: table.u_t, table }
     }
 
     /// The share of the open field's launch rate at local shear `u_loc` (the sand's threshold
-    /// everywhere: a cover lowers the shear, [`cover_wind_factor`]): the local saturated flux
-    /// over the open field's (Bagnold's law tapered, [`threshold_taper`]), 0 at or below the
-    /// threshold, at most 1.
+    /// everywhere: a cover lowers the shear, [`cover_wind_factor`]): [`LaunchRatioTable`].
     pub fn launch_ratio(&self, u_loc: f64) -> f64 {
-        let (p, ut) = (self.p, self.threshold);
-        if u_loc <= ut || self.flux <= 0.0 {
-            return 0.0;
-        }
-        let q = physics::saturated_flux(p.advanced.flux_law, u_loc, ut, p.grain_diameter_m, &p.advanced.materials);
-        (q / self.flux * threshold_taper(p.advanced.flux_law, u_loc, p.friction_velocity_m_s, ut)).clamp(0.0, 1.0)
+        self.table.at(u_loc)
+    }
+
+    /// The table the ratio comes from (the GPU bake's uniform).
+    pub fn table(&self) -> &LaunchRatioTable {
+        &self.table
     }
 }
 
@@ -421,9 +553,13 @@ mod tests {
     /// No steps from the bake (issue 13 item 3). A step between neighbouring cells keeps its
     /// size when the grid is refined; a continuous field's jumps halve. So, beyond 5 plant
     /// heights from every stem, the largest neighbour jump of the wind factor (wakes and the
-    /// cover's partition) and of the launch ratio at 5 mm cells must be at most 0.65 × that at
-    /// 1 cm (plus 1e-3), the factor's below 0.06 at 1 cm — for the Demo 3 and Demo 4 plants and
-    /// a random cover, in three wind directions, Bagnold's law, u* = 0.2 and 0.3 m/s.
+    /// cover's partition) and of the launch probability at 5 mm cells must be at most 0.65 ×
+    /// that at 1 cm (plus 1e-3), the factor's below 0.06 at 1 cm — for the Demo 3 and Demo 4
+    /// plants and a random cover, in three wind directions, Bagnold's law, u* = 0.2 and 0.3
+    /// m/s. The launch probability is the baked ratio times the cell's excess-stress share
+    /// with grains in flight (the default mode: a fed bed stress 0.9 of the air's; the ratio
+    /// of open sand's launch rate alone steps at the threshold, where Bagnold's law has no
+    /// threshold term), and the ratio alone in the calibrated mode (tapered there).
     /// The old top-hat window with a hard λ_min switch stepped the cover's z0 by ×60 at its
     /// disc edge (ln z0 jump 4.1 at any resolution).
     #[test]
@@ -436,11 +572,24 @@ mod tests {
                 (r(0) * 2.56, r(1) * 2.56, 0.05 + 0.1 * r(2), 0.04 + 0.08 * r(3))
             })
             .collect();
-        let jumps = |plants: &[PlantSpec], n: usize, dir: f64, u: f64| -> (f64, f64) {
+        let jumps = |plants: &[PlantSpec], n: usize, dir: f64, u: f64, calibrated: bool| -> (f64, f64) {
             let dx = 2.56 / n as f64;
             let mut p = SandParams { width: n as u32, height: n as u32, cell_size_m: dx, wind_direction_deg: dir, friction_velocity_m_s: u, ..Default::default() };
             p.advanced.flux_law = crate::physics::FluxLaw::Bagnold;
+            if calibrated {
+                p.advanced.splash = crate::params::SplashModel::Paper;
+                p.advanced.wind_feedback = false;
+            }
             let f = bake(&p, plants).unwrap();
+            let k = crate::kernel::KernelParams::new(&p, 0.0);
+            let mut fb = crate::feedback::FeedbackState::new(&k);
+            for ub in fb.bed_shear.iter_mut() {
+                *ub = 0.9f32.sqrt() * k.u_star;
+            }
+            let launch = |c: [f32; 4], cx: usize, cy: usize| -> f64 {
+                let share = if calibrated { 1.0 } else { fb.cell_launch_share(&k, &crate::kernel::feedback_at(&k, (cx as f32 + 0.5) * k.cell_size, (cy as f32 + 0.5) * k.cell_size), c[0]) };
+                (c[2] * share) as f64
+            };
             let far = |cx: usize, cy: usize| {
                 plants.iter().all(|s| {
                     let ox = min_image((cx as f64 + 0.5) * dx - s.position_m.0, 2.56);
@@ -456,9 +605,9 @@ mod tests {
                         continue;
                     }
                     let a = f.cells[cy * n + cx];
-                    for b in [f.cells[cy * n + nx], f.cells[ny * n + cx]] {
+                    for (b, bx, by) in [(f.cells[cy * n + nx], nx, cy), (f.cells[ny * n + cx], cx, ny)] {
                         jf = jf.max((a[0] - b[0]).abs() as f64);
-                        jr = jr.max((a[2] - b[2]).abs() as f64);
+                        jr = jr.max((launch(a, cx, cy) - launch(b, bx, by)).abs());
                     }
                 }
             }
@@ -470,14 +619,45 @@ mod tests {
                 .map(|&(x, y, h, b)| PlantSpec { kind: PlantKind::Porous, position_m: (x, y), height_m: h, breadth_m: b, porosity: 0.5, drag_coefficient: Some(0.7) })
                 .collect();
             // u* = 0.2 m/s (Demo 3's) puts the threshold contour of the launch ratio in the far wake.
-            for (dir, u) in [(0.0, 0.2), (30.0, 0.3), (200.0, 0.2)] {
-                let (cf, cr) = jumps(&plants, 256, dir, u);
-                let (ff, fr) = jumps(&plants, 512, dir, u);
+            for (dir, u, calibrated) in [(0.0, 0.2, false), (30.0, 0.3, false), (200.0, 0.2, false), (0.0, 0.2, true)] {
+                let (cf, cr) = jumps(&plants, 256, dir, u, calibrated);
+                let (ff, fr) = jumps(&plants, 512, dir, u, calibrated);
                 assert!(cf < 0.06, "{name}, wind {dir}°: factor jump at 1 cm {cf:.4}");
                 assert!(ff <= 0.65 * cf + 1e-3, "{name}, wind {dir}°: factor jumps do not shrink with the cell: {cf:.4} → {ff:.4}");
-                assert!(fr <= 0.65 * cr + 1e-3, "{name}, wind {dir}°, u* {u}: launch-ratio jumps do not shrink with the cell: {cr:.4} → {fr:.4}");
+                assert!(fr <= 0.65 * cr + 1e-3, "{name}, wind {dir}°, u* {u}, calibrated {calibrated}: launch-probability jumps do not shrink with the cell: {cr:.4} → {fr:.4}");
             }
         }
+    }
+
+    /// The cubic fit gives back a cubic, and the table reads 0 at the threshold, 1 at u*, is
+    /// linear between nodes and is tapered only for Bagnold's law without feedback.
+    #[test]
+    fn launch_ratio_table_fits_and_reads() {
+        let ys: Vec<f64> = (1..=16).map(|j| {
+            let x = j as f64 / 16.0;
+            0.3 - x + 2.0 * x * x + 0.5 * x * x * x
+        }).collect();
+        let c = cubic_fit(&ys).unwrap();
+        for (got, want) in c.iter().zip([0.3, -1.0, 2.0, 0.5]) {
+            assert!((got - want).abs() < 1e-9, "{c:?}");
+        }
+        assert!(cubic_fit(&[1.0, f64::NAN, 2.0, 3.0]).is_none());
+        for (feedback, law) in [(true, physics::FluxLaw::Bagnold), (false, physics::FluxLaw::Kawamura), (false, physics::FluxLaw::Bagnold)] {
+            let mut p = SandParams { friction_velocity_m_s: 0.3, ..Default::default() };
+            p.advanced.wind_feedback = feedback;
+            p.advanced.flux_law = law;
+            let t = LaunchRatioTable::new(&p);
+            assert_eq!(t.taper, !feedback && law == physics::FluxLaw::Bagnold);
+            assert_eq!(t.at(t.u_t), 0.0);
+            assert_eq!(t.at(0.3), 1.0);
+            assert_eq!(t.at(0.5), 1.0, "above u* the ratio stays at the top node");
+            let mid = t.u_t + 2.5 * t.du;
+            let lin = 0.5 * (t.ratio[2] + t.ratio[3]) * if t.taper { threshold_taper(law, mid, 0.3, t.u_t) } else { 1.0 };
+            assert!((t.at(mid) - lin).abs() < 1e-12);
+            assert!(t.ratio.iter().all(|r| (0.0..=1.0).contains(r)));
+        }
+        let below = LaunchRatioTable::new(&SandParams { friction_velocity_m_s: 0.1, ..Default::default() });
+        assert_eq!(below.at(0.3), 0.0, "nothing launches on a field below the threshold");
     }
 
     #[test]

@@ -390,32 +390,44 @@ fn a_negligible_plant_changes_nothing_far_from_it() {
     }
 }
 
-/// A cover takes its drag-partition share of the wind's stress from the sand, also once the
-/// splash cascade carries the transport: over a uniform cover of small, nearly transparent
-/// plants (wakes ≈ 0, λ = 0.012 so Raupach's partition leaves R_t² = 0.66 of the stress) at
-/// u* = 0.3 m/s the flux is that of bare sand at u* × R_t (measured within 0.2 %), not bare
-/// sand's at u*. When the partition only raised the launch threshold (and Lettau's z0 lowered
-/// the near-bed wind as well), it was 0.89 of it here, and on Demo 4's rough bed, where
-/// Lettau's z0 is below the bed's, the cascade, which no threshold gates, kept 0.99 of bare
-/// sand's flux. (On a rough bed, where aerodynamic launches carry the transport, the launch
-/// ratio's flux-law scaling falls short of a bare bed's calibrated rate: docs/validation.md.)
+/// A cover takes its drag-partition share of the wind's stress from the sand: over a uniform
+/// cover of small, nearly transparent plants (wakes ≈ 0, 99 % porous so few grains are
+/// trapped, λ = 0.012 so Raupach's partition leaves R_t² = 0.66 of the stress) at u* = 0.3
+/// m/s the flux is that of bare sand at u* × R_t, not bare sand's at u* — on a grain bed
+/// where the splash cascade carries the transport, on Demo 4's rough bed (z0 = 4 mm) where
+/// aerodynamic launches do, and in the calibrated mode (paper splash, no feedback) where
+/// launches are everything (with Kawamura's law there: Bagnold's, which has no threshold, is
+/// tapered near it in that mode, `vegetation::threshold_taper`). At 95 % porosity the
+/// calibrated mode's long chains lose 8 % to the canopies (measured 0.918). History: when
+/// the partition only raised the launch threshold the grain bed kept 0.89 of bare sand's flux
+/// at u* (the cascade is not gated by a threshold); when the launch ratio was the flux law's
+/// q(u*R_t)/q(u*) (which ignores that a launch carries sand a shorter way in weaker wind) the
+/// rough bed moved 0.48 and the calibrated mode 0.71 of bare sand's at u*R_t (grain bed 1.00).
 #[test]
 fn a_cover_takes_its_share_of_the_stress_from_the_flux() {
-    let run = |u: f64, plants: &[PlantSpec]| {
-        let mut p = SandParams { width: 64, height: 64, cell_size_m: 0.01, friction_velocity_m_s: u, max_particles: 65536, ..Default::default() };
-        p.advanced.sand_quantum_m = 8.0e-6;
-        measured_window(&p, 3, plants, 2000, 1500).1
-    };
     // 16 plants 2 cm tall, 1.5 cm wide, 8 plant heights apart (λ = 16 × 3e-4 / 0.4096 m²).
     let cover: Vec<PlantSpec> = (0..16)
-        .map(|i| PlantSpec { drag_coefficient: Some(0.02), ..plant(PlantKind::Porous, 0.08 + 0.16 * (i % 4) as f64, 0.08 + 0.16 * (i / 4) as f64, 0.02, 0.015, 0.95) })
+        .map(|i| PlantSpec { drag_coefficient: Some(0.02), ..plant(PlantKind::Porous, 0.08 + 0.16 * (i % 4) as f64, 0.08 + 0.16 * (i / 4) as f64, 0.02, 0.015, 0.99) })
         .collect();
     let lambda = 16.0 * 0.02 * 0.015 / (0.64 * 0.64);
     let r = 1.0 / vegetation::threshold_multiplier(lambda);
-    let (covered, bare, share) = (run(0.3, &cover), run(0.3, &[]), run(0.3 * r, &[]));
-    println!("λ {lambda:.4}, R_t {r:.3}: net displacement {covered:.4e} over the cover, {bare:.4e} bare, {share:.4e} bare at u* R_t");
-    assert!(share > 0.0 && share < 0.8 * bare, "bare sand moves less at u* R_t: {share:.3e} vs {bare:.3e}");
-    assert!((covered / share - 1.0).abs() < 0.05, "the cover's flux {covered:.4e} is not bare sand's at u* R_t ({share:.4e}; at u*: {bare:.4e})");
+    for (bed, z0, calibrated) in [("grain bed", None, false), ("rough bed", Some(0.004), false), ("calibrated mode", None, true)] {
+        let run = |u: f64, plants: &[PlantSpec]| {
+            let mut p = SandParams { width: 64, height: 64, cell_size_m: 0.01, friction_velocity_m_s: u, roughness_length_m: z0, max_particles: 65536, ..Default::default() };
+            p.advanced.sand_quantum_m = 8.0e-6;
+            if calibrated {
+                p.advanced.splash = params::SplashModel::Paper;
+                p.advanced.wind_feedback = false;
+                p.advanced.flux_law = aeolian_model::physics::FluxLaw::Kawamura;
+            }
+            measured_window(&p, 3, plants, 2000, 1500)
+        };
+        let (covered, bare, share) = (run(0.3, &cover), run(0.3, &[]), run(0.3 * r, &[]));
+        println!("{bed}: λ {lambda:.4}, R_t {r:.3}: net displacement {:.4e} over the cover, {:.4e} bare, {:.4e} bare at u* R_t: {:.4}; grain-steps {:.3e} {:.3e} {:.3e}", covered.1, bare.1, share.1, covered.1 / share.1, covered.0, bare.0, share.0);
+        assert!(bare.0 < 0.9 * 65536.0 * 1500.0, "{bed}: the pool caps the bare run ({:.3e} grain-steps)", bare.0);
+        assert!(share.1 > 0.0 && share.1 < 0.8 * bare.1, "{bed}: bare sand moves less at u* R_t: {:.3e} vs {:.3e}", share.1, bare.1);
+        assert!((covered.1 / share.1 - 1.0).abs() < 0.05, "{bed}: the cover's flux {:.4e} is not bare sand's at u* R_t ({:.4e}; at u*: {:.4e})", covered.1, share.1, bare.1);
+    }
 }
 
 #[test]

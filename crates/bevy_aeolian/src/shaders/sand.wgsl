@@ -350,12 +350,42 @@ fn tile_launch_share(t: u32) -> f32 {
     return min((ub * ub - ut * ut) / (us * us - ut * ut), 1.0);
 }
 
+// feedback::FeedbackState::tile_fed_fraction: g² = u_b²/(f u*)², at most 1.
+fn tile_fed_fraction(t: u32) -> f32 {
+    let us = bitcast<f32>(atomicLoad(&stats[FBW_FACTOR + t])) * k.u_star;
+    if (!(us > 0.0)) { return 0.0; }
+    let ub = bitcast<f32>(atomicLoad(&stats[FBW_SHEAR + t]));
+    return min((ub * ub) / (us * us), 1.0);
+}
+
+// feedback::FeedbackState::cell_launch_share: the cell's own excess bed stress under its
+// wind factor f_c, the grain-borne part of the stress the tiles'.
+fn cell_launch_share(fa: FbAt, f_c: f32) -> f32 {
+    var g2 = 0.0;
+    if (FB_TILED == 0u) {
+        g2 = tile_fed_fraction(0u);
+    } else {
+        g2 = tile_fed_fraction(fa.tile.x) * fa.w.x + tile_fed_fraction(fa.tile.y) * fa.w.y
+           + tile_fed_fraction(fa.tile.z) * fa.w.z + tile_fed_fraction(fa.tile.w) * fa.w.w;
+    }
+    let u = f_c * k.u_star;
+    let ut = k.fluid_threshold;
+    let ub2 = g2 * u * u;
+    if (!(ub2 > ut * ut)) { return 0.0; }
+    return min((ub2 - ut * ut) / (u * u - ut * ut), 1.0);
+}
+
 // passes::launch_share: the share of the undisturbed aerodynamic launch rate at a cell's centre.
 fn launch_share(cell: u32) -> f32 {
     if (FEEDBACK != 1u) { return 1.0; }
-    if (FB_TILED == 0u) { return tile_launch_share(0u); }
     let cx = f32(cell % k.width);
     let cy = f32(cell / k.width);
+    if (VEGETATION == 1u) {
+        var fa = fb_single();
+        if (FB_TILED == 1u) { fa = feedback_at((cx + 0.5) * k.cell_size, (cy + 0.5) * k.cell_size); }
+        return cell_launch_share(fa, wind_cells[cell].x);
+    }
+    if (FB_TILED == 0u) { return tile_launch_share(0u); }
     let fa = feedback_at((cx + 0.5) * k.cell_size, (cy + 0.5) * k.cell_size);
     return tile_launch_share(fa.tile.x) * fa.w.x + tile_launch_share(fa.tile.y) * fa.w.y
          + tile_launch_share(fa.tile.z) * fa.w.z + tile_launch_share(fa.tile.w) * fa.w.w;
@@ -1341,7 +1371,8 @@ fn end_one_step(lid: u32) {
     var shear_sum = 0.0;
     for (var tile = lid; tile < tiles; tile += 64u) {
         // A sheltered tile's air carries ρa (f u*)² (f: its mean baked wind factor).
-        let us = bitcast<f32>(atomicLoad(&stats[FBW_FACTOR + tile])) * k.u_star;
+        let f_t = bitcast<f32>(atomicLoad(&stats[FBW_FACTOR + tile]));
+        let us = f_t * k.u_star;
         let tau = k.air_density * us * us;
         var tau_b: array<f32, 32>;
         for (var i = 0u; i < FB_BINS; i += 1u) {
@@ -1363,7 +1394,8 @@ fn end_one_step(lid: u32) {
         }
         atomicStore(&stats[FBW_SHEAR + tile], bitcast<u32>(uf[0]));
         shear_sum += uf[0];
-        if (uf[0] > k.fluid_threshold) { atomicStore(&wg_open, 1u); }
+        // feedback.rs: a cell's fed shear is f_c/f_t of the tile's, f_c ≤ 1.
+        if (uf[0] > k.fluid_threshold * f_t) { atomicStore(&wg_open, 1u); }
         var z = FB_Z_MIN;
         var u = 0.0;
         if (z > k.z0) { u = (uf[0] / KARMAN) * log(z / k.z0); }

@@ -9,13 +9,13 @@
 //   footprints   every live plant marks its trunk cells and claims the cells of its disc for
 //                the cell → plant map (lowest index wins, as on the CPU);
 //   finish       every cell's wind factor (the wakes' times the drag partition's R_t),
-//                z0 (the sand's), launch ratio (flux law at the local u*) and flags.
+//                z0 (the sand's), launch ratio (open sand's launch rate at the local u*) and flags.
 
 struct Grid {
     width: u32,
     height: u32,
     open: u32,
-    flux_law: u32,
+    ratio_nodes: u32,
     node_mx: u32,
     node_my: u32,
     entries: u32,
@@ -30,12 +30,14 @@ struct Grid {
     z0_bare: f32,
     u_star: f32,
     u_t: f32,
-    q_ref_positive: u32,
-    _pad0: u32,
+    ratio_du: f32,
+    ratio_taper: u32,
     _pad1: u32,
     _pad2: u32,
     _pad3: u32,
     _pad4: u32,
+    // vegetation::LaunchRatioTable: the ratio at u_t + j ratio_du, j < ratio_nodes.
+    launch_ratio: array<vec4<f32>, 5>,
 }
 
 struct Plant {
@@ -83,8 +85,6 @@ const MAX_LOG_TERM: f32 = 40.0;
 const COVER_LAMBDA_MIN: f32 = 0.005;
 const COVER_LAMBDA_MAX: f32 = 0.1;
 const CELL_TRUNK: u32 = 1u;
-// Kok et al.'s impact threshold over the fluid one (physics::impact_threshold).
-const IMPACT_RATIO: f32 = 0.8;
 
 // v ≥ 0 in fixed point (× 2³², rounded) as (lo, hi).
 fn to_fixed(v: f32) -> vec2<u32> {
@@ -279,24 +279,26 @@ fn threshold_multiplier(lambda: f32) -> f32 {
     return sqrt(max(1.0 - RAUPACH_M_SIGMA * lambda, 1e-3) * (1.0 + RAUPACH_M_BETA * lambda));
 }
 
-// vegetation::OpenSand::launch_ratio: q(u, u*t) / q(u*, u*t) of the scene's flux law times
-// vegetation::threshold_taper, clamped to [0, 1]; u > u*t here. The laws' constants cancel.
+// vegetation::LaunchRatioTable::at: open sand's launch rate at the local shear u over the
+// open field's, linear between the table's nodes (tapered for Bagnold's law without
+// feedback); u > u*t here.
+fn table_ratio(j: u32) -> f32 {
+    return grid.launch_ratio[j / 4u][j % 4u];
+}
 fn launch_ratio(u: f32) -> f32 {
-    let us = grid.u_star;
-    let ut = grid.u_t;
-    var r = 0.0;
-    if (grid.flux_law == 0u) {
-        r = (u / us) * (u / us) * (u / us);
-        if (us > ut) {
-            r = r * (1.0 - (ut / u) * (ut / u)) / (1.0 - (ut / us) * (ut / us));
-        }
-    } else if (grid.flux_law == 1u) {
-        r = (u - ut) * (u + ut) * (u + ut) / ((us - ut) * (us + ut) * (us + ut));
-    } else {
-        let uit = IMPACT_RATIO * ut;
-        r = (u * u - uit * uit) / (us * us - uit * uit);
+    let last = f32(grid.ratio_nodes - 1u);
+    let f = min((u - grid.u_t) / grid.ratio_du, last);
+    let i = min(u32(floor(f)), grid.ratio_nodes - 2u);
+    let t = f - f32(i);
+    let a = table_ratio(i);
+    var r = a + t * (table_ratio(i + 1u) - a);
+    if (grid.ratio_taper == 1u) {
+        // vegetation::threshold_taper (Bagnold's law without feedback).
+        let us = grid.u_star;
+        let ut = grid.u_t;
+        r = min(r * (1.0 - (ut / u) * (ut / u)) / (1.0 - (ut / us) * (ut / us)), 1.0);
     }
-    return clamp(r, 0.0, 1.0);
+    return r;
 }
 
 fn node_value(j: u32) -> f32 {
@@ -346,7 +348,7 @@ fn finish(@builtin(global_invocation_id) gid: vec3<u32>) {
     let factor = wake_factor / threshold_multiplier(min(cover_weight(lambda) * lambda, COVER_LAMBDA_MAX));
     let u_loc = grid.u_star * factor;
     var ratio = 0.0;
-    if (!trunk && u_loc > grid.u_t && grid.q_ref_positive == 1u) {
+    if (!trunk && u_loc > grid.u_t && grid.ratio_du > 0.0) {
         ratio = launch_ratio(u_loc);
     }
     // The sand's own roughness: the grains fly in the air between the plants (bake.rs).
