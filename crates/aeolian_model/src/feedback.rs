@@ -213,4 +213,32 @@ mod tests {
         assert!(row.iter().all(|&v| (0.0..=1.0).contains(&v)));
         assert!(row.iter().any(|&v| v < 0.05), "the sub-threshold tile's centre launches (almost) nothing");
     }
+
+    /// A cell's share under its own wind factor: the tile's share where the cell's factor is
+    /// the tile's mean, 1 in grain-free air above the threshold, and falling continuously to
+    /// 0 across a wake (the factor falling cell by cell) where g u* f_c reaches the threshold
+    /// — above the threshold of the cell's air, since the grains take their part.
+    #[test]
+    fn a_cells_share_is_its_own_excess_stress() {
+        let p = SandParams { width: 40, height: 20, friction_velocity_m_s: 0.4, ..Default::default() };
+        let k = KernelParams::new(&p, 1.0);
+        let mut fb = FeedbackState::new(&k);
+        let ut = k.fluid_threshold;
+        let at = FeedbackAt::SINGLE;
+        assert_eq!(fb.cell_launch_share(&k, &at, 1.0), 1.0);
+        assert_eq!(fb.cell_launch_share(&k, &at, 0.9 * ut / k.u_star), 0.0, "below the threshold of the cell's air");
+        assert_eq!(fb.cell_launch_share(&k, &at, 0.0), 0.0, "a trunk cell");
+        // Grains fly: the tile's fed shear is 0.7 of its air's (mean factor 0.9).
+        fb.tile_factor[0] = 0.9;
+        fb.bed_shear[0] = 0.7 * 0.9 * k.u_star;
+        assert!((fb.cell_launch_share(&k, &at, 0.9) - fb.tile_launch_share(&k, 0)).abs() < 1e-6);
+        let shares: Vec<f32> = (0..=200).map(|i| fb.cell_launch_share(&k, &at, 1.0 - i as f32 * 0.005)).collect();
+        let jump = shares.windows(2).map(|w| (w[1] - w[0]).abs()).fold(0.0f32, f32::max);
+        assert!(jump < 0.05, "largest jump {jump} between factors 0.005 apart");
+        assert!(shares.windows(2).all(|w| w[1] <= w[0] + 1e-6), "less shear, no more launches");
+        // Zero from f_c = u*t / (0.7 u*) down, which is above the air's threshold u*t / u*.
+        let f0 = ut / (0.7 * k.u_star);
+        assert_eq!(fb.cell_launch_share(&k, &at, 0.99 * f0), 0.0);
+        assert!(fb.cell_launch_share(&k, &at, 1.05 * f0) > 0.0);
+    }
 }

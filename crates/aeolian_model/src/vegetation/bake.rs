@@ -364,14 +364,14 @@ fn finish(p: &SandParams, g: &Grid, live: &[PlantSpec], placed: &[Placed], log_s
     // stress over the sand's own roughness; Lettau's z0 = 0.5 h λ is the cover's roughness for
     // the wind above it, and with the partition in the factor it would count the cover twice.
     let z0 = p.z0() as f32;
-    let open = OpenSand::new(p);
+    let launch = LaunchRatioTable::of(p);
     let cells = (0..n)
         .into_par_iter()
         .map(|i| {
             let lambda = frontal[i] / window_area;
             let factor = if flags[i] & CELL_TRUNK != 0 { 0.0 } else { (-(log_sum[i] as f64) / LOG_UNITS).exp().min(1.0) * cover_wind_factor(lambda) };
             let u_loc = p.friction_velocity_m_s * factor;
-            let ratio = if flags[i] & CELL_TRUNK != 0 { 0.0 } else { open.launch_ratio(u_loc) };
+            let ratio = if flags[i] & CELL_TRUNK != 0 { 0.0 } else { launch.at(u_loc) };
             [factor as f32, z0, ratio as f32, f32::from_bits(flags[i])]
         })
         .collect();

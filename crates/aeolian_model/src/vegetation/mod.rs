@@ -256,6 +256,10 @@ pub fn threshold_taper(law: physics::FluxLaw, u_loc: f64, u_open: f64, ut: f64) 
 /// Nodes of a [`LaunchRatioTable`]: u*t + (u* − u*t) j / 16, j = 0 … 16.
 pub const LAUNCH_RATIO_NODES: usize = 17;
 
+/// Shears at which a [`LaunchRatioTable`] calibrates the launch rate: u*t + (u* − u*t) j / 8,
+/// j = 1 … 8.
+const FIT_NODES: usize = 8;
+
 /// A sheltered cell's aerodynamic launch rate as a share of the open field's: rate(u)/rate(u*)
 /// at the local shear u, where rate(u) = q(u)/(m L(u)) is the launch rate that open sand
 /// at u* = u is calibrated to ([`crate::sim::calibrate`]: the flux law over the mean
@@ -265,11 +269,12 @@ pub const LAUNCH_RATIO_NODES: usize = 17;
 /// launches carry the transport, a cover then moved 0.48 of bare sand's flux at u*R_t, and
 /// 0.71 in the calibrated mode on a grain bed: test `a_cover_takes_its_share_of_the_stress_from_the_flux`.)
 ///
-/// The rate is calibrated at the 16 nodes above the threshold, each with a quarter of the
-/// scene's calibration chains (the same chains at every node, so their noise is shared), and
-/// a least-squares cubic in u through them takes out the rest of the Monte-Carlo noise (a
-/// noisy node's kink would show as a line along the wake contour where u crosses it); the
-/// table holds the cubic over its value at u*, at the 17 nodes, clamped to [0, 1] (a rate
+/// The rate is calibrated at 8 shears above the threshold, each with an eighth of the
+/// scene's calibration chains (the same chains at every shear, so their noise is shared;
+/// together one calibration's cost), and a least-squares cubic in u through them takes out
+/// the rest of the Monte-Carlo noise (a noisy node's kink would show as a line along the
+/// wake contour where u crosses it); the table holds the cubic over its value at u*, at
+/// the 17 nodes, clamped to [0, 1] (a rate
 /// above the open field's — the literature mode's own-hop transport length gives one just
 /// above the threshold on a grain bed — cannot be drawn by thinning the open field's
 /// launches), and is read linearly between nodes, 0 at and below the threshold. Bagnold's
@@ -290,7 +295,7 @@ pub struct LaunchRatioTable {
 }
 
 impl LaunchRatioTable {
-    /// Calibrates the table of `p` (the cost of ~4 calibrations; [`Self::of`] keeps it).
+    /// Calibrates the table of `p` (the cost of one calibration; [`Self::of`] keeps it).
     pub fn new(p: &SandParams) -> Self {
         use rayon::prelude::*;
         let (ut, u) = (p.threshold(), p.friction_velocity_m_s);
@@ -301,8 +306,8 @@ impl LaunchRatioTable {
             return Self { u_t: ut, u_star: u, du: 0.0, ratio, taper };
         }
         let du = (u - ut) / last as f64;
-        let chains = (p.advanced.calibration_chains / 4).max(64);
-        let rates: Vec<f64> = (1..=last).into_par_iter().map(|j| crate::sim::launch_rate_at(p, if j == last { u } else { ut + du * j as f64 }, chains)).collect();
+        let chains = (p.advanced.calibration_chains / 8).max(64);
+        let rates: Vec<f64> = (1..=FIT_NODES).into_par_iter().map(|j| crate::sim::launch_rate_at(p, if j == FIT_NODES { u } else { ut + (u - ut) * j as f64 / FIT_NODES as f64 }, chains)).collect();
         if let Some(c) = cubic_fit(&rates) {
             let fit = |x: f64| c[0] + x * (c[1] + x * (c[2] + x * c[3]));
             let top = fit(1.0);
@@ -347,8 +352,9 @@ impl LaunchRatioTable {
     }
 }
 
-/// Least-squares cubic c0 + c1 x + c2 x² + c3 x³ through `y[j]` at x = (j + 1)/n (the nodes
-/// above the threshold); `None` if the system is singular or a value is not finite.
+/// Least-squares cubic c0 + c1 x + c2 x² + c3 x³ through `y[j]` at x = (j + 1)/n (the
+/// shears above the threshold, x = 1 at u*); `None` if the system is singular or a value is
+/// not finite.
 fn cubic_fit(y: &[f64]) -> Option<[f64; 4]> {
     let n = y.len() as f64;
     let (mut a, mut b) = ([[0.0f64; 4]; 4], [0.0f64; 4]);
@@ -386,31 +392,6 @@ fn cubic_fit(y: &[f64]) -> Option<[f64; 4]> {
         c[r] = (b[r] - (r + 1..4).map(|k| a[r][k] * c[k]).sum::<f64>()) / a[r][r];
     }
     c.iter().all(|v| v.is_finite()).then_some(c)
-}
-
-/// Open sand's launches, against which a cell's launch ratio is taken (the bake's finish).
-pub struct OpenSand {
-    /// The open field's fluid threshold u*t, m s⁻¹.
-    pub threshold: f64,
-    table: std::sync::Arc<LaunchRatioTable>,
-}
-
-impl OpenSand {
-    pub fn new(p: &SandParams) -> Self {
-        let table = LaunchRatioTable::of(p);
-        Self { threshold: table.u_t, table }
-    }
-
-    /// The share of the open field's launch rate at local shear `u_loc` (the sand's threshold
-    /// everywhere: a cover lowers the shear, [`cover_wind_factor`]): [`LaunchRatioTable`].
-    pub fn launch_ratio(&self, u_loc: f64) -> f64 {
-        self.table.at(u_loc)
-    }
-
-    /// The table the ratio comes from (the GPU bake's uniform).
-    pub fn table(&self) -> &LaunchRatioTable {
-        &self.table
-    }
 }
 
 /// The benchmarks' cover (`bench_vegetation`, `bench_gpu`): `n` plants of 10 cm × 8 cm,
