@@ -274,10 +274,10 @@ const FIT_NODES: usize = 8;
 /// together one calibration's cost), and a least-squares cubic in u through them takes out
 /// the rest of the Monte-Carlo noise (a noisy node's kink would show as a line along the
 /// wake contour where u crosses it); the table holds the cubic over its value at u*, at
-/// the 17 nodes, clamped to [0, 1] (a rate
-/// above the open field's — the literature mode's own-hop transport length gives one just
-/// above the threshold on a grain bed — cannot be drawn by thinning the open field's
-/// launches), and is read linearly between nodes, 0 at and below the threshold. Bagnold's
+/// the 17 nodes, clamped to [0, 1] (a rate above the open field's — the literature mode's
+/// own-hop transport length gives one just above the threshold on a grain bed — cannot be
+/// drawn by thinning the open field's launches), and is read linearly between nodes, 0 at
+/// and below the threshold. Bagnold's
 /// law is tapered on top of it in the calibrated mode ([`threshold_taper`]). A table is
 /// computed once per set of parameters in a process and kept ([`LaunchRatioTable::of`]).
 #[derive(Clone, Debug, PartialEq)]

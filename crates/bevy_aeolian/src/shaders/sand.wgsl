@@ -381,9 +381,7 @@ fn launch_share(cell: u32) -> f32 {
     let cx = f32(cell % k.width);
     let cy = f32(cell / k.width);
     if (VEGETATION == 1u) {
-        var fa = fb_single();
-        if (FB_TILED == 1u) { fa = feedback_at((cx + 0.5) * k.cell_size, (cy + 0.5) * k.cell_size); }
-        return cell_launch_share(fa, wind_cells[cell].x);
+        return cell_launch_share(feedback_at((cx + 0.5) * k.cell_size, (cy + 0.5) * k.cell_size), wind_cells[cell].x);
     }
     if (FB_TILED == 0u) { return tile_launch_share(0u); }
     let fa = feedback_at((cx + 0.5) * k.cell_size, (cy + 0.5) * k.cell_size);
