@@ -1,7 +1,8 @@
 //! GPU benchmark on whatever Vulkan adapter is present (lavapipe on CPU-only machines).
-//! `cargo run --release --example bench_gpu [-- --quick]`
+//! `cargo run --release --example bench_gpu [-- --quick] [--scene PATH]`
 //!
-//! On the fixed benchmark scene `assets/scenes/bench_demo1_1cm.ron` (Demo 1 as of issue 11):
+//! On the fixed benchmark scene `assets/scenes/bench_demo1_1cm.ron` (Demo 1 as of issue 11;
+//! `--scene` times another scene instead, e.g. a demo as it ships):
 //! - anchor: a bare drag-and-gravity kernel (one dispatch per step, one thread per grain,
 //!   log wind, Cheng-free quadratic drag, floor bounce) on the same adapter, in this run;
 //! - saltation in steady state: particle-steps/s, ms per step, and GPU time per pass from
@@ -29,8 +30,11 @@ const SCENE: &str = "assets/scenes/bench_demo1_1cm.ron";
 
 fn main() -> Result<(), String> {
     let quick = std::env::args().any(|a| a == "--quick");
-    let scene = Scene::load(std::path::Path::new(SCENE)).map_err(|e| e.to_string())?;
-    let bed = scene.build_bed(std::path::Path::new("assets/scenes")).map_err(|e| e.to_string())?;
+    let args: Vec<String> = std::env::args().collect();
+    let scene_path = args.iter().position(|a| a == "--scene").and_then(|i| args.get(i + 1)).map_or(SCENE, |s| s.as_str());
+    println!("scene: {scene_path}");
+    let scene = Scene::load(std::path::Path::new(scene_path)).map_err(|e| e.to_string())?;
+    let bed = scene.build_bed(std::path::Path::new(scene_path).parent().unwrap_or(std::path::Path::new("."))).map_err(|e| e.to_string())?;
     let (spin, steps) = if quick { (400, 200) } else { (1000, 1000) };
 
     let mut app = headless::build_app(&HeadlessOptions { substeps_per_frame: 100, log: false, ..Default::default() })?;
@@ -61,9 +65,9 @@ fn main() -> Result<(), String> {
             let i = StepPass::ALL.iter().position(|k| *k == kind).unwrap_or(0);
             t.seconds[i] * 1e3 / t.steps.max(1) as f64
         });
-        let grains = per_step(StepPass::Advance) + per_step(StepPass::Deposit);
+        let grains = per_step(StepPass::Advance) + per_step(StepPass::Impact) + per_step(StepPass::Deposit);
         println!(
-            "pool {:6}: {:7.0} airborne, {:6.2} ms per step (wall); advance + deposit {:.2} ms = {:.3} µs per airborne grain-step; entrain {:.2} ms",
+            "pool {:6}: {:7.0} airborne, {:6.2} ms per step (wall); advance + impact + deposit {:.2} ms = {:.3} µs per airborne grain-step; entrain {:.2} ms",
             q.max_particles, r.airborne, r.ms_per_step, grains, grains * 1e3 / r.airborne.max(1.0), per_step(StepPass::Entrain)
         );
     }

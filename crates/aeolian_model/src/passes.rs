@@ -992,46 +992,56 @@ pub fn advance_one(k: &KernelParams, step: u32, bed: &SandBed, veg: Option<&Wind
         p.flags = FREE;
         return (None, drag_dv, bin);
     }
-    let mut p1 = w1;
+    p.pos = w1;
+    p.vel = v1;
+    let ejecta = if landed { land_one(k, step, bed, p, c) } else { None };
+    (ejecta, drag_dv, bin)
+}
+
+/// A landing: the grain at its landing point `p.pos` (folded) with its landing velocity
+/// `p.vel` rebounds, rests or splashes on the bed. The CPU twin of the WGSL `impact` entry
+/// point, which runs it over the grains `advance` found landing (there it is a pass of its
+/// own, so its branches run only for landed grains); here [`advance_one`] calls it. Returns
+/// the ejecta it asks for (cell, count, impact point x and y in 1/1024 cell).
+pub fn land_one(k: &KernelParams, step: u32, bed: &SandBed, p: &mut Particle, c: &mut Counters) -> Option<(u32, u32, u32, u32)> {
+    let (mut p1, mut v1) = (p.pos, p.vel);
     let mut ejecta = None;
-    if landed {
-        let cl = cell_of(k, p1);
-        let (z, gx, gy) = surface_grad(k, bed, p1[0], p1[1]);
-        p1[2] = z;
-        // The splash meets the mean bed; the roll settles the grain on the cells under it.
-        let (sx, sy) = bed_slope(k, bed, p1[0], p1[1], gx, gy);
-        let n = normal_of(sx, sy);
-        if kernel::dot(v1, n) < 0.0 {
-            let (fate, ne) = impact_response(k, v1, n, p.key, step, bed.sand_q[cl] >= k.quanta_per_grain as i32);
-            if ne > 0 {
-                c.splashes += 1;
-                c.ejecta_requested += ne as u64;
-                ejecta = Some((cl as u32, ne, impact_point_units(k, p1[0]), impact_point_units(k, p1[1])));
+    let cl = cell_of(k, p1);
+    let (z, gx, gy) = surface_grad(k, bed, p1[0], p1[1]);
+    p1[2] = z;
+    // The splash meets the mean bed; the roll settles the grain on the cells under it.
+    let (sx, sy) = bed_slope(k, bed, p1[0], p1[1], gx, gy);
+    let n = normal_of(sx, sy);
+    if kernel::dot(v1, n) < 0.0 {
+        let (fate, ne) = impact_response(k, v1, n, p.key, step, bed.sand_q[cl] >= k.quanta_per_grain as i32);
+        if ne > 0 {
+            c.splashes += 1;
+            c.ejecta_requested += ne as u64;
+            ejecta = Some((cl as u32, ne, impact_point_units(k, p1[0]), impact_point_units(k, p1[1])));
+        }
+        match fate {
+            Impact::Slide(v) => v1 = v,
+            Impact::Rest => {
+                c.impacts += 1;
+                v1 = [0.0; 3];
+                p.flags = RESTING;
+                roll_downslope(k, &mut p1, gx, gy);
             }
-            match fate {
-                Impact::Slide(v) => v1 = v,
-                Impact::Rest => {
-                    c.impacts += 1;
-                    v1 = [0.0; 3];
-                    p.flags = RESTING;
-                    roll_downslope(k, &mut p1, gx, gy);
-                }
-                Impact::Rebound(v) => {
-                    c.impacts += 1;
-                    c.rebounds += 1;
-                    v1 = v;
-                }
-                Impact::Splash(v) => {
-                    c.impacts += 1;
-                    c.splashes += 1;
-                    v1 = v;
-                }
+            Impact::Rebound(v) => {
+                c.impacts += 1;
+                c.rebounds += 1;
+                v1 = v;
+            }
+            Impact::Splash(v) => {
+                c.impacts += 1;
+                c.splashes += 1;
+                v1 = v;
             }
         }
     }
     p.pos = p1;
     p.vel = v1;
-    (ejecta, drag_dv, bin)
+    ejecta
 }
 
 /// Position within its cell of a coordinate, in 1/1024 cell (0..=1023).

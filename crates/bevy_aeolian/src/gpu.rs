@@ -169,6 +169,8 @@ struct Pipelines {
     advance: ComputePipeline,
     deposit: ComputePipeline,
     size_advance: ComputePipeline,
+    impact: ComputePipeline,
+    size_impact: ComputePipeline,
     collapse_gate: ComputePipeline,
     collapse_flux: ComputePipeline,
     collapse_apply: ComputePipeline,
@@ -193,8 +195,9 @@ pub struct GpuSandEngine {
     /// Counters, step word, feedback tiles and edit scratch (u32 words).
     pub stats: Buffer,
     collapse_args: Buffer,
-    /// Active lists (two of slots in flight, one of resting slots), their lengths, and the
-    /// indirect dispatch sizes of advance and deposit (see `size_advance` in the shader).
+    /// Active lists (two of slots in flight, one of resting slots, one of landed slots),
+    /// their lengths, and the indirect dispatch sizes of advance, deposit and impact (see
+    /// `size_advance` and `size_impact` in the shader).
     lists: Buffer,
     list_counts: Buffer,
     list_args: Buffer,
@@ -294,9 +297,9 @@ impl GpuSandEngine {
         let ejecta = init("aeolian pending ejecta", bytemuck::cast_slice(&vec![0u32; EJECTA_WORDS_PER_CELL * n as usize]), BufferUsages::STORAGE | BufferUsages::COPY_DST);
         let delta = device.create_buffer(&BufferDescriptor { label: Some("aeolian collapse delta"), size: n * 4, usage: BufferUsages::STORAGE, mapped_at_creation: false });
         let collapse_args = init("aeolian collapse args", bytemuck::cast_slice(&[0u32, 1, 1]), BufferUsages::STORAGE | BufferUsages::INDIRECT);
-        let lists = device.create_buffer(&BufferDescriptor { label: Some("aeolian active lists"), size: 3 * cap * 4, usage: BufferUsages::STORAGE, mapped_at_creation: false });
-        let list_counts = init("aeolian list counts", bytemuck::cast_slice(&[0u32; 5]), BufferUsages::STORAGE);
-        let list_args = init("aeolian advance and deposit args", bytemuck::cast_slice(&[0u32, 1, 1, 0, 1, 1]), BufferUsages::STORAGE | BufferUsages::INDIRECT);
+        let lists = device.create_buffer(&BufferDescriptor { label: Some("aeolian active lists"), size: 4 * cap * 4, usage: BufferUsages::STORAGE, mapped_at_creation: false });
+        let list_counts = init("aeolian list counts", bytemuck::cast_slice(&[0u32; 6]), BufferUsages::STORAGE);
+        let list_args = init("aeolian advance and deposit args", bytemuck::cast_slice(&[0u32, 1, 1, 0, 1, 1, 0, 1, 1]), BufferUsages::STORAGE | BufferUsages::INDIRECT);
 
         let field_texture = device.create_texture(&TextureDescriptor {
             label: Some("aeolian render field"),
@@ -552,7 +555,7 @@ impl GpuSandEngine {
         match kind {
             // Also without wind: launches the ejecta that grains still in flight ask for.
             StepPass::Entrain => saltation,
-            StepPass::Advance | StepPass::Deposit => saltation && k.capacity > 0,
+            StepPass::Advance | StepPass::Impact | StepPass::Deposit => saltation && k.capacity > 0,
             StepPass::Collapse => (steps_done + 1) % setup.params.advanced.collapse_interval_steps as u64 == 0 && setup.params.advanced.collapse_iterations > 0,
             StepPass::EndStep => true,
         }
@@ -576,6 +579,14 @@ impl GpuSandEngine {
                 pass.dispatch_workgroups(1, 1, 1);
                 pass.set_pipeline(&pipelines.advance);
                 pass.dispatch_workgroups_indirect(list_args, 0);
+            }
+            StepPass::Impact => {
+                // Sized by the grains advance found landing.
+                pass.set_pipeline(&pipelines.size_impact);
+                pass.set_bind_group(1, args_group, &[]);
+                pass.dispatch_workgroups(1, 1, 1);
+                pass.set_pipeline(&pipelines.impact);
+                pass.dispatch_workgroups_indirect(list_args, 24);
             }
             StepPass::Deposit => {
                 pass.set_pipeline(&pipelines.deposit);
@@ -904,6 +915,8 @@ impl ShaderSet {
             advance: make("advance", main),
             deposit: make("deposit", main),
             size_advance: make("size_advance", gate),
+            impact: make("impact", main),
+            size_impact: make("size_impact", gate),
             collapse_gate: make("collapse_gate", gate),
             collapse_flux: make("collapse_flux", main),
             collapse_apply: make("collapse_apply", main),
@@ -925,8 +938,10 @@ impl ShaderSet {
 pub enum StepPass {
     /// Launches and ejecta.
     Entrain,
-    /// Flight, landing, splash.
+    /// Flight up to the bed.
     Advance,
+    /// The landings: rebound, rest, splash.
+    Impact,
     /// Resting grains back into the bed.
     Deposit,
     /// Avalanching (all iterations).
@@ -937,13 +952,14 @@ pub enum StepPass {
 
 impl StepPass {
     /// Every pass, in dispatch order.
-    pub const ALL: [StepPass; 5] = [StepPass::Entrain, StepPass::Advance, StepPass::Deposit, StepPass::Collapse, StepPass::EndStep];
+    pub const ALL: [StepPass; 6] = [StepPass::Entrain, StepPass::Advance, StepPass::Impact, StepPass::Deposit, StepPass::Collapse, StepPass::EndStep];
 
     /// Name for tables.
     pub fn name(self) -> &'static str {
         match self {
             StepPass::Entrain => "entrain",
             StepPass::Advance => "advance",
+            StepPass::Impact => "impact",
             StepPass::Deposit => "deposit",
             StepPass::Collapse => "collapse",
             StepPass::EndStep => "end_step",
@@ -955,9 +971,9 @@ impl StepPass {
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct PassTimes {
     /// GPU seconds per pass kind ([`StepPass::ALL`] order) over the sampled steps.
-    pub seconds: [f64; 5],
+    pub seconds: [f64; StepPass::ALL.len()],
     /// Timed occurrences (one per step the pass ran in).
-    pub count: [u64; 5],
+    pub count: [u64; StepPass::ALL.len()],
     /// Steps recorded with timestamps.
     pub steps: u64,
     /// GPU seconds of the rest of the profiled frames' steps, each frame's in one timed pass

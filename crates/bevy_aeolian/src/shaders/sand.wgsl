@@ -37,6 +37,8 @@ struct Particle { pos: vec3<f32>, flags: u32, vel: vec3<f32>, key: u32 }
 const FREE: u32 = 0u;
 const AIRBORNE: u32 = 1u;
 const RESTING: u32 = 2u;
+// Within a step only: reached the bed in advance, its landing still to run (impact).
+const LANDED: u32 = 3u;
 const TAG_SKIP: u32 = 0x40000000u;
 const TAG_BIRTH: u32 = 0x80000000u;
 const TAG_INFLOW: u32 = 0x20000000u;
@@ -134,14 +136,17 @@ const WG: u32 = 64u;
 // (cell, requested change in quanta); [y, y + z) edit sources (cell, quanta wanted, move);
 // [y + z, y + z + w) edit destinations (cell, weight, weight of the move's earlier entries, move).
 @group(0) @binding(14) var<storage, read> sculpt_list: array<vec4<i32>>;
-// Active lists (see advance): two lists of slots in flight and one of resting slots, 3 × capacity.
+// Active lists (see advance): two lists of slots in flight, one of resting slots and one of
+// landed slots (impact), 4 × capacity.
 @group(0) @binding(15) var<storage, read_write> lists: array<u32>;
-// Lengths of the three lists, which of the two flight lists is this step's (LIST_CUR), and
-// whether advance ran this step (LIST_ADVANCED; a step without it keeps its list as it is).
-@group(0) @binding(16) var<storage, read_write> list_counts: array<atomic<u32>, 5>;
+// Lengths of the lists (flight 0 and 1, resting, landed), which of the two flight lists is
+// this step's (LIST_CUR), and whether advance ran this step (LIST_ADVANCED; a step without
+// it keeps its list as it is).
+@group(0) @binding(16) var<storage, read_write> list_counts: array<atomic<u32>, 6>;
 const LIST_REST: u32 = 2u;
 const LIST_CUR: u32 = 3u;
 const LIST_ADVANCED: u32 = 4u;
+const LIST_IMPACT: u32 = 5u;
 
 // The kernel's mode switches as pipeline constants (gpu::Modes sets them from the kernel
 // constants of the same meaning): the branches of unused modes fold away when a pipeline is
@@ -971,8 +976,8 @@ fn append_active(s: u32) {
     lists[cur * k.capacity + idx] = s;
 }
 
-// Indirect arguments: advance's workgroups (0..3), deposit's (3..6).
-@group(1) @binding(1) var<storage, read_write> list_args: array<u32, 6>;
+// Indirect arguments: advance's workgroups (0..3), deposit's (3..6), impact's (6..9).
+@group(1) @binding(1) var<storage, read_write> list_args: array<u32, 9>;
 
 @compute @workgroup_size(1)
 fn size_advance() {
@@ -989,7 +994,36 @@ fn size_advance() {
 
 var<workgroup> wg_keep: atomic<u32>;
 var<workgroup> wg_rest: atomic<u32>;
-var<workgroup> wg_base: vec2<u32>;
+var<workgroup> wg_land: atomic<u32>;
+var<workgroup> wg_base: vec3<u32>;
+
+// Lists slot s by its fate after advance or impact: AIRBORNE → the next step's flight list,
+// RESTING → the resting list (deposit), LANDED → the impact list; FREE → none. One workgroup
+// atomic per grain, one global atomic per workgroup and list. Uniform control flow only.
+fn append_by_fate(fate: u32, s: u32, lid: u32, cur: u32) {
+    var slot_in_wg = 0u;
+    if (fate == AIRBORNE) { slot_in_wg = atomicAdd(&wg_keep, 1u); }
+    if (fate == RESTING) { slot_in_wg = atomicAdd(&wg_rest, 1u); }
+    if (fate == LANDED) { slot_in_wg = atomicAdd(&wg_land, 1u); }
+    workgroupBarrier();
+    if (lid == 0u) {
+        let nk = atomicLoad(&wg_keep);
+        let nr = atomicLoad(&wg_rest);
+        let nl = atomicLoad(&wg_land);
+        var bk = 0u;
+        var br = 0u;
+        var bl = 0u;
+        if (nk > 0u) { bk = atomicAdd(&list_counts[cur ^ 1u], nk); }
+        if (nr > 0u) { br = atomicAdd(&list_counts[LIST_REST], nr); }
+        if (nl > 0u) { bl = atomicAdd(&list_counts[LIST_IMPACT], nl); }
+        wg_base = vec3<u32>(bk, br, bl);
+    }
+    workgroupBarrier();
+    let base = wg_base;
+    if (fate == AIRBORNE) { lists[(cur ^ 1u) * k.capacity + base.x + slot_in_wg] = s; }
+    if (fate == RESTING) { lists[2u * k.capacity + base.y + slot_in_wg] = s; }
+    if (fate == LANDED) { lists[3u * k.capacity + base.z + slot_in_wg] = s; }
+}
 
 @compute @workgroup_size(64)
 fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
@@ -1087,104 +1121,10 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
             if (gone) { atomicAdd(&wg_count[C_OUTFLOW], 1u); }
             p1 = w1;
             var flags = AIRBORNE;
-            if (landed && !gone) {
-                let xy1 = cell_xy(p1);
-                let c1 = u32(xy1.y) * k.width + u32(xy1.x);
-                let sg = surface_grad(p1.x, p1.y);
-                p1.z = sg.x;
-                // The splash meets the mean bed; the roll settles the grain on the cells under it.
-                let slope = bed_slope(p1.x, p1.y, sg.y, sg.z);
-                let n = normal_of(slope.x, slope.y);
-                if (dot(v1, n) < 0.0 && SPLASH_MODEL == 1u) {
-                    // passes::literature_impact
-                    let sp = length(v1);
-                    let vn = dot(v1, n);
-                    let sin_t = clamp(-vn / max(sp, 1e-12), 1e-3, 1.0);
-                    let vt = v1 - n * vn;
-                    let p_reb = k.rebound_max * (1.0 - exp(-k.rebound_rate * sp));
-                    var out_sq = 0.0;
-                    var rests = true;
-                    var vr = vec3<f32>(0.0);
-                    if (grain_draw(part.key, step, 1u) <= p_reb) {
-                        // passes::REBOUND_E and REBOUND_EZ (sand-on-sand fit).
-                        let e = clamp(0.76 - 0.78 * sin_t, 0.0, 1.0);
-                        let vout = e * sp;
-                        if (vout >= k.rest_speed) {
-                            let ez = 0.40 / sin_t - 0.39;
-                            let vz = clamp(ez * -vn, 0.0, vout * 0.9961947);
-                            let vh = sqrt(max(vout * vout - vz * vz, 0.0));
-                            let tl = length(vt);
-                            var th = vec3<f32>(k.wind_dir_x, k.wind_dir_y, 0.0);
-                            if (tl > 1e-9) { th = vt * (1.0 / tl); }
-                            let turn = (2.0 * grain_draw(part.key, step, 5u) - 1.0) * k.rebound_lateral_spread;
-                            th = th * cos(turn) + cross_cpu(n, th) * sin(turn);
-                            vr = th * vh + n * vz;
-                            out_sq = vout * vout;
-                            rests = false;
-                        }
-                    }
-                    atomicAdd(&wg_count[C_IMPACTS], 1u);
-                    if (rests) {
-                        flags = RESTING;
-                        v1 = vec3<f32>(0.0);
-                        p1 = roll_downslope(p1, sg.y, sg.z);
-                    } else {
-                        atomicAdd(&wg_count[C_REBOUNDS], 1u);
-                        v1 = vr;
-                    }
-                    if (atomicLoad(&sand[c1]) >= i32(k.quanta_per_grain)) {
-                        let nbar = k.ejecta_per_speed * sp;
-                        var ne = floor(nbar);
-                        if (grain_draw(part.key, step, 4u) <= nbar - ne) { ne += 1.0; }
-                        let budget = max(floor((sp * sp - out_sq) / k.ejecta_energy), 0.0);
-                        let nn = u32(min(min(ne, budget), 64.0));
-                        if (nn > 0u) {
-                            atomicAdd(&wg_count[C_SPLASHES], 1u);
-                            atomicAdd(&wg_count[C_EJECTA_REQUESTED], nn);
-                            if (atomicAdd(&ejecta[c1], nn) == 0u) { mark_ejecta_cell(c1); }
-                            atomicAdd(&ejecta[k.cell_count + c1], nn * impact_point_units(p1.x));
-                            atomicAdd(&ejecta[2u * k.cell_count + c1], nn * impact_point_units(p1.y));
-                        }
-                    }
-                } else if (dot(v1, n) < 0.0) {
-                    // impact_response()
-                    let vn = dot(v1, n);
-                    let vt = v1 - n * vn;
-                    var vn1 = -vn * k.normal_restitution;
-                    var vt1 = vt * k.tangential_restitution;
-                    if (vn1 < k.rest_speed) { vn1 = 0.0; }
-                    if (length(vt1) < k.rest_speed) { vt1 = vec3<f32>(0.0); }
-                    if (vn1 == 0.0) {
-                        if (all(vt1 == vec3<f32>(0.0))) {
-                            atomicAdd(&wg_count[C_IMPACTS], 1u);
-                            flags = RESTING;
-                            v1 = vec3<f32>(0.0);
-                            p1 = roll_downslope(p1, sg.y, sg.z);
-                        } else {
-                            v1 = vt1;
-                        }
-                    } else {
-                        atomicAdd(&wg_count[C_IMPACTS], 1u);
-                        let vr = vt1 + n * vn1;
-                        let p_reb = k.rebound_max * (1.0 - exp(-k.rebound_rate * length(v1)));
-                        if (grain_draw(part.key, step, 1u) <= p_reb || atomicLoad(&sand[c1]) < i32(k.quanta_per_grain)) {
-                            atomicAdd(&wg_count[C_REBOUNDS], 1u);
-                            v1 = vr;
-                        } else {
-                            atomicAdd(&wg_count[C_SPLASHES], 1u);
-                            let sp = length(vr);
-                            let hl = sqrt(vt1.x * vt1.x + vt1.y * vt1.y);
-                            var hx = k.wind_dir_x;
-                            var hy = k.wind_dir_y;
-                            if (hl > 0.0) { hx = vt1.x / hl; hy = vt1.y / hl; }
-                            let alpha = k.angle_min + grain_draw(part.key, step, 2u) * k.angle_span;
-                            let sa = sin(alpha);
-                            let ca = cos(alpha);
-                            v1 = vec3<f32>(sp * ca * hx, sp * ca * hy, sp * sa);
-                        }
-                    }
-                }
-            }
+            // The landing itself (rebound, rest or splash) runs in `impact`, over the
+            // grains that landed: here it would run masked for every vector in which
+            // any lane lands (most of them), there only for the grains that did.
+            if (landed && !gone) { flags = LANDED; }
             if (gone) { flags = FREE; }
             part.pos = p1;
             part.vel = v1;
@@ -1193,31 +1133,165 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
           }
         }
     }
-    // Compaction: one workgroup atomic per grain, one global atomic per workgroup and list.
     var fate = FREE;
     if (listed) { fate = particles[s].flags; }
-    var slot_in_wg = 0u;
-    if (fate == AIRBORNE) { slot_in_wg = atomicAdd(&wg_keep, 1u); }
-    if (fate == RESTING) { slot_in_wg = atomicAdd(&wg_rest, 1u); }
-    workgroupBarrier();
-    if (lid == 0u) {
-        let nk = atomicLoad(&wg_keep);
-        let nr = atomicLoad(&wg_rest);
-        var bk = 0u;
-        var br = 0u;
-        if (nk > 0u) { bk = atomicAdd(&list_counts[cur ^ 1u], nk); }
-        if (nr > 0u) { br = atomicAdd(&list_counts[LIST_REST], nr); }
-        wg_base = vec2<u32>(bk, br);
-    }
-    workgroupBarrier();
-    let base = wg_base;
-    if (fate == AIRBORNE) { lists[(cur ^ 1u) * k.capacity + base.x + slot_in_wg] = s; }
-    if (fate == RESTING) { lists[2u * k.capacity + base.y + slot_in_wg] = s; }
+    append_by_fate(fate, s, lid, cur);
     if (lid < N_COUNTERS) {
         add64(counter_index(lid), atomicLoad(&wg_count[lid]));
     }
     if (FEEDBACK == 1u && lid < FB_BINS) {
         add_signed64(FBW_DRAG + 2u * lid, atomicLoad(&wg_drag[lid]));
+    }
+}
+
+// ---------- impact: the landings advance found (rebound, rest, splash) ----------
+//
+// passes::land_one. advance leaves each grain that reached the bed at its landing point
+// (folded) with its landing velocity and flag LANDED, and lists it in lists[3·cap ..];
+// impact runs this over that list. Split from advance so the landing's branches (the bed
+// slope, the splash draws and its atomics) run for the landed grains only, not masked for
+// every grain of a vector in which any lane lands — on lavapipe's 8 lanes most vectors hold a
+// landing, on a GPU's 32 nearly all (the wavefront split of Laine, Karras & Aila 2013,
+// "Megakernels considered harmful", HPG). The same arithmetic in the same order as before
+// the split, so the results are bit-identical.
+struct Landing {
+    p: vec3<f32>,
+    v: vec3<f32>,
+    flags: u32,
+}
+
+fn land(part: Particle, step: u32) -> Landing {
+    var p1 = part.pos;
+    var v1 = part.vel;
+    var flags = AIRBORNE;
+    let xy1 = cell_xy(p1);
+    let c1 = u32(xy1.y) * k.width + u32(xy1.x);
+    let sg = surface_grad(p1.x, p1.y);
+    p1.z = sg.x;
+    // The splash meets the mean bed; the roll settles the grain on the cells under it.
+    let slope = bed_slope(p1.x, p1.y, sg.y, sg.z);
+    let n = normal_of(slope.x, slope.y);
+    if (dot(v1, n) < 0.0 && SPLASH_MODEL == 1u) {
+        // passes::literature_impact
+        let sp = length(v1);
+        let vn = dot(v1, n);
+        let sin_t = clamp(-vn / max(sp, 1e-12), 1e-3, 1.0);
+        let vt = v1 - n * vn;
+        let p_reb = k.rebound_max * (1.0 - exp(-k.rebound_rate * sp));
+        var out_sq = 0.0;
+        var rests = true;
+        var vr = vec3<f32>(0.0);
+        if (grain_draw(part.key, step, 1u) <= p_reb) {
+            // passes::REBOUND_E and REBOUND_EZ (sand-on-sand fit).
+            let e = clamp(0.76 - 0.78 * sin_t, 0.0, 1.0);
+            let vout = e * sp;
+            if (vout >= k.rest_speed) {
+                let ez = 0.40 / sin_t - 0.39;
+                let vz = clamp(ez * -vn, 0.0, vout * 0.9961947);
+                let vh = sqrt(max(vout * vout - vz * vz, 0.0));
+                let tl = length(vt);
+                var th = vec3<f32>(k.wind_dir_x, k.wind_dir_y, 0.0);
+                if (tl > 1e-9) { th = vt * (1.0 / tl); }
+                let turn = (2.0 * grain_draw(part.key, step, 5u) - 1.0) * k.rebound_lateral_spread;
+                th = th * cos(turn) + cross_cpu(n, th) * sin(turn);
+                vr = th * vh + n * vz;
+                out_sq = vout * vout;
+                rests = false;
+            }
+        }
+        atomicAdd(&wg_count[C_IMPACTS], 1u);
+        if (rests) {
+            flags = RESTING;
+            v1 = vec3<f32>(0.0);
+            p1 = roll_downslope(p1, sg.y, sg.z);
+        } else {
+            atomicAdd(&wg_count[C_REBOUNDS], 1u);
+            v1 = vr;
+        }
+        if (atomicLoad(&sand[c1]) >= i32(k.quanta_per_grain)) {
+            let nbar = k.ejecta_per_speed * sp;
+            var ne = floor(nbar);
+            if (grain_draw(part.key, step, 4u) <= nbar - ne) { ne += 1.0; }
+            let budget = max(floor((sp * sp - out_sq) / k.ejecta_energy), 0.0);
+            let nn = u32(min(min(ne, budget), 64.0));
+            if (nn > 0u) {
+                atomicAdd(&wg_count[C_SPLASHES], 1u);
+                atomicAdd(&wg_count[C_EJECTA_REQUESTED], nn);
+                if (atomicAdd(&ejecta[c1], nn) == 0u) { mark_ejecta_cell(c1); }
+                atomicAdd(&ejecta[k.cell_count + c1], nn * impact_point_units(p1.x));
+                atomicAdd(&ejecta[2u * k.cell_count + c1], nn * impact_point_units(p1.y));
+            }
+        }
+    } else if (dot(v1, n) < 0.0) {
+        // impact_response()
+        let vn = dot(v1, n);
+        let vt = v1 - n * vn;
+        var vn1 = -vn * k.normal_restitution;
+        var vt1 = vt * k.tangential_restitution;
+        if (vn1 < k.rest_speed) { vn1 = 0.0; }
+        if (length(vt1) < k.rest_speed) { vt1 = vec3<f32>(0.0); }
+        if (vn1 == 0.0) {
+            if (all(vt1 == vec3<f32>(0.0))) {
+                atomicAdd(&wg_count[C_IMPACTS], 1u);
+                flags = RESTING;
+                v1 = vec3<f32>(0.0);
+                p1 = roll_downslope(p1, sg.y, sg.z);
+            } else {
+                v1 = vt1;
+            }
+        } else {
+            atomicAdd(&wg_count[C_IMPACTS], 1u);
+            let vr = vt1 + n * vn1;
+            let p_reb = k.rebound_max * (1.0 - exp(-k.rebound_rate * length(v1)));
+            if (grain_draw(part.key, step, 1u) <= p_reb || atomicLoad(&sand[c1]) < i32(k.quanta_per_grain)) {
+                atomicAdd(&wg_count[C_REBOUNDS], 1u);
+                v1 = vr;
+            } else {
+                atomicAdd(&wg_count[C_SPLASHES], 1u);
+                let sp = length(vr);
+                let hl = sqrt(vt1.x * vt1.x + vt1.y * vt1.y);
+                var hx = k.wind_dir_x;
+                var hy = k.wind_dir_y;
+                if (hl > 0.0) { hx = vt1.x / hl; hy = vt1.y / hl; }
+                let alpha = k.angle_min + grain_draw(part.key, step, 2u) * k.angle_span;
+                let sa = sin(alpha);
+                let ca = cos(alpha);
+                v1 = vec3<f32>(sp * ca * hx, sp * ca * hy, sp * sa);
+            }
+        }
+    }
+    return Landing(p1, v1, flags);
+}
+
+// Sizes impact's dispatch by the landed list.
+@compute @workgroup_size(1)
+fn size_impact() {
+    let groups = (atomicLoad(&list_counts[LIST_IMPACT]) + WG - 1u) / WG;
+    list_args[6] = min(groups, 65535u);
+    list_args[7] = max((groups + 65534u) / 65535u, 1u);
+    list_args[8] = 1u;
+}
+
+@compute @workgroup_size(64)
+fn impact(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+          @builtin(local_invocation_index) lid: u32) {
+    let t = thread_index(gid, nwg);
+    let step = atomicLoad(&stats[S_STEP]);
+    var fate = FREE;
+    var s = 0u;
+    if (t < atomicLoad(&list_counts[LIST_IMPACT])) {
+        s = lists[3u * k.capacity + t];
+        var part = particles[s];
+        let l = land(part, step);
+        part.pos = l.p;
+        part.vel = l.v;
+        part.flags = l.flags;
+        particles[s] = part;
+        fate = l.flags;
+    }
+    append_by_fate(fate, s, lid, list_cur());
+    if (lid < N_COUNTERS) {
+        add64(counter_index(lid), atomicLoad(&wg_count[lid]));
     }
 }
 
@@ -1359,6 +1433,7 @@ fn end_one_step(lid: u32) {
             let cur = list_cur();
             atomicStore(&list_counts[cur], 0u);
             atomicStore(&list_counts[LIST_REST], 0u);
+            atomicStore(&list_counts[LIST_IMPACT], 0u);
             atomicStore(&list_counts[LIST_CUR], cur ^ 1u);
         }
     }
