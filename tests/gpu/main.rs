@@ -119,6 +119,41 @@ fn sand_conserved_over_1000_steps_with_and_without_collapse() {
     }
 }
 
+/// The march's shortcut (a step above the bounds of the bed tiles it crosses skips the marched
+/// landing test) is exact: a run with it equals a run without it bit for bit, on fine cells
+/// where most steps near the bed span many cells. A flat bed without collapse, periodic and
+/// open with inflow, holds the bounds only by the raises of deposits (any deposit tops its
+/// tile); a rough bed with collapse every 5 steps also by collapse's raises and the rebuilds.
+fn march_shortcut_changes_nothing() {
+    use std::sync::atomic::Ordering;
+    for (edges, rough) in [(Edges::Periodic, false), (Edges::Open, false), (Edges::Periodic, true)] {
+        let mut p = small(64, 48, 0.4);
+        p.cell_size_m = 0.00125;
+        p.max_particles = 8192;
+        p.advanced.edges = edges;
+        if edges == Edges::Open {
+            // Incoming grains keep landing on the small open patch.
+            p.advanced.inflow_flux_kg_m_s = 0.02;
+        }
+        p.advanced.collapse_interval_steps = if rough { 5 } else { 100_000 };
+        // Each deposit tops its tile by 10 quanta: a bound it failed to raise shows at once.
+        p.advanced.morphological_acceleration = if rough { 1 } else { 10 };
+        let bed = if rough { rough_bed(64, 48, 200_000, 30_000, 3) } else { SandBed::uniform(64, 48, 200_000) };
+        let on = gpu_run(&p, &bed, 600, 50);
+        bevy_aeolian::gpu::MARCH_SHORTCUT.store(false, Ordering::Relaxed);
+        let off = std::panic::catch_unwind(|| gpu_run(&p, &bed, 600, 50));
+        bevy_aeolian::gpu::MARCH_SHORTCUT.store(true, Ordering::Relaxed);
+        let off = off.unwrap_or_else(|e| std::panic::resume_unwind(e));
+        let name = format!("{edges:?}, {}", if rough { "rough bed, collapse" } else { "flat bed" });
+        println!("    {name}: {} impacts, {} deposits, {} collapse moves", on.counters.impacts, on.counters.deposits, on.counters.collapse_moved);
+        assert!(on.counters.impacts > 10_000 && on.counters.deposits > 1_000, "{name}: the run must land and deposit grains");
+        assert!(!rough || on.counters.collapse_moved > 0, "{name}: the bed must avalanche");
+        assert_eq!(on.counters, off.counters, "{name}: the shortcut changed the counters");
+        assert_eq!(on.sand_q, off.sand_q, "{name}: the shortcut changed the bed");
+        assert_conserved(&name, &bed, &on);
+    }
+}
+
 fn same_seed_same_heights_other_seed_differs() {
     let p = small(40, 40, 0.4);
     let bed = rough_bed(40, 40, 20_000, 400, 1);
@@ -130,6 +165,16 @@ fn same_seed_same_heights_other_seed_differs() {
     p2.seed = 99;
     let c = gpu_run(&p2, &bed, 400, 50);
     assert_ne!(a.sand_q, c.sand_q);
+    // Open edges with inflow too (the incoming grains once read a bed cell that another
+    // entrainment group was launching from, and runs differed).
+    let mut q = p.clone();
+    q.advanced.edges = Edges::Open;
+    q.advanced.inflow_flux_kg_m_s = 0.02;
+    let a = gpu_run(&q, &bed, 400, 50);
+    let b = gpu_run(&q, &bed, 400, 100);
+    assert!(a.counters.inflow > 0);
+    assert_eq!(a.sand_q, b.sand_q, "open edges with inflow: same seed must be bit-identical");
+    assert_eq!(a.counters, b.counters);
 }
 
 /// The GPU and CPU run the same model but not the same bits (f32 transcendentals differ by
@@ -553,7 +598,7 @@ fn clock_follows_time_at_any_frame_rate() {
 }
 
 fn main() {
-    let tests: [(&str, fn()); 40] = [
+    let tests: [(&str, fn()); 41] = [
         ("wind_bake_matches_the_cpu_twin", wind_bake::wind_bake_matches_the_cpu_twin),
         ("gpu_rebakes_equal_a_fresh_gpu_bake", wind_bake::gpu_rebakes_equal_a_fresh_gpu_bake),
         ("plants_round_trip_through_a_dynamic_world", editor::plants_round_trip_through_a_dynamic_world),
@@ -590,6 +635,7 @@ fn main() {
         ("planar_ramp_relaxes_on_gpu", planar_ramp_relaxes_on_gpu),
         ("sand_conserved_over_1000_steps_with_and_without_collapse", sand_conserved_over_1000_steps_with_and_without_collapse),
         ("same_seed_same_heights_other_seed_differs", same_seed_same_heights_other_seed_differs),
+        ("march_shortcut_changes_nothing", march_shortcut_changes_nothing),
         ("saltation_statistics_match_cpu", saltation_statistics_match_cpu),
         ("hard_inputs_on_gpu", hard_inputs_on_gpu),
         ("invalid_settings_are_refused_without_panic", invalid_settings_are_refused_without_panic),

@@ -17,6 +17,11 @@ pub const FREE: u32 = 0;
 pub const AIRBORNE: u32 = 1;
 /// Grain at rest, waiting for the deposit pass to turn it into a quantum.
 pub const RESTING: u32 = 2;
+/// Grain that came in across an open edge this step ([`inflow_one`]): its height is still
+/// counted from the bed under it, which [`advance_one`] adds when the grain first moves. The
+/// bed there may belong to another entrainment group, which launches from it in the same
+/// pass: read during entrain, it made GPU runs with inflow differ from run to run.
+pub const ENTERING: u32 = 3;
 
 /// Random-stream tags (top bits of the 4th hash word).
 pub const TAG_SKIP: u32 = 0x4000_0000;
@@ -830,7 +835,6 @@ fn inflow_one(k: &KernelParams, step: u32, g: u32, nslots: u32, st: &mut GroupSt
         return Launch::NoSlot;
     };
     let (x, y) = inflow_point(k, r(0), r(1));
-    let bed = surface_m(k, view.bed, cell_of(k, [x, y, 0.0]));
     let [vx, vy, vz] = launch_velocity(k, k.launch_speed, r(2), r(3));
     // The grains coming in are a stream already in flight, each crossing the edge at some
     // phase of its hop: a uniform fraction r(4) of the (drag-free) flight time 2 v_z/g since
@@ -838,8 +842,8 @@ fn inflow_one(k: &KernelParams, step: u32, g: u32, nslots: u32, st: &mut GroupSt
     // landing fell in the same narrow band, which the bed showed as a ridge across the wind
     // ~0.25 m from the edge (and a trough behind it).
     let t = r(4) * 2.0 * vz.max(0.0) / k.gravity;
-    let z = bed + (vz - 0.5 * k.gravity * t) * t;
-    view.parts[s] = Particle { pos: [x, y, z], flags: AIRBORNE, vel: [vx, vy, vz - k.gravity * t], key };
+    let z_above_bed = (vz - 0.5 * k.gravity * t) * t;
+    view.parts[s] = Particle { pos: [x, y, z_above_bed], flags: ENTERING, vel: [vx, vy, vz - k.gravity * t], key };
     Launch::Done
 }
 
@@ -889,7 +893,7 @@ pub fn advance(k: &KernelParams, step: u32, bed: &SandBed, veg: Option<&WindFiel
         .map(|(ci, chunk)| {
             let mut out = AdvanceOutput::new(k);
             for (o, p) in chunk.iter_mut().enumerate() {
-                if p.flags == AIRBORNE {
+                if p.flags == AIRBORNE || p.flags == ENTERING {
                     let (e, dv, bin) = advance_one(k, step, bed, veg, ratios, p, &mut out.counters);
                     if let Some(e) = e {
                         out.ejecta.push(e);
@@ -922,6 +926,10 @@ pub fn advance(k: &KernelParams, step: u32, bed: &SandBed, veg: Option<&WindFiel
 /// bin it was at (tile × FEEDBACK_BINS + bin). `ratios`: the feedback's per-tile wind ratios.
 pub fn advance_one(k: &KernelParams, step: u32, bed: &SandBed, veg: Option<&WindField>, ratios: &[f32], p: &mut Particle, c: &mut Counters) -> (Option<(u32, u32, u32, u32)>, f32, usize) {
     c.particle_steps += 1;
+    if p.flags == ENTERING {
+        p.pos[2] += surface_m(k, bed, cell_of(k, p.pos));
+        p.flags = AIRBORNE;
+    }
     let (p0, v0) = (p.pos, p.vel);
     let c0 = cell_of(k, p0);
     let zc0 = surface_m(k, bed, c0);

@@ -13,7 +13,7 @@ use bevy::render::renderer::RenderQueue;
 use bevy::render::render_resource::*;
 use wgpu::ComputePassTimestampWrites;
 use bevy::render::renderer::RenderDevice;
-use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
 use std::sync::Arc;
 
 /// WGSL source, compiled straight into a `wgpu::ShaderModule` (no asset round trip, so the
@@ -29,6 +29,37 @@ pub const FIELD_CHANGE_TAU_S: f64 = 2.0;
 /// Bytes of a particle pool of `capacity` grains (at least one slot, as the engine allocates).
 pub fn particle_bytes(capacity: u32) -> u64 {
     capacity.max(1) as u64 * std::mem::size_of::<Particle>() as u64
+}
+
+/// Whether the landing test may skip the march of a step that passes above the bounds of the
+/// bed tiles it crosses (`path_above_bed` in the shader). It changes no result, so it is
+/// always on; the GPU test `march_shortcut_changes_nothing` turns it off to check exactly
+/// that. Read when a field's pipelines are built.
+pub static MARCH_SHORTCUT: AtomicBool = AtomicBool::new(true);
+
+/// Cells per side of a bed tile (`BED_TILE_SHIFT` in the shader).
+pub const BED_TILE: u32 = 8;
+
+/// The bed tiles of a `width` × `height` grid, or None where the sides are not whole tiles
+/// (the march's shortcut is off there).
+pub fn bed_tile_count(width: u32, height: u32) -> Option<u32> {
+    (width % BED_TILE == 0 && height % BED_TILE == 0).then(|| (width / BED_TILE) * (height / BED_TILE))
+}
+
+/// Each bed tile's highest surface (bedrock + sand, quanta; row-major tiles): the shader's
+/// `bed_tile_max` when exact. One zero word where the grid has no whole tiles.
+pub fn bed_tile_bounds(bed: &SandBed, width: u32, height: u32) -> Vec<u32> {
+    let Some(n) = bed_tile_count(width, height) else { return vec![0] };
+    let ntx = (width / BED_TILE) as usize;
+    let mut out = vec![0u32; n as usize];
+    for y in 0..height as usize {
+        for x in 0..width as usize {
+            let i = y * width as usize + x;
+            let t = (y / BED_TILE as usize) * ntx + x / BED_TILE as usize;
+            out[t] = out[t].max((bed.bedrock_q[i] + bed.sand_q[i]).max(0) as u32);
+        }
+    }
+    out
 }
 
 /// Checks that a field's buffers and render texture fit the adapter: a grid or pool that
@@ -171,6 +202,7 @@ struct Pipelines {
     size_advance: ComputePipeline,
     impact: ComputePipeline,
     size_impact: ComputePipeline,
+    bed_tiles_rebuild: ComputePipeline,
     collapse_gate: ComputePipeline,
     collapse_flux: ComputePipeline,
     collapse_apply: ComputePipeline,
@@ -201,6 +233,9 @@ pub struct GpuSandEngine {
     lists: Buffer,
     list_counts: Buffer,
     list_args: Buffer,
+    /// Per 8 × 8-cell tile an upper bound on its surface (quanta), for the march's shortcut
+    /// (`bed_tile_max` in the shader; [`bed_tile_bounds`] gives its exact starting values).
+    pub bed_tile_max: Buffer,
     kernel_buf: Buffer,
     drag_table: Buffer,
     delta: Buffer,
@@ -281,6 +316,7 @@ impl GpuSandEngine {
         let drag_table = init("aeolian drag table", bytemuck::cast_slice(aeolian_model::kernel::drag_table()), BufferUsages::STORAGE);
         let bedrock = init("aeolian bedrock", bytemuck::cast_slice(&bed.bedrock_q), storage);
         let sand = init("aeolian sand", bytemuck::cast_slice(&bed.sand_q), storage);
+        let bed_tile_max = init("aeolian bed tile bounds", bytemuck::cast_slice(&bed_tile_bounds(bed, k.width, k.height)), storage);
         let particles = init("aeolian particles", bytemuck::cast_slice(&vec![Particle::default(); cap as usize]), storage);
         let mut stats_init = vec![0u32; STATS_WORDS];
         stats_init[S_DIRTY] = 1;
@@ -342,10 +378,11 @@ impl GpuSandEngine {
                 storage_entry(14, true),
                 storage_entry(15, false),
                 storage_entry(16, false),
+                storage_entry(17, false),
             ],
         );
         let args_layout = device.create_bind_group_layout("aeolian args layout", &[storage_entry(0, false), storage_entry(1, false)]);
-        let main_group = Self::make_main_group(device, &main_layout, [&kernel_buf, &bedrock, &sand, &particles, &stats, &delta], &field_view, [&drag_table, &wind_cells, &plant_of_cell, &plants, &ejecta, &render_params, &surface_ref, &sculpt_list, &lists, &list_counts]);
+        let main_group = Self::make_main_group(device, &main_layout, [&kernel_buf, &bedrock, &sand, &particles, &stats, &delta], &field_view, [&drag_table, &wind_cells, &plant_of_cell, &plants, &ejecta, &render_params, &surface_ref, &sculpt_list, &lists, &list_counts, &bed_tile_max]);
         let args_group = device.create_bind_group(
             "aeolian args group",
             &args_layout,
@@ -373,6 +410,7 @@ impl GpuSandEngine {
             lists,
             list_counts,
             list_args,
+            bed_tile_max,
             kernel_buf,
             drag_table,
             delta,
@@ -409,7 +447,7 @@ impl GpuSandEngine {
     }
 
     #[allow(clippy::too_many_arguments)]
-    fn make_main_group(device: &RenderDevice, layout: &BindGroupLayout, b: [&Buffer; 6], field: &TextureView, v: [&Buffer; 10]) -> BindGroup {
+    fn make_main_group(device: &RenderDevice, layout: &BindGroupLayout, b: [&Buffer; 6], field: &TextureView, v: [&Buffer; 11]) -> BindGroup {
         device.create_bind_group(
             "aeolian main group",
             layout,
@@ -431,6 +469,7 @@ impl GpuSandEngine {
                 BindGroupEntry { binding: 14, resource: v[7].as_entire_binding() },
                 BindGroupEntry { binding: 15, resource: v[8].as_entire_binding() },
                 BindGroupEntry { binding: 16, resource: v[9].as_entire_binding() },
+                BindGroupEntry { binding: 17, resource: v[10].as_entire_binding() },
             ],
         )
     }
@@ -449,7 +488,7 @@ impl GpuSandEngine {
                     &self.main_layout,
                     [&self.kernel_buf, &self.bedrock, &self.sand, &self.particles, &self.stats, &self.delta],
                     &self.field_view,
-                    [&self.drag_table, &self.wind_cells, &self.plant_of_cell, &self.plants, &self.ejecta, &self.render_params, &self.surface_ref, &self.sculpt_list, &self.lists, &self.list_counts],
+                    [&self.drag_table, &self.wind_cells, &self.plant_of_cell, &self.plants, &self.ejecta, &self.render_params, &self.surface_ref, &self.sculpt_list, &self.lists, &self.list_counts, &self.bed_tile_max],
                 );
             }
             queue.write_buffer(&self.wind_cells, 0, bytemuck::cast_slice(&f.cells));
@@ -601,6 +640,12 @@ impl GpuSandEngine {
                     pass.dispatch_workgroups_indirect(collapse_args, 0);
                     pass.set_pipeline(&pipelines.collapse_apply);
                     pass.dispatch_workgroups_indirect(collapse_args, 0);
+                }
+                // The bed tiles' bounds tightened to the bed (launches lowered it since).
+                if let Some(tiles) = bed_tile_count(k.width, k.height) {
+                    pass.set_pipeline(&pipelines.bed_tiles_rebuild);
+                    let (x, y) = dispatch_size(tiles);
+                    pass.dispatch_workgroups(x, y, 1);
                 }
             }
             StepPass::EndStep => {
@@ -871,15 +916,15 @@ pub fn decode_wind_ratio(bytes: &[u8], tiles: usize) -> Option<Vec<f32>> {
 /// code; as constants, those branches fold away when the pipeline is built (measured on
 /// lavapipe: advance −40 %, identical results).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Modes([u32; 8]);
+pub struct Modes([u32; 9]);
 
 impl Modes {
     /// The `override` names in `sand.wgsl`, in the order of the array.
-    pub const NAMES: [&'static str; 8] = ["INTEGRATOR", "DRAG_LAW", "DRAG_TABLE", "SPLASH_MODEL", "VEGETATION", "FEEDBACK", "OPEN_EDGES", "FB_TILED"];
+    pub const NAMES: [&'static str; 9] = ["INTEGRATOR", "DRAG_LAW", "DRAG_TABLE", "SPLASH_MODEL", "VEGETATION", "FEEDBACK", "OPEN_EDGES", "FB_TILED", "MARCH_SHORTCUT"];
 
     /// The switches of a field's kernel constants.
     pub fn of(k: &KernelParams) -> Self {
-        Self([k.integrator, k.drag_law, k.use_drag_table, k.splash_model, k.vegetation, k.feedback, k.open_edges, u32::from(k.fb_tiles_x * k.fb_tiles_y > 1)])
+        Self([k.integrator, k.drag_law, k.use_drag_table, k.splash_model, k.vegetation, k.feedback, k.open_edges, u32::from(k.fb_tiles_x * k.fb_tiles_y > 1), u32::from(MARCH_SHORTCUT.load(Ordering::Relaxed))])
     }
 }
 
@@ -916,6 +961,7 @@ impl ShaderSet {
             deposit: make("deposit", main),
             size_advance: make("size_advance", gate),
             impact: make("impact", main),
+            bed_tiles_rebuild: make("bed_tiles_rebuild", main),
             size_impact: make("size_impact", gate),
             collapse_gate: make("collapse_gate", gate),
             collapse_flux: make("collapse_flux", main),
@@ -1087,7 +1133,7 @@ mod tests {
         let int = |name: &str, v: usize| assert_eq!(shader_const(name), v as f64, "{name}");
         let float = |name: &str, v: f32| assert_eq!(shader_const(name) as f32, v, "{name}");
         // Slot states and tags (passes.rs).
-        for (name, v) in [("FREE", passes::FREE), ("AIRBORNE", passes::AIRBORNE), ("RESTING", passes::RESTING), ("TAG_SKIP", passes::TAG_SKIP), ("TAG_BIRTH", passes::TAG_BIRTH), ("TAG_INFLOW", passes::TAG_INFLOW)] {
+        for (name, v) in [("FREE", passes::FREE), ("AIRBORNE", passes::AIRBORNE), ("RESTING", passes::RESTING), ("ENTERING", passes::ENTERING), ("TAG_SKIP", passes::TAG_SKIP), ("TAG_BIRTH", passes::TAG_BIRTH), ("TAG_INFLOW", passes::TAG_INFLOW)] {
             int(name, v as usize);
         }
         // Counters and the stats layout.

@@ -194,8 +194,9 @@ fn incoming_grains_enter_in_flight_at_every_phase_of_a_hop() {
         for step in 0..400 {
             parts.iter_mut().for_each(|g| g.flags = passes::FREE);
             passes::entrain(&k, step, &mut bed, &mut parts, &mut pending, None, &fb, &mut c);
-            for g in parts.iter().filter(|g| g.flags == passes::AIRBORNE) {
-                let h = (g.pos[2] - surface) as f64;
+            // Just in, a grain's height is still above the bed (advance adds the bed under it).
+            for g in parts.iter().filter(|g| g.flags == passes::ENTERING) {
+                let h = g.pos[2] as f64;
                 let vz = g.vel[2] as f64;
                 assert!(h >= -1e-6, "wind {dir}°: an incoming grain below the bed: {h}");
                 n += 1;
@@ -209,5 +210,13 @@ fn incoming_grains_enter_in_flight_at_every_phase_of_a_hop() {
         assert!(n > 1000 && c.inflow == n as u64, "wind {dir}°: {n} grains, {c:?}");
         assert!((0.45..=0.55).contains(&f_down), "wind {dir}°: {f_down:.3} of the incoming grains descend");
         assert!((0.62..=0.71).contains(&ratio), "wind {dir}°: mean height over mean apex {ratio:.3}");
+        // Its first step starts from that height over the bed.
+        let mut g = *parts.iter().find(|g| g.flags == passes::ENTERING).expect("an incoming grain");
+        let (h, vz) = (g.pos[2], g.vel[2]);
+        let mut c = Counters::default();
+        passes::advance_one(&k, 400, &bed, None, &k.wind_ratio, &mut g, &mut c);
+        assert!(g.flags != passes::ENTERING, "wind {dir}°: still entering after its first step");
+        let reach = (vz.abs() + k.gravity * k.dt) * k.dt + 1e-5;
+        assert!((g.pos[2] - (surface + h)).abs() < reach, "wind {dir}°: first step from {} m (bed {surface} m) to {} m", surface + h, g.pos[2]);
     }
 }

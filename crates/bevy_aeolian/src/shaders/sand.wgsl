@@ -37,8 +37,10 @@ struct Particle { pos: vec3<f32>, flags: u32, vel: vec3<f32>, key: u32 }
 const FREE: u32 = 0u;
 const AIRBORNE: u32 = 1u;
 const RESTING: u32 = 2u;
-// Within a step only: reached the bed in advance, its landing still to run (impact).
-const LANDED: u32 = 3u;
+// passes::ENTERING: came in across an open edge this step, its height still above the bed.
+const ENTERING: u32 = 3u;
+// Within a step only (GPU): reached the bed in advance, its landing still to run (impact).
+const LANDED: u32 = 4u;
 const TAG_SKIP: u32 = 0x40000000u;
 const TAG_BIRTH: u32 = 0x80000000u;
 const TAG_INFLOW: u32 = 0x20000000u;
@@ -147,6 +149,13 @@ const LIST_REST: u32 = 2u;
 const LIST_CUR: u32 = 3u;
 const LIST_ADVANCED: u32 = 4u;
 const LIST_IMPACT: u32 = 5u;
+// Per tile of BED_TILE × BED_TILE cells (row-major, width / BED_TILE tiles a row), an upper
+// bound on its cells' surface in quanta: exact when `bed_tiles_rebuild` ran (at creation, by
+// the engine's CPU copy, and at every collapse step), raised by `raise_bed_tile` wherever a
+// pass raises a cell, never lowered between (a launch or a take leaves it a bound). It lets
+// `landing_fraction` skip the march for a step that passes above every cell it could sample.
+// Only when width and height are multiples of BED_TILE (`bed_tiles_on`).
+@group(0) @binding(17) var<storage, read_write> bed_tile_max: array<atomic<u32>>;
 
 // The kernel's mode switches as pipeline constants (gpu::Modes sets them from the kernel
 // constants of the same meaning): the branches of unused modes fold away when a pipeline is
@@ -160,6 +169,8 @@ override FEEDBACK: u32 = 1u;
 override OPEN_EDGES: u32 = 0u;
 // 1 when the wind feedback has more than one tile.
 override FB_TILED: u32 = 0u;
+// 0 only to test that the march's shortcut (path_above_bed) changes nothing.
+override MARCH_SHORTCUT: u32 = 1u;
 
 const DRAG_TABLE_LEN: u32 = 4096u;
 const DRAG_TABLE_DRE: f32 = 0.25;
@@ -223,6 +234,57 @@ fn surface_q(i: u32) -> i32 {
 
 fn surface_m(i: u32) -> f32 {
     return f32(surface_q(i)) * k.quantum_m;
+}
+
+// The bed tiles (GPU only, like the active lists; ARCHITECTURE.md, "The march's shortcut"):
+// 8 × 8 cells; they need whole tiles, so that a periodic wrap of cells is a wrap of tiles.
+const BED_TILE_SHIFT: u32 = 3u;
+fn bed_tiles_on() -> bool {
+    return (k.width & ((1u << BED_TILE_SHIFT) - 1u)) == 0u && (k.height & ((1u << BED_TILE_SHIFT) - 1u)) == 0u;
+}
+
+// After a pass raised cell i: its tile's bound covers the new surface.
+fn raise_bed_tile(i: u32) {
+    if (!bed_tiles_on()) { return; }
+    let x = i % k.width;
+    let y = i / k.width;
+    let t = (y >> BED_TILE_SHIFT) * (k.width >> BED_TILE_SHIFT) + (x >> BED_TILE_SHIFT);
+    atomicMax(&bed_tile_max[t], u32(max(surface_q(i), 0)));
+}
+
+// A tile index of an unwrapped tile coordinate (within one field length of the field).
+fn bed_tile_index(t: i32, n: i32) -> i32 {
+    if (OPEN_EDGES == 1u) { return clamp(t, 0, n - 1); }
+    return t + select(0, n, t < 0) - select(0, n, t >= n);
+}
+
+// True if the straight step p0 → p1 stays above every cell the
+// march would sample (the bilinear surface at p0, at each sample and at p1 is a convex
+// combination of the cells in the step's box, one cell wider each side), with a margin for
+// f32 rounding; then the march would return −1 (no landing), so skipping it changes nothing.
+// False where the box spans more than 3 × 3 tiles (the march runs).
+fn path_above_bed(p0: vec3<f32>, p1: vec3<f32>) -> bool {
+    if (MARCH_SHORTCUT == 0u || !bed_tiles_on()) { return false; }
+    let cx0 = i32(floor(min(p0.x, p1.x) * k.inv_cell_size - 0.5));
+    let cx1 = i32(floor(max(p0.x, p1.x) * k.inv_cell_size - 0.5)) + 1;
+    let cy0 = i32(floor(min(p0.y, p1.y) * k.inv_cell_size - 0.5));
+    let cy1 = i32(floor(max(p0.y, p1.y) * k.inv_cell_size - 0.5)) + 1;
+    let tx0 = cx0 >> BED_TILE_SHIFT;
+    let tx1 = cx1 >> BED_TILE_SHIFT;
+    let ty0 = cy0 >> BED_TILE_SHIFT;
+    let ty1 = cy1 >> BED_TILE_SHIFT;
+    if (tx1 - tx0 > 2 || ty1 - ty0 > 2) { return false; }
+    let ntx = i32(k.width >> BED_TILE_SHIFT);
+    let nty = i32(k.height >> BED_TILE_SHIFT);
+    var top = 0u;
+    for (var ty = ty0; ty <= ty1; ty++) {
+        let row = bed_tile_index(ty, nty) * ntx;
+        for (var tx = tx0; tx <= tx1; tx++) {
+            top = max(top, atomicLoad(&bed_tile_max[u32(row + bed_tile_index(tx, ntx))]));
+        }
+    }
+    let zt = f32(top) * k.quantum_m;
+    return min(p0.z, p1.z) - zt > PATH_ABOVE_MARGIN * (abs(zt) + abs(p0.z) + abs(p1.z)) + 1.0e-9;
 }
 
 // Column and row of the cell under p (clamped into the grid).
@@ -522,6 +584,9 @@ fn normal_of(gx: f32, gy: f32) -> vec3<f32> {
 // passes::MARCH_SLOPE_BOUND, MARCH_MAX_SAMPLES
 const MARCH_SLOPE_BOUND: f32 = 1.5;
 const MARCH_MAX_SAMPLES: u32 = 64u;
+// path_above_bed's margin, relative to the heights compared: the bilinear samples and the
+// path's heights carry at most ~6 f32 roundings (7e-7 of the largest height); this is 4× that.
+const PATH_ABOVE_MARGIN: f32 = 1.0e-6;
 
 // passes::landing_fraction: fraction of the step p0 -> p1 at which the grain meets the bed,
 // or -1 if it stays above.
@@ -538,6 +603,7 @@ fn landing_fraction(p0: vec3<f32>, p1: vec3<f32>, zb1: f32, zc0: f32) -> f32 {
         if (h0 > 0.0) { return h0 / (h0 - h1); }
         return 1.0;
     }
+    if (path_above_bed(p0, p1)) { return -1.0; }
     let n = min(u32(min(cells, f32(MARCH_MAX_SAMPLES))) + 1u, MARCH_MAX_SAMPLES);
     let inv_n = 1.0 / f32(n);
     var h_prev = p0.z - surface_bilinear(p0.x, p0.y);
@@ -812,12 +878,13 @@ fn inflow_one(step: u32, g: u32, nslots: u32) -> bool {
     let s = g + g_slot * k.group_count;
     g_slot += 1u;
     let xy = inflow_point(unit_open0(hash4(key, 0u, 0u, 0u)), unit_open0(hash4(key, 1u, 0u, 0u)));
-    let bed = surface_m(cell_of(vec3<f32>(xy, 0.0)));
     let v = launch_velocity(k.launch_speed, unit_open0(hash4(key, 2u, 0u, 0u)), unit_open0(hash4(key, 3u, 0u, 0u)));
     // passes::inflow_one: a uniform phase of the (drag-free) hop since its launch upwind.
     let t = unit_open0(hash4(key, 4u, 0u, 0u)) * 2.0 * max(v.z, 0.0) / k.gravity;
-    let z = bed + (v.z - 0.5 * k.gravity * t) * t;
-    particles[s] = Particle(vec3<f32>(xy, z), AIRBORNE, vec3<f32>(v.x, v.y, v.z - k.gravity * t), key);
+    // Its height above the bed there, which advance adds (passes::ENTERING: another group
+    // may be launching from that cell in this pass).
+    let z_above_bed = (v.z - 0.5 * k.gravity * t) * t;
+    particles[s] = Particle(vec3<f32>(xy, z_above_bed), ENTERING, vec3<f32>(v.x, v.y, v.z - k.gravity * t), key);
     append_active(s);
     return true;
 }
@@ -1041,6 +1108,10 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     }
     if (listed) {
         var part = particles[s];
+        if (part.flags == ENTERING) {
+            part.pos.z += surface_m(cell_of(part.pos));
+            part.flags = AIRBORNE;
+        }
         let p0 = part.pos;
         let v0 = part.vel;
         let c0 = cell_of(p0);
@@ -1295,6 +1366,26 @@ fn impact(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
     }
 }
 
+// Every tile's bound reset to its cells' highest surface (one thread per tile), at every
+// collapse step: launches only lower the bed, so between rebuilds the bounds drift high.
+@compute @workgroup_size(64)
+fn bed_tiles_rebuild(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    if (!bed_tiles_on()) { return; }
+    let t = thread_index(gid, nwg);
+    let ntx = k.width >> BED_TILE_SHIFT;
+    if (t >= ntx * (k.height >> BED_TILE_SHIFT)) { return; }
+    let x0 = (t % ntx) << BED_TILE_SHIFT;
+    let y0 = (t / ntx) << BED_TILE_SHIFT;
+    var top = 0;
+    for (var y = 0u; y < (1u << BED_TILE_SHIFT); y++) {
+        let row = (y0 + y) * k.width + x0;
+        for (var x = 0u; x < (1u << BED_TILE_SHIFT); x++) {
+            top = max(top, surface_q(row + x));
+        }
+    }
+    atomicStore(&bed_tile_max[t], u32(top));
+}
+
 // ---------- deposit: resting grains become quanta ----------
 
 // Resting grains per deposit thread (at most: the dispatch is sized by the active list).
@@ -1310,7 +1401,9 @@ fn deposit(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     let n = atomicLoad(&list_counts[LIST_REST]);
     for (var t = thread_index(gid, nwg); t < n; t += stride) {
         let s = lists[2u * k.capacity + t];
-        atomicAdd(&sand[cell_of(particles[s].pos)], i32(k.quanta_per_grain));
+        let c = cell_of(particles[s].pos);
+        atomicAdd(&sand[c], i32(k.quanta_per_grain));
+        raise_bed_tile(c);
         particles[s].flags = FREE;
         add64(C_DEPOSITS, 1u);
         atomicStore(&stats[S_DIRTY], 1u);
@@ -1365,6 +1458,7 @@ fn collapse_apply(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_
         let d = delta[i];
         if (d != 0) {
             atomicAdd(&sand[i], d);
+            if (d > 0) { raise_bed_tile(i); }
             atomicAdd(&wg_count[C_COLLAPSE_MOVED], u32(abs(d)));
         }
     }
@@ -1524,6 +1618,7 @@ fn sculpt(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
     if (d > 0) {
         let add = min(d, max(MAX_COLUMN_QUANTA - (bedrock[i] + s), 0));
         atomicAdd(&sand[i], add);
+        raise_bed_tile(i);
         add64(C_SCULPT_ADDED, u32(add));
     } else if (d < 0) {
         let take = min(-d, s);
@@ -1568,5 +1663,6 @@ fn edit_give(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
     if (r > cum) { extra = min(r - cum, w); }
     let give = q * w + extra;
     atomicAdd(&sand[i], i32(give));
+    raise_bed_tile(i);
     add64(C_EDIT_MOVED, give);
 }
