@@ -1027,13 +1027,15 @@ fn is_finite3(v: vec3<f32>) -> bool {
     return all(abs(v) <= vec3<f32>(3.4e38));
 }
 
-// ---------- active lists: advance and deposit run over airborne / resting grains only ----------
+// ---------- active lists: advance, impact and deposit run over the grains they concern ----------
 //
 // lists[cur·cap ..] holds the slots in flight this step (cur = list_counts[LIST_CUR]): entrain appends what
-// it launches, advance appends the grains still flying to the other list and the grains that
-// came to rest to lists[2·cap ..], which deposit reads. Appends come in any order, which
-// changes no result: every grain's step reads only its own slot and the bed, and everything
-// it adds to shared words is an integer sum. size_advance sizes the indirect dispatches.
+// it launches, advance appends the grains still flying to the other list, the grains that
+// came to rest to lists[2·cap ..], which deposit reads, and the grains that landed to
+// lists[3·cap ..], which impact reads (and appends to the first two). Appends come in any
+// order, which changes no result: every grain's step reads only its own slot and the bed,
+// and everything it adds to shared words is an integer sum. size_advance and size_impact
+// size the indirect dispatches.
 
 fn list_cur() -> u32 { return atomicLoad(&list_counts[LIST_CUR]); }
 
