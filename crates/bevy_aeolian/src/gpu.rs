@@ -235,7 +235,7 @@ pub struct GpuSandEngine {
     list_args: Buffer,
     /// Per 8 × 8-cell tile an upper bound on its surface (quanta), for the march's shortcut
     /// (`bed_tile_max` in the shader; [`bed_tile_bounds`] gives its exact starting values).
-    pub bed_tile_max: Buffer,
+    bed_tile_max: Buffer,
     kernel_buf: Buffer,
     drag_table: Buffer,
     delta: Buffer,
@@ -335,7 +335,7 @@ impl GpuSandEngine {
         let collapse_args = init("aeolian collapse args", bytemuck::cast_slice(&[0u32, 1, 1]), BufferUsages::STORAGE | BufferUsages::INDIRECT);
         let lists = device.create_buffer(&BufferDescriptor { label: Some("aeolian active lists"), size: 4 * cap * 4, usage: BufferUsages::STORAGE, mapped_at_creation: false });
         let list_counts = init("aeolian list counts", bytemuck::cast_slice(&[0u32; 6]), BufferUsages::STORAGE);
-        let list_args = init("aeolian advance and deposit args", bytemuck::cast_slice(&[0u32, 1, 1, 0, 1, 1, 0, 1, 1]), BufferUsages::STORAGE | BufferUsages::INDIRECT);
+        let list_args = init("aeolian advance, deposit and impact args", bytemuck::cast_slice(&[0u32, 1, 1, 0, 1, 1, 0, 1, 1]), BufferUsages::STORAGE | BufferUsages::INDIRECT);
 
         let field_texture = device.create_texture(&TextureDescriptor {
             label: Some("aeolian render field"),
