@@ -252,17 +252,11 @@ fn raise_bed_tile(i: u32) {
     atomicMax(&bed_tile_max[t], u32(max(surface_q(i), 0)));
 }
 
-// A tile index of an unwrapped tile coordinate (within one field length of the field).
-fn bed_tile_index(t: i32, n: i32) -> i32 {
-    if (OPEN_EDGES == 1u) { return clamp(t, 0, n - 1); }
-    return t + select(0, n, t < 0) - select(0, n, t >= n);
-}
-
 // True if the straight step p0 → p1 stays above every cell the
 // march would sample (the bilinear surface at p0, at each sample and at p1 is a convex
 // combination of the cells in the step's box, one cell wider each side), with a margin for
 // f32 rounding; then the march would return −1 (no landing), so skipping it changes nothing.
-// False where the box spans more than 3 × 3 tiles (the march runs).
+// False where the box spans more than 3 × 3 tiles or a side has one tile (the march runs).
 fn path_above_bed(p0: vec3<f32>, p1: vec3<f32>) -> bool {
     if (MARCH_SHORTCUT == 0u || !bed_tiles_on()) { return false; }
     let cx0 = i32(floor(min(p0.x, p1.x) * k.inv_cell_size - 0.5));
@@ -273,14 +267,15 @@ fn path_above_bed(p0: vec3<f32>, p1: vec3<f32>) -> bool {
     let tx1 = cx1 >> BED_TILE_SHIFT;
     let ty0 = cy0 >> BED_TILE_SHIFT;
     let ty1 = cy1 >> BED_TILE_SHIFT;
-    if (tx1 - tx0 > 2 || ty1 - ty0 > 2) { return false; }
     let ntx = i32(k.width >> BED_TILE_SHIFT);
     let nty = i32(k.height >> BED_TILE_SHIFT);
+    // edge_index wraps [-n, 2n): the box's tiles lie in [-1, n + 1], so n ≥ 2.
+    if (tx1 - tx0 > 2 || ty1 - ty0 > 2 || ntx < 2 || nty < 2) { return false; }
     var top = 0u;
     for (var ty = ty0; ty <= ty1; ty++) {
-        let row = bed_tile_index(ty, nty) * ntx;
+        let row = edge_index(ty, nty) * ntx;
         for (var tx = tx0; tx <= tx1; tx++) {
-            top = max(top, atomicLoad(&bed_tile_max[u32(row + bed_tile_index(tx, ntx))]));
+            top = max(top, atomicLoad(&bed_tile_max[u32(row + edge_index(tx, ntx))]));
         }
     }
     let zt = f32(top) * k.quantum_m;
