@@ -10,6 +10,7 @@
 
 pub mod analysis;
 pub mod bed;
+pub mod bed_tiles;
 pub mod edit;
 pub mod feedback;
 pub mod kernel;

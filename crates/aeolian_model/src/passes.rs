@@ -4,12 +4,14 @@
 //! and the same counter-based random numbers.
 
 use crate::bed::SandBed;
+use crate::bed_tiles::{BedTiles, MARCH_SHORTCUT};
 use crate::feedback::FeedbackState;
 use crate::kernel::{self, KernelParams, WindEnv, V3, COLLAPSE_DEN, COLLAPSE_W_AXIS, COLLAPSE_W_DIAG};
 use crate::vegetation::WindField;
 use crate::rng::{hash4, unit_open0};
 use bytemuck::{Pod, Zeroable};
 use rayon::prelude::*;
+use std::sync::atomic::Ordering;
 
 /// Slot is free.
 pub const FREE: u32 = 0;
@@ -258,7 +260,7 @@ pub const MARCH_MAX_SAMPLES: u32 = 64;
 /// below the surface (just launched from a cell-centre height) lands only if it is still
 /// below at the end. `zb1` is the bed at p1, `zc0` the cell-centre height under p0.
 #[inline]
-pub fn landing_fraction(k: &KernelParams, bed: &SandBed, p0: V3, p1: V3, zb1: f32, zc0: f32) -> Option<f32> {
+pub fn landing_fraction(k: &KernelParams, bed: &SandBed, tiles: &BedTiles, p0: V3, p1: V3, zb1: f32, zc0: f32) -> Option<f32> {
     let (dx, dy) = (p1[0] - p0[0], p1[1] - p0[1]);
     let l = (dx * dx + dy * dy).sqrt();
     let cells = l * k.inv_cell_size;
@@ -270,6 +272,9 @@ pub fn landing_fraction(k: &KernelParams, bed: &SandBed, p0: V3, p1: V3, zb1: f3
         }
         let h0 = p0[2] - zb1;
         return Some(if h0 > 0.0 { h0 / (h0 - h1) } else { 1.0 });
+    }
+    if tiles.path_above(k, p0, p1) {
+        return None;
     }
     let n = (cells.min(MARCH_MAX_SAMPLES as f32) as u32 + 1).min(MARCH_MAX_SAMPLES);
     let inv_n = 1.0 / n as f32;
@@ -886,6 +891,9 @@ impl AdvanceOutput {
 /// bed only).
 pub fn advance(k: &KernelParams, step: u32, bed: &SandBed, veg: Option<&WindField>, ratios: &[f32], parts: &mut [Particle]) -> AdvanceOutput {
     let veg = veg.filter(|_| k.vegetation == 1);
+    // Exact: the bed does not change within this pass.
+    let tiles = BedTiles::of(bed, MARCH_SHORTCUT.load(Ordering::Relaxed));
+    let tiles = &tiles;
     const CHUNK: usize = 4096;
     parts
         .par_chunks_mut(CHUNK)
@@ -894,7 +902,7 @@ pub fn advance(k: &KernelParams, step: u32, bed: &SandBed, veg: Option<&WindFiel
             let mut out = AdvanceOutput::new(k);
             for (o, p) in chunk.iter_mut().enumerate() {
                 if p.flags == AIRBORNE || p.flags == ENTERING {
-                    let (e, dv, bin) = advance_one(k, step, bed, veg, ratios, p, &mut out.counters);
+                    let (e, dv, bin) = advance_one(k, step, bed, tiles, veg, ratios, p, &mut out.counters);
                     if let Some(e) = e {
                         out.ejecta.push(e);
                     }
@@ -924,7 +932,7 @@ pub fn advance(k: &KernelParams, step: u32, bed: &SandBed, veg: Option<&WindFiel
 /// (cell, count) of ejecta the landing asks for, if any, and the downwind velocity the grain
 /// gained in flight (drag only, before any impact), m s⁻¹, with the feedback tile and height
 /// bin it was at (tile × FEEDBACK_BINS + bin). `ratios`: the feedback's per-tile wind ratios.
-pub fn advance_one(k: &KernelParams, step: u32, bed: &SandBed, veg: Option<&WindField>, ratios: &[f32], p: &mut Particle, c: &mut Counters) -> (Option<(u32, u32, u32, u32)>, f32, usize) {
+pub fn advance_one(k: &KernelParams, step: u32, bed: &SandBed, tiles: &BedTiles, veg: Option<&WindField>, ratios: &[f32], p: &mut Particle, c: &mut Counters) -> (Option<(u32, u32, u32, u32)>, f32, usize) {
     c.particle_steps += 1;
     if p.flags == ENTERING {
         p.pos[2] += surface_m(k, bed, cell_of(k, p.pos));
@@ -984,7 +992,7 @@ pub fn advance_one(k: &KernelParams, step: u32, bed: &SandBed, veg: Option<&Wind
         }
     }
     let zb1 = surface_bilinear(k, bed, w1[0], w1[1]);
-    let hit = landing_fraction(k, bed, p0, p1, zb1, zc0);
+    let hit = landing_fraction(k, bed, tiles, p0, p1, zb1, zc0);
     let landed = hit.is_some();
     if let Some(f) = hit.filter(|&f| f < 1.0) {
         p1 = kernel::add(p0, kernel::scale(kernel::sub(p1, p0), f));

@@ -13,7 +13,7 @@ use bevy::render::renderer::RenderQueue;
 use bevy::render::render_resource::*;
 use wgpu::ComputePassTimestampWrites;
 use bevy::render::renderer::RenderDevice;
-use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
+use std::sync::atomic::{AtomicU8, Ordering};
 use std::sync::Arc;
 
 /// WGSL source, compiled straight into a `wgpu::ShaderModule` (no asset round trip, so the
@@ -31,36 +31,10 @@ pub fn particle_bytes(capacity: u32) -> u64 {
     capacity.max(1) as u64 * std::mem::size_of::<Particle>() as u64
 }
 
-/// Whether the landing test may skip the march of a step that passes above the bounds of the
-/// bed tiles it crosses (`path_above_bed` in the shader). It changes no result, so it is
-/// always on; the GPU test `march_shortcut_changes_nothing` turns it off to check exactly
-/// that. Read when a field's pipelines are built.
-pub static MARCH_SHORTCUT: AtomicBool = AtomicBool::new(true);
-
-/// Cells per side of a bed tile (`BED_TILE_SHIFT` in the shader).
-pub const BED_TILE: u32 = 8;
-
-/// The bed tiles of a `width` × `height` grid, or None where the sides are not whole tiles
-/// (the march's shortcut is off there).
-pub fn bed_tile_count(width: u32, height: u32) -> Option<u32> {
-    (width % BED_TILE == 0 && height % BED_TILE == 0).then(|| (width / BED_TILE) * (height / BED_TILE))
-}
-
-/// Each bed tile's highest surface (bedrock + sand, quanta; row-major tiles): the shader's
-/// `bed_tile_max` when exact. One zero word where the grid has no whole tiles.
-pub fn bed_tile_bounds(bed: &SandBed, width: u32, height: u32) -> Vec<u32> {
-    let Some(n) = bed_tile_count(width, height) else { return vec![0] };
-    let ntx = (width / BED_TILE) as usize;
-    let mut out = vec![0u32; n as usize];
-    for y in 0..height as usize {
-        for x in 0..width as usize {
-            let i = y * width as usize + x;
-            let t = (y / BED_TILE as usize) * ntx + x / BED_TILE as usize;
-            out[t] = out[t].max((bed.bedrock_q[i] + bed.sand_q[i]).max(0) as u32);
-        }
-    }
-    out
-}
+/// The landing test's shortcut over the bed tiles (off only in the test that checks it
+/// changes nothing); read when a field's pipelines are built.
+pub use aeolian_model::bed_tiles::MARCH_SHORTCUT;
+use aeolian_model::bed_tiles::{bounds as bed_tile_bounds, tile_count as bed_tile_count};
 
 /// Checks that a field's buffers and render texture fit the adapter: a grid or pool that
 /// passes the model's validation can still exceed them, and wgpu's error would stop the app.
@@ -316,7 +290,7 @@ impl GpuSandEngine {
         let drag_table = init("aeolian drag table", bytemuck::cast_slice(aeolian_model::kernel::drag_table()), BufferUsages::STORAGE);
         let bedrock = init("aeolian bedrock", bytemuck::cast_slice(&bed.bedrock_q), storage);
         let sand = init("aeolian sand", bytemuck::cast_slice(&bed.sand_q), storage);
-        let bed_tile_max = init("aeolian bed tile bounds", bytemuck::cast_slice(&bed_tile_bounds(bed, k.width, k.height)), storage);
+        let bed_tile_max = init("aeolian bed tile bounds", bytemuck::cast_slice(&bed_tile_bounds(bed)), storage);
         let particles = init("aeolian particles", bytemuck::cast_slice(&vec![Particle::default(); cap as usize]), storage);
         let mut stats_init = vec![0u32; STATS_WORDS];
         stats_init[S_DIRTY] = 1;

@@ -28,7 +28,7 @@ fn a_long_step_cannot_fly_through_a_one_cell_crest() {
     assert!(end[0] > 12.0 * dx && end[2] > passes::surface_bilinear(&k, &bed, end[0], end[1]), "the test's premise: {end:?}");
     let mut p = start;
     let mut c = Counters::default();
-    passes::advance_one(&k, 0, &bed, None, &k.wind_ratio, &mut p, &mut c);
+    passes::advance_one(&k, 0, &bed, &aeolian_model::bed_tiles::BedTiles::of(&bed, true), None, &k.wind_ratio, &mut p, &mut c);
     assert_eq!(c.impacts, 1, "the grain met the crest: {p:?}");
     assert!(p.pos[0] > 9.5 * dx && p.pos[0] < 10.5 * dx, "landed on the crest's upwind face: {p:?}");
     // The crossing lies on the bed it hit.
@@ -50,6 +50,7 @@ fn mean_roll_cells(roll_grains: f64) -> f64 {
         *s = (((w as f64 - (i % w as usize) as f64) * dx * slope) / q).round() as i32;
     }
     let (mut shift, mut n) = (0.0, 0u32);
+    let tiles = aeolian_model::bed_tiles::BedTiles::of(&bed, true);
     for g in 0..20_000u32 {
         let u = |j: u32| rng::unit_open0(rng::hash4(99, g, j, 0)) as f32;
         let x = (16.0 + 32.0 * u(0)) * dx as f32;
@@ -59,7 +60,7 @@ fn mean_roll_cells(roll_grains: f64) -> f64 {
         let from = passes::cell_of(&k, p.pos) as u32 % w;
         let mut c = Counters::default();
         for s in 0..50 {
-            passes::advance_one(&k, s, &bed, None, &k.wind_ratio, &mut p, &mut c);
+            passes::advance_one(&k, s, &bed, &tiles, None, &k.wind_ratio, &mut p, &mut c);
             if p.flags == RESTING {
                 break;
             }
@@ -236,4 +237,44 @@ fn a_slope_width_under_a_cell_keeps_the_bilinear_slope() {
     let (x, y) = (5.2 * 0.01, 5.7 * 0.01);
     let (_, gx, gy) = passes::surface_grad(&k, &bed, x, y);
     assert_eq!(passes::bed_slope(&k, &bed, x, y, gx, gy), (gx, gy));
+}
+
+/// The march's shortcut (a step above the tile maxima of the bed it could sample skips the
+/// marched landing test; `bed_tiles`) is exact on the CPU as on the GPU: a run with it equals
+/// a run without it bit for bit, on fine cells where most steps near the bed span many cells
+/// — periodic and open with inflow, a flat bed and a noisy one with collapse every 5 steps.
+#[test]
+fn march_shortcut_changes_nothing() {
+    use aeolian_model::bed_tiles::MARCH_SHORTCUT;
+    use std::sync::atomic::Ordering;
+    for (edges, rough) in [(Edges::Periodic, false), (Edges::Open, false), (Edges::Periodic, true)] {
+        let mut p = SandParams { width: 64, height: 48, friction_velocity_m_s: 0.4, max_particles: 8192, cell_size_m: 0.00125, ..Default::default() };
+        p.advanced.edges = edges;
+        if edges == Edges::Open {
+            p.advanced.inflow_flux_kg_m_s = 0.02;
+        }
+        p.advanced.collapse_interval_steps = if rough { 5 } else { 100_000 };
+        let mut bed = SandBed::uniform(64, 48, 200_000);
+        if rough {
+            for (i, s) in bed.sand_q.iter_mut().enumerate() {
+                *s += (rng::hash4(3, i as u32, 0, 0) % 30_000) as i32;
+            }
+        }
+        let run = || {
+            let mut sim = CpuSimulation::new(&p, bed.clone()).expect("valid");
+            sim.run_steps(600);
+            sim
+        };
+        let on = run();
+        MARCH_SHORTCUT.store(false, Ordering::Relaxed);
+        let off = std::panic::catch_unwind(run);
+        MARCH_SHORTCUT.store(true, Ordering::Relaxed);
+        let off = off.unwrap_or_else(|e| std::panic::resume_unwind(e));
+        let name = format!("{edges:?}, {}", if rough { "noisy bed, collapse" } else { "flat bed" });
+        assert!(on.counters.impacts > 10_000 && on.counters.deposits > 1_000, "{name}: the run must land and deposit grains: {:?}", on.counters);
+        assert!(!rough || on.counters.collapse_moved > 0, "{name}: the bed must avalanche");
+        assert_eq!(on.counters, off.counters, "{name}: the shortcut changed the counters");
+        assert_eq!(on.bed, off.bed, "{name}: the shortcut changed the bed");
+        assert_eq!(on.particles, off.particles, "{name}: the shortcut changed the grains");
+    }
 }

@@ -214,7 +214,7 @@ fn incoming_grains_enter_in_flight_at_every_phase_of_a_hop() {
         let mut g = *parts.iter().find(|g| g.flags == passes::ENTERING).expect("an incoming grain");
         let (h, vz) = (g.pos[2], g.vel[2]);
         let mut c = Counters::default();
-        passes::advance_one(&k, 400, &bed, None, &k.wind_ratio, &mut g, &mut c);
+        passes::advance_one(&k, 400, &bed, &aeolian_model::bed_tiles::BedTiles::of(&bed, true), None, &k.wind_ratio, &mut g, &mut c);
         assert!(g.flags != passes::ENTERING, "wind {dir}°: still entering after its first step");
         let reach = (vz.abs() + k.gravity * k.dt) * k.dt + 1e-5;
         assert!((g.pos[2] - (surface + h)).abs() < reach, "wind {dir}°: first step from {} m (bed {surface} m) to {} m", surface + h, g.pos[2]);
