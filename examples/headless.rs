@@ -89,23 +89,35 @@ fn run() -> Result<(), String> {
     let mut progress = Progress { total: steps, dt: sc.dt_s, start: Instant::now(), next_pct: 0 };
     eprintln!("scene {:?}: {}×{} cells, {steps} steps of {} s on the {} backend", sc.name, sc.grid.0, sc.grid.1, sc.dt_s, args.backend);
 
-    // A snapshot a quarter of the run (at most 60 s) before the end, for the migration speed.
+    // Snapshots over the last quarter of the run (at most 60 s), every
+    // analysis::MIGRATION_TRACK_S, for the migration speed.
     let snap_step = steps.saturating_sub(((sc.duration_s * 0.25).min(60.0) / sc.dt_s).round() as u64);
-    let mut snapshot: Option<SandBed> = None;
+    let track_steps: Vec<u64> = if snap_step > 0 && snap_step < steps {
+        aeolian_model::analysis::migration_track_times(snap_step as f64 * sc.dt_s, steps as f64 * sc.dt_s)
+            .iter()
+            .map(|t| ((t / sc.dt_s).round() as u64).clamp(snap_step, steps))
+            .filter(|&s| s < steps)
+            .collect()
+    } else {
+        Vec::new()
+    };
+    let mut snapshots: Vec<SandBed> = Vec::new();
     let (final_bed, counters, adapter, setup, nonfinite_now, wall, bed_shear) = if args.backend == "cpu" {
         let mut sim = CpuSimulation::new(&params, bed).map_err(|e| e.to_string())?;
         sim.set_plants(&sc.plants).map_err(|e| e.to_string())?;
         let start = Instant::now();
         let chunk = 250u64;
         let mut done = 0;
+        let mut next_snap = track_steps.iter().copied().peekable();
         while done < steps {
-            let until = if done < snap_step { snap_step } else { steps };
+            let until = next_snap.peek().copied().unwrap_or(steps);
             let n = chunk.min(until - done);
             sim.run_steps(n as u32);
             done += n;
             progress.tick(done);
-            if done == snap_step && snap_step < steps {
-                snapshot = Some(sim.bed.clone());
+            if next_snap.peek() == Some(&done) {
+                next_snap.next();
+                snapshots.push(sim.bed.clone());
             }
         }
         let wall = start.elapsed().as_secs_f64();
@@ -121,12 +133,13 @@ fn run() -> Result<(), String> {
             return Err(e.to_string());
         }
         let start = Instant::now();
-        if snap_step > 0 && snap_step < steps {
-            headless::run_steps(&mut app, snap_step, |d| progress.tick(d))?;
-            snapshot = Some(SandBed { sand_q: headless::read_heights(&mut app)?, ..bed.clone() });
+        let mut done = 0;
+        for &s in &track_steps {
+            headless::run_steps(&mut app, s - done, |d| progress.tick(d))?;
+            done = s;
+            snapshots.push(SandBed { sand_q: headless::read_heights(&mut app)?, ..bed.clone() });
         }
-        let first = if snapshot.is_some() { snap_step } else { 0 };
-        headless::run_steps(&mut app, steps - first, |d| progress.tick(d))?;
+        headless::run_steps(&mut app, steps - done, |d| progress.tick(d))?;
         let sand_q = headless::read_heights(&mut app)?;
         let wall = start.elapsed().as_secs_f64();
         let st = headless::stats(&app);
@@ -187,7 +200,7 @@ fn run() -> Result<(), String> {
         ..Default::default()
     };
     let interval = (steps - snap_step) as f64 * sc.dt_s;
-    m.set_ripples(&params, &final_bed, snapshot.as_ref().map(|b| (b, interval)));
+    m.set_ripples(&params, &final_bed, &snapshots, interval);
     std::fs::write(args.out.join("metrics.json"), m.to_json()).map_err(|e| format!("cannot write metrics.json: {e}"))?;
     eprintln!("wrote {}/height.png and metrics.json: sand {} → {} quanta, {} launches, flux {:.3e} kg/m/s (law {:.3e}), wall {wall:.1} s",
         args.out.display(), m.sand_quanta_initial, m.sand_quanta_final, m.launches, m.mean_flux_kg_m_s, m.target_flux_kg_m_s);

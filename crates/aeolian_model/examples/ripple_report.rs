@@ -1,6 +1,10 @@
 //! Ripple time series of a scene on the CPU backend (issue 12; docs/validation.md): the 2-D
-//! ripple measures at each requested time, the migration since the previous time, and a
-//! hillshade of the bed at each time (a Fig. 5-style series).
+//! ripple measures at each requested time, the migration since the previous time (tracked
+//! through snapshots every `analysis::MIGRATION_TRACK_S`, so it does not alias when the
+//! ripples travel more than half a wavelength between the times), and a hillshade of the
+//! bed at each time (a Fig. 5-style series). The creep column is the sand that migration
+//! carries, ½ (1 − p) ρs H c, as a share of the interval's flux (Sherman et al. 2019: 3.6 %,
+//! s.d. 2.3 %).
 //!
 //! cargo run --release -p aeolian_model --example ripple_report -- --scene PATH
 //!     [--seed N] [--grid N] [--cell-size M] [--times 50,100,200,400] [--out DIR]
@@ -65,23 +69,41 @@ fn main() -> Result<(), String> {
     let dir = params.wind_direction_deg.to_radians();
     let (q, dx) = (params.advanced.sand_quantum_m, params.cell_size_m);
     println!("{} (seed {}, {}×{} cells of {} mm, u* = {} m/s) {}", sc.name, sc.seed, sc.grid.0, sc.grid.1, dx * 1e3, sc.friction_velocity_m_s, sets.join(" "));
-    println!("| t (s) | λ (cm) | λ (cells) | A | C | defects/λ² | grid noise | ripple index | skewness | orientation (°) | migration (cm/min) | rms (mm) | wall (s) |");
-    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("| t (s) | λ (cm) | λ (cells) | A | C | defects/λ² | grid noise | ripple index | skewness | orientation (°) | migration (cm/min) | creep (% of flux) | rms (mm) | wall (s) |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     let start = Instant::now();
-    let mut prev: Option<(f64, HeightGrid)> = None;
+    let mut prev: Option<(f64, Vec<HeightGrid>, (u64, u64))> = None;
     let mut shades = Vec::new();
-    for &t in &times {
+    let run_to = |sim: &mut CpuSimulation, t: f64| {
         let target = (t / sc.dt_s).round() as u64;
         while (sim.step as u64) < target {
             sim.run_steps((target - sim.step as u64).min(1000) as u32);
         }
+    };
+    for &t in &times {
+        // Since the previous time: snapshots every MIGRATION_TRACK_S (that time's bed first).
+        let mut track = prev.take();
+        if let Some((t0, snaps, _)) = track.as_mut() {
+            for ts in analysis::migration_track_times(*t0, t).into_iter().skip(1).filter(|&ts| ts < t) {
+                run_to(&mut sim, ts);
+                snaps.push(HeightGrid::from_bed(&sim.bed, dx, q));
+            }
+        }
+        run_to(&mut sim, t);
         let g = HeightGrid::from_bed(&sim.bed, dx, q);
         let m = analysis::measure(&g, dir);
-        let mig = prev.as_ref().map(|(t0, g0)| analysis::migration_m(g0, &g, dir, m.wavelength_m) / (t - t0) * 6000.0);
+        let flux_now = (sim.counters.flux_pos_um, sim.counters.flux_neg_um);
+        // Migration (m/s) and, from it, the creep's share of the interval's flux.
+        let mig = track.map(|(t0, mut snaps, f0)| {
+            snaps.push(g.clone());
+            let c = analysis::migration_tracked_m(&snaps, dir, m.wavelength_m) / (t - t0);
+            let flux = scene::mean_flux(&params, flux_now.0 - f0.0, flux_now.1 - f0.1, t - t0);
+            (c, analysis::ripple_creep_flux_kg_m_s(params.advanced.materials.bulk_density(), m.crest_height_m, c) / flux)
+        });
         println!(
-            "| {t:.0} | {:.2} | {:.1} | {:.2} | {:.2} | {:.2} | {:.3} | {:.0} | {:.2} | {:.0} | {} | {:.3} | {:.0} |",
+            "| {t:.0} | {:.2} | {:.1} | {:.2} | {:.2} | {:.2} | {:.3} | {:.0} | {:.2} | {:.0} | {} | {} | {:.3} | {:.0} |",
             m.wavelength_m * 100.0, m.wavelength_m / dx, m.anisotropy, m.coherence, m.defects_per_lambda2, m.grid_noise_fraction,
-            m.ripple_index, m.slope_skewness, m.orientation_deg, mig.map_or("–".into(), |v| format!("{v:.2}")), m.rms_m * 1e3, start.elapsed().as_secs_f64()
+            m.ripple_index, m.slope_skewness, m.orientation_deg, mig.map_or("–".into(), |v| format!("{:.2}", v.0 * 6000.0)), mig.map_or("–".into(), |v| format!("{:.2}", 100.0 * v.1)), m.rms_m * 1e3, start.elapsed().as_secs_f64()
         );
         if spectrum {
             let rings = analysis::ring_spectrum(&g, dir);
@@ -97,7 +119,7 @@ fn main() -> Result<(), String> {
         let (w, h, img) = hillshade(g.width, g.height, &g.z, 2);
         write_png8(&out.join(format!("shade_{t:.0}s.png")), w, h, &img)?;
         shades.push((w, h, img));
-        prev = Some((t, g));
+        prev = Some((t, vec![g], flux_now));
     }
     // The pool's limits: a full pool drops ejecta and throttles launches, which would bias
     // the bed; check before trusting a large patch.

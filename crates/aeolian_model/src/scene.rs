@@ -444,10 +444,17 @@ pub struct Metrics {
     pub grid_noise_fraction: f64,
     /// Angle of the crest normal to the wind, degrees (0: crests across the wind).
     pub ripple_orientation_deg: f64,
-    /// Downwind migration between a snapshot `ripple_migration_interval_s` before the end and
-    /// the end, m per minute (cross-correlation peak within ½ λ).
+    /// Downwind migration over the last `ripple_migration_interval_s` of the run, m per
+    /// minute: the shifts between snapshots `ripple_migration_track_s` apart (each the
+    /// cross-correlation peak within ½ λ), summed, so it does not alias when the ripples
+    /// travel more than ½ λ over the interval.
     pub ripple_migration_m_per_min: f64,
     pub ripple_migration_interval_s: f64,
+    pub ripple_migration_track_s: f64,
+    /// The creep that migration carries (½ (1 − p) ρs H c, H the median crest height) as a
+    /// fraction of `mean_flux_kg_m_s`; Sherman et al. (2019): 0.036 (s.d. 0.023). 0 without
+    /// a migration or a flux.
+    pub ripple_creep_fraction: f64,
     /// `Periodic` or `Open` (`advanced.edges`).
     pub edges: String,
     /// Open edges: sand that came in across the upwind edges and left across any edge,
@@ -457,9 +464,11 @@ pub struct Metrics {
 }
 
 impl Metrics {
-    /// Fills the ripple fields from the final bed and, if taken, an earlier snapshot
-    /// `interval_s` before it.
-    pub fn set_ripples(&mut self, p: &SandParams, bed: &SandBed, earlier: Option<(&SandBed, f64)>) {
+    /// Fills the ripple fields (after `mean_flux_kg_m_s`, which the creep fraction divides
+    /// by) from the final bed and, if taken, the tracking snapshots of
+    /// the last `interval_s` before it (oldest first, at
+    /// `analysis::migration_track_times(end − interval_s, end)` but the last).
+    pub fn set_ripples(&mut self, p: &SandParams, bed: &SandBed, earlier: &[SandBed], interval_s: f64) {
         use crate::analysis::{self, HeightGrid};
         let q = p.advanced.sand_quantum_m;
         let dir = p.wind_direction_deg.to_radians();
@@ -475,10 +484,17 @@ impl Metrics {
         self.ripple_skewness = r.slope_skewness;
         self.grid_noise_fraction = r.grid_noise_fraction;
         self.ripple_orientation_deg = r.orientation_deg;
-        if let Some((e, dt)) = earlier.filter(|(_, dt)| *dt > 0.0) {
-            let shift = analysis::migration_m(&HeightGrid::from_bed(e, p.cell_size_m, q), &g, dir, r.wavelength_m);
-            self.ripple_migration_m_per_min = shift / dt * 60.0;
-            self.ripple_migration_interval_s = dt;
+        if !earlier.is_empty() && interval_s > 0.0 {
+            let mut snaps: Vec<HeightGrid> = earlier.iter().map(|e| HeightGrid::from_bed(e, p.cell_size_m, q)).collect();
+            snaps.push(g);
+            let shift = analysis::migration_tracked_m(&snaps, dir, r.wavelength_m);
+            self.ripple_migration_m_per_min = shift / interval_s * 60.0;
+            self.ripple_migration_interval_s = interval_s;
+            self.ripple_migration_track_s = analysis::MIGRATION_TRACK_S.min(interval_s);
+            let creep = analysis::ripple_creep_flux_kg_m_s(p.advanced.materials.bulk_density(), r.crest_height_m, shift / interval_s);
+            if self.mean_flux_kg_m_s > 0.0 {
+                self.ripple_creep_fraction = creep / self.mean_flux_kg_m_s;
+            }
         }
     }
 

@@ -9,7 +9,7 @@ pub mod fft;
 pub mod flux_profile;
 pub mod ripples;
 
-pub use ripples::{measure, migration_m, ring_spectrum, HeightGrid, RippleMeasures, SpectrumRing};
+pub use ripples::{measure, migration_m, ripple_creep_flux_kg_m_s, migration_track_times, migration_tracked_m, MIGRATION_TRACK_S, ring_spectrum, HeightGrid, RippleMeasures, SpectrumRing};
 
 use crate::bed::SandBed;
 

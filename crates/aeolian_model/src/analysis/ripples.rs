@@ -429,6 +429,35 @@ pub fn migration_m(earlier: &HeightGrid, later: &HeightGrid, wind_dir_rad: f64, 
     (sx * wind_dir_rad.cos() + sy * wind_dir_rad.sin()) * earlier.cell_size_m
 }
 
+/// The sand a migrating ripple field carries as creep, kg m⁻¹ s⁻¹: a triangular ripple of
+/// crest height `h` moving at `c` moves ½ (1 − p) ρs H c (the geometric estimate beside
+/// Sherman et al. 2019, who found ripple creep 3.6 %, s.d. 2.3 %, of the total transport for
+/// 1 ≤ u*/u*t ≤ 2.5; REFERENCE item 9). `bulk_density` is (1 − p) ρs.
+pub fn ripple_creep_flux_kg_m_s(bulk_density: f64, crest_height_m: f64, migration_m_s: f64) -> f64 {
+    0.5 * bulk_density * crest_height_m * migration_m_s
+}
+
+/// Snapshots this far apart track a ripple field's migration (`migration_tracked_m`): the
+/// shift between two is read within ±λ/2, so it is unambiguous while the ripples move less
+/// than that in between — up to 12 cm/min for λ = 1 cm, far above the 0.2–5 cm/min of impact
+/// ripples (Sharp 1963; Andreotti et al. 2006). Two snapshots a wavelength's travel apart
+/// (e.g. 200 s at 0.7 cm/min and λ = 2.4 cm) would read the same bed and a shift near 0.
+pub const MIGRATION_TRACK_S: f64 = 5.0;
+
+/// Downwind displacement over a series of snapshots (oldest first), m: the sum of the shifts
+/// between consecutive ones ([`migration_m`], each within ±λ/2), so the total may exceed a
+/// wavelength without aliasing.
+pub fn migration_tracked_m(snapshots: &[HeightGrid], wind_dir_rad: f64, lambda_m: f64) -> f64 {
+    snapshots.windows(2).map(|s| migration_m(&s[0], &s[1], wind_dir_rad, lambda_m)).sum()
+}
+
+/// Times of the tracking snapshots between `t0` and `t1` (s): t0, then every
+/// [`MIGRATION_TRACK_S`] (the last gap shorter if needed), ending at t1.
+pub fn migration_track_times(t0: f64, t1: f64) -> Vec<f64> {
+    let n = ((t1 - t0) / MIGRATION_TRACK_S).ceil().max(1.0) as usize;
+    (0..=n).map(|i| if i == n { t1 } else { t0 + i as f64 * MIGRATION_TRACK_S }).collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -579,5 +608,20 @@ mod tests {
         let d = migration_m(&a, &b, 0.0, 32.0 * 0.005);
         assert!((d / 0.005 - 3.3).abs() < 0.15, "{}", d / 0.005);
         assert!((migration_m(&b, &a, 0.0, 0.16) / 0.005 + 3.3).abs() < 0.15);
+    }
+
+    /// A crest field that moves 0.3 λ between snapshots, 1.2 λ in all: tracked, the total is
+    /// 1.2 λ; read from the first and last snapshot alone it aliases to 0.2 λ.
+    #[test]
+    fn tracked_migration_does_not_alias_past_a_wavelength() {
+        let f = |s: f64| move |x: f64, y: f64| 1e-3 * (2.0 * PI * (x - s) / 32.0).sin() + 2e-4 * (2.0 * PI * (x - s) / 32.0 + y / 5.0).cos();
+        let snaps: Vec<HeightGrid> = (0..5).map(|i| grid(128, 32, f(0.3 * 32.0 * i as f64))).collect();
+        let lambda = 32.0 * 0.005;
+        let tracked = migration_tracked_m(&snaps, 0.0, lambda) / lambda;
+        assert!((tracked - 1.2).abs() < 0.01, "tracked {tracked} λ");
+        let ends = migration_m(&snaps[0], &snaps[4], 0.0, lambda) / lambda;
+        assert!((ends - 0.2).abs() < 0.01, "the endpoints alone alias: {ends} λ");
+        assert_eq!(migration_track_times(100.0, 112.0), vec![100.0, 105.0, 110.0, 112.0]);
+        assert_eq!(migration_track_times(100.0, 110.0), vec![100.0, 105.0, 110.0]);
     }
 }
