@@ -92,7 +92,7 @@ fn run() -> Result<(), String> {
     // Snapshots over the last quarter of the run (at most 60 s), every
     // analysis::MIGRATION_TRACK_S, for the migration speed.
     let snap_step = steps.saturating_sub(((sc.duration_s * 0.25).min(60.0) / sc.dt_s).round() as u64);
-    let track_steps: Vec<u64> = if snap_step > 0 && snap_step < steps {
+    let mut track_steps: Vec<u64> = if snap_step > 0 && snap_step < steps {
         aeolian_model::analysis::migration_track_times(snap_step as f64 * sc.dt_s, steps as f64 * sc.dt_s)
             .iter()
             .map(|t| ((t / sc.dt_s).round() as u64).clamp(snap_step, steps))
@@ -101,6 +101,8 @@ fn run() -> Result<(), String> {
     } else {
         Vec::new()
     };
+    // Ascending; a time step longer than the spacing would round two to one step.
+    track_steps.dedup();
     let mut snapshots: Vec<SandBed> = Vec::new();
     let (final_bed, counters, adapter, setup, nonfinite_now, wall, bed_shear) = if args.backend == "cpu" {
         let mut sim = CpuSimulation::new(&params, bed).map_err(|e| e.to_string())?;
