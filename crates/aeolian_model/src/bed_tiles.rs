@@ -38,14 +38,16 @@ pub fn tile_count(width: u32, height: u32) -> Option<u32> {
 pub fn bounds(bed: &SandBed) -> Vec<u32> {
     let (width, height) = (bed.width, bed.height);
     let Some(n) = tile_count(width, height) else { return vec![0] };
-    let ntx = (width / BED_TILE) as usize;
+    let (w, tile) = (width as usize, BED_TILE as usize);
+    let ntx = w / tile;
     let mut out = vec![0u32; n as usize];
+    // Row by row, a tile's 8 cells at a time (the CPU takes this every step: it vectorises).
     for y in 0..height as usize {
-        let row = (y / BED_TILE as usize) * ntx;
-        for x in 0..width as usize {
-            let i = y * width as usize + x;
-            let t = row + x / BED_TILE as usize;
-            out[t] = out[t].max((bed.bedrock_q[i] + bed.sand_q[i]).max(0) as u32);
+        let tiles = &mut out[(y / tile) * ntx..][..ntx];
+        let (rock, sand) = (&bed.bedrock_q[y * w..][..w], &bed.sand_q[y * w..][..w]);
+        for ((top, r), s) in tiles.iter_mut().zip(rock.chunks_exact(tile)).zip(sand.chunks_exact(tile)) {
+            let m = r.iter().zip(s).map(|(a, b)| a + b).fold(0, i32::max);
+            *top = (*top).max(m as u32);
         }
     }
     out
@@ -104,5 +106,31 @@ impl BedTiles {
         }
         let zt = top as f32 * k.quantum_m;
         p0[2].min(p1[2]) - zt > PATH_ABOVE_MARGIN * (zt.abs() + p0[2].abs() + p1[2].abs()) + 1.0e-9
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The row-by-row maxima equal the per-cell definition (negative surfaces count as 0).
+    #[test]
+    fn bounds_are_each_tiles_highest_surface() {
+        let (w, h) = (24u32, 16u32);
+        let mut bed = SandBed::uniform(w, h, 0);
+        for i in 0..(w * h) as usize {
+            bed.bedrock_q[i] = (crate::rng::hash4(5, i as u32, 0, 0) % 1000) as i32 - 700;
+            bed.sand_q[i] = (crate::rng::hash4(6, i as u32, 0, 0) % 500) as i32;
+        }
+        let got = bounds(&bed);
+        let mut want = vec![0u32; 6];
+        for i in 0..(w * h) as usize {
+            let (x, y) = (i % w as usize, i / w as usize);
+            let t = (y / 8) * 3 + x / 8;
+            want[t] = want[t].max((bed.bedrock_q[i] + bed.sand_q[i]).max(0) as u32);
+        }
+        assert_eq!(got, want);
+        assert!(want.iter().any(|&v| v > 0) && want.iter().all(|&v| v < 800));
+        assert_eq!(bounds(&SandBed::uniform(20, 16, 5)), vec![0], "no whole tiles: one zero word");
     }
 }
