@@ -27,12 +27,18 @@ fn ripples_form_across_the_wind_with_a_steep_lee_and_migrate_downwind() {
         let total = sim.total_sand();
         let grid = |sim: &CpuSimulation| HeightGrid::from_bed(&sim.bed, p.cell_size_m, p.advanced.sand_quantum_m);
         sim.run_steps(20_000); // 100 s (800 s of bed time)
-        let early = grid(&sim);
-        sim.run_steps(20_000);
+        // The second 100 s tracked every MIGRATION_TRACK_S (the shift between two snapshots
+        // is read within λ/2, so the sum does not alias).
+        let steps_per_snap = (analysis::MIGRATION_TRACK_S / p.dt_s).round() as u32;
+        let mut snaps = vec![grid(&sim)];
+        for _ in 0..20_000 / steps_per_snap {
+            sim.run_steps(steps_per_snap);
+            snaps.push(grid(&sim));
+        }
         assert_eq!(sim.total_sand(), total);
-        let g = grid(&sim);
+        let g = snaps.last().expect("snapshots").clone();
         let m = analysis::measure(&g, 0.0);
-        let shift = analysis::migration_m(&early, &g, 0.0, m.wavelength_m);
+        let shift = analysis::migration_tracked_m(&snaps, 0.0, m.wavelength_m);
         eprintln!("seed {seed}: {m:?}\nmigration {:.2} cm/min", shift / 100.0 * 6000.0);
         assert!(m.grid_noise_fraction <= 0.05, "seed {seed}: {m:?}");
         assert!(m.wavelength_m / p.cell_size_m >= 15.0 && (0.03..0.15).contains(&m.wavelength_m), "seed {seed}: {m:?}");
