@@ -98,7 +98,8 @@ fn main() -> Result<(), String> {
             snaps.push(g.clone());
             let c = analysis::migration_tracked_m(&snaps, dir, m.wavelength_m) / (t - t0);
             let flux = scene::mean_flux(&params, flux_now.0 - f0.0, flux_now.1 - f0.1, t - t0);
-            (c, analysis::ripple_creep_flux_kg_m_s(params.advanced.materials.bulk_density(), m.crest_height_m, c) / flux)
+            let creep = analysis::ripple_creep_flux_kg_m_s(params.advanced.materials.bulk_density(), m.crest_height_m, c);
+            (c, if flux > 0.0 { creep / flux } else { 0.0 })
         });
         println!(
             "| {t:.0} | {:.2} | {:.1} | {:.2} | {:.2} | {:.2} | {:.3} | {:.0} | {:.2} | {:.0} | {} | {} | {:.3} | {:.0} |",
