@@ -84,7 +84,8 @@ impl BedTiles {
     /// `path_above_bed`.
     #[inline]
     pub fn path_above(&self, k: &KernelParams, p0: V3, p1: V3) -> bool {
-        // edge_index wraps one period either side: the box's tiles lie in [-1, n], so n ≥ 2.
+        // A folded grain's box spans tiles -1 ..= n (one cell beyond each edge); n ≥ 2 as in
+        // the shader, whose edge_index wraps only one period either side.
         if self.ntx < 2 || self.nty < 2 {
             return false;
         }

@@ -269,7 +269,7 @@ fn path_above_bed(p0: vec3<f32>, p1: vec3<f32>) -> bool {
     let ty1 = cy1 >> BED_TILE_SHIFT;
     let ntx = i32(k.width >> BED_TILE_SHIFT);
     let nty = i32(k.height >> BED_TILE_SHIFT);
-    // edge_index wraps [-n, 2n): the box's tiles lie in [-1, n + 1], so n ≥ 2.
+    // edge_index wraps [-n, 2n): the box's tiles lie in [-1, n], so n ≥ 2.
     if (tx1 - tx0 > 2 || ty1 - ty0 > 2 || ntx < 2 || nty < 2) { return false; }
     var top = 0u;
     for (var ty = ty0; ty <= ty1; ty++) {
