@@ -52,7 +52,10 @@ pub enum SplashModel {
     /// measurements in Beladjine et al.'s (2007) form (e = 0.76 − 0.78 sin θ,
     /// e_z = 0.40/sin θ − 0.39, so shallow impacts leave steeper than they came;
     /// `passes::REBOUND_E`), otherwise it rests; either way it ejects N ≈ a v/√(gd) slow
-    /// grains (a = 0.020, Kok & Renno 2009), never creating kinetic energy. The ejecta
+    /// grains (a = 0.020, Kok & Renno 2009) on a flat bed, scaled on a tilted one by the energy
+    /// the impactor leaves in the bed, 1 − e², at the bed's angle over that at the horizontal
+    /// (`passes::impact_energy_loss`; Ho et al. 2012's energy splitting), never creating
+    /// kinetic energy. The ejecta
     /// (reptons) are what makes impact ripples. The default.
     #[default]
     Literature,

@@ -498,10 +498,19 @@ pub const REBOUND_E: [f32; 2] = [0.76, 0.78];
 /// than they came (e_z > 1 below ~15°, REFERENCE item 4).
 pub const REBOUND_EZ: [f32; 2] = [0.40, 0.39];
 
+/// Share of its kinetic energy an impactor at sin θ leaves in the bed when it rebounds with
+/// the fitted restitution: 1 − e(θ)², e from [`REBOUND_E`].
+#[inline]
+pub fn impact_energy_loss(sin_t: f32) -> f32 {
+    let e = (REBOUND_E[0] - REBOUND_E[1] * sin_t).clamp(0.0, 1.0);
+    1.0 - e * e
+}
+
 /// Literature splash (REFERENCE item 4). Rebound with probability max(1 − e^{−rate v});
 /// speed e v with e from [`REBOUND_E`] and vertical part e_z |v_n| from [`REBOUND_EZ`],
-/// capped at 85° elevation; otherwise the grain rests. Ejecta: N = ⌊a v/√(gd)⌋ plus one
-/// with the fractional probability, cut so that N × ⟨v_ej²⟩ never exceeds the kinetic
+/// capped at 85° elevation; otherwise the grain rests. Ejecta: N = ⌊n̄⌋ plus one with the
+/// fractional probability, n̄ = a v/√(gd) × the energy-loss ratio of the bed's tilt
+/// ([`impact_energy_loss`]), cut so that N × ⟨v_ej²⟩ never exceeds the kinetic
 /// energy the impactor lost (so no impact creates energy).
 pub fn literature_impact(k: &KernelParams, v: V3, n: V3, key: u32, step: u32, sand_available: bool) -> (Impact, u32) {
     let s = kernel::length(v);
@@ -530,7 +539,14 @@ pub fn literature_impact(k: &KernelParams, v: V3, n: V3, key: u32, step: u32, sa
     if !sand_available {
         return (fate, 0);
     }
-    let nbar = k.ejecta_per_speed * s;
+    // The ejecta share the energy the impactor leaves in the bed (the energy splitting of
+    // Ho et al. 2012, as used by Lämmel et al. 2017): the mean number a v/√(gd) is measured
+    // on flat beds, so it is scaled by that loss at the angle to the local bed over the loss
+    // at the angle to the horizontal — 1 on a flat bed, more on a face turned towards the
+    // impacts (the stoss), less on one turned away. This slope dependence is what moves the
+    // crests downwind (docs/validation.md, "The ripples grow in place").
+    let sin_h = (-v[2] / s.max(1e-12)).clamp(1e-3, 1.0);
+    let nbar = k.ejecta_per_speed * s * impact_energy_loss(sin_t) / impact_energy_loss(sin_h).max(1e-3);
     let mut ne = nbar.floor();
     if grain_draw(key, step, 4) <= nbar - ne {
         ne += 1.0;

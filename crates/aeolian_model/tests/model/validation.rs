@@ -66,6 +66,35 @@ fn splash_statistics_match_the_literature_and_the_paper_rule_does_not() {
     assert!(ez_p < 1.0);
 }
 
+/// The ejecta number on a tilted bed follows the energy the impactor leaves in it (Ho et al.
+/// 2012's energy splitting, with the fitted restitution): a 12° impact at 3 m/s on a face
+/// turned 5° towards it (a stoss) ejects (1 − e(17°)²)/(1 − e(12°)²) = 1.12 times as many
+/// grains as on the flat bed, on a face turned 5° away (a lee) 0.87 times, and the flat bed
+/// keeps the measured a v/√(gd). Without the tilt's dependence all three would agree.
+#[test]
+fn ejecta_number_follows_the_energy_left_in_a_tilted_bed() {
+    let p = SandParams { grain_diameter_m: 0.2e-3, ..Default::default() };
+    let k = KernelParams::new(&p, 0.0);
+    let th = 12f32.to_radians();
+    let v = [3.0 * th.cos(), 0.0, -3.0 * th.sin()];
+    let mean_ejecta = |tilt_deg: f32| {
+        // Positive tilt: the face rises downwind (its normal leans upwind, towards the grain).
+        let (s, c) = tilt_deg.to_radians().sin_cos();
+        let n = [-s, 0.0, c];
+        let trials = 20_000u32;
+        let total: u64 = (0..trials).map(|key| passes::literature_impact(&k, v, n, key, 3, true).1 as u64).sum();
+        total as f64 / trials as f64
+    };
+    let (flat, stoss, lee) = (mean_ejecta(0.0), mean_ejecta(5.0), mean_ejecta(-5.0));
+    let loss = |deg: f64| 1.0 - (0.76 - 0.78 * deg.to_radians().sin()).powi(2);
+    let measured = k.ejecta_per_speed as f64 * 3.0;
+    let (want_stoss, want_lee) = (loss(17.0) / loss(12.0), loss(7.0) / loss(12.0));
+    println!("ejecta per impact: flat {flat:.3} (a v/√(gd) = {measured:.3}), stoss {:.3}× (want {want_stoss:.3}), lee {:.3}× (want {want_lee:.3})", stoss / flat, lee / flat);
+    assert!((flat / measured - 1.0).abs() < 0.02, "flat bed: {flat} vs {measured}");
+    assert!((stoss / flat - want_stoss).abs() < 0.02, "stoss: {}", stoss / flat);
+    assert!((lee / flat - want_lee).abs() < 0.02, "lee: {}", lee / flat);
+}
+
 /// Measured sand-on-sand impacts: (impact angle °, rebound angle °, restitution e), series
 /// means as tabulated in docs/validation.md ("Splash"): Zhou et al. 2006, Rice et al. 1995
 /// (coarse, medium, fine), Chen et al. 2018, Willetts & Rice 1989 (coarse, medium, fine),

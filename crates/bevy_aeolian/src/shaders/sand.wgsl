@@ -717,6 +717,12 @@ fn roll_downslope(p: vec3<f32>, gx: f32, gy: f32) -> vec3<f32> {
     return p;
 }
 
+// passes::impact_energy_loss: 1 − e(θ)² with e = REBOUND_E[0] − REBOUND_E[1] sin θ.
+fn impact_energy_loss(sin_t: f32) -> f32 {
+    let e = clamp(0.76 - 0.78 * sin_t, 0.0, 1.0);
+    return 1.0 - e * e;
+}
+
 // kernel::cross, spelled out in the CPU twin's order.
 fn cross_cpu(a: vec3<f32>, b: vec3<f32>) -> vec3<f32> {
     return vec3<f32>(a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x);
@@ -1244,6 +1250,7 @@ fn land(part: Particle, step: u32) -> Landing {
         let sp = length(v1);
         let vn = dot(v1, n);
         let sin_t = clamp(-vn / max(sp, 1e-12), 1e-3, 1.0);
+        let sin_h = clamp(-v1.z / max(sp, 1e-12), 1e-3, 1.0);
         let vt = v1 - n * vn;
         let p_reb = k.rebound_max * (1.0 - exp(-k.rebound_rate * sp));
         var out_sq = 0.0;
@@ -1277,7 +1284,10 @@ fn land(part: Particle, step: u32) -> Landing {
             v1 = vr;
         }
         if (atomicLoad(&sand[c1]) >= i32(k.quanta_per_grain)) {
-            let nbar = k.ejecta_per_speed * sp;
+            // passes::impact_energy_loss: the flat-bed number scaled by the energy the
+            // impactor leaves in the bed at the angle to the local bed over that at the angle
+            // to the horizontal.
+            let nbar = k.ejecta_per_speed * sp * impact_energy_loss(sin_t) / max(impact_energy_loss(sin_h), 1e-3);
             var ne = floor(nbar);
             if (grain_draw(part.key, step, 4u) <= nbar - ne) { ne += 1.0; }
             let budget = max(floor((sp * sp - out_sq) / k.ejecta_energy), 0.0);
