@@ -7,10 +7,11 @@
 //!
 //! The lee is steeper than the stoss while the crests grow (skewness −0.23 to −0.26 at 800 s
 //! of bed time, seeds 1–3, ripple index 26–36); once they are as high as mature ripples
-//! (index 11–14, here by 1600 s) the model's crests turn symmetric (+0.04 to +0.12), with
-//! the ejecta number independent of the bed's tilt as well (+0.18 at 3200 s, index 12): a
-//! known limit of the model against issue 12's skewness target (docs/validation.md, "The
-//! ripples grow in place"), so the shape is asserted during growth.
+//! (index 11–14, here by 1600 s) this patch's crests turn symmetric (+0.04 to +0.12), with
+//! the ejecta number independent of the bed's tilt as well (+0.18 at 3200 s, index 12),
+//! where Demo 2's 1.25 mm bed keeps −0.30 at index 16: a limit of the model at this
+//! resolution against issue 12's skewness target (docs/validation.md, "The ripples grow in
+//! place"), so the shape is asserted during growth.
 
 use aeolian_model::analysis::{self, HeightGrid};
 use aeolian_model::*;
