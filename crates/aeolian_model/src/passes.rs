@@ -498,11 +498,17 @@ pub const REBOUND_E: [f32; 2] = [0.76, 0.78];
 /// than they came (e_z > 1 below ~15°, REFERENCE item 4).
 pub const REBOUND_EZ: [f32; 2] = [0.40, 0.39];
 
+/// The fitted rebound restitution e(θ) = v_out/v_in at sin θ ([`REBOUND_E`]), in [0, 1].
+#[inline]
+pub fn rebound_restitution(sin_t: f32) -> f32 {
+    (REBOUND_E[0] - REBOUND_E[1] * sin_t).clamp(0.0, 1.0)
+}
+
 /// Share of its kinetic energy an impactor at sin θ leaves in the bed when it rebounds with
-/// the fitted restitution: 1 − e(θ)², e from [`REBOUND_E`].
+/// the fitted restitution: 1 − e(θ)² ([`rebound_restitution`]).
 #[inline]
 pub fn impact_energy_loss(sin_t: f32) -> f32 {
-    let e = (REBOUND_E[0] - REBOUND_E[1] * sin_t).clamp(0.0, 1.0);
+    let e = rebound_restitution(sin_t);
     1.0 - e * e
 }
 
@@ -521,8 +527,7 @@ pub fn literature_impact(k: &KernelParams, v: V3, n: V3, key: u32, step: u32, sa
     let mut out_sq = 0.0f32;
     let mut fate = Impact::Rest;
     if grain_draw(key, step, 1) <= p_reb {
-        let e = (REBOUND_E[0] - REBOUND_E[1] * sin_t).clamp(0.0, 1.0);
-        let vout = e * s;
+        let vout = rebound_restitution(sin_t) * s;
         if vout >= k.rest_speed {
             let ez = REBOUND_EZ[0] / sin_t - REBOUND_EZ[1];
             let vz = (ez * -vn).clamp(0.0, vout * 0.996_194_7); // sin 85°

@@ -1136,5 +1136,9 @@ mod tests {
         float("IMPACT_POINT_UNITS", passes::IMPACT_POINT_UNITS);
         int("SLOPE_WINDOW_MAX_CELLS", passes::SLOPE_WINDOW_MAX_CELLS);
         float("SLOPE_MIN_SPREAD", passes::SLOPE_MIN_SPREAD);
+        float("REBOUND_E0", passes::REBOUND_E[0]);
+        float("REBOUND_E1", passes::REBOUND_E[1]);
+        float("REBOUND_EZ0", passes::REBOUND_EZ[0]);
+        float("REBOUND_EZ1", passes::REBOUND_EZ[1]);
     }
 }

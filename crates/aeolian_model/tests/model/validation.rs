@@ -86,7 +86,8 @@ fn ejecta_number_follows_the_energy_left_in_a_tilted_bed() {
         total as f64 / trials as f64
     };
     let (flat, stoss, lee) = (mean_ejecta(0.0), mean_ejecta(5.0), mean_ejecta(-5.0));
-    let loss = |deg: f64| 1.0 - (0.76 - 0.78 * deg.to_radians().sin()).powi(2);
+    let [e0, e1] = passes::REBOUND_E.map(f64::from);
+    let loss = |deg: f64| 1.0 - (e0 - e1 * deg.to_radians().sin()).powi(2);
     let measured = k.ejecta_per_speed as f64 * 3.0;
     let (want_stoss, want_lee) = (loss(17.0) / loss(12.0), loss(7.0) / loss(12.0));
     println!("ejecta per impact: flat {flat:.3} (a v/√(gd) = {measured:.3}), stoss {:.3}× (want {want_stoss:.3}), lee {:.3}× (want {want_lee:.3})", stoss / flat, lee / flat);

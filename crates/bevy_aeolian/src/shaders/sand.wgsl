@@ -717,9 +717,20 @@ fn roll_downslope(p: vec3<f32>, gx: f32, gy: f32) -> vec3<f32> {
     return p;
 }
 
-// passes::impact_energy_loss: 1 − e(θ)² with e = REBOUND_E[0] − REBOUND_E[1] sin θ.
+// passes::REBOUND_E and REBOUND_EZ (the sand-on-sand fit).
+const REBOUND_E0: f32 = 0.76;
+const REBOUND_E1: f32 = 0.78;
+const REBOUND_EZ0: f32 = 0.40;
+const REBOUND_EZ1: f32 = 0.39;
+
+// passes::rebound_restitution: e(θ) = v_out/v_in.
+fn rebound_restitution(sin_t: f32) -> f32 {
+    return clamp(REBOUND_E0 - REBOUND_E1 * sin_t, 0.0, 1.0);
+}
+
+// passes::impact_energy_loss: 1 − e(θ)².
 fn impact_energy_loss(sin_t: f32) -> f32 {
-    let e = clamp(0.76 - 0.78 * sin_t, 0.0, 1.0);
+    let e = rebound_restitution(sin_t);
     return 1.0 - e * e;
 }
 
@@ -1257,11 +1268,9 @@ fn land(part: Particle, step: u32) -> Landing {
         var rests = true;
         var vr = vec3<f32>(0.0);
         if (grain_draw(part.key, step, 1u) <= p_reb) {
-            // passes::REBOUND_E and REBOUND_EZ (sand-on-sand fit).
-            let e = clamp(0.76 - 0.78 * sin_t, 0.0, 1.0);
-            let vout = e * sp;
+            let vout = rebound_restitution(sin_t) * sp;
             if (vout >= k.rest_speed) {
-                let ez = 0.40 / sin_t - 0.39;
+                let ez = REBOUND_EZ0 / sin_t - REBOUND_EZ1;
                 let vz = clamp(ez * -vn, 0.0, vout * 0.9961947);
                 let vh = sqrt(max(vout * vout - vz * vz, 0.0));
                 let tl = length(vt);
