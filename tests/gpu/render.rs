@@ -657,6 +657,11 @@ pub fn saltation_haze_follows_the_grains_in_flight() {
     look.terrain_look.albedo_variation = 0.0;
     look.terrain_look.fast_lighting = 1;
     look.terrain_look.glint_strength = 0.0;
+    // The look's other per-pixel modulations off, so the bed under the haze is one colour:
+    // the fresh-deposit lightness follows the bed's recent change, which the grains in flight
+    // drive, and would otherwise enter the change the haze makes (r over the sand −0.90
+    // with it, −0.94 without).
+    look.terrain_look.fresh_lightness = 0.0;
     app.insert_resource(look.clone());
     app.insert_resource(ClearColor(LOOK_CLEAR));
     let status = headless::start(&mut app, field.clone());
