@@ -1261,6 +1261,8 @@ fn land(part: Particle, step: u32) -> Landing {
         let sp = length(v1);
         let vn = dot(v1, n);
         let sin_t = clamp(-vn / max(sp, 1e-12), 1e-3, 1.0);
+        // The impact's angle to the horizontal, for the ejecta number below (taken here:
+        // v1 becomes the rebound's velocity before the ejecta are asked for).
         let sin_h = clamp(-v1.z / max(sp, 1e-12), 1e-3, 1.0);
         let vt = v1 - n * vn;
         let p_reb = k.rebound_max * (1.0 - exp(-k.rebound_rate * sp));
