@@ -13,7 +13,8 @@
 //!   grid at u* = 0.5 m/s: a full bake and a re-bake after one plant moved, wall time from
 //!   submission to the device going idle (uploads and the readback included; again without
 //!   the readback, the re-bake split into its CPU part and the device's), best of 5; and what dragging one
-//!   of 1 000 plants costs a frame of the app (the plugin's CPU bake). `--bake` runs only these.
+//!   of 1 000 plants costs a frame of the app (the render world's GPU re-bake in the frame, the
+//!   main world's CPU copy on its worker thread). `--bake` runs only these.
 //!
 //! Timings, not tests: nothing here passes or fails.
 
@@ -246,8 +247,9 @@ fn wind_bake_times(app: &App, scene: &Scene) {
     }
 }
 
-/// What dragging a plant costs the app (GPU backend, the plugin's CPU bake and its uploads):
-/// frames with one of 1 000 plants moved each frame against frames with none moved.
+/// What dragging a plant costs the app (the render world re-bakes on the GPU in the frame;
+/// the main world's CPU copy is baked on a worker thread): frames with one of 1 000 plants
+/// moved each frame against frames with none moved, and the worker's bakes meanwhile.
 fn drag_cost(app: &mut App, scene: &Scene, bed: &SandBed) -> Result<(), String> {
     use aeolian_model::vegetation::benchmark_cover;
     use bevy_aeolian::plugin::{Plant, SandVegetation};
@@ -257,10 +259,13 @@ fn drag_cost(app: &mut App, scene: &Scene, bed: &SandBed) -> Result<(), String> 
     headless::spawn_plants(app, &plants);
     headless::start(app, SandField { params: p, initial_bed: bed.clone() });
     headless::run_steps(app, 200, |_| {})?;
+    bevy_aeolian::cpu_wind_bake::finish_cpu_bakes(app.world_mut());
     let mut plant_query = app.world_mut().query_filtered::<&mut Transform, With<Plant>>();
     let frames = 20;
-    let mut time_frames = |app: &mut App, drag: bool| -> (f64, f64) {
-        let (mut total, mut bake) = (0.0, 0.0);
+    // (ms per frame, CPU copies landed, their mean wall ms on the worker, plants they splatted)
+    let mut time_frames = |app: &mut App, drag: bool| -> (f64, u32, f64, f64) {
+        let (mut total, mut landed, mut bake, mut splatted) = (0.0, 0, 0.0, 0.0);
+        let mut seen = headless::field_component::<SandVegetation>(app).map_or(0, |v| v.field_generation);
         for f in 0..frames {
             if drag {
                 if let Some(mut t) = plant_query.iter_mut(app.world_mut()).next() {
@@ -270,13 +275,20 @@ fn drag_cost(app: &mut App, scene: &Scene, bed: &SandBed) -> Result<(), String> 
             let t = Instant::now();
             headless::frame(app);
             total += t.elapsed().as_secs_f64();
-            bake += headless::field_component::<SandVegetation>(app).map_or(0.0, |v| v.bake_seconds);
+            if let Some(v) = headless::field_component::<SandVegetation>(app).filter(|v| v.field_generation != seen) {
+                seen = v.field_generation;
+                landed += 1;
+                bake += v.bake_seconds;
+                splatted += v.bake_stats.plants_splatted as f64;
+            }
         }
-        (total * 1e3 / frames as f64, bake * 1e3 / frames as f64)
+        let per = |x: f64| if landed > 0 { x / landed as f64 } else { 0.0 };
+        (total * 1e3 / frames as f64, landed, per(bake) * 1e3, per(splatted))
     };
-    let (still, _) = time_frames(app, false);
-    let (dragged, bake) = time_frames(app, true);
-    println!("dragging one of 1 000 plants (GPU backend, CPU bake): {dragged:.1} ms per frame against {still:.1} ms with none moved (+{:.1} ms; the bake itself {bake:.1} ms)", dragged - still);
+    let (still, ..) = time_frames(app, false);
+    let (dragged, landed, bake, splatted) = time_frames(app, true);
+    bevy_aeolian::cpu_wind_bake::finish_cpu_bakes(app.world_mut());
+    println!("dragging one of 1 000 plants (GPU re-bake in the frame): {dragged:.1} ms per frame against {still:.1} ms with none moved (+{:.1} ms); the main world's CPU copy landed {landed} times in {frames} frames, {bake:.1} ms each on its worker thread ({splatted:.0} plants splatted)", dragged - still);
     Ok(())
 }
 

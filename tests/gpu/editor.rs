@@ -123,7 +123,9 @@ pub fn save_load_round_trip_is_exact() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-fn wind_bits(app: &App) -> Vec<u32> {
+/// The main world's wind field (its worker-thread bake waited for).
+fn wind_bits(app: &mut App) -> Vec<u32> {
+    bevy_aeolian::cpu_wind_bake::finish_cpu_bakes(app.world_mut());
     let veg = headless::field_component::<SandVegetation>(&app).expect("a sand field");
     veg.field.as_ref().map(|f| f.cells.iter().flat_map(|c| c.iter().map(|v| v.to_bits())).collect()).unwrap_or_default()
 }
@@ -136,7 +138,7 @@ pub fn plant_edit_and_undo_restore_the_wind_field() {
     start(&mut app, p, bed);
     let id = editor::place_plant(app.world_mut(), &PlantPreset::palette()[1], 0.2, 0.24).unwrap();
     headless::frame(&mut app);
-    let before = wind_bits(&app);
+    let before = wind_bits(&mut app);
     assert!(!before.is_empty(), "no wind field after placing a shrub");
     let e = editor::find_plant(app.world_mut(), id).unwrap();
     let mut spec = editor::plant_spec(app.world(), e).unwrap();
@@ -144,22 +146,22 @@ pub fn plant_edit_and_undo_restore_the_wind_field() {
     spec.position_m.0 += 0.05;
     editor::edit(app.world_mut(), Edit::Set { id, spec }).unwrap();
     headless::frame(&mut app);
-    let edited = wind_bits(&app);
+    let edited = wind_bits(&mut app);
     let changed = before.iter().zip(&edited).filter(|(a, b)| a != b).count();
     assert!(changed > 0, "the edit did not change the wind field");
     assert!(editor::undo(app.world_mut()));
     headless::frame(&mut app);
-    assert_eq!(wind_bits(&app), before, "undo did not restore the wind field bit for bit");
+    assert_eq!(wind_bits(&mut app), before, "undo did not restore the wind field bit for bit");
     assert!(editor::redo(app.world_mut()));
     headless::frame(&mut app);
-    assert_eq!(wind_bits(&app), edited, "redo did not restore the edited wind field");
+    assert_eq!(wind_bits(&mut app), edited, "redo did not restore the edited wind field");
     // Delete and undo: the plant comes back, and with it the same field.
     editor::edit(app.world_mut(), Edit::Despawn { id }).unwrap();
     headless::frame(&mut app);
-    assert!(wind_bits(&app).is_empty());
+    assert!(wind_bits(&mut app).is_empty());
     assert!(editor::undo(app.world_mut()));
     headless::frame(&mut app);
-    assert_eq!(wind_bits(&app), edited);
+    assert_eq!(wind_bits(&mut app), edited);
     println!("    {changed} wind values changed by the edit; undo/redo/delete restore them bit for bit");
 }
 
@@ -361,6 +363,7 @@ pub fn plants_round_trip_through_a_dynamic_world() {
         world.serialize(&r).expect("RON")
     };
     println!("    {} bytes of RON, e.g. {}", text.len(), text.lines().find(|l| l.contains("Plant\"")).unwrap_or("").trim());
+    bevy_aeolian::cpu_wind_bake::finish_cpu_bakes(a.world_mut());
     let veg_a = headless::field_component::<SandVegetation>(&a).unwrap().field.clone().expect("a bake");
 
     let mut b = editor_app();
@@ -378,6 +381,7 @@ pub fn plants_round_trip_through_a_dynamic_world() {
     for _ in 0..3 {
         headless::frame(&mut b);
     }
+    bevy_aeolian::cpu_wind_bake::finish_cpu_bakes(b.world_mut());
     let veg_b = headless::field_component::<SandVegetation>(&b).unwrap().field.clone().expect("a bake");
     let (pa, pb) = (headless::field_component::<SandVegetation>(&a).unwrap().plants.clone(), headless::field_component::<SandVegetation>(&b).unwrap().plants.clone());
     assert_eq!(pa, pb, "the round-tripped plants differ:\n{text}");

@@ -159,6 +159,8 @@ pub fn sand_query_matches_the_bed() {
     };
     let dir = (p.wind_direction_deg as f32).to_radians();
     let along = frame.direction_to_world(Vec3::new(dir.cos(), 0.0, dir.sin())).normalize();
+    // SandQuery reads the main world's copy of the wind field (baked on a worker thread).
+    bevy_aeolian::cpu_wind_bake::finish_cpu_bakes(app.world_mut());
     let u_open_low = wind_at(&mut app, 0.4, 0.05, 0.01);
     let u_open_high = wind_at(&mut app, 0.4, 0.05, 0.3);
     assert!(u_open_low.normalize().dot(along) > 0.999, "wind direction {u_open_low:?} vs {along:?}");

@@ -510,6 +510,10 @@ fn plants_update_live_and_only_on_change() {
     let e = app.world_mut().spawn((plant, at)).id();
     headless::frame(&mut app);
     assert_eq!(generation(&app), g0 + 1);
+    // The simulation's plants are baked on the GPU this frame; the main world's copy lands
+    // from its worker thread.
+    assert_eq!(headless::gpu_vegetation(&app).expect("an engine").2.len(), 1, "the kernels do not see the new trunk");
+    bevy_aeolian::cpu_wind_bake::finish_cpu_bakes(app.world_mut());
     assert!(headless::field_component::<SandVegetation>(&app).expect("a sand field").field.is_some());
     headless::run_steps(&mut app, 400, |_| {}).unwrap();
     let hits = headless::stats(&app).stats.counters.plant_collisions;
@@ -520,6 +524,8 @@ fn plants_update_live_and_only_on_change() {
     app.world_mut().despawn(e);
     headless::frame(&mut app);
     assert_eq!(generation(&app), g0 + 3);
+    assert!(headless::gpu_vegetation(&app).expect("an engine").2.is_empty(), "the kernels still see the removed trunk");
+    bevy_aeolian::cpu_wind_bake::finish_cpu_bakes(app.world_mut());
     assert!(headless::field_component::<SandVegetation>(&app).expect("a sand field").field.is_none());
     headless::run_steps(&mut app, 5, |_| {}).unwrap();
     let before = headless::stats(&app).stats.counters.plant_collisions;
@@ -598,9 +604,10 @@ fn clock_follows_time_at_any_frame_rate() {
 }
 
 fn main() {
-    let tests: [(&str, fn()); 41] = [
+    let tests: [(&str, fn()); 42] = [
         ("wind_bake_matches_the_cpu_twin", wind_bake::wind_bake_matches_the_cpu_twin),
         ("gpu_rebakes_equal_a_fresh_gpu_bake", wind_bake::gpu_rebakes_equal_a_fresh_gpu_bake),
+        ("plugin_simulates_on_the_gpu_bake", wind_bake::plugin_simulates_on_the_gpu_bake),
         ("plants_round_trip_through_a_dynamic_world", editor::plants_round_trip_through_a_dynamic_world),
         ("scatter_and_pick_on_a_moved_field", editor::scatter_and_pick_on_a_moved_field),
         ("embedded_scene_assets_start_fields", fields::embedded_scene_assets_start_fields),

@@ -141,5 +141,75 @@ pub fn gpu_rebakes_equal_a_fresh_gpu_bake() {
         plants[0].height_m *= 2.0;
         let (_, stats) = bake_blocking(&mut kept, &device, &queue, &case.p, &plants);
         assert!(stats.full, "{}: a new cover window must re-bake everything", case.name);
+        // The plugin's sorted order: a plant dragged past others shifts their indices, and
+        // only the dragged one is re-splatted (the set is compared, not the indices).
+        let by_place = |v: &mut Vec<PlantSpec>| v.sort_by(|a, b| a.position_m.partial_cmp(&b.position_m).unwrap());
+        by_place(&mut plants);
+        bake_blocking(&mut kept, &device, &queue, &case.p, &plants);
+        let side = case.p.width as f64 * case.p.cell_size_m;
+        plants[0].position_m.0 = (plants[0].position_m.0 + 0.5 * side) % side;
+        by_place(&mut plants);
+        let (dragged, stats) = bake_blocking(&mut kept, &device, &queue, &case.p, &plants);
+        assert!(!stats.full && stats.plants_splatted == 2, "{}, dragged past others: {stats:?}", case.name);
+        let (fresh, _) = bake_blocking(&mut GpuWindBaker::new(&device, case.p.cell_count() as u32), &device, &queue, &case.p, &plants);
+        assert!(dragged == fresh, "{}: the dragged re-bake differs from a fresh bake", case.name);
+        // Every plant removed, then the set again: the sums start from zero, not from the
+        // plants that were there before.
+        assert!(bake_blocking(&mut kept, &device, &queue, &case.p, &[]).0.is_none());
+        let (again, _) = bake_blocking(&mut kept, &device, &queue, &case.p, &plants);
+        assert!(again == fresh, "{}: baking after an empty set kept stale sums", case.name);
+    }
+}
+
+/// The plugin's simulation runs on the GPU bake: the frame a plant is placed, moved past
+/// others or removed, the kernels' wind cells, cell → plant map, plants and feedback-tile
+/// wind factors (read back from the engine) are the CPU twin's — the main world's copy,
+/// baked on its worker thread — within f32 rounding (the map, plants and flags exactly);
+/// with no plant left the kernels' plants are off and every tile's factor is 1.
+pub fn plugin_simulates_on_the_gpu_bake() {
+    use bevy_aeolian::cpu_wind_bake::finish_cpu_bakes;
+    use bevy_aeolian::plugin::{Plant, SandField, SandStatus, SandVegetation};
+    for case in cases().into_iter().take(3) {
+        let mut p = case.p.clone();
+        p.advanced.feedback_tile_m = 0.25;
+        let mut app = headless::build_app(&HeadlessOptions { substeps_per_frame: 1, log: false, ..Default::default() }).unwrap_or_else(|e| panic!("{e}"));
+        let bed = SandBed::uniform(p.width, p.height, 20_000);
+        assert!(matches!(headless::start(&mut app, SandField { params: p.clone(), initial_bed: bed }), SandStatus::Running { .. }));
+        let live: Vec<PlantSpec> = case.plants.iter().filter(|s| !s.is_inert()).cloned().collect();
+        let entities: Vec<_> = live.iter().map(|s| app.world_mut().spawn(Plant::from_spec(s)).id()).collect();
+        let compare = |app: &mut bevy::app::App, what: &str| {
+            headless::frame(app);
+            let (cells, owners, plants, tiles) = headless::gpu_vegetation(app).expect("the field's engine");
+            finish_cpu_bakes(app.world_mut());
+            let veg = headless::field_component::<SandVegetation>(app).expect("a field");
+            assert!(veg.is_current(), "{}, {what}: the CPU copy did not catch up", case.name);
+            let field = veg.field.clone().expect("live plants");
+            assert!(owners == field.plant_of_cell && plants == field.plants, "{}, {what}: the kernels' plants are not the CPU twin's", case.name);
+            let mut d = 0.0f32;
+            for (g, c) in cells.iter().zip(&field.cells) {
+                assert_eq!(g[3].to_bits(), c[3].to_bits(), "{}, {what}: flags", case.name);
+                d = d.max((g[0] - c[0]).abs()).max((g[1].ln() - c[1].ln()).abs() / 10.0).max((g[2] - c[2]).abs() / 4.0);
+            }
+            let mut k = headless::stats(app).setup.expect("running").kernel;
+            k.vegetation = 1;
+            let want = aeolian_model::feedback::tile_wind_factors(&k, Some(&field));
+            let d_tile = tiles.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+            println!("  {}, {what}: {} tiles, cells within {d:.1e}, tile factors within {d_tile:.1e}", case.name, tiles.len());
+            assert!(tiles.len() == want.len() && tiles.len() > 1, "{}: the case must have several feedback tiles", case.name);
+            assert!(d <= 5e-6 && d_tile <= 2e-6, "{}, {what}: the GPU's wind differs from the CPU twin beyond f32 rounding", case.name);
+            assert!(want.iter().any(|&f| f < 0.999), "{}: no tile is sheltered, the tile check is empty", case.name);
+        };
+        compare(&mut app, "placed");
+        // Drag the first plant half a field along x: past most others in the sorted order.
+        let side = p.width as f64 * p.cell_size_m;
+        let mut t = app.world_mut().get_mut::<bevy::prelude::Transform>(entities[0]).unwrap();
+        t.translation.x = ((t.translation.x as f64 + 0.5 * side) % side) as f32;
+        compare(&mut app, "dragged");
+        for e in entities {
+            app.world_mut().despawn(e);
+        }
+        headless::frame(&mut app);
+        let (_, _, plants, tiles) = headless::gpu_vegetation(&app).expect("the field's engine");
+        assert!(plants.is_empty() && tiles.iter().all(|&f| f == 1.0), "{}: removed plants still shelter the kernels", case.name);
     }
 }

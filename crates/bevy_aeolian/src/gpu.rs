@@ -7,7 +7,8 @@
 
 use aeolian_model::edit::{SandMove, MAX_MOVES_PER_BATCH};
 use aeolian_model::passes::{Counters, Particle, COUNTER_COUNT, GPU_COUNTER_INDEX};
-use aeolian_model::vegetation::{GpuPlant, WindField};
+use aeolian_model::vegetation::{BakeStats, GpuPlant, PlantSpec};
+use crate::wind_bake::GpuWindBaker;
 use aeolian_model::{KernelParams, RunSetup, SandBed};
 use bevy::render::renderer::RenderQueue;
 use bevy::render::render_resource::*;
@@ -186,6 +187,7 @@ struct Pipelines {
     sculpt: ComputePipeline,
     edit_take: ComputePipeline,
     edit_give: ComputePipeline,
+    tile_wind_factors: ComputePipeline,
 }
 
 /// All GPU state of one sand field.
@@ -219,6 +221,8 @@ pub struct GpuSandEngine {
     plant_of_cell: Buffer,
     plants: Buffer,
     plant_capacity: usize,
+    /// The field's wind bake, made on its first plants; keeps its sums between bakes.
+    wind_baker: Option<GpuWindBaker>,
     main_layout: BindGroupLayout,
     main_group: BindGroup,
     args_group: BindGroup,
@@ -282,7 +286,8 @@ impl GpuSandEngine {
             device.create_buffer_with_data(&BufferInitDescriptor { label: Some(label), contents, usage })
         };
         let kernel_buf = init("aeolian kernel params", bytemuck::bytes_of(&k), BufferUsages::STORAGE | BufferUsages::COPY_DST);
-        let veg_usage = BufferUsages::STORAGE | BufferUsages::COPY_DST;
+        // COPY_DST: the GPU bake's outputs are copied in; COPY_SRC: `read_vegetation_blocking`.
+        let veg_usage = BufferUsages::STORAGE | BufferUsages::COPY_DST | BufferUsages::COPY_SRC;
         let wind_cells = device.create_buffer(&BufferDescriptor { label: Some("aeolian wind cells"), size: n * 16, usage: veg_usage, mapped_at_creation: false });
         let plant_of_cell = device.create_buffer(&BufferDescriptor { label: Some("aeolian plant of cell"), size: n * 4, usage: veg_usage, mapped_at_creation: false });
         let plant_capacity = 1;
@@ -393,6 +398,7 @@ impl GpuSandEngine {
             plant_of_cell,
             plants,
             plant_capacity,
+            wind_baker: None,
             main_layout,
             main_group,
             args_group,
@@ -415,7 +421,7 @@ impl GpuSandEngine {
         device.create_buffer(&BufferDescriptor {
             label: Some("aeolian plants"),
             size: (capacity.max(1) * std::mem::size_of::<GpuPlant>()) as u64,
-            usage: BufferUsages::STORAGE | BufferUsages::COPY_DST,
+            usage: BufferUsages::STORAGE | BufferUsages::COPY_DST | BufferUsages::COPY_SRC,
             mapped_at_creation: false,
         })
     }
@@ -448,14 +454,30 @@ impl GpuSandEngine {
         )
     }
 
-    /// Installs a baked wind field (or removes it with `None`): uploads the per-cell data and
-    /// plants and flips the kernel's vegetation flag. Takes effect with the next recorded step.
-    pub fn set_vegetation(&mut self, device: &RenderDevice, queue: &RenderQueue, field: Option<&WindField>) {
+    /// Bakes `plants` (valid per `PlantSpec::validate`; inert ones are skipped) into the
+    /// kernels' wind field on the GPU ([`GpuWindBaker`], which re-splats only the plants that
+    /// changed since the last call), then the feedback tiles' mean wind factors
+    /// (`tile_wind_factors`), and switches the kernels' plants on or off. Submits its own
+    /// command buffer (the bake's uploads are per submission), so it takes effect with the
+    /// next recorded step; nothing is read back. The CPU twin is
+    /// [`aeolian_model::vegetation::WindBaker`] with [`aeolian_model::feedback::tile_wind_factors`]
+    /// (test `engine_bakes_the_wind_field_like_the_cpu`).
+    pub fn bake_vegetation(&mut self, device: &RenderDevice, queue: &RenderQueue, plants: &[PlantSpec]) -> BakeStats {
+        let n = self.setup.kernel.cell_count as u64;
+        let baker = self.wind_baker.get_or_insert_with(|| GpuWindBaker::new(device, n as u32));
+        let mut encoder = device.create_command_encoder(&CommandEncoderDescriptor { label: Some("aeolian wind bake") });
+        let (live, stats) = baker.bake(device, queue, &mut encoder, &self.setup.params, plants);
         let k: &mut KernelParams = &mut self.setup.kernel;
-        aeolian_model::sim::apply_vegetation(k, field);
-        if let Some(f) = field {
-            if f.plants.len() > self.plant_capacity {
-                self.plant_capacity = f.plants.len().next_power_of_two();
+        k.vegetation = u32::from(!live.is_empty());
+        k.plant_count = live.len() as u32;
+        let tiles = (k.fb_tiles_x * k.fb_tiles_y) as usize;
+        queue.write_buffer(&self.kernel_buf, 0, bytemuck::bytes_of(&self.setup.kernel));
+        self.pipelines = self.shader.pipelines(device, Modes::of(&self.setup.kernel));
+        if live.is_empty() {
+            queue.write_buffer(&self.stats, (FB_FACTOR * 4) as u64, bytemuck::cast_slice(&vec![1.0f32; tiles]));
+        } else {
+            if live.len() > self.plant_capacity {
+                self.plant_capacity = live.len().next_power_of_two();
                 self.plants = Self::plants_buffer(device, self.plant_capacity);
                 self.main_group = Self::make_main_group(
                     device,
@@ -465,21 +487,49 @@ impl GpuSandEngine {
                     [&self.drag_table, &self.wind_cells, &self.plant_of_cell, &self.plants, &self.ejecta, &self.render_params, &self.surface_ref, &self.sculpt_list, &self.lists, &self.list_counts, &self.bed_tile_max],
                 );
             }
-            queue.write_buffer(&self.wind_cells, 0, bytemuck::cast_slice(&f.cells));
-            queue.write_buffer(&self.plant_of_cell, 0, bytemuck::cast_slice(&f.plant_of_cell));
-            queue.write_buffer(&self.plants, 0, bytemuck::cast_slice(&f.plants));
+            queue.write_buffer(&self.plants, 0, bytemuck::cast_slice(&live));
+            encoder.copy_buffer_to_buffer(&baker.outputs.cells, 0, &self.wind_cells, 0, 16 * n);
+            encoder.copy_buffer_to_buffer(&baker.outputs.plant_of_cell, 0, &self.plant_of_cell, 0, 4 * n);
+            let mut pass = encoder.begin_compute_pass(&ComputePassDescriptor { label: Some("aeolian tile wind factors"), timestamp_writes: None });
+            pass.set_bind_group(0, &self.main_group, &[]);
+            pass.set_pipeline(&self.pipelines.tile_wind_factors);
+            pass.dispatch_workgroups(tiles as u32, 1, 1);
         }
-        queue.write_buffer(&self.kernel_buf, 0, bytemuck::bytes_of(&self.setup.kernel));
-        let factors = aeolian_model::feedback::tile_wind_factors(&self.setup.kernel, field);
-        queue.write_buffer(&self.stats, (FB_FACTOR * 4) as u64, bytemuck::cast_slice(&factors));
-        self.pipelines = self.shader.pipelines(device, Modes::of(&self.setup.kernel));
+        queue.submit([encoder.finish()]);
         // The wind-factor channel of the render field changed.
         self.heights_dirty = true;
+        stats
+    }
+
+    /// Reads back what the kernels' plants are now (blocking; tests and tools): per cell
+    /// [factor, z0, ratio, flags], the cell → plant map, the plants and the feedback tiles'
+    /// mean wind factors.
+    pub fn read_vegetation_blocking(&self, device: &RenderDevice, queue: &RenderQueue) -> (Vec<[f32; 4]>, Vec<i32>, Vec<GpuPlant>, Vec<f32>) {
+        let k = &self.setup.kernel;
+        let (n, plants, tiles) = (k.cell_count as u64, k.plant_count as u64, (k.fb_tiles_x * k.fb_tiles_y) as u64);
+        let plant_bytes = std::mem::size_of::<GpuPlant>() as u64;
+        let size = 20 * n + plant_bytes * plants + 4 * tiles;
+        let staging = device.create_buffer(&BufferDescriptor { label: Some("aeolian vegetation readback"), size, usage: BufferUsages::MAP_READ | BufferUsages::COPY_DST, mapped_at_creation: false });
+        let mut encoder = device.create_command_encoder(&CommandEncoderDescriptor { label: Some("aeolian vegetation readback") });
+        encoder.copy_buffer_to_buffer(&self.wind_cells, 0, &staging, 0, 16 * n);
+        encoder.copy_buffer_to_buffer(&self.plant_of_cell, 0, &staging, 16 * n, 4 * n);
+        if plants > 0 {
+            encoder.copy_buffer_to_buffer(&self.plants, 0, &staging, 20 * n, plant_bytes * plants);
+        }
+        encoder.copy_buffer_to_buffer(&self.stats, (FB_FACTOR * 4) as u64, &staging, 20 * n + plant_bytes * plants, 4 * tiles);
+        queue.submit([encoder.finish()]);
+        staging.slice(..).map_async(MapMode::Read, |_| {});
+        let _ = device.poll(PollType::wait_indefinitely());
+        let bytes = staging.slice(..).get_mapped_range().to_vec();
+        let (a, rest) = bytes.split_at(16 * n as usize);
+        let (b, rest) = rest.split_at(4 * n as usize);
+        let (c, d) = rest.split_at((plant_bytes * plants) as usize);
+        (bytemuck::pod_collect_to_vec(a), bytemuck::pod_collect_to_vec(b), bytemuck::pod_collect_to_vec(c), bytemuck::pod_collect_to_vec(d))
     }
 
     /// Replaces the settings of the running field (same grid, capacity and quantum: the
     /// plugin checks) without touching the bed, the grains or the counters. Vegetation must be
-    /// set again afterwards ([`Self::set_vegetation`]).
+    /// baked again afterwards ([`Self::bake_vegetation`]).
     pub fn retune(&mut self, device: &RenderDevice, queue: &RenderQueue, setup: RunSetup) {
         if setup.kernel.group_count != self.setup.kernel.group_count {
             // The pending-cell masks are laid out by group: mark every cell pending once, so
@@ -946,6 +996,7 @@ impl ShaderSet {
             sculpt: make("sculpt", main),
             edit_take: make("edit_take", main),
             edit_give: make("edit_give", main),
+            tile_wind_factors: make("tile_wind_factors", main),
         };
         self.built.push((modes, p.clone()));
         p

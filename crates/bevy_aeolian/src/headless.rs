@@ -277,3 +277,16 @@ pub fn field_component_mut<T: Component<Mutability = bevy::ecs::component::Mutab
     let e = field_entity(app)?;
     app.world_mut().get_mut::<T>(e)
 }
+
+/// What the simulation of the app's field (the lowest one) runs on now, read back from the
+/// GPU: per cell [wind factor, z0, launch ratio, flags], the cell → plant map, the plants
+/// and the feedback tiles' mean wind factors ([`crate::gpu::GpuSandEngine::read_vegetation_blocking`];
+/// None before the field's engine exists). Blocks on the device.
+#[allow(clippy::type_complexity)]
+pub fn gpu_vegetation(app: &App) -> Option<(Vec<[f32; 4]>, Vec<i32>, Vec<aeolian_model::vegetation::GpuPlant>, Vec<f32>)> {
+    use bevy::render::renderer::RenderQueue;
+    let e = field_entity(app)?;
+    let render = app.get_sub_app(bevy::render::RenderApp)?.world();
+    let engine = render.resource::<crate::plugin::RenderSandFields>().fields.get(&e)?.engine.as_ref()?;
+    Some(engine.read_vegetation_blocking(render.resource::<RenderDevice>(), render.resource::<RenderQueue>()))
+}

@@ -21,6 +21,7 @@
 #![warn(missing_docs)]
 
 pub mod clock;
+pub mod cpu_wind_bake;
 #[cfg(feature = "render")]
 pub mod editor;
 pub mod edits;

@@ -71,7 +71,7 @@ impl Plugin for AeolianScheduledPlugin {
 /// field's status, stats, readbacks, sculpt queue and vegetation are components on the
 /// same entity, added with it.
 #[derive(Component, Clone, Debug)]
-#[require(Transform, Visibility, SandStatus, SandStats, SandHeights, SandReadbackRequest, SandTextures, SandVegetation, SandSculpt, SandRetune, SandPassProfile, SandFieldTime, SandControl, SandPointHeights, SandParticles, crate::query::SandQueryCache, crate::edits::SandEditQueue)]
+#[require(Transform, Visibility, SandStatus, SandStats, SandHeights, SandReadbackRequest, SandTextures, SandVegetation, SandSculpt, SandRetune, SandPassProfile, SandFieldTime, SandControl, SandPointHeights, SandParticles, crate::query::SandQueryCache, crate::edits::SandEditQueue, crate::cpu_wind_bake::CpuWindBake)]
 pub struct SandField {
     /// Settings of the simulation (grid, grains, wind, time step, modes).
     pub params: SandParams,
@@ -195,24 +195,35 @@ impl Plant {
     }
 }
 
-/// The baked wind field of a field's current plants (main-world copy, for tools, queries
-/// and overlays).
+/// A field's plants and the main world's copy of their wind field. The simulation's own
+/// field is baked on the GPU, in the render world, the frame the plants change; this copy
+/// (for tools, [`crate::query::SandQuery`] and overlays) is baked by the CPU twin on a worker
+/// thread ([`crate::cpu_wind_bake`]) and lands a few frames later.
 #[derive(Component, Clone, Debug, Default)]
 pub struct SandVegetation {
-    /// Bumped on every bake.
+    /// Bumped whenever the plants handed to the simulation change.
     pub generation: u32,
-    /// The bake (None: no live plant).
+    /// The CPU bake of the plants of [`Self::field_generation`] (None: no live plant, or no
+    /// bake landed yet).
     pub field: Option<Arc<WindField>>,
+    /// The [`Self::generation`] `field` was baked for; equal to it once the copy caught up
+    /// ([`Self::is_current`]; `cpu_wind_bake::finish_cpu_bakes` waits for that).
+    pub field_generation: u32,
     /// The plants in it, in field coordinates.
     pub plants: Vec<PlantSpec>,
     /// Plants left out, with the reason.
     pub rejected: Vec<ParamError>,
-    /// Wall time of the last bake, seconds.
+    /// Wall time of the last CPU bake (on its worker thread), seconds.
     pub bake_seconds: f64,
-    /// How the last bake went (full, or only the moved plants re-splatted).
+    /// How the last CPU bake went (full, or only the moved plants re-splatted).
     pub bake_stats: vegetation::BakeStats,
-    /// Keeps the wake sums between bakes, so dragging one plant re-bakes only its wake.
-    pub baker: vegetation::WindBaker,
+}
+
+impl SandVegetation {
+    /// Whether [`Self::field`] is the wind field of the current plants.
+    pub fn is_current(&self) -> bool {
+        self.field_generation == self.generation
+    }
 }
 
 /// Whether the simulation runs, and why not if it does not.
@@ -347,10 +358,10 @@ pub struct SandControl {
     pub want_cells: Option<Arc<Vec<u32>>>,
     /// Copy the particle pool back this frame.
     pub want_particles: bool,
-    /// Bumped with every bake.
+    /// Bumped whenever the plants change ([`SandVegetation::generation`]).
     pub vegetation_generation: u32,
-    /// The latest bake.
-    pub vegetation: Option<Arc<WindField>>,
+    /// The field's live (validated) plants, for the render world's GPU bake.
+    pub plants: Arc<Vec<PlantSpec>>,
     /// Where the render world copies the field image and the pool.
     pub textures: SandTextures,
     /// Sculpt requests to apply this frame (merged, one per cell).
@@ -507,7 +518,7 @@ fn build_plugin(app: &mut App, readback: InternedScheduleLabel, step: InternedSc
             .add_message::<crate::edits::SandFieldEvent>()
             .add_message::<crate::edits::SandRetuneRequest>()
             .add_systems(readback, (receive_results, crate::query::update_query_cache).chain().in_set(SandSystems::Readback))
-            .add_systems(step, ((start_fields, crate::edits::queue_retunes, retune_fields, crate::edits::queue_edits, crate::query::request_query_readbacks).chain().in_set(SandSystems::Prepare), bake_plants.in_set(SandSystems::Bake), drive_clock.in_set(SandSystems::Step)));
+            .add_systems(step, ((start_fields, crate::edits::queue_retunes, retune_fields, crate::edits::queue_edits, crate::query::request_query_readbacks).chain().in_set(SandSystems::Prepare), (bake_plants, crate::cpu_wind_bake::run_cpu_bakes).chain().in_set(SandSystems::Bake), drive_clock.in_set(SandSystems::Step)));
         crate::scene_asset::register(app, step);
         let Some(render_app) = app.get_sub_app_mut(RenderApp) else {
             warn!("bevy_aeolian: no RenderApp (rendering disabled); the GPU simulation will not run");
@@ -642,11 +653,13 @@ pub fn assign_plants<'a>(
     out
 }
 
-/// Re-bakes a field's wind when one of its plants was added, changed, moved or removed
-/// (in field coordinates), the field restarted, or its settings changed live.
+/// Hands a field's plants to the simulation (the render world bakes them on the GPU before
+/// the frame's steps) and asks for the main world's CPU copy ([`crate::cpu_wind_bake`]) when
+/// one of them was added, changed, moved or removed (in field coordinates), the field
+/// restarted, or its settings changed live.
 #[allow(clippy::type_complexity)]
 fn bake_plants(
-    mut fields: Query<(Entity, Ref<SandField>, Ref<GlobalTransform>, &SandStatus, &SandRetune, &mut SandVegetation, &mut SandControl)>,
+    mut fields: Query<(Entity, Ref<SandField>, Ref<GlobalTransform>, &SandStatus, &SandRetune, &mut SandVegetation, &mut SandControl, &mut crate::cpu_wind_bake::CpuWindBake)>,
     changed: Query<(), (With<Plant>, Or<(Changed<Plant>, Changed<GlobalTransform>, Changed<ChildOf>)>)>,
     mut removed: RemovedComponents<Plant>,
     plants: Query<(&Plant, &Transform, &GlobalTransform, Option<&ChildOf>)>,
@@ -657,7 +670,7 @@ fn bake_plants(
     // stand in it (free plants); its children move with it.
     let plants_changed = any_removed || !changed.is_empty() || fields.iter().any(|f| f.2.is_changed());
     let mut restarted = Vec::new();
-    for (e, field, _, _, retune, _, _) in &fields {
+    for (e, field, _, _, retune, ..) in &fields {
         let retuned = seen_retune.insert(e, retune.generation) != Some(retune.generation);
         if field.is_changed() || retuned {
             restarted.push(e);
@@ -670,13 +683,12 @@ fn bake_plants(
     frames.sort_by_key(|(e, _)| *e);
     let mut assigned = assign_plants(&frames, plants.iter());
     seen_retune.retain(|e, _| frames.iter().any(|(f, _)| f == e));
-    for (e, field, _, status, _, mut veg, mut control) in &mut fields {
+    for (e, field, _, status, _, mut veg, mut control, mut job) in &mut fields {
         let specs = assigned.remove(&e).unwrap_or_default();
         let mine_changed = restarted.contains(&e) || specs != veg.plants || veg.generation == 0;
         if !mine_changed || !matches!(*status, SandStatus::Running { .. }) {
             continue;
         }
-        let t = std::time::Instant::now();
         let mut live = Vec::new();
         let mut rejected = Vec::new();
         for (i, spec) in specs.iter().enumerate() {
@@ -688,17 +700,15 @@ fn bake_plants(
                 }
             }
         }
-        let (baked, stats) = veg.baker.bake(&field.params, &live);
-        let baked = baked.map(Arc::new);
-        veg.bake_stats = stats;
+        let live = Arc::new(live);
         veg.generation += 1;
-        veg.field = baked.clone();
         // All assigned plants (valid or not), so an unchanged set does not re-bake.
         veg.plants = specs;
         veg.rejected = rejected;
-        veg.bake_seconds = t.elapsed().as_secs_f64();
         control.vegetation_generation = veg.generation;
-        control.vegetation = baked;
+        control.plants = live.clone();
+        // A live retune has written its settings into `field.params`.
+        job.request(&field.params, live, veg.generation);
     }
 }
 
@@ -855,7 +865,7 @@ fn prepare_engine(field: Entity, state: &mut RenderSandState, control: &SandCont
     if control.vegetation_generation != state.vegetation_generation {
         state.vegetation_generation = control.vegetation_generation;
         if let Some(engine) = state.engine.as_mut() {
-            engine.set_vegetation(device, queue, control.vegetation.as_deref());
+            engine.bake_vegetation(device, queue, &control.plants);
         }
     }
     let generation = state.generation;

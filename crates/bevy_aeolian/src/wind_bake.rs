@@ -4,9 +4,11 @@
 //! twin is [`aeolian_model::vegetation::WindBaker`] (test `wind_bake_matches_the_cpu_twin`:
 //! same cells, same values within f32 rounding).
 //!
-//! Like the CPU baker, this one keeps its sums: when the grid and the plant count are
-//! unchanged and at most half the plants changed, only the changed plants are splatted (old
-//! place −1, new +1, in 64-bit fixed point, so the result equals a fresh bake bit for bit).
+//! Like the CPU baker, this one keeps its sums: when the grid and the cover window are
+//! unchanged and the plants that left or joined the set (compared as a multiset,
+//! [`aeolian_model::vegetation::plant_set_changes`]) are at most as many as the plants, only
+//! those are splatted (−1 and +1, in 64-bit fixed point, so the result equals a fresh bake
+//! bit for bit).
 //! Footprints and the finish run over the whole field every time; `docs/benchmarks.md` has
 //! their cost.
 
@@ -164,15 +166,22 @@ impl GpuWindBaker {
             grown = true;
         }
         let n = inputs.plants.len();
-        let same_setup = self.last.as_ref().is_some_and(|l| l.grid == inputs.grid && l.plants.len() == n);
-        let changed: Vec<usize> = match (&self.last, same_setup) {
-            (Some(l), true) => (0..n).filter(|&i| l.plants[i] != inputs.plants[i]).collect(),
-            _ => Vec::new(),
+        // The same grid and node layout (the plant count aside, which the diff covers): the
+        // sums can be kept, and only the plants that left or joined the set are splatted.
+        let setup = |g: &GpuBakeGrid| GpuBakeGrid { entries: 0, plants: 0, ..*g };
+        let same_setup = self.last.as_ref().is_some_and(|l| setup(&l.grid) == setup(&inputs.grid));
+        // A plant's identity without its index (which shifts when another plant is dragged
+        // past it in the plugin's sorted order) or sign.
+        let key = |q: &GpuBakePlant| bytemuck::cast::<GpuBakePlant, [u32; 24]>(GpuBakePlant { index: 0, sign: 0, ..*q });
+        let (gone, joined) = match (&self.last, same_setup) {
+            (Some(l), true) => aeolian_model::vegetation::plant_set_changes(&l.plants, &inputs.plants, key),
+            _ => (Vec::new(), Vec::new()),
         };
         let mut stats = BakeStats::default();
-        let entries: Vec<GpuBakePlant> = if same_setup && 2 * changed.len() <= n {
+        // No plant left: a full bake, which clears the sums (nothing is dispatched then).
+        let entries: Vec<GpuBakePlant> = if same_setup && n > 0 && gone.len() + joined.len() <= n {
             let old = &self.last.as_ref().expect("same_setup has a last bake").plants;
-            changed.iter().flat_map(|&i| [GpuBakePlant { sign: -1, ..old[i] }, inputs.plants[i]]).collect()
+            gone.iter().map(|&i| GpuBakePlant { sign: -1, ..old[i] }).chain(joined.iter().map(|&i| inputs.plants[i])).collect()
         } else {
             stats.full = true;
             inputs.plants.clone()

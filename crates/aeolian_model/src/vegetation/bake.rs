@@ -256,6 +256,47 @@ pub(super) fn cover_window(g: &Grid, live: &[PlantSpec]) -> (f64, f64) {
     (3f64.sqrt() * disc, std::f64::consts::PI * disc * disc)
 }
 
+/// What changed between two plant lists taken as multisets: the indices in `old` of the
+/// entries that are not in `new`, and the indices in `new` of those not in `old` (each
+/// ascending; equal keys pair off once each). The bake's sums are integers, so a set's sum
+/// does not depend on its order and re-splatting only these gives the fresh bake's sums.
+pub fn plant_set_changes<T, K: Ord>(old: &[T], new: &[T], key: impl Fn(&T) -> K) -> (Vec<usize>, Vec<usize>) {
+    let sorted = |list: &[T]| {
+        let mut keyed: Vec<(K, usize)> = list.iter().enumerate().map(|(i, t)| (key(t), i)).collect();
+        keyed.sort();
+        keyed
+    };
+    let (a, b) = (sorted(old), sorted(new));
+    let (mut gone, mut joined) = (Vec::new(), Vec::new());
+    let (mut i, mut j) = (0, 0);
+    while i < a.len() || j < b.len() {
+        match (a.get(i), b.get(j)) {
+            (Some(x), Some(y)) if x.0 == y.0 => (i, j) = (i + 1, j + 1),
+            (Some(x), Some(y)) if x.0 < y.0 => {
+                gone.push(x.1);
+                i += 1;
+            }
+            (Some(x), None) => {
+                gone.push(x.1);
+                i += 1;
+            }
+            (_, Some(y)) => {
+                joined.push(y.1);
+                j += 1;
+            }
+            (None, None) => unreachable!("the loop runs while one list has entries"),
+        }
+    }
+    gone.sort_unstable();
+    joined.sort_unstable();
+    (gone, joined)
+}
+
+/// A plant's exact identity for [`plant_set_changes`] (bit patterns: a total order).
+fn spec_key(s: &PlantSpec) -> [u64; 7] {
+    [s.kind as u64, s.position_m.0.to_bits(), s.position_m.1.to_bits(), s.height_m.to_bits(), s.breadth_m.to_bits(), s.porosity.to_bits(), s.drag_coefficient.map_or(u64::MAX, f64::to_bits)]
+}
+
 /// A bake that keeps its per-cell wake sums, so the next bake of nearly the same plants only
 /// re-splats the plants that changed (exactly: the sums are integers). Used by the plugin,
 /// one per field; [`bake`] is a fresh one.
@@ -279,31 +320,38 @@ pub struct BakeStats {
 
 impl WindBaker {
     /// Bakes `plants` (valid per [`PlantSpec::validate`]; inert ones are skipped) over the
-    /// grid of `p`; `None` if no plant is left. Re-splats only the plants that differ from
-    /// the last call's at the same index when the settings are the same and the count is.
+    /// grid of `p`; `None` if no plant is left. With the same settings, only the plants that
+    /// left the set and those that joined it are splatted (−1 and +1) when they are at most
+    /// as many as the plants: the set is compared as a multiset ([`plant_set_changes`]), so a
+    /// plant dragged past others, which moves it in the plugin's sorted order, or one plant
+    /// added or removed, re-splats one or two plants, not every plant whose index shifted.
     pub fn bake(&mut self, p: &SandParams, plants: &[PlantSpec]) -> (Option<WindField>, BakeStats) {
         let live: Vec<PlantSpec> = plants.iter().filter(|s| !s.is_inert()).cloned().collect();
         let g = Grid::new(p);
         let n = g.w * g.h;
-        let same_setup = self.params.as_ref() == Some(p) && self.plants.len() == live.len() && self.log_sum.len() == n;
-        let changed: Vec<usize> = if same_setup { (0..live.len()).filter(|&i| live[i] != self.plants[i]).collect() } else { Vec::new() };
+        let same_setup = self.params.as_ref() == Some(p) && self.log_sum.len() == n;
+        let (gone, joined) = if same_setup { plant_set_changes(&self.plants, &live, spec_key) } else { (Vec::new(), Vec::new()) };
         let mut stats = BakeStats::default();
         let (window, _) = cover_window(&g, &live);
         let placed: Vec<Placed> = live.iter().map(|s| g.place(s)).collect();
-        if same_setup && 2 * changed.len() <= live.len() {
+        if same_setup && gone.len() + joined.len() <= live.len().max(1) {
             // The cover nodes too, unless the mean height (and so the window) changed.
             let mut cover = self.cover.take().filter(|c| c.window == window);
-            for &i in &changed {
-                let (old, new) = (g.place(&self.plants[i]), placed[i]);
+            for &i in &gone {
+                let old = g.place(&self.plants[i]);
                 g.splat(&old, -1, &mut self.log_sum);
-                g.splat(&new, 1, &mut self.log_sum);
                 if let Some(c) = cover.as_mut() {
                     c.add(&g, &old, -1);
-                    c.add(&g, &new, 1);
+                }
+            }
+            for &i in &joined {
+                g.splat(&placed[i], 1, &mut self.log_sum);
+                if let Some(c) = cover.as_mut() {
+                    c.add(&g, &placed[i], 1);
                 }
             }
             self.cover = Some(cover.unwrap_or_else(|| CoverNodes::full(&g, &placed, window)));
-            stats.plants_splatted = 2 * changed.len();
+            stats.plants_splatted = gone.len() + joined.len();
         } else {
             stats.full = true;
             stats.plants_splatted = live.len();
@@ -444,6 +492,53 @@ mod tests {
                 assert!(field == fresh, "edges open {open}, wind {dir}°, step {step}: incremental bake differs from a fresh one");
             }
         }
+    }
+
+    /// The plugin hands the baker its plants sorted by position, so a plant dragged past
+    /// others changes its index and shifts theirs. The baker compares the sets, not the
+    /// indices: a drag across the field re-splats 2 plants (not the ~half whose index moved,
+    /// which made it a full bake), adding or removing one plant with the same height as the
+    /// mean (the window is kept) re-splats 1, and every result equals a fresh bake exactly.
+    #[test]
+    fn reordered_added_and_removed_plants_rebake_exactly() {
+        let sorted = |mut v: Vec<PlantSpec>| {
+            v.sort_by(|a, b| a.position_m.partial_cmp(&b.position_m).unwrap());
+            v
+        };
+        for open in [false, true] {
+            let mut p = SandParams { width: 96, height: 64, cell_size_m: 0.02, wind_direction_deg: 20.0, ..Default::default() };
+            if open {
+                p.advanced.edges = Edges::Open;
+            }
+            let mut plants = sorted(random_plants(60, 3, 1.28).into_iter().map(|mut s| { s.height_m = 0.1; s }).collect());
+            let mut baker = WindBaker::default();
+            assert!(baker.bake(&p, &plants).1.full);
+            // Drag the leftmost plant to the right in steps, past most of the others.
+            for step in 0..6 {
+                let mut moved = plants.remove(0);
+                moved.position_m.0 += 0.2 * (step + 1) as f64;
+                plants.push(moved);
+                plants = sorted(plants);
+                let (field, stats) = baker.bake(&p, &plants);
+                assert!(!stats.full && stats.plants_splatted == 2, "open {open}, step {step}: {stats:?}");
+                assert!(field == bake(&p, &plants), "open {open}, step {step}: the re-bake differs from a fresh one");
+            }
+            let mut added = plants[10].clone();
+            added.position_m = (0.71, 0.33);
+            plants.push(added);
+            let plants_with = sorted(plants.clone());
+            let (field, stats) = baker.bake(&p, &plants_with);
+            assert!(!stats.full && stats.plants_splatted == 1, "open {open}, added: {stats:?}");
+            assert!(field == bake(&p, &plants_with), "open {open}: adding differs from a fresh bake");
+            let mut plants_without = plants_with.clone();
+            plants_without.remove(17);
+            let (field, stats) = baker.bake(&p, &plants_without);
+            assert!(!stats.full && stats.plants_splatted == 1, "open {open}, removed: {stats:?}");
+            assert!(field == bake(&p, &plants_without), "open {open}: removing differs from a fresh bake");
+        }
+        // The multiset diff itself: duplicates pair off once each.
+        let (gone, joined) = plant_set_changes(&[3, 1, 1, 2], &[1, 2, 2, 4], |&x| x);
+        assert_eq!((gone, joined), (vec![0, 2], vec![2, 3]));
     }
 
     /// The coarse cover sums against the exact window sum at every cell: λ within 1 % of the

@@ -13,7 +13,7 @@
 mod bake;
 mod gpu_inputs;
 
-pub use bake::{BakeStats, WindBaker, MAX_LOG_TERM};
+pub use bake::{plant_set_changes, BakeStats, WindBaker, MAX_LOG_TERM};
 pub use gpu_inputs::{GpuBakeGrid, GpuBakeInputs, GpuBakePlant};
 
 use crate::params::{Edges, ParamError, SandParams};

@@ -1604,6 +1604,58 @@ fn end_one_step(lid: u32) {
     }
 }
 
+// feedback::tile_wind_factors after the GPU wind bake (`wind_bake.wgsl`, copied into
+// wind_cells): per feedback tile, the mean baked wind factor of the cells whose centre lies
+// in it, into FBW_FACTOR (end_step's sheltered air). One workgroup per tile; the CPU's mean
+// is f64 in row order, this one f32 partial sums in a fixed order (same within rounding,
+// the same every run).
+@compute @workgroup_size(64)
+fn tile_wind_factors(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let tile = wid.x;
+    if (tile >= k.fb_tiles_x * k.fb_tiles_y) { return; }
+    let x0 = first_cell_of_tile(tile % k.fb_tiles_x, k.fb_tiles_x, k.fb_scale_x, k.width);
+    let x1 = first_cell_of_tile(tile % k.fb_tiles_x + 1u, k.fb_tiles_x, k.fb_scale_x, k.width);
+    let y0 = first_cell_of_tile(tile / k.fb_tiles_x, k.fb_tiles_y, k.fb_scale_y, k.height);
+    let y1 = first_cell_of_tile(tile / k.fb_tiles_x + 1u, k.fb_tiles_y, k.fb_scale_y, k.height);
+    let nx = x1 - x0;
+    let count = nx * (y1 - y0);
+    var s = 0.0;
+    for (var j = lid; j < count; j += 64u) {
+        s += wind_cells[(y0 + j / nx) * k.width + x0 + j % nx].x;
+    }
+    wg_shear[lid] = s;
+    workgroupBarrier();
+    if (lid == 0u) {
+        var total = 0.0;
+        for (var t = 0u; t < 64u; t += 1u) { total += wg_shear[t]; }
+        var f = 1.0;
+        if (count > 0u) { f = total / f32(count); }
+        atomicStore(&stats[FBW_FACTOR + tile], bitcast<u32>(f));
+    }
+}
+
+// The feedback tile (along one axis) of the cell whose centre is at (c + ½) Δx:
+// kernel::feedback_tile's product, floor and clamp.
+fn tile_of_cell(c: u32, tiles: u32, scale: f32) -> u32 {
+    return u32(clamp(floor((f32(c) + 0.5) * k.cell_size * scale), 0.0, f32(tiles - 1u)));
+}
+
+// The first of `cells` cells along an axis whose tile is `t` or later (`cells` if none): an
+// estimate from the tile edge, then stepped to the exact cell with `tile_of_cell` (monotone
+// in c), so the spans of the tiles cover every cell once, as the CPU assigns them.
+fn first_cell_of_tile(t: u32, tiles: u32, scale: f32, cells: u32) -> u32 {
+    if (t == 0u) { return 0u; }
+    if (t >= tiles) { return cells; }
+    var c = u32(clamp(ceil(f32(t) / (k.cell_size * scale) - 0.5), 0.0, f32(cells)));
+    loop {
+        if (c > 0u && tile_of_cell(c - 1u, tiles, scale) >= t) { c -= 1u; } else { break; }
+    }
+    loop {
+        if (c < cells && tile_of_cell(c, tiles, scale) < t) { c += 1u; } else { break; }
+    }
+    return c;
+}
+
 // The render field: surface (m), sand depth (m), wind-speed factor and the surface change
 // against a reference that relaxes towards the surface with time scale τ (so erosion and
 // deposition of the last τ seconds show, whatever the frame rate).
