@@ -461,7 +461,7 @@ impl GpuSandEngine {
     /// command buffer (the bake's uploads are per submission), so it takes effect with the
     /// next recorded step; nothing is read back. The CPU twin is
     /// [`aeolian_model::vegetation::WindBaker`] with [`aeolian_model::feedback::tile_wind_factors`]
-    /// (test `engine_bakes_the_wind_field_like_the_cpu`).
+    /// (GPU test `plugin_simulates_on_the_gpu_bake`).
     pub fn bake_vegetation(&mut self, device: &RenderDevice, queue: &RenderQueue, plants: &[PlantSpec]) -> BakeStats {
         let n = self.setup.kernel.cell_count as u64;
         let baker = self.wind_baker.get_or_insert_with(|| GpuWindBaker::new(device, n as u32));

@@ -298,8 +298,8 @@ fn spec_key(s: &PlantSpec) -> [u64; 7] {
 }
 
 /// A bake that keeps its per-cell wake sums, so the next bake of nearly the same plants only
-/// re-splats the plants that changed (exactly: the sums are integers). Used by the plugin,
-/// one per field; [`bake`] is a fresh one.
+/// re-splats the plants that changed (exactly: the sums are integers). The plugin keeps one per
+/// field for the main world's copy (`bevy_aeolian::cpu_wind_bake`); [`bake`] is a fresh one.
 #[derive(Clone, Debug, Default)]
 pub struct WindBaker {
     params: Option<SandParams>,
