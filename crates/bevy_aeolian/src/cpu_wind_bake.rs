@@ -26,7 +26,30 @@ pub struct CpuWindBake {
     wanted: Option<(SandParams, Arc<Vec<PlantSpec>>, u32)>,
     /// The baker between bakes (it keeps the wake sums, so a moved plant re-splats alone).
     baker: Option<WindBaker>,
-    running: Option<JoinHandle<BakeDone>>,
+    /// The bake in flight (or done in place), until collected.
+    running: Option<Job>,
+}
+
+/// A bake in flight on its worker, or done in place when no thread could be had.
+enum Job {
+    Worker(JoinHandle<BakeDone>),
+    Done(BakeDone),
+}
+
+impl Job {
+    fn is_finished(&self) -> bool {
+        match self {
+            Job::Worker(h) => h.is_finished(),
+            Job::Done(_) => true,
+        }
+    }
+}
+
+/// One bake through a kept baker, timed.
+fn bake(mut baker: WindBaker, params: &SandParams, live: &[PlantSpec], generation: u32) -> BakeDone {
+    let t = std::time::Instant::now();
+    let (field, stats) = baker.bake(params, live);
+    (baker, field, stats, t.elapsed().as_secs_f64(), generation)
 }
 
 impl CpuWindBake {
@@ -46,29 +69,37 @@ impl CpuWindBake {
             return;
         }
         let Some((params, live, generation)) = self.wanted.take() else { return };
-        let mut baker = self.baker.take().unwrap_or_default();
-        self.running = Some(std::thread::spawn(move || {
-            let t = std::time::Instant::now();
-            let (field, stats) = baker.bake(&params, &live);
-            (baker, field, stats, t.elapsed().as_secs_f64(), generation)
-        }));
+        let baker = self.baker.take().unwrap_or_default();
+        let (p, l) = (params.clone(), live.clone());
+        self.running = Some(match std::thread::Builder::new().name("aeolian wind bake".into()).spawn(move || bake(baker, &p, &l, generation)) {
+            Ok(handle) => Job::Worker(handle),
+            Err(err) => {
+                // Never expected (the OS refused a thread): bake here, with a fresh baker (the
+                // closure that owned the kept one is gone), so the copy still follows.
+                warn!("bevy_aeolian: no worker thread for the CPU wind bake ({err}); baking it in the frame");
+                Job::Done(bake(WindBaker::default(), &params, &live, generation))
+            }
+        });
     }
 
-    /// Takes a finished worker's result into `veg` (blocking for it when `wait`), then starts
+    /// Takes a finished bake's result into `veg` (blocking for it when `wait`), then starts
     /// the next request. A worker that panicked (never expected: the plants are validated)
     /// leaves the copy as it was and a fresh baker for the next bake.
     fn collect(&mut self, veg: &mut SandVegetation, wait: bool) {
-        if self.running.as_ref().is_some_and(|h| wait || h.is_finished()) {
-            let handle = self.running.take().expect("checked above");
-            match handle.join() {
-                Ok((baker, field, stats, seconds, generation)) => {
+        if self.running.as_ref().is_some_and(|j| wait || j.is_finished()) {
+            let done = match self.running.take().expect("checked above") {
+                Job::Worker(handle) => handle.join().ok(),
+                Job::Done(done) => Some(done),
+            };
+            match done {
+                Some((baker, field, stats, seconds, generation)) => {
                     self.baker = Some(baker);
                     veg.field = field.map(Arc::new);
                     veg.bake_stats = stats;
                     veg.bake_seconds = seconds;
                     veg.field_generation = generation;
                 }
-                Err(_) => error!("bevy_aeolian: the CPU wind bake panicked; the main world's wind field is left as it was"),
+                None => error!("bevy_aeolian: the CPU wind bake panicked; the main world's wind field is left as it was"),
             }
         }
         self.start();
@@ -83,7 +114,7 @@ pub(crate) fn run_cpu_bakes(mut fields: Query<(&mut CpuWindBake, &mut SandVegeta
             continue;
         }
         // Only a landed result touches `veg` (the roughness texture follows its changes).
-        if job.running.as_ref().is_some_and(|h| h.is_finished()) {
+        if job.running.as_ref().is_some_and(Job::is_finished) {
             job.collect(&mut veg, false);
         } else {
             job.start();
@@ -99,5 +130,44 @@ pub fn finish_cpu_bakes(world: &mut World) {
         while !job.is_idle() {
             job.collect(&mut veg, true);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use aeolian_model::vegetation::{self, PlantKind};
+
+    fn plant(x: f64, y: f64) -> PlantSpec {
+        PlantSpec { kind: PlantKind::Porous, position_m: (x, y), height_m: 0.1, breadth_m: 0.08, porosity: 0.4, drag_coefficient: None }
+    }
+
+    /// The worker's copy is the CPU bake of the plants asked for, tagged with their
+    /// generation; of two requests made while a bake runs only the latest is baked next; a
+    /// kept baker re-splats only the moved plant; and an empty set gives no field.
+    #[test]
+    fn worker_bakes_the_latest_plants() {
+        let p = SandParams { width: 64, height: 48, cell_size_m: 0.02, ..Default::default() };
+        let (mut job, mut veg) = (CpuWindBake::default(), SandVegetation::default());
+        let mut plants = vec![plant(0.3, 0.3), plant(0.8, 0.5), plant(1.1, 0.2)];
+        job.request(&p, Arc::new(plants.clone()), 1);
+        job.start();
+        plants[0].position_m.0 += 0.05;
+        job.request(&p, Arc::new(vec![plant(0.1, 0.1)]), 2);
+        job.request(&p, Arc::new(plants.clone()), 3);
+        job.collect(&mut veg, true);
+        assert_eq!(veg.field_generation, 1);
+        assert!(veg.field.as_deref() == vegetation::bake(&p, &[plant(0.3, 0.3), plant(0.8, 0.5), plant(1.1, 0.2)]).as_ref());
+        // The next bake to land is request 3's: 2 was superseded before a worker took it.
+        job.collect(&mut veg, true);
+        assert_eq!(veg.field_generation, 3, "the superseded request 2 was baked");
+        assert!(job.is_idle());
+        assert!(veg.field.as_deref() == vegetation::bake(&p, &plants).as_ref());
+        assert!(!veg.bake_stats.full && veg.bake_stats.plants_splatted == 2, "{:?}", veg.bake_stats);
+        job.request(&p, Arc::new(Vec::new()), 4);
+        while !job.is_idle() {
+            job.collect(&mut veg, true);
+        }
+        assert!(veg.field.is_none() && veg.field_generation == 4);
     }
 }
