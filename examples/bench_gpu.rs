@@ -10,7 +10,7 @@
 //! - cost against the airborne count (three pool sizes) and an idle field (u* below threshold);
 //! - collapse: an over-steep random bed, u* = 0 → cell-updates/s;
 //! - the wind bake (`wind_bake.wgsl`) of 10, 100, 1 000 tussocks and trunks on the scene's
-//!   grid at u* = 0.5 m/s: a full bake and a re-bake after one plant moved, wall time from
+//!   grid at u* = 0.5 m/s: a full bake and re-bakes after one plant moved or was added, wall time from
 //!   submission to the device going idle (uploads and the readback included; again without
 //!   the readback, the re-bake split into its CPU part and the device's), best of 5; and what dragging one
 //!   of 1 000 plants costs a frame of the app (the render world's GPU re-bake in the frame, the
@@ -244,6 +244,22 @@ fn wind_bake_times(app: &App, scene: &Scene) {
             full_device_ms = full_device_ms.min(t.elapsed().as_secs_f64() * 1e3);
         }
         println!("         without the readback: full bake {full_device_ms:.2} ms; one plant moved {:.2} ms = CPU {record_ms:.2} (inputs, diff, uploads, recording) + device {device_ms:.2}", record_ms + device_ms);
+        // One plant added (as the editor places one): the mean height, and with it the cover
+        // window, changes, so the cover nodes are summed afresh; the wakes take the one plant.
+        // (A plant of the cover's height keeps the mean, bar rounding; a taller one moves it.)
+        let mut add_ms = [f64::MAX; 2];
+        for rep in 0..5 {
+            for (k, scale) in [1.0, 1.5].into_iter().enumerate() {
+                let mut more = moved.clone();
+                more.push(aeolian_model::PlantSpec { position_m: (0.1 + 0.2 * rep as f64, 0.3), height_m: scale * moved[0].height_m, ..moved[0].clone() });
+                bake_blocking(&mut baker, device, queue, &p, &moved);
+                let t = Instant::now();
+                let (_, stats) = bake_blocking(&mut baker, device, queue, &p, &more);
+                add_ms[k] = add_ms[k].min(t.elapsed().as_secs_f64() * 1e3);
+                assert!(!stats.full && stats.plants_splatted == 1);
+            }
+        }
+        println!("         one plant added (readback included): of the cover's height {:.2} ms, 1.5× taller (a new cover window) {:.2} ms", add_ms[0], add_ms[1]);
     }
 }
 

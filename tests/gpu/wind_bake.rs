@@ -109,9 +109,9 @@ pub fn wind_bake_matches_the_cpu_twin() {
     assert!(partial_total > 1000, "the cases must exercise the launch ratio between 0 and 1 ({partial_total} cells did)");
 }
 
-/// Moving, resizing and swapping plants one at a time through one GPU baker gives bit for bit
-/// what a fresh GPU bake of the final set gives (64-bit fixed-point sums), splatting only the
-/// changed plant; changing the mean height (the cover window) or most plants bakes afresh.
+/// Moving, resizing, adding and swapping plants one at a time through one GPU baker gives bit
+/// for bit what a fresh GPU bake of the final set gives (64-bit fixed-point sums), splatting
+/// only the changed plant's wake (a new mean height re-sums the cover nodes over every plant).
 pub fn gpu_rebakes_equal_a_fresh_gpu_bake() {
     let app = headless::build_app(&HeadlessOptions { log: false, ..Default::default() }).unwrap_or_else(|e| panic!("{e}"));
     let (device, queue) = device(&app);
@@ -137,10 +137,18 @@ pub fn gpu_rebakes_equal_a_fresh_gpu_bake() {
             assert!(bo == vegetation::bake(&case.p, &plants).expect("live plants").plant_of_cell, "{}, step {step}: the GPU bake's plant map is not the CPU twin's", case.name);
             assert!(ao == bo && a.iter().zip(&b).all(|(x, y)| x.iter().zip(y).all(|(u, v)| u.to_bits() == v.to_bits())), "{}, step {step}: re-bake differs from a fresh bake", case.name);
         }
-        // A changed height moves the window: a full bake.
+        // A changed height moves the cover window: the wakes are still re-splatted for the
+        // one plant, the cover nodes summed afresh over every plant; an added plant too.
         plants[0].height_m *= 2.0;
-        let (_, stats) = bake_blocking(&mut kept, &device, &queue, &case.p, &plants);
-        assert!(stats.full, "{}: a new cover window must re-bake everything", case.name);
+        let (resized, stats) = bake_blocking(&mut kept, &device, &queue, &case.p, &plants);
+        assert!(!stats.full && stats.plants_splatted == 2, "{}, resized: {stats:?}", case.name);
+        let (fresh, _) = bake_blocking(&mut GpuWindBaker::new(&device, case.p.cell_count() as u32), &device, &queue, &case.p, &plants);
+        assert!(resized == fresh, "{}: the re-bake after a new cover window differs from a fresh bake", case.name);
+        plants.push(PlantSpec { position_m: (0.37, 0.29), ..plants[2].clone() });
+        let (added, stats) = bake_blocking(&mut kept, &device, &queue, &case.p, &plants);
+        assert!(!stats.full && stats.plants_splatted == 1, "{}, added: {stats:?}", case.name);
+        let (fresh, _) = bake_blocking(&mut GpuWindBaker::new(&device, case.p.cell_count() as u32), &device, &queue, &case.p, &plants);
+        assert!(added == fresh, "{}: the re-bake after an added plant differs from a fresh bake", case.name);
         // The plugin's sorted order: a plant dragged past others shifts their indices, and
         // only the dragged one is re-splatted (the set is compared, not the indices).
         let by_place = |v: &mut Vec<PlantSpec>| v.sort_by(|a, b| a.position_m.partial_cmp(&b.position_m).unwrap());

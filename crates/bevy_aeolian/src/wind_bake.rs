@@ -4,11 +4,12 @@
 //! twin is [`aeolian_model::vegetation::WindBaker`] (test `wind_bake_matches_the_cpu_twin`:
 //! same cells, same values within f32 rounding).
 //!
-//! Like the CPU baker, this one keeps its sums: when the grid and the cover window are
-//! unchanged and the plants that left or joined the set (compared as a multiset,
+//! Like the CPU baker, this one keeps its sums: when the grid is unchanged and the plants
+//! that left or joined the set (compared as a multiset,
 //! [`aeolian_model::vegetation::plant_set_changes`]) are at most as many as the plants, only
 //! those are splatted (−1 and +1, in 64-bit fixed point, so the result equals a fresh bake
-//! bit for bit).
+//! bit for bit); the cover nodes too, unless the cover window changed with the mean plant
+//! height (an added, removed or resized plant), when every plant is summed into them afresh.
 //! Footprints and the finish run over the whole field every time; `docs/benchmarks.md` has
 //! their cost.
 
@@ -166,10 +167,14 @@ impl GpuWindBaker {
             grown = true;
         }
         let n = inputs.plants.len();
-        // The same grid and node layout (the plant count aside, which the diff covers): the
-        // sums can be kept, and only the plants that left or joined the set are splatted.
-        let setup = |g: &GpuBakeGrid| GpuBakeGrid { entries: 0, plants: 0, ..*g };
+        // The same grid (the plant count and the cover window aside): the wake sums can be
+        // kept, and only the plants that left or joined the set are splatted. The cover
+        // nodes' sums too if the window (10 mean plant heights) is the same; otherwise every
+        // plant is summed into fresh nodes, as the CPU twin does.
+        let cover_layout = |g: &GpuBakeGrid| GpuBakeGrid { entries: 0, plants: 0, cover_entries: 0, ..*g };
+        let setup = |g: &GpuBakeGrid| GpuBakeGrid { window: 0.0, window_area: 0.0, node_mx: 0, node_my: 0, node_sx: 0.0, node_sy: 0.0, ..cover_layout(g) };
         let same_setup = self.last.as_ref().is_some_and(|l| setup(&l.grid) == setup(&inputs.grid));
+        let same_cover = self.last.as_ref().is_some_and(|l| cover_layout(&l.grid) == cover_layout(&inputs.grid));
         // A plant's identity without its index (which shifts when another plant is dragged
         // past it in the plugin's sorted order) or sign.
         let key = |q: &GpuBakePlant| bytemuck::cast::<GpuBakePlant, [u32; 24]>(GpuBakePlant { index: 0, sign: 0, ..*q });
@@ -188,8 +193,12 @@ impl GpuWindBaker {
         };
         stats.plants_splatted = entries.len();
         let nodes = (inputs.grid.node_mx * inputs.grid.node_my) as u64;
-        if entries.len() > self.entries_capacity {
-            self.entries_capacity = entries.len().next_power_of_two();
+        // The cover nodes take the splatted plants into kept sums, or every plant afresh.
+        let cover_full = stats.full || !same_cover || nodes > self.cover_capacity;
+        let cover_list: &[GpuBakePlant] = if cover_full { &inputs.plants } else { &entries };
+        let cover: Vec<[f32; 4]> = cover_list.iter().map(|e| [e.pos_m[0], e.pos_m[1], e.sign as f32 * e.breadth * e.height, 0.0]).collect();
+        if entries.len().max(cover.len()) > self.entries_capacity {
+            self.entries_capacity = entries.len().max(cover.len()).next_power_of_two();
             self.entries = storage_buffer(device, "aeolian bake entries", (self.entries_capacity * 96) as u64, BufferUsages::empty());
             self.entry_cover = storage_buffer(device, "aeolian bake entry cover", (self.entries_capacity * 16) as u64, BufferUsages::empty());
             grown = true;
@@ -200,7 +209,7 @@ impl GpuWindBaker {
             grown = true;
         }
         if nodes > self.cover_capacity {
-            // A new node layout means a new window: always a full bake, the sums start at 0.
+            // More nodes: a new buffer, summed afresh (`cover_full` above).
             self.cover_capacity = nodes.next_power_of_two();
             self.cover = storage_buffer(device, "aeolian bake cover nodes", 16 * self.cover_capacity, BufferUsages::empty());
             grown = true;
@@ -210,10 +219,12 @@ impl GpuWindBaker {
         }
         // The sums keep the plants they hold; the kernels' copy goes to the caller.
         let sim_plants = std::mem::take(&mut inputs.sim_plants);
-        let grid = GpuBakeGrid { entries: entries.len() as u32, plants: n as u32, ..inputs.grid };
+        let grid = GpuBakeGrid { entries: entries.len() as u32, plants: n as u32, cover_entries: cover.len() as u32, ..inputs.grid };
         self.last = Some(inputs);
         if stats.full {
             encoder.clear_buffer(&self.log_sum, 0, None);
+        }
+        if cover_full {
             encoder.clear_buffer(&self.cover, 0, None);
         }
         if n == 0 {
@@ -222,7 +233,8 @@ impl GpuWindBaker {
         queue.write_buffer(&self.grid, 0, bytemuck::bytes_of(&grid));
         if !entries.is_empty() {
             queue.write_buffer(&self.entries, 0, bytemuck::cast_slice(&entries));
-            let cover: Vec<[f32; 4]> = entries.iter().map(|e| [e.pos_m[0], e.pos_m[1], e.sign as f32 * e.breadth * e.height, 0.0]).collect();
+        }
+        if !cover.is_empty() {
             queue.write_buffer(&self.entry_cover, 0, bytemuck::cast_slice(&cover));
         }
         queue.write_buffer(&self.plants, 0, bytemuck::cast_slice(&self.last.as_ref().expect("set above").plants));
@@ -239,6 +251,8 @@ impl GpuWindBaker {
             let (x, y, z) = per_plant(entries.len());
             pass.set_pipeline(&self.pipelines.splat_wakes);
             pass.dispatch_workgroups(x, y, z);
+        }
+        if !cover.is_empty() {
             let (x, y) = per_item(nodes);
             pass.set_pipeline(&self.pipelines.cover_nodes);
             pass.dispatch_workgroups(x, y, 1);

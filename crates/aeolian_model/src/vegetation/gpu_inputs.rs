@@ -39,8 +39,8 @@ pub struct GpuBakePlant {
     pub foot_box: [i32; 4],
 }
 
-/// The grid and launch constants of a bake (176 bytes, WGSL `Grid`). `entries` and `plants`
-/// are filled in per dispatch by the baker.
+/// The grid and launch constants of a bake (176 bytes, WGSL `Grid`). `entries`, `plants`
+/// and `cover_entries` are filled in per dispatch by the baker.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
 pub struct GpuBakeGrid {
@@ -69,7 +69,10 @@ pub struct GpuBakeGrid {
     pub ratio_du: f32,
     /// 1: the ratio is tapered by Owen's factor (Bagnold's law without feedback).
     pub ratio_taper: u32,
-    pub _pad: [u32; 4],
+    /// Entries of the cover nodes' list (filled in per dispatch by the baker: the splatted
+    /// plants, or every plant when the cover window changed).
+    pub cover_entries: u32,
+    pub _pad: [u32; 3],
     /// [`LaunchRatioTable::ratio`] in f32, padded to whole vec4s.
     pub launch_ratio: [f32; 20],
 }
@@ -151,7 +154,8 @@ impl GpuBakeInputs {
             u_t: table.u_t as f32,
             ratio_du: table.du as f32,
             ratio_taper: u32::from(table.taper),
-            _pad: [0; 4],
+            cover_entries: 0,
+            _pad: [0; 3],
             launch_ratio,
         };
         let sim_plants = bake::sim_plants(&live, &placed);

@@ -32,7 +32,7 @@ struct Grid {
     u_t: f32,
     ratio_du: f32,
     ratio_taper: u32,
-    _pad1: u32,
+    cover_entries: u32,
     _pad2: u32,
     _pad3: u32,
     _pad4: u32,
@@ -227,7 +227,7 @@ fn cover_nodes(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
     let lx = f32(grid.width) * grid.dx;
     let ly = f32(grid.height) * grid.dx;
     var front = cover[j].xy;
-    for (var e = 0u; e < grid.entries; e++) {
+    for (var e = 0u; e < grid.cover_entries; e++) {
         let c = entry_cover[e];
         let ox = image(x - c.x, lx);
         let oy = image(y - c.y, ly);
