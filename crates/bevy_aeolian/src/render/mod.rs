@@ -233,14 +233,19 @@ impl Plugin for SandRenderPlugin {
 pub struct SandRoughness {
     /// z0 per cell.
     pub image: Handle<Image>,
+    /// The [`SandVegetation::field_generation`] the image holds (None: not built yet).
+    built_for: Option<u32>,
 }
 
-/// Uploads z0 per cell after each bake (the baked z0 the grains fly over, else the bed's z0).
-fn update_roughness(mut fields: Query<(&SandField, Ref<SandVegetation>, Ref<SandTextures>, &mut SandRoughness)>, mut images: ResMut<Assets<Image>>) {
+/// Uploads z0 per cell when the main world's bake lands (the baked z0 the grains fly over,
+/// else the bed's z0) or the field restarts — not for every plant change: the worker's copy
+/// follows a drag a few frames later, and the image with it.
+fn update_roughness(mut fields: Query<(&SandField, &SandVegetation, Ref<SandTextures>, &mut SandRoughness)>, mut images: ResMut<Assets<Image>>) {
     for (field, veg, textures, mut rough) in &mut fields {
-        if !(veg.is_changed() || textures.is_changed()) {
+        if !textures.is_changed() && rough.built_for == Some(veg.field_generation) {
             continue;
         }
+        rough.built_for = Some(veg.field_generation);
         let p = &field.params;
         let n = p.cell_count();
         let z0_bed = p.roughness_length_m.unwrap_or(p.grain_diameter_m / 30.0) as f32;
