@@ -105,6 +105,31 @@ const _: () = assert!(S_FB == 176 && FB_RATIO == 24752 && FB_SHEAR == 32944 && F
 const _: () = assert!(S_DIRTY < S_GATE, "counters overlap the feedback words");
 const _: () = assert!(2 * GPU_COUNTER_INDEX[16] + 2 == S_STEP && 2 * GPU_COUNTER_INDEX[17] == S_OPEN && 2 * GPU_COUNTER_INDEX[18] == S_OPEN + 2 && COUNTER_COUNT == 19, "stats layout");
 
+/// Submits `encoder` with copies of the byte ranges `parts` (buffer, offset, size; each buffer
+/// with COPY_SRC) into one staging buffer, waits for the device and returns each range's
+/// bytes. Blocks: for tests, benchmarks and tools, never for a frame (frames use [`Staging`]).
+pub(crate) fn read_back_blocking(device: &RenderDevice, queue: &RenderQueue, mut encoder: CommandEncoder, parts: &[(&Buffer, u64, u64)]) -> Vec<Vec<u8>> {
+    let total: u64 = parts.iter().map(|p| p.2).sum();
+    let staging = device.create_buffer(&BufferDescriptor { label: Some("aeolian blocking readback"), size: total.max(4), usage: BufferUsages::MAP_READ | BufferUsages::COPY_DST, mapped_at_creation: false });
+    let mut at = 0;
+    for &(buffer, offset, size) in parts {
+        if size > 0 {
+            encoder.copy_buffer_to_buffer(buffer, offset, &staging, at, size);
+        }
+        at += size;
+    }
+    queue.submit([encoder.finish()]);
+    staging.slice(..).map_async(MapMode::Read, |_| {});
+    let _ = device.poll(PollType::wait_indefinitely());
+    let bytes = staging.slice(..).get_mapped_range().to_vec();
+    let mut at = 0;
+    parts.iter().map(|&(_, _, size)| {
+        let part = bytes[at as usize..(at + size) as usize].to_vec();
+        at += size;
+        part
+    }).collect()
+}
+
 /// Workgroup counts for `threads` threads of a 1-D pass, folded into 2-D past 65535.
 pub fn dispatch_size(threads: u32) -> (u32, u32) {
     let groups = threads.div_ceil(WG).max(1);
@@ -508,23 +533,9 @@ impl GpuSandEngine {
         let k = &self.setup.kernel;
         let (n, plants, tiles) = (k.cell_count as u64, k.plant_count as u64, (k.fb_tiles_x * k.fb_tiles_y) as u64);
         let plant_bytes = std::mem::size_of::<GpuPlant>() as u64;
-        let size = 20 * n + plant_bytes * plants + 4 * tiles;
-        let staging = device.create_buffer(&BufferDescriptor { label: Some("aeolian vegetation readback"), size, usage: BufferUsages::MAP_READ | BufferUsages::COPY_DST, mapped_at_creation: false });
-        let mut encoder = device.create_command_encoder(&CommandEncoderDescriptor { label: Some("aeolian vegetation readback") });
-        encoder.copy_buffer_to_buffer(&self.wind_cells, 0, &staging, 0, 16 * n);
-        encoder.copy_buffer_to_buffer(&self.plant_of_cell, 0, &staging, 16 * n, 4 * n);
-        if plants > 0 {
-            encoder.copy_buffer_to_buffer(&self.plants, 0, &staging, 20 * n, plant_bytes * plants);
-        }
-        encoder.copy_buffer_to_buffer(&self.stats, (FB_FACTOR * 4) as u64, &staging, 20 * n + plant_bytes * plants, 4 * tiles);
-        queue.submit([encoder.finish()]);
-        staging.slice(..).map_async(MapMode::Read, |_| {});
-        let _ = device.poll(PollType::wait_indefinitely());
-        let bytes = staging.slice(..).get_mapped_range().to_vec();
-        let (a, rest) = bytes.split_at(16 * n as usize);
-        let (b, rest) = rest.split_at(4 * n as usize);
-        let (c, d) = rest.split_at((plant_bytes * plants) as usize);
-        (bytemuck::pod_collect_to_vec(a), bytemuck::pod_collect_to_vec(b), bytemuck::pod_collect_to_vec(c), bytemuck::pod_collect_to_vec(d))
+        let encoder = device.create_command_encoder(&CommandEncoderDescriptor { label: Some("aeolian vegetation readback") });
+        let parts = read_back_blocking(device, queue, encoder, &[(&self.wind_cells, 0, 16 * n), (&self.plant_of_cell, 0, 4 * n), (&self.plants, 0, plant_bytes * plants), (&self.stats, (FB_FACTOR * 4) as u64, 4 * tiles)]);
+        (bytemuck::pod_collect_to_vec(&parts[0]), bytemuck::pod_collect_to_vec(&parts[1]), bytemuck::pod_collect_to_vec(&parts[2]), bytemuck::pod_collect_to_vec(&parts[3]))
     }
 
     /// Replaces the settings of the running field (same grid, capacity and quantum: the

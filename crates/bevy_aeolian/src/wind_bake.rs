@@ -194,7 +194,8 @@ impl GpuWindBaker {
         stats.plants_splatted = entries.len();
         let nodes = (inputs.grid.node_mx * inputs.grid.node_my) as u64;
         // The cover nodes take the splatted plants into kept sums, or every plant afresh.
-        let cover_full = stats.full || !same_cover || nodes > self.cover_capacity;
+        // (A kept layout has its node count, so its buffer is big enough.)
+        let cover_full = stats.full || !same_cover;
         let cover_list: &[GpuBakePlant] = if cover_full { &inputs.plants } else { &entries };
         let cover: Vec<[f32; 4]> = cover_list.iter().map(|e| [e.pos_m[0], e.pos_m[1], e.sign as f32 * e.breadth * e.height, 0.0]).collect();
         if entries.len().max(cover.len()) > self.entries_capacity {
@@ -209,7 +210,7 @@ impl GpuWindBaker {
             grown = true;
         }
         if nodes > self.cover_capacity {
-            // More nodes: a new buffer, summed afresh (`cover_full` above).
+            // More nodes (a new layout, so `cover_full`): a new buffer.
             self.cover_capacity = nodes.next_power_of_two();
             self.cover = storage_buffer(device, "aeolian bake cover nodes", 16 * self.cover_capacity, BufferUsages::empty());
             grown = true;
@@ -279,15 +280,8 @@ pub fn bake_blocking(baker: &mut GpuWindBaker, device: &RenderDevice, queue: &Re
         return (None, stats);
     }
     let n = baker.cell_count as u64;
-    let staging = device.create_buffer(&BufferDescriptor { label: Some("aeolian bake readback"), size: 20 * n, usage: BufferUsages::MAP_READ | BufferUsages::COPY_DST, mapped_at_creation: false });
-    encoder.copy_buffer_to_buffer(&baker.outputs.cells, 0, &staging, 0, 16 * n);
-    encoder.copy_buffer_to_buffer(&baker.outputs.plant_of_cell, 0, &staging, 16 * n, 4 * n);
-    queue.submit([encoder.finish()]);
-    staging.slice(..).map_async(MapMode::Read, |_| {});
-    let _ = device.poll(PollType::wait_indefinitely());
-    let bytes = staging.slice(..).get_mapped_range().to_vec();
-    let cells = bytemuck::cast_slice::<u8, [f32; 4]>(&bytes[..16 * n as usize]).to_vec();
-    let owners = bytemuck::cast_slice::<u8, i32>(&bytes[16 * n as usize..]).to_vec();
+    let parts = crate::gpu::read_back_blocking(device, queue, encoder, &[(&baker.outputs.cells, 0, 16 * n), (&baker.outputs.plant_of_cell, 0, 4 * n)]);
+    let (cells, owners) = (bytemuck::pod_collect_to_vec(&parts[0]), bytemuck::pod_collect_to_vec(&parts[1]));
     (Some((cells, owners)), stats)
 }
 

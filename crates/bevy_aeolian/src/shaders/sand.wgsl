@@ -341,9 +341,12 @@ fn feedback_at(x: f32, y: f32) -> FbAt {
 
 // kernel::feedback_tile
 fn feedback_tile(x: f32, y: f32) -> u32 {
-    let tx = u32(clamp(floor(x * k.fb_scale_x), 0.0, f32(k.fb_tiles_x - 1u)));
-    let ty = u32(clamp(floor(y * k.fb_scale_y), 0.0, f32(k.fb_tiles_y - 1u)));
-    return ty * k.fb_tiles_x + tx;
+    return feedback_tile_axis(y, k.fb_scale_y, k.fb_tiles_y) * k.fb_tiles_x + feedback_tile_axis(x, k.fb_scale_x, k.fb_tiles_x);
+}
+
+// kernel::feedback_tile along one axis: the tile of coordinate x (m), floored and clamped.
+fn feedback_tile_axis(x: f32, scale: f32, tiles: u32) -> u32 {
+    return u32(clamp(floor(x * scale), 0.0, f32(tiles - 1u)));
 }
 
 // kernel::WindEnv
@@ -1634,24 +1637,19 @@ fn tile_wind_factors(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invoc
     }
 }
 
-// The feedback tile (along one axis) of the cell whose centre is at (c + ½) Δx:
-// kernel::feedback_tile's product, floor and clamp.
-fn tile_of_cell(c: u32, tiles: u32, scale: f32) -> u32 {
-    return u32(clamp(floor((f32(c) + 0.5) * k.cell_size * scale), 0.0, f32(tiles - 1u)));
-}
-
 // The first of `cells` cells along an axis whose tile is `t` or later (`cells` if none): an
-// estimate from the tile edge, then stepped to the exact cell with `tile_of_cell` (monotone
-// in c), so the spans of the tiles cover every cell once, as the CPU assigns them.
+// estimate from the tile edge, then stepped to the exact cell with the tile of the cell's
+// centre (monotone in c), so the spans of the tiles cover every cell once, as the CPU assigns
+// them (`feedback::tile_wind_factors` takes `feedback_tile` at each cell's centre).
 fn first_cell_of_tile(t: u32, tiles: u32, scale: f32, cells: u32) -> u32 {
     if (t == 0u) { return 0u; }
     if (t >= tiles) { return cells; }
     var c = u32(clamp(ceil(f32(t) / (k.cell_size * scale) - 0.5), 0.0, f32(cells)));
     loop {
-        if (c > 0u && tile_of_cell(c - 1u, tiles, scale) >= t) { c -= 1u; } else { break; }
+        if (c > 0u && feedback_tile_axis((f32(c - 1u) + 0.5) * k.cell_size, scale, tiles) >= t) { c -= 1u; } else { break; }
     }
     loop {
-        if (c < cells && tile_of_cell(c, tiles, scale) < t) { c += 1u; } else { break; }
+        if (c < cells && feedback_tile_axis((f32(c) + 0.5) * k.cell_size, scale, tiles) < t) { c += 1u; } else { break; }
     }
     return c;
 }
