@@ -195,7 +195,7 @@ fn bare(@builtin(global_invocation_id) gid: vec3<u32>) {
 /// The GPU wind bake's wall time: full bakes and one-plant re-bakes (bench_vegetation's plants).
 fn wind_bake_times(app: &App, scene: &Scene) {
     use aeolian_model::vegetation::benchmark_cover;
-    use bevy_aeolian::wind_bake::{bake_blocking, GpuWindBaker};
+    use bevy_aeolian::wind_bake::{bake_blocking, BakePass, GpuWindBaker};
     let device = app.world().resource::<RenderDevice>();
     let queue = app.world().resource::<RenderQueue>();
     let mut p = scene.params();
@@ -244,6 +244,33 @@ fn wind_bake_times(app: &App, scene: &Scene) {
             full_device_ms = full_device_ms.min(t.elapsed().as_secs_f64() * 1e3);
         }
         println!("         without the readback: full bake {full_device_ms:.2} ms; one plant moved {:.2} ms = CPU {record_ms:.2} (inputs, diff, uploads, recording) + device {device_ms:.2}", record_ms + device_ms);
+        // Where the device time goes: each pass in a compute pass of its own, bracketed by
+        // timestamps (lavapipe has them), best of 5 per pass.
+        let mut fresh = GpuWindBaker::new(device, p.cell_count() as u32);
+        if baker.time_passes(device, queue, true) && fresh.time_passes(device, queue, true) {
+            let (mut full_pass, mut moved_pass) = ([f64::MAX; 4], [f64::MAX; 4]);
+            for rep in 0..5 {
+                moved[n / 2].position_m.0 -= 0.007 * (rep as f64 + 1.0);
+                for (b, best, full) in [(&mut baker, &mut moved_pass, false), (&mut fresh, &mut full_pass, true)] {
+                    if full {
+                        *b = GpuWindBaker::new(device, p.cell_count() as u32);
+                        b.time_passes(device, queue, true);
+                    }
+                    let mut encoder = device.create_command_encoder(&CommandEncoderDescriptor { label: Some("bench bake") });
+                    let (_, stats) = b.bake(device, queue, &mut encoder, &p, &moved);
+                    assert_eq!(stats.full, full || n == 1);
+                    queue.submit([encoder.finish()]);
+                    let _ = device.poll(PollType::wait_indefinitely());
+                    let times = b.read_pass_times_blocking(device, queue).expect("timing is on");
+                    for (x, t) in best.iter_mut().zip(times) {
+                        *x = x.min(t.unwrap_or(0.0) * 1e3);
+                    }
+                }
+            }
+            let show = |t: [f64; 4]| BakePass::ALL.iter().zip(t).map(|(p, ms)| format!("{} {ms:.2}", p.name())).collect::<Vec<_>>().join(", ");
+            println!("         GPU time by pass (timestamps, best of 5, ms): full bake: {}; one plant moved: {}", show(full_pass), show(moved_pass));
+            baker.time_passes(device, queue, false);
+        }
         // One plant added (as the editor places one): the mean height, and with it the cover
         // window, changes, so the cover nodes are summed afresh; the wakes take the one plant.
         // (A plant of the cover's height keeps the mean, bar rounding; a taller one moves it.)

@@ -6,7 +6,7 @@ use aeolian_model::vegetation::{self, PlantKind, PlantSpec};
 use aeolian_model::*;
 use bevy::render::renderer::{RenderDevice, RenderQueue};
 use bevy_aeolian::headless::{self, HeadlessOptions};
-use bevy_aeolian::wind_bake::{bake_blocking, GpuWindBaker};
+use bevy_aeolian::wind_bake::{bake_blocking, BakePass, GpuWindBaker};
 
 fn random_plants(n: u32, seed: u32, side_x: f64, side_y: f64) -> Vec<PlantSpec> {
     (0..n)
@@ -166,6 +166,47 @@ pub fn gpu_rebakes_equal_a_fresh_gpu_bake() {
         assert!(bake_blocking(&mut kept, &device, &queue, &case.p, &[]).0.is_none());
         let (again, _) = bake_blocking(&mut kept, &device, &queue, &case.p, &plants);
         assert!(again == fresh, "{}: baking after an empty set kept stale sums", case.name);
+    }
+}
+
+/// With pass timing on (`bench_gpu --bake`), each pass runs in a compute pass of its own:
+/// the bake must come out the same bit for bit, and every pass that ran is timed.
+pub fn timed_bakes_equal_untimed_ones() {
+    let app = headless::build_app(&HeadlessOptions { log: false, ..Default::default() }).unwrap_or_else(|e| panic!("{e}"));
+    let (device, queue) = device(&app);
+    for case in cases() {
+        let mut timed = GpuWindBaker::new(&device, case.p.cell_count() as u32);
+        let mut plain = GpuWindBaker::new(&device, case.p.cell_count() as u32);
+        if !timed.time_passes(&device, &queue, true) {
+            println!("  {}: the adapter has no timestamp queries; comparing the outputs only", case.name);
+        }
+        let mut plants = case.plants.clone();
+        for round in 0..3 {
+            if round > 0 {
+                // A re-bake: one plant moved (2 splatted), then one more added.
+                if round == 1 {
+                    plants[0].position_m.0 += 0.031;
+                } else {
+                    plants.push(PlantSpec { position_m: (0.2, 0.15), ..plants[1].clone() });
+                }
+            }
+            let (a, sa) = bake_blocking(&mut timed, &device, &queue, &case.p, &plants);
+            let (b, sb) = bake_blocking(&mut plain, &device, &queue, &case.p, &plants);
+            assert_eq!(sa, sb, "{} round {round}: the same bake", case.name);
+            assert_eq!(a, b, "{} round {round}: timing changed the bake", case.name);
+            if let Some(times) = timed.read_pass_times_blocking(&device, &queue) {
+                for (pass, t) in BakePass::ALL.iter().zip(times) {
+                    let t = t.unwrap_or_else(|| panic!("{} round {round}: {} ran but was not timed", case.name, pass.name()));
+                    assert!(t.is_finite() && t >= 0.0, "{} round {round}: {} timed {t} s", case.name, pass.name());
+                }
+            }
+        }
+        // No live plant: nothing is dispatched, so nothing is timed.
+        assert!(bake_blocking(&mut timed, &device, &queue, &case.p, &[]).0.is_none());
+        if let Some(times) = timed.read_pass_times_blocking(&device, &queue) {
+            assert_eq!(times, [None; 4], "{}: an empty bake timed passes", case.name);
+        }
+        println!("  {}: {} plants, timed and plain bakes equal over 3 bakes", case.name, plants.len());
     }
 }
 

@@ -11,7 +11,7 @@
 //! bit for bit); the cover nodes too, unless the cover window changed with the mean plant
 //! height (an added, removed or resized plant), when every plant is summed into them afresh.
 //! Footprints and the finish run over the whole field every time; `docs/benchmarks.md` has
-//! their cost.
+//! their cost, by pass from timestamp queries ([`GpuWindBaker::time_passes`]).
 
 use aeolian_model::vegetation::{BakeStats, GpuBakeGrid, GpuBakeInputs, GpuBakePlant, GpuPlant, PlantSpec};
 use aeolian_model::SandParams;
@@ -70,6 +70,50 @@ pub struct GpuWindBaker {
     cell_count: u32,
     /// The inputs the sums hold, if any bake ran.
     last: Option<GpuBakeInputs>,
+    /// Timestamps around each pass, when timing is on ([`GpuWindBaker::time_passes`]).
+    timer: Option<BakeTimer>,
+}
+
+/// The bake's passes, in the order they run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BakePass {
+    /// Each changed plant adds ± its wake and canopy terms to the per-cell sums.
+    SplatWakes,
+    /// Each cover node sums the changed plants' (or all plants') frontal areas.
+    CoverNodes,
+    /// Every live plant marks its trunk cells and claims its disc's cells.
+    Footprints,
+    /// Every cell's factor, z0, launch ratio and flags.
+    Finish,
+}
+
+impl BakePass {
+    /// Every pass, in the order they run.
+    pub const ALL: [BakePass; 4] = [BakePass::SplatWakes, BakePass::CoverNodes, BakePass::Footprints, BakePass::Finish];
+
+    /// The shader's entry point.
+    pub fn name(self) -> &'static str {
+        match self {
+            BakePass::SplatWakes => "splat_wakes",
+            BakePass::CoverNodes => "cover_nodes",
+            BakePass::Footprints => "footprints",
+            BakePass::Finish => "finish",
+        }
+    }
+}
+
+/// GPU seconds of each pass of the last timed bake ([`BakePass::ALL`] order; `None` for a
+/// pass that did not run), from timestamp queries.
+pub type BakePassTimes = [Option<f64>; 4];
+
+/// Timestamp queries around each bake pass (adapter feature `TIMESTAMP_QUERY`): with timing
+/// on, every pass is recorded in a compute pass of its own, bracketed by a query pair.
+struct BakeTimer {
+    query_set: wgpu::QuerySet,
+    resolve: Buffer,
+    period_ns: f64,
+    /// The passes the last bake timed, in pair order.
+    timed: Vec<BakePass>,
 }
 
 fn storage_buffer(device: &RenderDevice, label: &'static str, size: u64, extra: BufferUsages) -> Buffer {
@@ -126,7 +170,46 @@ impl GpuWindBaker {
             group,
             cell_count,
             last: None,
+            timer: None,
         }
+    }
+
+    /// Times each pass of the bakes that follow with timestamp queries (for benchmarks:
+    /// each pass then runs in a compute pass of its own, which adds a little overhead), or
+    /// stops timing. Returns whether the adapter can time them.
+    pub fn time_passes(&mut self, device: &RenderDevice, queue: &RenderQueue, on: bool) -> bool {
+        if !on {
+            self.timer = None;
+            return true;
+        }
+        if !device.features().contains(WgpuFeatures::TIMESTAMP_QUERY) {
+            return false;
+        }
+        let pairs = BakePass::ALL.len() as u32;
+        let query_set = device.wgpu_device().create_query_set(&wgpu::QuerySetDescriptor { label: Some("aeolian bake timestamps"), ty: wgpu::QueryType::Timestamp, count: 2 * pairs });
+        let resolve = device.create_buffer(&BufferDescriptor { label: Some("aeolian bake timestamp resolve"), size: 16 * pairs as u64, usage: BufferUsages::QUERY_RESOLVE | BufferUsages::COPY_SRC, mapped_at_creation: false });
+        self.timer = Some(BakeTimer { query_set, resolve, period_ns: queue.get_timestamp_period() as f64, timed: Vec::new() });
+        true
+    }
+
+    /// The GPU time of each pass of the last bake recorded with timing on (`None` without
+    /// timing). Call after that bake was submitted; blocks until the device is idle.
+    pub fn read_pass_times_blocking(&self, device: &RenderDevice, queue: &RenderQueue) -> Option<BakePassTimes> {
+        let t = self.timer.as_ref()?;
+        let mut times = [None; 4];
+        if t.timed.is_empty() {
+            return Some(times);
+        }
+        let n = t.timed.len() as u32;
+        let mut encoder = device.create_command_encoder(&CommandEncoderDescriptor { label: Some("aeolian bake timestamps") });
+        encoder.resolve_query_set(&t.query_set, 0..2 * n, &t.resolve, 0);
+        let bytes = crate::gpu::read_back_blocking(device, queue, encoder, &[(&t.resolve, 0, 16 * n as u64)]);
+        let ts: &[u64] = bytemuck::cast_slice(&bytes[0]);
+        for (i, pass) in t.timed.iter().enumerate() {
+            let j = BakePass::ALL.iter().position(|p| p == pass).expect("a bake pass");
+            times[j] = Some(ts[2 * i + 1].saturating_sub(ts[2 * i]) as f64 * t.period_ns * 1e-9);
+        }
+        Some(times)
     }
 
     /// Wake sums and footprints (two words a cell), cells and the cell → plant map.
@@ -156,6 +239,9 @@ impl GpuWindBaker {
     /// are not written) and what was splatted.
     pub fn bake(&mut self, device: &RenderDevice, queue: &RenderQueue, encoder: &mut CommandEncoder, p: &SandParams, plants: &[PlantSpec]) -> (Vec<GpuPlant>, BakeStats) {
         let mut inputs = GpuBakeInputs::new(p, plants);
+        if let Some(t) = self.timer.as_mut() {
+            t.timed.clear();
+        }
         let mut grown = false;
         if p.cell_count() as u32 != self.cell_count {
             // Another grid: new per-cell buffers, and a full bake (the grid differs from the
@@ -240,29 +326,47 @@ impl GpuWindBaker {
         }
         queue.write_buffer(&self.plants, 0, bytemuck::cast_slice(&self.last.as_ref().expect("set above").plants));
         encoder.clear_buffer(&self.foot, 0, None);
-        let mut pass = encoder.begin_compute_pass(&ComputePassDescriptor { label: Some("aeolian wind bake"), timestamp_writes: None });
-        pass.set_bind_group(0, &self.group, &[]);
         // The wakes: a workgroup per plant, x + 65 535 y.
         let per_plant = |count: usize| ((count as u32).min(MAX_GROUPS), (count as u32).div_ceil(MAX_GROUPS), 1);
         let per_item = |count: u64| {
             let groups = count.div_ceil(WG as u64) as u32;
-            (groups.min(MAX_GROUPS), groups.div_ceil(MAX_GROUPS))
+            (groups.min(MAX_GROUPS), groups.div_ceil(MAX_GROUPS), 1)
         };
+        let mut passes: Vec<(BakePass, (u32, u32, u32))> = Vec::with_capacity(4);
         if !entries.is_empty() {
-            let (x, y, z) = per_plant(entries.len());
-            pass.set_pipeline(&self.pipelines.splat_wakes);
-            pass.dispatch_workgroups(x, y, z);
+            passes.push((BakePass::SplatWakes, per_plant(entries.len())));
         }
         if !cover.is_empty() {
-            let (x, y) = per_item(nodes);
-            pass.set_pipeline(&self.pipelines.cover_nodes);
-            pass.dispatch_workgroups(x, y, 1);
+            passes.push((BakePass::CoverNodes, per_item(nodes)));
         }
-        let (x, y) = per_item(n as u64);
-        pass.set_pipeline(&self.pipelines.footprints);
-        pass.dispatch_workgroups(x, y, 1);
-        pass.set_pipeline(&self.pipelines.finish);
-        pass.dispatch_workgroups(p.width.div_ceil(WG), p.height, 1);
+        passes.push((BakePass::Footprints, per_item(n as u64)));
+        passes.push((BakePass::Finish, (p.width.div_ceil(WG), p.height, 1)));
+        let pipeline = |pass: BakePass| match pass {
+            BakePass::SplatWakes => &self.pipelines.splat_wakes,
+            BakePass::CoverNodes => &self.pipelines.cover_nodes,
+            BakePass::Footprints => &self.pipelines.footprints,
+            BakePass::Finish => &self.pipelines.finish,
+        };
+        match self.timer.as_mut() {
+            None => {
+                let mut pass = encoder.begin_compute_pass(&ComputePassDescriptor { label: Some("aeolian wind bake"), timestamp_writes: None });
+                pass.set_bind_group(0, &self.group, &[]);
+                for &(kind, (x, y, z)) in &passes {
+                    pass.set_pipeline(pipeline(kind));
+                    pass.dispatch_workgroups(x, y, z);
+                }
+            }
+            Some(timer) => {
+                timer.timed = passes.iter().map(|p| p.0).collect();
+                for (i, &(kind, (x, y, z))) in passes.iter().enumerate() {
+                    let writes = wgpu::ComputePassTimestampWrites { query_set: &timer.query_set, beginning_of_pass_write_index: Some(2 * i as u32), end_of_pass_write_index: Some(2 * i as u32 + 1) };
+                    let mut pass = encoder.begin_compute_pass(&ComputePassDescriptor { label: Some(kind.name()), timestamp_writes: Some(writes) });
+                    pass.set_bind_group(0, &self.group, &[]);
+                    pass.set_pipeline(pipeline(kind));
+                    pass.dispatch_workgroups(x, y, z);
+                }
+            }
+        }
         (sim_plants, stats)
     }
 }
