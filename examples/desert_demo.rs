@@ -54,7 +54,8 @@ const USAGE: &str = "usage: desert_demo [--scene demo1|demo2|demo3|demo4|trunk|o
     fresh-deposit material; the shade
     pass's self-shadow stays), for before/after pictures; --no-fresh: only the fresh-deposit
     material off; --no-haze: only the saltation haze off
-  --overlay none|height|wind|roughness|erosion/deposition|airborne, --sun-azimuth DEG, --streak-density F (headless)
+  --overlay none|height|wind|roughness|erosion/deposition|airborne, --sun-azimuth DEG, --streak-density F (headless),
+    --streak-width M (m; default 0: each streak the grain's own width, at least a pixel)
   --editor: open the editor at start; --window-screenshot PATH (with --frames N): save the window at frame N − 5
   --hq: the real-GPU look (PBR, shadows, MSAA, full mesh) even on lavapipe, for stills
   --cpu-seconds C: first simulate C s on the CPU twin (faster than lavapipe), then S s on the GPU
@@ -89,6 +90,8 @@ struct Args {
     overlay: Option<render::SandOverlay>,
     sun_azimuth_deg: f32,
     streak_density: Option<f32>,
+    /// `--streak-width M` (m; 0, the default: the grain diameter).
+    streak_width_m: Option<f32>,
     editor_open: bool,
     window_screenshot: Option<PathBuf>,
     /// `--time-lapse M`, applied to every scene the demo loads.
@@ -108,7 +111,7 @@ fn scene_path(name: &str) -> PathBuf {
 }
 
 fn parse_args() -> Result<Args, String> {
-    let mut a = Args { scene: scene_path("demo1"), headless: false, seconds: 0.0, screenshot: None, size: None, substeps: None, frames: None, particles: true, shadows: true, terrain: true, mesh_segments: None, max_screen_error_px: None, lighting: None, cpu_seconds: 0.0, hq: false, vertical_scale: VERTICAL_SCALE, normal_scale: NORMAL_SCALE, old_look: false, no_fresh: false, no_haze: false, overlay: None, sun_azimuth_deg: SUN_AZIMUTH_DEG, streak_density: None, editor_open: false, window_screenshot: None, time_lapse: None };
+    let mut a = Args { scene: scene_path("demo1"), headless: false, seconds: 0.0, screenshot: None, size: None, substeps: None, frames: None, particles: true, shadows: true, terrain: true, mesh_segments: None, max_screen_error_px: None, lighting: None, cpu_seconds: 0.0, hq: false, vertical_scale: VERTICAL_SCALE, normal_scale: NORMAL_SCALE, old_look: false, no_fresh: false, no_haze: false, overlay: None, sun_azimuth_deg: SUN_AZIMUTH_DEG, streak_density: None, streak_width_m: None, editor_open: false, window_screenshot: None, time_lapse: None };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
         let mut val = || it.next().ok_or(format!("{flag} needs a value\n{USAGE}"));
@@ -124,6 +127,7 @@ fn parse_args() -> Result<Args, String> {
             "--window-screenshot" => a.window_screenshot = Some(PathBuf::from(val()?)),
             "--sun-azimuth" => a.sun_azimuth_deg = val()?.parse().map_err(|e| format!("--sun-azimuth: {e}"))?,
             "--streak-density" => a.streak_density = Some(val()?.parse().map_err(|e| format!("--streak-density: {e}"))?),
+            "--streak-width" => a.streak_width_m = Some(val()?.parse().map_err(|e| format!("--streak-width: {e}"))?),
             "--overlay" => {
                 let v = val()?;
                 a.overlay = Some(*render::SandOverlay::ALL.iter().find(|o| o.name().split(' ').next().map(|w| w.trim_end_matches(':')) == Some(v.as_str())).ok_or(format!("--overlay: one of none, height, wind, roughness, erosion/deposition, airborne, debug; got {v}"))?);
@@ -156,6 +160,9 @@ fn parse_args() -> Result<Args, String> {
     }
     if !(a.seconds.is_finite() && a.seconds >= 0.0 && a.cpu_seconds.is_finite() && a.cpu_seconds >= 0.0) {
         return Err("--seconds and --cpu-seconds must be finite numbers ≥ 0".into());
+    }
+    if a.streak_width_m.is_some_and(|w| !(w.is_finite() && w >= 0.0)) {
+        return Err("--streak-width must be a finite number ≥ 0 (m; 0: the grain diameter)".into());
     }
     if a.headless && a.screenshot.is_none() {
         return Err(format!("--headless needs --screenshot PATH\n{USAGE}"));
@@ -277,6 +284,9 @@ fn run_headless(args: &Args) -> Result<(), String> {
     let profile = if args.hq { Profile { max_steps: profile_for(&adapter).max_steps, frame_budget_s: profile_for(&adapter).frame_budget_s, ..profile_for("") } } else { profile_for(&adapter) };
     app.insert_resource(demo_look(&args, SandRenderSettings { max_mesh_segments: args.mesh_segments.unwrap_or(profile.mesh_segments), particles: args.particles, terrain: args.terrain, ..default() }));
     app.world_mut().resource_mut::<SandRenderSettings>().particle_look.density = args.streak_density.unwrap_or(streak_density(profile.particle_density, &loaded.field));
+    if let Some(w) = args.streak_width_m {
+        app.world_mut().resource_mut::<SandRenderSettings>().particle_look.width_m = w;
+    }
     if let Some(o) = args.overlay {
         app.world_mut().resource_mut::<SandRenderSettings>().overlay = o;
     }

@@ -377,6 +377,10 @@ pub fn streak_light_is_resolution_independent() {
     let mut look = SandRenderSettings::default();
     look.terrain_look.albedo_variation = 0.0;
     look.terrain_look.fast_lighting = 1;
+    // Streaks 1.5 mm wide: under a pixel at both sizes (~4 and ~2 mm here), so both are
+    // widened and faded, yet bright enough to measure above the 8-bit frame's rounding (the
+    // default, a 0.15 mm grain's width, adds ~1 level a streak: rounding, not light).
+    look.particle_look.width_m = 0.0015;
     app.insert_resource(look);
     app.insert_resource(ClearColor(LOOK_CLEAR));
     let status = headless::start(&mut app, SandField { params: p, initial_bed: bed });

@@ -319,7 +319,7 @@ fn spawn_field_entities(
             NoAutoAabb,
             Aabb::from_min_max(Vec3::new(0.0, -1.0, 0.0), Vec3::new(size.x, 1.0, size.y)),
         ));
-        let look = SandParticleUniform { cells, cell_size_m: textures.cell_size_m, ..settings.particle_look };
+        let look = SandParticleUniform { cells, cell_size_m: textures.cell_size_m, ..settings.particle_look }.for_grains(textures.grain_diameter_m);
         let material = particle_materials.add(SandParticleMaterial { params: look, particles: textures.particles.clone(), field: textures.field.clone() });
         commands.spawn((
             Name::new("sand streaks"),
@@ -440,7 +440,7 @@ fn sync_materials(
         let ids: Vec<AssetId<SandParticleMaterial>> = particle_materials.iter().filter(|(_, m)| m.field == textures.field).map(|(id, _)| id).collect();
         for id in ids {
             if let Some(mut m) = particle_materials.get_mut(id) {
-                m.params = SandParticleUniform { cells, cell_size_m: textures.cell_size_m, vertical_scale: vs, sky_illuminance: look.sky_illuminance, ..settings.particle_look };
+                m.params = SandParticleUniform { cells, cell_size_m: textures.cell_size_m, vertical_scale: vs, sky_illuminance: look.sky_illuminance, ..settings.particle_look }.for_grains(textures.grain_diameter_m);
             }
         }
     }

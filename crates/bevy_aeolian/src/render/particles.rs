@@ -26,7 +26,9 @@ pub struct SandParticleUniform {
     pub vertical_scale: f32,
     /// Streak length = speed × this (paper Fig. 4a: streaks show the grain's recent path).
     pub streak_seconds: f32,
-    /// Streak width, m.
+    /// Streak width, m; 0 (the default): the field's grain diameter, so a streak is the
+    /// grain's own motion-blurred image (the paper's "white lines", Fig. 4a), drawn at least
+    /// a pixel wide and faded to keep its covered area.
     pub width_m: f32,
     /// Shortest streak, m.
     pub min_length_m: f32,
@@ -37,6 +39,15 @@ pub struct SandParticleUniform {
     /// The sky's horizontal illuminance (linear RGB lux; zero: the scene's ambient light):
     /// the render plugin sets it as it sets the terrain's.
     pub sky_illuminance: Vec4,
+}
+
+impl SandParticleUniform {
+    /// This look for a field of grains `grain_diameter_m` across: a width of zero (or one
+    /// that is negative or not finite) becomes the grain diameter.
+    pub fn for_grains(self, grain_diameter_m: f32) -> Self {
+        let set = self.width_m.is_finite() && self.width_m > 0.0;
+        Self { width_m: if set { self.width_m } else { grain_diameter_m }, ..self }
+    }
 }
 
 impl Default for SandParticleUniform {
@@ -50,7 +61,7 @@ impl Default for SandParticleUniform {
             cell_size_m: 0.01,
             vertical_scale: 1.0,
             streak_seconds: 0.012,
-            width_m: 0.0015,
+            width_m: 0.0,
             min_length_m: 0.002,
             density: 1.0,
             sky_illuminance: Vec4::ZERO,
@@ -111,4 +122,19 @@ pub fn streak_mesh(slots: u32) -> Mesh {
     Mesh::new(PrimitiveTopology::TriangleList, RenderAssetUsages::RENDER_WORLD)
         .with_inserted_attribute(Mesh::ATTRIBUTE_POSITION, positions)
         .with_inserted_indices(Indices::U32(indices))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn streaks_default_to_the_grain_width() {
+        let d = 0.2e-3;
+        assert_eq!(SandParticleUniform::default().for_grains(d).width_m, d);
+        for bad in [-1.0, f32::NAN, f32::INFINITY] {
+            assert_eq!(SandParticleUniform { width_m: bad, ..default() }.for_grains(d).width_m, d, "width {bad}");
+        }
+        assert_eq!(SandParticleUniform { width_m: 0.0015, ..default() }.for_grains(d).width_m, 0.0015);
+    }
 }
