@@ -692,6 +692,11 @@ pub fn editor_panel(ctx: &egui::Context, st: &mut EditorUi, v: EditorView<'_>) -
                         v.settings.plant_visuals = plants_on;
                     }
                     ui.add(egui::Slider::new(&mut v.settings.particle_look.density, 0.0..=1.0).text("streak density"));
+                    // 0 = a grain's own width (SandParticleUniform::for_grains); wider reads at a distance.
+                    let mut width_mm = v.settings.particle_look.width_m * 1e3;
+                    if ui.add(egui::Slider::new(&mut width_mm, 0.0..=3.0).text("streak width mm (0: grain)")).changed() {
+                        v.settings.particle_look.width_m = width_mm * 1e-3;
+                    }
                     // 1 = the grains' own cross-section (render::haze); 0 = off.
                     ui.add(egui::Slider::new(&mut v.settings.terrain_look.haze_strength, 0.0..=3.0).text("saltation haze ×"));
                     ui.add(egui::Slider::new(&mut v.settings.vertical_scale, 0.5..=20.0).text("height ×"));

@@ -440,7 +440,7 @@ fn sync_materials(
         let ids: Vec<AssetId<SandParticleMaterial>> = particle_materials.iter().filter(|(_, m)| m.field == textures.field).map(|(id, _)| id).collect();
         for id in ids {
             if let Some(mut m) = particle_materials.get_mut(id) {
-                m.params = SandParticleUniform { cells, cell_size_m: textures.cell_size_m, vertical_scale: vs, sky_illuminance: look.sky_illuminance, ..settings.particle_look }.for_grains(textures.grain_diameter_m);
+                m.params = SandParticleUniform { cells, cell_size_m: textures.cell_size_m, vertical_scale: vs, sky_illuminance: look.sky_illuminance, ..settings.particle_look }.for_grains(field.params.grain_diameter_m as f32);
             }
         }
     }
