@@ -69,8 +69,8 @@ fn main() -> Result<(), String> {
     let dir = params.wind_direction_deg.to_radians();
     let (q, dx) = (params.advanced.sand_quantum_m, params.cell_size_m);
     println!("{} (seed {}, {}×{} cells of {} mm, u* = {} m/s) {}", sc.name, sc.seed, sc.grid.0, sc.grid.1, dx * 1e3, sc.friction_velocity_m_s, sets.join(" "));
-    println!("| t (s) | λ (cm) | λ (cells) | A | C | defects/λ² | grid noise | ripple index | skewness | orientation (°) | migration (cm/min) | creep (% of flux) | rms (mm) | wall (s) |");
-    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("| t (s) | λ (cm) | λ (cells) | A | C | defects/λ² | grid noise | ripple index | skewness | band skewness | orientation (°) | migration (cm/min) | creep (% of flux) | rms (mm) | wall (s) |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     let start = Instant::now();
     let mut prev: Option<(f64, Vec<HeightGrid>, (u64, u64))> = None;
     let mut shades = Vec::new();
@@ -102,9 +102,9 @@ fn main() -> Result<(), String> {
             (c, if flux > 0.0 { creep / flux } else { 0.0 })
         });
         println!(
-            "| {t:.0} | {:.2} | {:.1} | {:.2} | {:.2} | {:.2} | {:.3} | {:.0} | {:.2} | {:.0} | {} | {} | {:.3} | {:.0} |",
+            "| {t:.0} | {:.2} | {:.1} | {:.2} | {:.2} | {:.2} | {:.3} | {:.0} | {:.2} | {:.2} | {:.0} | {} | {} | {:.3} | {:.0} |",
             m.wavelength_m * 100.0, m.wavelength_m / dx, m.anisotropy, m.coherence, m.defects_per_lambda2, m.grid_noise_fraction,
-            m.ripple_index, m.slope_skewness, m.orientation_deg, mig.map_or("–".into(), |v| format!("{:.2}", v.0 * 6000.0)), mig.map_or("–".into(), |v| format!("{:.2}", 100.0 * v.1)), m.rms_m * 1e3, start.elapsed().as_secs_f64()
+            m.ripple_index, m.slope_skewness, m.band_slope_skewness, m.orientation_deg, mig.map_or("–".into(), |v| format!("{:.2}", v.0 * 6000.0)), mig.map_or("–".into(), |v| format!("{:.2}", 100.0 * v.1)), m.rms_m * 1e3, start.elapsed().as_secs_f64()
         );
         if spectrum {
             let rings = analysis::ring_spectrum(&g, dir);

@@ -440,6 +440,9 @@ pub struct Metrics {
     pub ripple_index: f64,
     /// Skewness of the along-wind slope (negative: gentle stoss, steep lee).
     pub ripple_skewness: f64,
+    /// The same of the bed low-passed to twice the dominant wavenumber (`analysis::ripples`):
+    /// the ripples' asymmetry without the cell-scale noise's.
+    pub ripple_band_skewness: f64,
     /// Variance fraction at wavelengths under 4 cells.
     pub grid_noise_fraction: f64,
     /// Angle of the crest normal to the wind, degrees (0: crests across the wind).
@@ -482,6 +485,7 @@ impl Metrics {
         self.ripple_defects_per_lambda2 = r.defects_per_lambda2;
         self.ripple_index = r.ripple_index;
         self.ripple_skewness = r.slope_skewness;
+        self.ripple_band_skewness = r.band_slope_skewness;
         self.grid_noise_fraction = r.grid_noise_fraction;
         self.ripple_orientation_deg = r.orientation_deg;
         if !earlier.is_empty() && interval_s > 0.0 {

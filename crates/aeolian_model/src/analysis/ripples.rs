@@ -16,7 +16,9 @@
 //!   8-neighbour crossing number says the crest line ends (1) or branches (≥ 3), per λ²;
 //! - ripple index λ/H, H the median over crest pixels of the crest's height above the lowest
 //!   point within one λ upwind; skewness of the along-wind slope (negative: gentle stoss,
-//!   steep lee); migration from the peak of the cross-correlation of two snapshots.
+//!   steep lee), and the same of the field low-passed to |k| ≤ 2k₀ (the fundamental and the
+//!   second harmonic that carries a ripple's asymmetry, without the cell-scale noise that
+//!   dominates raw slopes); migration from the peak of the cross-correlation of two snapshots.
 
 use super::fft::{fft2, signed_mode, C64};
 use crate::bed::SandBed;
@@ -91,6 +93,10 @@ pub struct RippleMeasures {
     pub ripple_index: f64,
     /// Skewness of the along-wind slope.
     pub slope_skewness: f64,
+    /// The same of the field low-passed to 0 < |k| ≤ 2k₀: the ripples' own asymmetry (slopes
+    /// weigh the spectrum by k², so on a bed with any cell-scale noise the raw skewness is
+    /// the noise's).
+    pub band_slope_skewness: f64,
 }
 
 /// Power spectrum |ẑ(k)|² of the grid (unnormalised), row-major like the grid.
@@ -261,6 +267,17 @@ pub fn measure(g: &HeightGrid, wind_dir_rad: f64) -> RippleMeasures {
         }
     }
     m.slope_skewness = slope_skewness(g, wx, wy);
+    let mut f: Vec<C64> = transform
+        .iter()
+        .enumerate()
+        .map(|(i, &c)| {
+            let (kx, ky) = wavevector(g, i);
+            if (kx * kx + ky * ky).sqrt() <= 2.0 * k0 { c } else { (0.0, 0.0) }
+        })
+        .collect();
+    fft2(&mut f, w, h, true);
+    let low = HeightGrid { z: f.iter().map(|c| c.0 / n).collect(), ..g.clone() };
+    m.band_slope_skewness = slope_skewness(&low, wx, wy);
     m
 }
 
@@ -569,6 +586,26 @@ mod tests {
         let m = measure(&g, 0.0);
         assert!(m.slope_skewness < -0.5, "{m:?}");
         assert!(measure(&g, PI).slope_skewness > 0.5);
+        // Low-passed to its second harmonic the sawtooth keeps the sign.
+        assert!(m.band_slope_skewness < -0.3, "{m:?}");
+        assert!(measure(&g, PI).band_slope_skewness > 0.3);
+    }
+
+    #[test]
+    fn cell_scale_noise_does_not_set_the_band_skewness() {
+        // The steep-lee sawtooth of 20 cells under a 6-cell sawtooth the other way round
+        // (a one-cell rise, a five-cell fall; shorter ones look symmetric to the slope's
+        // central difference) of 0.8 its height: the raw slopes are the small one's, the
+        // low-passed field the ripple's.
+        let saw = |x: f64, l: f64, up: f64| {
+            let t = (x / l).fract();
+            if t < up { t / up } else { (1.0 - t) / (1.0 - up) }
+        };
+        let g = grid(120, 32, |x, _| 1e-3 * saw(x, 20.0, 0.75) + 0.8e-3 * saw(x, 6.0, 1.0 / 6.0));
+        let m = measure(&g, 0.0);
+        assert!((m.wavelength_m - 20.0 * g.cell_size_m).abs() < 1e-9, "{m:?}");
+        assert!(m.slope_skewness > 0.3, "the raw slopes are the noise's: {m:?}");
+        assert!(m.band_slope_skewness < -0.3, "{m:?}");
     }
 
     #[test]
