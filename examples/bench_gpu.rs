@@ -246,26 +246,25 @@ fn wind_bake_times(app: &App, scene: &Scene) {
         println!("         without the readback: full bake {full_device_ms:.2} ms; one plant moved {:.2} ms = CPU {record_ms:.2} (inputs, diff, uploads, recording) + device {device_ms:.2}", record_ms + device_ms);
         // Where the device time goes: each pass in a compute pass of its own, bracketed by
         // timestamps (lavapipe has them), best of 5 per pass.
-        let mut fresh = GpuWindBaker::new(device, p.cell_count() as u32);
-        if baker.time_passes(device, queue, true) && fresh.time_passes(device, queue, true) {
+        let timed = |b: &mut GpuWindBaker, plants: &[aeolian_model::PlantSpec], best: &mut [f64; 4], full: bool| {
+            let mut encoder = device.create_command_encoder(&CommandEncoderDescriptor { label: Some("bench bake") });
+            let (_, stats) = b.bake(device, queue, &mut encoder, &p, plants);
+            assert_eq!(stats.full, full || n == 1);
+            queue.submit([encoder.finish()]);
+            let _ = device.poll(PollType::wait_indefinitely());
+            let times = b.read_pass_times_blocking(device, queue).expect("timing is on");
+            for (x, t) in best.iter_mut().zip(times) {
+                *x = x.min(t.unwrap_or(0.0) * 1e3);
+            }
+        };
+        if baker.time_passes(device, queue, true) {
             let (mut full_pass, mut moved_pass) = ([f64::MAX; 4], [f64::MAX; 4]);
             for rep in 0..5 {
                 moved[n / 2].position_m.0 -= 0.007 * (rep as f64 + 1.0);
-                for (b, best, full) in [(&mut baker, &mut moved_pass, false), (&mut fresh, &mut full_pass, true)] {
-                    if full {
-                        *b = GpuWindBaker::new(device, p.cell_count() as u32);
-                        b.time_passes(device, queue, true);
-                    }
-                    let mut encoder = device.create_command_encoder(&CommandEncoderDescriptor { label: Some("bench bake") });
-                    let (_, stats) = b.bake(device, queue, &mut encoder, &p, &moved);
-                    assert_eq!(stats.full, full || n == 1);
-                    queue.submit([encoder.finish()]);
-                    let _ = device.poll(PollType::wait_indefinitely());
-                    let times = b.read_pass_times_blocking(device, queue).expect("timing is on");
-                    for (x, t) in best.iter_mut().zip(times) {
-                        *x = x.min(t.unwrap_or(0.0) * 1e3);
-                    }
-                }
+                timed(&mut baker, &moved, &mut moved_pass, false);
+                let mut fresh = GpuWindBaker::new(device, p.cell_count() as u32);
+                fresh.time_passes(device, queue, true);
+                timed(&mut fresh, &moved, &mut full_pass, true);
             }
             let show = |t: [f64; 4]| BakePass::ALL.iter().zip(t).map(|(p, ms)| format!("{} {ms:.2}", p.name())).collect::<Vec<_>>().join(", ");
             println!("         GPU time by pass (timestamps, best of 5, ms): full bake: {}; one plant moved: {}", show(full_pass), show(moved_pass));

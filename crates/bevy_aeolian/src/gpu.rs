@@ -1083,6 +1083,19 @@ pub struct PassProfiler {
     pub totals: PassTimes,
 }
 
+/// A timestamp query set of `pairs` (begin, end) pairs and the buffer it resolves into
+/// (8 bytes a query, COPY_SRC for the readback). The adapter must have `TIMESTAMP_QUERY`.
+pub(crate) fn timestamp_pairs(device: &RenderDevice, label: &'static str, pairs: u32) -> (wgpu::QuerySet, Buffer) {
+    let query_set = device.wgpu_device().create_query_set(&wgpu::QuerySetDescriptor { label: Some(label), ty: wgpu::QueryType::Timestamp, count: 2 * pairs });
+    let resolve = device.create_buffer(&BufferDescriptor { label: Some(label), size: 16 * pairs as u64, usage: BufferUsages::QUERY_RESOLVE | BufferUsages::COPY_SRC, mapped_at_creation: false });
+    (query_set, resolve)
+}
+
+/// Seconds between the begin and end timestamps of pair `i` of the resolved `ts`.
+pub(crate) fn pair_seconds(ts: &[u64], i: usize, period_ns: f64) -> f64 {
+    ts[2 * i + 1].saturating_sub(ts[2 * i]) as f64 * period_ns * 1e-9
+}
+
 /// Query pairs per frame: room for 64 steps of all five kinds and the batch of the rest.
 const PROFILE_PAIRS: u32 = 64 * 5 + 1;
 
@@ -1091,9 +1104,8 @@ impl PassProfiler {
         if !device.features().contains(WgpuFeatures::TIMESTAMP_QUERY) {
             return None;
         }
-        let query_set = device.wgpu_device().create_query_set(&wgpu::QuerySetDescriptor { label: Some("aeolian pass timestamps"), ty: wgpu::QueryType::Timestamp, count: 2 * PROFILE_PAIRS });
-        let bytes = 2 * PROFILE_PAIRS as u64 * 8;
-        let resolve = device.create_buffer(&BufferDescriptor { label: Some("aeolian timestamp resolve"), size: bytes, usage: BufferUsages::QUERY_RESOLVE | BufferUsages::COPY_SRC, mapped_at_creation: false });
+        let (query_set, resolve) = timestamp_pairs(device, "aeolian pass timestamps", PROFILE_PAIRS);
+        let bytes = resolve.size();
         Some(Self { query_set, resolve, staging: Staging::new(device, "aeolian timestamp staging", bytes), period_ns: queue.get_timestamp_period() as f64, pairs: Vec::new(), in_flight: Vec::new(), in_flight_steps: (0, 0), totals: PassTimes::default() })
     }
 
@@ -1134,7 +1146,7 @@ impl PassProfiler {
         let Some(bytes) = self.staging.take() else { return };
         let ts: &[u64] = bytemuck::cast_slice(&bytes);
         for (i, kind) in self.in_flight.iter().enumerate() {
-            let dt = ts[2 * i + 1].saturating_sub(ts[2 * i]) as f64 * self.period_ns * 1e-9;
+            let dt = pair_seconds(ts, i, self.period_ns);
             match kind {
                 Some(kind) => {
                     let j = StepPass::ALL.iter().position(|k| k == kind).unwrap_or(0);

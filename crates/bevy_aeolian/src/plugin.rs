@@ -336,8 +336,6 @@ pub struct SandTextures {
     pub height: u32,
     /// Cell size, field metres.
     pub cell_size_m: f32,
-    /// The field's grain diameter, m (the width of a grain's streak).
-    pub grain_diameter_m: f32,
     /// Particle slots.
     pub capacity: u32,
     /// Copy the particle pool into `particles` (set by whoever draws grains): one GPU copy of
@@ -574,7 +572,6 @@ fn start_fields(
                         width: w,
                         height: h,
                         cell_size_m: setup.kernel.cell_size,
-                        grain_diameter_m: field.params.grain_diameter_m as f32,
                         capacity,
                         copy_particles: textures.copy_particles,
                     };

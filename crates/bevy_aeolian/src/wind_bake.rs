@@ -185,9 +185,7 @@ impl GpuWindBaker {
         if !device.features().contains(WgpuFeatures::TIMESTAMP_QUERY) {
             return false;
         }
-        let pairs = BakePass::ALL.len() as u32;
-        let query_set = device.wgpu_device().create_query_set(&wgpu::QuerySetDescriptor { label: Some("aeolian bake timestamps"), ty: wgpu::QueryType::Timestamp, count: 2 * pairs });
-        let resolve = device.create_buffer(&BufferDescriptor { label: Some("aeolian bake timestamp resolve"), size: 16 * pairs as u64, usage: BufferUsages::QUERY_RESOLVE | BufferUsages::COPY_SRC, mapped_at_creation: false });
+        let (query_set, resolve) = crate::gpu::timestamp_pairs(device, "aeolian bake timestamps", BakePass::ALL.len() as u32);
         self.timer = Some(BakeTimer { query_set, resolve, period_ns: queue.get_timestamp_period() as f64, timed: Vec::new() });
         true
     }
@@ -207,7 +205,7 @@ impl GpuWindBaker {
         let ts: &[u64] = bytemuck::cast_slice(&bytes[0]);
         for (i, pass) in t.timed.iter().enumerate() {
             let j = BakePass::ALL.iter().position(|p| p == pass).expect("a bake pass");
-            times[j] = Some(ts[2 * i + 1].saturating_sub(ts[2 * i]) as f64 * t.period_ns * 1e-9);
+            times[j] = Some(crate::gpu::pair_seconds(ts, i, t.period_ns));
         }
         Some(times)
     }

@@ -270,7 +270,7 @@ fn update_roughness(mut fields: Query<(&SandField, &SandVegetation, Ref<SandText
 #[allow(clippy::too_many_arguments)]
 fn spawn_field_entities(
     mut commands: Commands,
-    mut fields: Query<(Entity, &mut SandTextures)>,
+    mut fields: Query<(Entity, &mut SandTextures, &SandField)>,
     settings: Res<SandRenderSettings>,
     old_terrain: Query<(Entity, &SandTerrain)>,
     old_streaks: Query<(Entity, &SandStreaks)>,
@@ -279,7 +279,7 @@ fn spawn_field_entities(
 ) {
     let want_terrain = settings.terrain;
     // Entities of fields that are gone, or of an earlier run of a field.
-    let current = |field: Entity| fields.get(field).ok().map(|(_, t)| t.generation);
+    let current = |field: Entity| fields.get(field).ok().map(|(_, t, _)| t.generation);
     for (e, t) in &old_terrain {
         if current(t.field) != Some(t.generation) || !want_terrain {
             commands.entity(e).despawn();
@@ -290,7 +290,7 @@ fn spawn_field_entities(
             commands.entity(e).despawn();
         }
     }
-    for (field, mut textures) in &mut fields {
+    for (field, mut textures, sand) in &mut fields {
         // The pool copy feeds the streaks and the haze.
         let copy = settings.particles || haze::haze_wanted(&settings);
         if textures.copy_particles != copy {
@@ -319,7 +319,7 @@ fn spawn_field_entities(
             NoAutoAabb,
             Aabb::from_min_max(Vec3::new(0.0, -1.0, 0.0), Vec3::new(size.x, 1.0, size.y)),
         ));
-        let look = SandParticleUniform { cells, cell_size_m: textures.cell_size_m, ..settings.particle_look }.for_grains(textures.grain_diameter_m);
+        let look = SandParticleUniform { cells, cell_size_m: textures.cell_size_m, ..settings.particle_look }.for_grains(sand.params.grain_diameter_m as f32);
         let material = particle_materials.add(SandParticleMaterial { params: look, particles: textures.particles.clone(), field: textures.field.clone() });
         commands.spawn((
             Name::new("sand streaks"),
