@@ -223,6 +223,14 @@ fn wind_bake_times(app: &App, scene: &Scene) {
     let queue = app.world().resource::<RenderQueue>();
     let mut p = scene.params();
     p.friction_velocity_m_s = 0.5;
+    // The cover (plants 0.1 m tall, 0.08 m across) is bench_vegetation's, made for 1 cm
+    // cells: on the scene's cell count at 1 cm whatever the scene's cells, so a 1.25 mm
+    // ripple scene does not crowd 1 000 plants into 0.3 m (every cell a trunk, nothing to
+    // time) and a 256² grid stays issue 13's benchmark.
+    if p.cell_size_m != 0.01 {
+        println!("wind bake: the scene's {:.2} mm cells replaced by 1 cm (the benchmark cover's)", p.cell_size_m * 1e3);
+        p.cell_size_m = 0.01;
+    }
     let (lx, ly) = (p.width as f64 * p.cell_size_m, p.height as f64 * p.cell_size_m);
     println!("wind bake on {}×{} cells ({lx:.2} × {ly:.2} m), wall ms from submission to idle, best of 5:", p.width, p.height);
     for n in [10usize, 100, 1000] {

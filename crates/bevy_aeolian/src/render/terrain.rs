@@ -84,7 +84,7 @@ pub struct SandTerrainUniform {
     pub cell_size_m: f32,
     /// Multiplies heights (1 = true scale; ripples are a few mm high).
     pub vertical_scale: f32,
-    /// [`SandOverlay::code`].
+    /// [`SandOverlay::code`]; none (0) or any other selects the pipeline ([`SandTerrainKey`]).
     pub overlay: u32,
     /// Overlay opacity in [0, 1].
     pub overlay_strength: f32,
@@ -104,7 +104,8 @@ pub struct SandTerrainUniform {
     pub fast_lighting: u32,
     /// 1: normals per fragment from the field (12 texel loads), for meshes coarser than the
     /// grid; 0: the vertex normals (enough when the mesh has a vertex per cell). The render
-    /// plugin sets it from the mesh it builds.
+    /// plugin sets it from the mesh it builds. Used where `normal_prefilter` is 0 (the
+    /// pyramid serves every pixel otherwise); selects the pipeline ([`SandTerrainKey`]).
     pub fragment_normals: u32,
     /// Linear RGB illuminance (lux) that the sky gives a horizontal surface; the sand is lit
     /// by it as a hemisphere (a facet sees the fraction (1 + n_y)/2) plus the bounce from the
@@ -127,8 +128,10 @@ pub struct SandTerrainUniform {
     /// Rms slope of the grain facets for the glints' Beckmann distribution: grains lie at
     /// all angles, so their facets spread broadly around the bed's normal.
     pub glint_facet_roughness: f32,
-    /// 1: where a pixel covers more than a cell, normals from the slope pyramid at the
-    /// pixel's footprint (`render::shade`), not from the cells its centre hits (aliasing).
+    /// 1: normals from the slope pyramid at the pixel's footprint (`render::shade`): where a
+    /// pixel covers more than a cell, the mean slope under it, not the cells its centre hits
+    /// (aliasing); nearer, its level 0 (the field's centred differences, bilinear). Selects
+    /// the pipeline ([`SandTerrainKey`]).
     pub normal_prefilter: u32,
     /// Material from the simulation: relative albedo change of sand that is being buried
     /// (lighter: loose, freshly sorted grains on top) or eroded (darker), at full strength
@@ -256,15 +259,43 @@ pub struct SandTerrainExt {
 /// runs the untaken PBR loop masked for every pixel (the demo's Demo-1 frame: ~400 ms with
 /// it, ~150–190 ms without, docs/benchmarks.md "Rendering") — so the fast path is compiled
 /// on its own (`SAND_FAST_LIGHTING`).
+/// The same holds for the fragment's normal source and the overlays (`SAND_NORMALS_*`,
+/// `SAND_OVERLAY`): without an overlay the overlay branches are not compiled; switching one
+/// on builds (once) the pipeline that has them.
 #[derive(Clone, Copy, PartialEq, Eq, Hash, Debug)]
 pub struct SandTerrainKey {
     /// [`SandTerrainUniform::fast_lighting`] is on.
     pub fast_lighting: bool,
+    /// Where the fragment's normal comes from.
+    pub normals: TerrainNormals,
+    /// [`SandTerrainUniform::overlay`] is not 0 (none).
+    pub overlay: bool,
+}
+
+/// The source of the terrain fragment's shading normal, from
+/// [`SandTerrainUniform::normal_prefilter`] and [`SandTerrainUniform::fragment_normals`].
+#[derive(Clone, Copy, PartialEq, Eq, Hash, Debug)]
+pub enum TerrainNormals {
+    /// The slope pyramid at the pixel's footprint (at or under a cell a pixel, its level 0,
+    /// which holds the same centred differences as [`Self::Fragment`]): one sample.
+    Pyramid,
+    /// The field's centred differences around the fragment, bilinear (12 texel loads).
+    Fragment,
+    /// The mesh's vertex normals (a mesh with a vertex per cell).
+    Vertex,
 }
 
 impl From<&SandTerrainExt> for SandTerrainKey {
     fn from(ext: &SandTerrainExt) -> Self {
-        Self { fast_lighting: ext.params.fast_lighting != 0 }
+        let p = &ext.params;
+        let normals = if p.normal_prefilter != 0 {
+            TerrainNormals::Pyramid
+        } else if p.fragment_normals != 0 {
+            TerrainNormals::Fragment
+        } else {
+            TerrainNormals::Vertex
+        };
+        Self { fast_lighting: p.fast_lighting != 0, normals, overlay: p.overlay != 0 }
     }
 }
 
@@ -274,6 +305,14 @@ impl SandTerrainKey {
         let mut defs = vec!["VERTEX_OUTPUT_INSTANCE_INDEX"];
         if self.fast_lighting {
             defs.push("SAND_FAST_LIGHTING");
+        }
+        match self.normals {
+            TerrainNormals::Pyramid => defs.push("SAND_NORMALS_PYRAMID"),
+            TerrainNormals::Fragment => defs.push("SAND_NORMALS_FRAGMENT"),
+            TerrainNormals::Vertex => {}
+        }
+        if self.overlay {
+            defs.push("SAND_OVERLAY");
         }
         defs
     }
@@ -423,7 +462,7 @@ mod tests {
     #[test]
     fn the_fast_look_is_a_pipeline_of_its_own() {
         let mut ext = SandTerrainExt::default();
-        assert_eq!(SandTerrainKey::from(&ext).fragment_defs(), vec!["VERTEX_OUTPUT_INSTANCE_INDEX"]);
+        assert!(!SandTerrainKey::from(&ext).fragment_defs().contains(&"SAND_FAST_LIGHTING"));
         ext.params.fast_lighting = 1;
         assert!(SandTerrainKey::from(&ext).fragment_defs().contains(&"SAND_FAST_LIGHTING"));
         let wgsl = include_str!("terrain.wgsl");
@@ -432,6 +471,34 @@ mod tests {
         assert!(pbr < end && wgsl[pbr..end].contains("apply_pbr_lighting"), "the PBR loop only outside the fast path");
         assert!(!wgsl[fast..pbr].contains("apply_pbr_lighting"), "no PBR loop inside the fast path");
         assert!(!wgsl.contains("terrain.fast_lighting"), "no branch on the uniform");
+    }
+
+    /// The normal's source and the overlays are pipelines too (the same reason): the
+    /// default look samples the pyramid alone, and without an overlay none of the overlay
+    /// branches is compiled.
+    #[test]
+    fn normals_and_overlays_select_pipelines() {
+        let mut ext = SandTerrainExt::default();
+        let defs = SandTerrainKey::from(&ext).fragment_defs();
+        assert!(defs.contains(&"SAND_NORMALS_PYRAMID") && !defs.contains(&"SAND_OVERLAY"), "{defs:?}");
+        ext.params.normal_prefilter = 0;
+        assert_eq!(SandTerrainKey::from(&ext).normals, TerrainNormals::Vertex);
+        ext.params.fragment_normals = 1;
+        assert_eq!(SandTerrainKey::from(&ext).fragment_defs(), vec!["VERTEX_OUTPUT_INSTANCE_INDEX", "SAND_NORMALS_FRAGMENT"]);
+        ext.params.overlay = SandOverlay::WindFactor.code();
+        assert!(SandTerrainKey::from(&ext).fragment_defs().contains(&"SAND_OVERLAY"));
+        let wgsl = include_str!("terrain.wgsl");
+        assert!(!wgsl.contains("terrain.normal_prefilter") && !wgsl.contains("terrain.fragment_normals"), "no branch on the normal settings");
+        // Every comparison of the overlay code with a particular overlay sits in a SAND_OVERLAY block.
+        let mut inside = false;
+        for line in wgsl.lines() {
+            match line.trim() {
+                "#ifdef SAND_OVERLAY" => inside = true,
+                "#endif" => inside = false,
+                l if l.contains("terrain.overlay == OVERLAY_") => assert!(inside, "an overlay branch outside SAND_OVERLAY: {l}"),
+                _ => {}
+            }
+        }
     }
 
     /// Chunks at any mix of levels make one closed surface: apart from the field's own

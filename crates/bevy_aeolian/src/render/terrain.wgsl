@@ -377,6 +377,7 @@ fn fragment(in: VertexOutput, @builtin(front_facing) is_front: bool) -> Fragment
     let fw = fwidth(vec2<f32>(x, z));
     let footprint = max(fw.x, fw.y);
 
+#ifdef SAND_OVERLAY
     if (terrain.overlay == OVERLAY_DEBUG_HEIGHT) {
         // Unlit: grey = (world y − lo) / (hi − lo), for checking the displacement.
         var dbg: FragmentOutput;
@@ -386,7 +387,6 @@ fn fragment(in: VertexOutput, @builtin(front_facing) is_front: bool) -> Fragment
         return dbg;
     }
 
-    let tau = terrain.haze_strength * airborne_depth(uv);
     if (terrain.overlay == OVERLAY_AIRBORNE) {
         // Unlit: grey = τ / overlay_range.y (the depth itself, without haze_strength).
         var dbg: FragmentOutput;
@@ -394,6 +394,8 @@ fn fragment(in: VertexOutput, @builtin(front_facing) is_front: bool) -> Fragment
         dbg.color = vec4<f32>(g, g, g, 1.0);
         return dbg;
     }
+#endif
+    let tau = terrain.haze_strength * airborne_depth(uv);
 
     var lit = in;
     // Cells per pixel, log2: past one, the normal comes from the slope pyramid. The
@@ -401,11 +403,18 @@ fn fragment(in: VertexOutput, @builtin(front_facing) is_front: bool) -> Fragment
     // the two (an isotropic filter as wide as the longer axis would blur across).
     let lod = log2(max(sqrt(max(fw.x * fw.y, 0.0)) / terrain.cell_size_m, 1.0e-6));
     let pyramid_ready = all(textureDimensions(slope_pyramid) == terrain.cells);
-    if (terrain.normal_prefilter != 0u && pyramid_ready && lod > 0.0) {
-        lit.world_normal = mesh_functions::mesh_normal_local_to_world(up_normal(prefiltered_gradient(uv, lod)), in.instance_index);
-    } else if (terrain.fragment_normals != 0u) {
-        lit.world_normal = mesh_functions::mesh_normal_local_to_world(up_normal(smooth_gradient(x, z)), in.instance_index);
+    // The normal's source is a shader def (SandTerrainKey), not a branch on the uniform,
+    // which lavapipe would run on both sides for every pixel.
+#ifdef SAND_NORMALS_PYRAMID
+    // At lod ≤ 0 the pyramid's level 0 sampled bilinearly is smooth_gradient (its texels
+    // are the same centred differences, in f16): one sample instead of twelve loads. Until
+    // the field's pyramid is bound (its first frame), the mesh's normals.
+    if (pyramid_ready) {
+        lit.world_normal = mesh_functions::mesh_normal_local_to_world(up_normal(prefiltered_gradient(uv, max(lod, 0.0))), in.instance_index);
     }
+#else ifdef SAND_NORMALS_FRAGMENT
+    lit.world_normal = mesh_functions::mesh_normal_local_to_world(up_normal(smooth_gradient(x, z)), in.instance_index);
+#endif
     var pbr_input = pbr_input_from_standard_material(lit, is_front);
     // Smooth variation over ~3 and ~20 cells (no cell-sized blocks).
     let n = 0.5 * value_noise(x, z, 3.0) + 0.5 * value_noise(x + 17.0, z + 31.0, 20.0);
@@ -422,6 +431,7 @@ fn fragment(in: VertexOutput, @builtin(front_facing) is_front: bool) -> Fragment
     // Bedrock shows where less than bedrock_reveal_m of sand is left.
     let bare = 1.0 - smoothstep(0.0, terrain.bedrock_reveal_m, f.y);
     albedo = mix(albedo, terrain.bedrock_albedo.rgb, bare);
+#ifdef SAND_OVERLAY
     let r = terrain.overlay_range;
     if (terrain.overlay == OVERLAY_HEIGHT) {
         albedo = mix(albedo, ramp((f.x - r.x) / (r.y - r.x)), terrain.overlay_strength);
@@ -441,6 +451,7 @@ fn fragment(in: VertexOutput, @builtin(front_facing) is_front: bool) -> Fragment
         if (t < 0.0) { tint = vec3<f32>(0.9, 0.15, 0.1); }
         albedo = mix(albedo, tint, abs(t) * terrain.overlay_strength);
     }
+#endif
     pbr_input.material.base_color = vec4<f32>(albedo, 1.0);
     pbr_input.material.base_color = alpha_discard(pbr_input.material, pbr_input.material.base_color);
 
