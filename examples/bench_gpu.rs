@@ -225,8 +225,8 @@ fn wind_bake_times(app: &App, scene: &Scene) {
     p.friction_velocity_m_s = 0.5;
     // The cover (plants 0.1 m tall, 0.08 m across) is bench_vegetation's, made for 1 cm
     // cells: on the scene's cell count at 1 cm whatever the scene's cells, so a 1.25 mm
-    // ripple scene does not crowd 1 000 plants into 0.3 m (every cell a trunk, nothing to
-    // time) and a 256² grid stays issue 13's benchmark.
+    // ripple scene does not crowd 1 000 plants into 0.3 m (its bake passes timed 0.01–0.06
+    // ms there: not the benchmark) and a 256² grid stays issue 13's benchmark.
     if p.cell_size_m != 0.01 {
         println!("wind bake: the scene's {:.2} mm cells replaced by 1 cm (the benchmark cover's)", p.cell_size_m * 1e3);
         p.cell_size_m = 0.01;

@@ -398,7 +398,7 @@ fn fragment(in: VertexOutput, @builtin(front_facing) is_front: bool) -> Fragment
     let tau = terrain.haze_strength * airborne_depth(uv);
 
     var lit = in;
-    // Cells per pixel, log2: past one, the normal comes from the slope pyramid. The
+    // Cells per pixel, log2: the slope pyramid's level for the normal (0 at or under one). The
     // footprint of an oblique view is long in depth and short across: the geometric mean of
     // the two (an isotropic filter as wide as the longer axis would blur across).
     let lod = log2(max(sqrt(max(fw.x * fw.y, 0.0)) / terrain.cell_size_m, 1.0e-6));
