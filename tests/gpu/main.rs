@@ -550,6 +550,17 @@ fn rng_and_entrainment_match_cpu_exactly() {
     assert_eq!(g.counters.deposits, 0);
     assert_eq!(g.sand_q, c.bed.sand_q, "GPU and CPU launched from different cells");
     println!("    {} launches from identical cells", c.counters.launches);
+    // A whole launch per cell and step and more (hard inputs: entrain's loop over every cell,
+    // compiled only into the pipelines of such fields, gpu::Modes LAUNCH_FULL).
+    p.advanced.sand_quantum_m = 1e-9;
+    p.dt_s = 0.05;
+    let bed = rough_bed(64, 64, 1_000_000, 50, 3);
+    let g = gpu_run(&p, &bed, 1, 1);
+    let c = cpu_run(&p, &bed, 1);
+    assert!(c.setup.kernel.launch_prob >= 1.0 && c.counters.launches > bed.cell_count() as u64, "launch_prob {}, {:?}", c.setup.kernel.launch_prob, c.counters);
+    assert_eq!(g.counters.launches, c.counters.launches);
+    assert_eq!(g.sand_q, c.bed.sand_q, "GPU and CPU launched from different cells (a launch per cell and more)");
+    println!("    launch_prob {:.2}: {} launches from identical cells", c.setup.kernel.launch_prob, c.counters.launches);
 }
 
 /// Runs a real-time clock (cap `cap` steps per frame) for `wall_s` seconds of manual virtual

@@ -949,17 +949,19 @@ pub fn decode_wind_ratio(bytes: &[u8], tiles: usize) -> Option<Vec<f32>> {
 /// shader for all 8 lanes of a vector under a mask, so the code of unused modes (the other
 /// splash rule and integrators, plants on a plant-free field) costs as much as the live
 /// code; as constants, those branches fold away when the pipeline is built (measured on
-/// lavapipe: advance −40 %, identical results).
+/// lavapipe: advance −40 %, identical results). `LAUNCH_FULL` (a whole aerodynamic launch
+/// per cell and step, hard inputs only) and `OPEN_EDGES` (which the inflow needs) fold
+/// entrain's rarely taken loops away too (entrain −5 to −25 % on Demo 1).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Modes([u32; 9]);
+pub struct Modes([u32; 10]);
 
 impl Modes {
     /// The `override` names in `sand.wgsl`, in the order of the array.
-    pub const NAMES: [&'static str; 9] = ["INTEGRATOR", "DRAG_LAW", "DRAG_TABLE", "SPLASH_MODEL", "VEGETATION", "FEEDBACK", "OPEN_EDGES", "FB_TILED", "MARCH_SHORTCUT"];
+    pub const NAMES: [&'static str; 10] = ["INTEGRATOR", "DRAG_LAW", "DRAG_TABLE", "SPLASH_MODEL", "VEGETATION", "FEEDBACK", "OPEN_EDGES", "FB_TILED", "MARCH_SHORTCUT", "LAUNCH_FULL"];
 
     /// The switches of a field's kernel constants.
     pub fn of(k: &KernelParams) -> Self {
-        Self([k.integrator, k.drag_law, k.use_drag_table, k.splash_model, k.vegetation, k.feedback, k.open_edges, u32::from(k.fb_tiles_x * k.fb_tiles_y > 1), u32::from(MARCH_SHORTCUT.load(Ordering::Relaxed))])
+        Self([k.integrator, k.drag_law, k.use_drag_table, k.splash_model, k.vegetation, k.feedback, k.open_edges, u32::from(k.fb_tiles_x * k.fb_tiles_y > 1), u32::from(MARCH_SHORTCUT.load(Ordering::Relaxed)), u32::from(k.launch_prob >= 1.0)])
     }
 }
 

@@ -171,6 +171,9 @@ override OPEN_EDGES: u32 = 0u;
 override FB_TILED: u32 = 0u;
 // 0 only to test that the march's shortcut (path_above_bed) changes nothing.
 override MARCH_SHORTCUT: u32 = 1u;
+// 1 when the aerodynamic launch expectation per cell and step is 1 or more (a whole launch
+// per cell every step: hard inputs); below it entrain's loop over every cell folds away.
+override LAUNCH_FULL: u32 = 1u;
 
 const DRAG_TABLE_LEN: u32 = 4096u;
 const DRAG_TABLE_DRE: f32 = 0.25;
@@ -859,9 +862,11 @@ fn launch_one(step: u32, g: u32, cell: u32, nslots: u32, ejectum: bool, at: vec2
     return LAUNCH_DONE;
 }
 
-// passes::inflow_count: incoming grains this step (open edges), stochastic rounding.
+// passes::inflow_count: incoming grains this step (open edges), stochastic rounding. An
+// inflow needs open edges (SandParams::validate), so a periodic field's pipelines compile
+// the inflow out: lavapipe runs code it does not take once per vector (docs/benchmarks.md).
 fn inflow_count(step: u32) -> u32 {
-    if (!(k.inflow_per_step > 0.0)) { return 0u; }
+    if (OPEN_EDGES == 0u || !(k.inflow_per_step > 0.0)) { return 0u; }
     let n = floor(k.inflow_per_step);
     let u = unit_open0(hash4(k.seed, step, 0x1AF10E57u, TAG_INFLOW));
     return u32(n) + select(0u, 1u, u <= k.inflow_per_step - n);
@@ -997,7 +1002,7 @@ fn entrain_group(g: u32) {
     if (!wind) { return; }
     let n_full = u32(floor(launch_prob));
     let frac = launch_prob - f32(n_full);
-    if (n_full > 0u) {
+    if (LAUNCH_FULL == 1u && n_full > 0u) {
         let n = min(n_full, k.max_launches_per_cell);
         for (var i = 0u; i < ncells; i += 1u) {
             let cell = g + i * gc;
