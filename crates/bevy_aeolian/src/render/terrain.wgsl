@@ -408,7 +408,7 @@ fn fragment(in: VertexOutput, @builtin(front_facing) is_front: bool) -> Fragment
 #ifdef SAND_NORMALS_PYRAMID
     // At lod ≤ 0 the pyramid's level 0 sampled bilinearly is smooth_gradient (its texels
     // are the same centred differences, in f16): one sample instead of twelve loads. Until
-    // the field's pyramid is bound (its first frame), the mesh's normals.
+    // the field's pyramid is bound (its first frames), the mesh's normals.
     if (pyramid_ready) {
         lit.world_normal = mesh_functions::mesh_normal_local_to_world(up_normal(prefiltered_gradient(uv, max(lod, 0.0))), in.instance_index);
     }
