@@ -215,23 +215,29 @@ fn bare(@builtin(global_invocation_id) gid: vec3<u32>) {
 }
 "#;
 
+/// The field the vegetation benchmarks run on, and its extent (m): the scene's cells at
+/// u* = 0.5 m/s, each 1 cm. The cover (plants 0.1 m tall, 0.08 m across) is
+/// bench_vegetation's, made for 1 cm cells, so a 1.25 mm ripple scene does not crowd 1 000
+/// plants into 0.3 m (its bake passes timed 0.01–0.06 ms there: not the benchmark) and a
+/// 256² grid stays issue 13's benchmark.
+fn vegetation_bench_params(scene: &Scene) -> (SandParams, f64, f64) {
+    let mut p = scene.params();
+    p.friction_velocity_m_s = 0.5;
+    if p.cell_size_m != 0.01 {
+        println!("vegetation benchmarks: the scene's {:.2} mm cells replaced by 1 cm (the benchmark cover's)", p.cell_size_m * 1e3);
+        p.cell_size_m = 0.01;
+    }
+    let (lx, ly) = (p.width as f64 * p.cell_size_m, p.height as f64 * p.cell_size_m);
+    (p, lx, ly)
+}
+
 /// The GPU wind bake's wall time: full bakes and one-plant re-bakes (bench_vegetation's plants).
 fn wind_bake_times(app: &App, scene: &Scene) {
     use aeolian_model::vegetation::benchmark_cover;
     use bevy_aeolian::wind_bake::{bake_blocking, BakePass, GpuWindBaker};
     let device = app.world().resource::<RenderDevice>();
     let queue = app.world().resource::<RenderQueue>();
-    let mut p = scene.params();
-    p.friction_velocity_m_s = 0.5;
-    // The cover (plants 0.1 m tall, 0.08 m across) is bench_vegetation's, made for 1 cm
-    // cells: on the scene's cell count at 1 cm whatever the scene's cells, so a 1.25 mm
-    // ripple scene does not crowd 1 000 plants into 0.3 m (its bake passes timed 0.01–0.06
-    // ms there: not the benchmark) and a 256² grid stays issue 13's benchmark.
-    if p.cell_size_m != 0.01 {
-        println!("wind bake: the scene's {:.2} mm cells replaced by 1 cm (the benchmark cover's)", p.cell_size_m * 1e3);
-        p.cell_size_m = 0.01;
-    }
-    let (lx, ly) = (p.width as f64 * p.cell_size_m, p.height as f64 * p.cell_size_m);
+    let (p, lx, ly) = vegetation_bench_params(scene);
     println!("wind bake on {}×{} cells ({lx:.2} × {ly:.2} m), wall ms from submission to idle, best of 5:", p.width, p.height);
     for n in [10usize, 100, 1000] {
         let plants = benchmark_cover(n, lx, ly);
@@ -326,9 +332,8 @@ fn wind_bake_times(app: &App, scene: &Scene) {
 fn drag_cost(app: &mut App, scene: &Scene, bed: &SandBed) -> Result<(), String> {
     use aeolian_model::vegetation::benchmark_cover;
     use bevy_aeolian::plugin::{Plant, SandVegetation};
-    let mut p = scene.params();
-    p.friction_velocity_m_s = 0.5;
-    let plants = benchmark_cover(1000, 2.56, 2.56);
+    let (p, lx, ly) = vegetation_bench_params(scene);
+    let plants = benchmark_cover(1000, lx, ly);
     headless::spawn_plants(app, &plants);
     headless::start(app, SandField { params: p, initial_bed: bed.clone() });
     headless::run_steps(app, 200, |_| {})?;
