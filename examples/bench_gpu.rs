@@ -99,7 +99,11 @@ fn main() -> Result<(), String> {
     // An idle field: u* below the fluid threshold, nothing flies.
     let mut q = p.clone();
     q.friction_velocity_m_s = 0.1;
-    let idle = saltation(&mut app, &q, &bed, 10, steps, true)?;
+    // Spun up past the engine's quiet watch (`gpu::QUIET_AFTER_TAUS` relaxation times of the
+    // render field's change channel after the start's collapse): what a field that stays
+    // calm costs, not its first seconds.
+    let quiet_steps = (bevy_aeolian::gpu::QUIET_AFTER_TAUS * bevy_aeolian::gpu::FIELD_CHANGE_TAU_S / q.dt_s).ceil() as u64 + 500;
+    let idle = saltation(&mut app, &q, &bed, quiet_steps, steps.max(1000), true)?;
     println!("idle (u* = 0.1 m/s < u*t): {:.3} ms per step (wall) = {:.2} % of the active field's", idle.ms_per_step, 100.0 * idle.ms_per_step / r.ms_per_step);
     // The field's own GPU work: each profiled frame's steps after the sampled ones run in one
     // timed pass, as they do unprofiled (an idle field's batched end steps).

@@ -213,6 +213,101 @@ pub fn sculpt_strokes_keep_the_sand_balance() {
     );
 }
 
+/// A pile sculpted on a still field avalanches: with u* = 0 nothing launches or lands, so the
+/// edit itself must open the collapse gate (until 2026-12-24 it did not, and a sculpted cliff
+/// stood forever on a calm bed). The GPU bed equals the CPU twin's after as many collapse
+/// iterations, the slope comes down to the angle of repose, and sand is exact.
+pub fn sculpted_pile_avalanches_on_a_still_field() {
+    let (w, h) = (48u32, 40u32);
+    let mut p = SandParams { width: w, height: h, cell_size_m: 0.01, friction_velocity_m_s: 0.0, max_particles: 16, ..Default::default() };
+    p.advanced.collapse_interval_steps = 1;
+    p.advanced.collapse_iterations = 4;
+    let q = p.advanced.sand_quantum_m;
+    let mut app = editor_app();
+    start(&mut app, p.clone(), SandBed::uniform(w, h, (0.004 / q) as i32));
+    // The start's collapse finds the flat bed clean and shuts the gate.
+    headless::run_steps(&mut app, 20, |_| {}).unwrap();
+    app.world_mut().resource_mut::<SandClock>().remaining_steps = Some(0);
+    let mut cpu = editor::current_bed(app.world()).unwrap();
+    assert_eq!(cpu.sand_q, headless::read_heights(&mut app).unwrap());
+    let st0 = headless::stats(&app);
+    let brush = Brush { mode: BrushMode::Raise, center_m: (0.24, 0.2), radius_m: 0.05, amount_m: 0.05 };
+    let d = aeolian_model::sculpt::brush_delta(&cpu, p.cell_size_m, q, &brush);
+    let added = apply_sculpt(&mut cpu, &merge_deltas(&d)).added;
+    editor::sculpt(app.world_mut(), &brush).unwrap();
+    let steep = cpu.max_slope_deg(p.cell_size_m, q);
+    assert!(added > 0 && steep > p.repose_angle_deg + 10.0, "the pile must be steeper than the repose angle: {steep:.1}°");
+    headless::run_steps(&mut app, 200, |_| {}).unwrap();
+    app.world_mut().resource_mut::<SandClock>().remaining_steps = Some(0);
+    let gpu = headless::read_heights(&mut app).unwrap();
+    let st = headless::stats(&app);
+    let iters = st.stats.counters.collapse_iterations - st0.stats.counters.collapse_iterations;
+    let moved = st.stats.counters.collapse_moved - st0.stats.counters.collapse_moved;
+    assert!(moved > 0, "the sculpted pile did not avalanche ({iters} collapse iterations ran)");
+    let k = st.setup.as_ref().expect("a running field").kernel;
+    let mut delta = Vec::new();
+    let cpu_moved: u64 = (0..iters).map(|_| aeolian_model::passes::collapse(&k, &mut cpu, None, &mut delta)).sum();
+    assert_eq!((moved, &gpu), (cpu_moved, &cpu.sand_q), "GPU collapse after the sculpt differs from the CPU twin");
+    let settled = cpu.max_slope_deg(p.cell_size_m, q);
+    assert!(settled < p.repose_angle_deg + 1.0, "the pile stands at {settled:.1}° after {iters} iterations (repose {}°)", p.repose_angle_deg);
+    assert_eq!(gpu.iter().map(|&v| v as u64).sum::<u64>() + st.stats.counters.airborne(), st.expected_sand(), "sand not exact");
+    // A lower repose angle set live on the still, settled bed: the retune opens the gate too.
+    let mut gentler = p.clone();
+    gentler.repose_angle_deg = 25.0;
+    editor::tune(app.world_mut(), gentler.clone()).unwrap();
+    headless::run_steps(&mut app, 400, |_| {}).unwrap();
+    app.world_mut().resource_mut::<SandClock>().remaining_steps = Some(0);
+    let st2 = headless::stats(&app);
+    assert!(st2.stats.counters.collapse_moved > st.stats.counters.collapse_moved, "a lower repose angle moved no sand on the still field");
+    let relaxed = SandBed { sand_q: headless::read_heights(&mut app).unwrap(), ..SandBed::uniform(w, h, 0) }.max_slope_deg(p.cell_size_m, q);
+    assert!(relaxed < gentler.repose_angle_deg + 1.0, "after the retune the pile stands at {relaxed:.1}°");
+    println!("    sculpted pile {steep:.1}° → {settled:.1}° in {iters} collapse iterations ({moved} quanta moved), as the CPU twin; repose 25° set live → {relaxed:.1}°");
+}
+
+/// A trunk holds the sand of its cells (no avalanche into or out of a trunk); moved away on a
+/// still field, it frees them and they avalanche: the plant edit opens the collapse gate, as
+/// the CPU twin's `set_plants` marks its bed dirty (until 2026-12-24 the GPU's did not).
+pub fn a_moved_trunk_frees_its_sand_on_a_still_field() {
+    let (w, h) = (48u32, 40u32);
+    let mut p = SandParams { width: w, height: h, cell_size_m: 0.01, friction_velocity_m_s: 0.0, max_particles: 16, ..Default::default() };
+    p.advanced.collapse_interval_steps = 1;
+    p.advanced.collapse_iterations = 4;
+    let q = p.advanced.sand_quantum_m;
+    // A 5 cm block of 10 × 10 cells around (0.2, 0.2) m, the trunk (6 cm across) in its middle.
+    let mut bed = SandBed::uniform(w, h, (0.004 / q) as i32);
+    for j in 15..25 {
+        for i in 15..25 {
+            bed.sand_q[(j * w + i) as usize] += (0.05 / q) as i32;
+        }
+    }
+    let mut app = editor_app();
+    start(&mut app, p.clone(), bed);
+    let trunk = PlantPreset::palette().into_iter().find(|x| x.kind == PlantKind::Trunk).expect("a trunk preset");
+    let id = editor::place_plant(app.world_mut(), &trunk, 0.2, 0.2).unwrap();
+    // The block around the trunk slumps; the trunk's own cells keep their 5 cm.
+    headless::run_steps(&mut app, 400, |_| {}).unwrap();
+    let moved_held = headless::stats(&app).stats.counters.collapse_moved;
+    headless::run_steps(&mut app, 40, |_| {}).unwrap();
+    let st0 = headless::stats(&app);
+    assert!(moved_held > 0, "the block around the trunk did not slump");
+    assert_eq!(st0.stats.counters.collapse_moved, moved_held, "the bed around the trunk is not settled yet");
+    let e = editor::find_plant(app.world_mut(), id).unwrap();
+    let mut spec = editor::plant_spec(app.world(), e).unwrap();
+    spec.position_m.0 += 0.15;
+    editor::edit(app.world_mut(), Edit::Set { id, spec }).unwrap();
+    headless::run_steps(&mut app, 200, |_| {}).unwrap();
+    app.world_mut().resource_mut::<SandClock>().remaining_steps = Some(0);
+    let st = headless::stats(&app);
+    let freed = st.stats.counters.collapse_moved - st0.stats.counters.collapse_moved;
+    assert!(freed > 0, "the sand the trunk held did not avalanche once it moved away");
+    let gpu = headless::read_heights(&mut app).unwrap();
+    let bed_now = SandBed { sand_q: gpu.clone(), ..SandBed::uniform(w, h, 0) };
+    let slope = bed_now.max_slope_deg(p.cell_size_m, q);
+    assert!(slope < p.repose_angle_deg + 1.0, "the freed column stands at {slope:.1}° (repose {}°)", p.repose_angle_deg);
+    assert_eq!(gpu.iter().map(|&v| v as u64).sum::<u64>() + st.stats.counters.airborne(), st.expected_sand(), "sand not exact");
+    println!("    {moved_held} quanta slumped around the trunk, {freed} more once it moved away; steepest slope now {slope:.1}°");
+}
+
 /// Live settings: lowering u* to zero stops aerodynamic entrainment at once while the bed and
 /// the grains in the air stay (sand conserved); a buffer-sizing change is refused, naming
 /// the field; retune messages sent in one frame apply in order.

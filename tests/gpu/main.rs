@@ -615,7 +615,7 @@ fn clock_follows_time_at_any_frame_rate() {
 }
 
 fn main() {
-    let tests: [(&str, fn()); 43] = [
+    let tests: [(&str, fn()); 46] = [
         ("wind_bake_matches_the_cpu_twin", wind_bake::wind_bake_matches_the_cpu_twin),
         ("gpu_rebakes_equal_a_fresh_gpu_bake", wind_bake::gpu_rebakes_equal_a_fresh_gpu_bake),
         ("plugin_simulates_on_the_gpu_bake", wind_bake::plugin_simulates_on_the_gpu_bake),
@@ -634,7 +634,10 @@ fn main() {
         ("save_load_round_trip_is_exact", editor::save_load_round_trip_is_exact),
         ("plant_edit_and_undo_restore_the_wind_field", editor::plant_edit_and_undo_restore_the_wind_field),
         ("sculpt_strokes_keep_the_sand_balance", editor::sculpt_strokes_keep_the_sand_balance),
+        ("sculpted_pile_avalanches_on_a_still_field", editor::sculpted_pile_avalanches_on_a_still_field),
+        ("a_moved_trunk_frees_its_sand_on_a_still_field", editor::a_moved_trunk_frees_its_sand_on_a_still_field),
         ("terrain_displacement_matches_heights", render::terrain_displacement_matches_heights),
+        ("a_quiet_field_draws_later_edits_and_their_avalanche", render::a_quiet_field_draws_later_edits_and_their_avalanche),
         ("lit_terrain_and_streaks_render", render::lit_terrain_and_streaks_render),
         ("sky_light_and_shading_relief", render::sky_light_and_shading_relief),
         ("streak_light_is_resolution_independent", render::streak_light_is_resolution_independent),

@@ -6,7 +6,7 @@ use bevy::camera::{OrthographicProjection, Projection, ScalingMode};
 use bevy::core_pipeline::tonemapping::{DebandDither, Tonemapping};
 use bevy::prelude::*;
 use bevy_aeolian::headless::{self, HeadlessOptions};
-use bevy_aeolian::plugin::{SandField, SandStatus};
+use bevy_aeolian::plugin::{SandClock, SandField, SandStatus};
 use bevy_aeolian::render::look_stats::{look_stats, luminance, srgb_to_linear};
 use bevy_aeolian::render::{self, SandOverlay, SandRenderSettings, SandTerrain};
 
@@ -144,6 +144,71 @@ pub fn fresh_deposits_read_lighter_than_eroding_sand() {
             assert!((fresh - 1.0).abs() < 0.01 && (eroded - 1.0).abs() < 0.01, "without the material the discs differ: {fresh}, {eroded}");
         }
     }
+}
+
+/// A still field that has gone quiet (its idle steps no longer rewrite the render field,
+/// `GpuSandEngine::idle_steps_quiet`) still shows what changes it: a steep disc of sand added
+/// by an edit appears in the next frame, and as it slumps (the edit opened the collapse gate)
+/// the drawn surface follows the bed read back, seen top-down through the world-height overlay.
+pub fn a_quiet_field_draws_later_edits_and_their_avalanche() {
+    use bevy_aeolian::edits::{SandEdit, SandEditKind};
+    let (w, h, cell) = (64u32, 64u32, 0.01f64);
+    let (p, bed) = still_field(w, h, cell, 0.005, |_, _| 0.0);
+    let q = p.advanced.sand_quantum_m;
+    let mut app = render_app(1);
+    let range = Vec2::new(0.0, 0.05);
+    app.insert_resource(SandRenderSettings { overlay: SandOverlay::DebugWorldHeight, overlay_range_m: Some(range), particles: false, ..Default::default() });
+    let status = headless::start(&mut app, SandField { params: p.clone(), initial_bed: bed });
+    assert!(matches!(status, SandStatus::Running { .. }), "{status:?}");
+    wait_for_terrain(&mut app);
+    let px = 64u32;
+    let target = headless::image_target(&mut app, UVec2::splat(px));
+    let side = (w as f64 * cell) as f32;
+    app.world_mut().spawn((
+        Camera3d::default(),
+        headless::image_render_target(&target),
+        Projection::Orthographic(OrthographicProjection { scaling_mode: ScalingMode::Fixed { width: side, height: side }, ..OrthographicProjection::default_3d() }),
+        Tonemapping::None,
+        DebandDither::Disabled,
+        Transform::from_xyz(side / 2.0, 1.0, side / 2.0).looking_at(Vec3::new(side / 2.0, 0.0, side / 2.0), Vec3::NEG_Z),
+    ));
+    // Past the quiet watch: the relaxation time of the change channel and then some.
+    let quiet = (bevy_aeolian::gpu::QUIET_AFTER_TAUS * bevy_aeolian::gpu::FIELD_CHANGE_TAU_S / p.dt_s).ceil() as u64 + 500;
+    app.world_mut().resource_mut::<SandClock>().substeps_per_frame = 250;
+    headless::run_steps(&mut app, quiet, |_| {}).unwrap();
+    app.world_mut().resource_mut::<SandClock>().substeps_per_frame = 1;
+    // The drawn surface (one pixel a cell, world height from the overlay's grey) and the bed
+    // read back, in metres.
+    let drawn_and_bed = |app: &mut App| -> (Vec<f32>, Vec<f32>) {
+        let img = headless::capture(app, &target).unwrap();
+        let data = img.data.as_ref().unwrap();
+        app.world_mut().resource_mut::<SandClock>().remaining_steps = Some(0);
+        let sand = headless::read_heights(app).unwrap();
+        let drawn = (0..px * px).map(|i| range.x + srgb_to_linear(data[(i * 4) as usize]) * (range.y - range.x)).collect();
+        let bed = (0..px * px).map(|i| (sand[((i / px) * w + i % px) as usize] as f64 * q) as f32).collect();
+        (drawn, bed)
+    };
+    let mean_diff = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| (x - y).abs()).sum::<f32>() / a.len() as f32;
+    let top = |b: &[f32]| b.iter().cloned().fold(0.0f32, f32::max);
+    let (flat_drawn, flat_bed) = drawn_and_bed(&mut app);
+    app.world_mut().write_message(SandEdit { field: None, kind: SandEditKind::Add { center: Vec3::new(0.32, 0.0, 0.32), radius_m: 0.05, depth_m: 0.04 } });
+    headless::run_steps(&mut app, 1, |_| {}).unwrap();
+    let (added_drawn, added_bed) = drawn_and_bed(&mut app);
+    headless::run_steps(&mut app, 300, |_| {}).unwrap();
+    let (slumped_drawn, slumped_bed) = drawn_and_bed(&mut app);
+    // The mesh draws the bed bilinearly between vertices, so a pixel can sit a little off its
+    // cell's height: compare the peaks, which the edit raises and the avalanche lowers.
+    let flat = mean_diff(&flat_drawn, &flat_bed);
+    let (bed_raised, drawn_raised) = (top(&added_bed) - top(&flat_bed), top(&added_drawn) - top(&flat_drawn));
+    let (bed_slump, drawn_slump) = (top(&added_bed) - top(&slumped_bed), top(&added_drawn) - top(&slumped_drawn));
+    println!(
+        "    quiet flat bed drawn within {:.3} mm; the edit raised the peak {:.1} mm (drawn {:.1} mm); the avalanche lowered it {:.1} mm (drawn {:.1} mm)",
+        flat * 1e3, bed_raised * 1e3, drawn_raised * 1e3, bed_slump * 1e3, drawn_slump * 1e3
+    );
+    assert!(flat < 1e-4, "the quiet flat bed is drawn {:.3} mm off", flat * 1e3);
+    assert!(bed_slump > 0.003, "the disc did not slump ({:.1} mm): the test does not see the collapse", bed_slump * 1e3);
+    assert!(drawn_raised > 0.8 * bed_raised, "the edit on the quiet field is not drawn: peak raised {:.1} mm, drawn {:.1} mm", bed_raised * 1e3, drawn_raised * 1e3);
+    assert!((drawn_slump - bed_slump).abs() < 0.3 * bed_slump, "the drawn peak did not follow the avalanche: bed −{:.1} mm, drawn −{:.1} mm", bed_slump * 1e3, drawn_slump * 1e3);
 }
 
 /// A known bump (a 12 × 8-cell block raised by 3 cm) seen from straight above through an

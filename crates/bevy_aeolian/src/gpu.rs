@@ -286,6 +286,8 @@ pub struct GpuSandEngine {
     airborne_seen: u64,
     /// The bed changed since the height texture was last written.
     heights_dirty: bool,
+    /// Where the bed may still be changing, for [`Self::idle_steps_quiet`].
+    quiet: QuietWatch,
     /// Per-pass GPU timing, while turned on ([`Self::set_profiling`]).
     profiler: Option<PassProfiler>,
 }
@@ -438,6 +440,7 @@ impl GpuSandEngine {
             steps_recorded: 0,
             airborne_seen: 0,
             heights_dirty: true,
+            quiet: QuietWatch::default(),
             profiler: None,
         }
     }
@@ -520,6 +523,10 @@ impl GpuSandEngine {
             pass.set_pipeline(&self.pipelines.tile_wind_factors);
             pass.dispatch_workgroups(tiles as u32, 1, 1);
         }
+        // Trunk cells hold their sand (`passes::collapse`: none moves into or out of a trunk),
+        // so a changed plant set may free a slope: open the collapse gate, as the CPU twin's
+        // `set_plants` marks its bed dirty. (Applied before this submission's commands.)
+        self.mark_bed_active(queue);
         queue.submit([encoder.finish()]);
         // The wind-factor channel of the render field changed.
         self.heights_dirty = true;
@@ -552,6 +559,37 @@ impl GpuSandEngine {
         self.setup = setup;
         queue.write_buffer(&self.kernel_buf, 0, bytemuck::bytes_of(&self.setup.kernel));
         self.pipelines = self.shader.pipelines(device, Modes::of(&self.setup.kernel));
+        // A new repose angle may leave slopes too steep: open the collapse gate.
+        self.mark_bed_active(queue);
+        self.heights_dirty = true;
+    }
+
+    /// Something may change the bed from now on without a grain moving (an edit, a new repose
+    /// angle, a moved trunk): opens the collapse gate (the shader's dirty flag, written before
+    /// this frame's commands), which [`Self::idle_steps_quiet`] then waits to see shut again.
+    fn mark_bed_active(&mut self, queue: &RenderQueue) {
+        queue.write_buffer(&self.stats, (S_DIRTY * 4) as u64, bytemuck::bytes_of(&1u32));
+        self.quiet.gate_opened(self.steps_recorded);
+    }
+
+    /// Whether `n` idle steps (no saltation) from now leave the render field as it is: they
+    /// cannot change the bed — no collapse step among them, or the collapse gate seen shut in
+    /// stats read back after the last thing that opened it (launches, deposits, edits, a retune,
+    /// a plant change; shut means the last iteration moved nothing) — and the field was written
+    /// after the bed last changed, `QUIET_AFTER_TAUS` × `FIELD_CHANGE_TAU_S` ago or more, so its
+    /// recent-change channel has relaxed. Such steps skip `write_heights` and the copies.
+    pub fn idle_steps_quiet(&self, n: u32) -> bool {
+        let q = &self.quiet;
+        let relaxed = q.changed_step.is_none_or(|c| self.field_written_step >= c && self.steps_recorded.saturating_sub(c) as f64 * self.setup.params.dt_s >= QUIET_AFTER_TAUS * FIELD_CHANGE_TAU_S);
+        relaxed && (q.gate_shut() || !self.collapse_among(n))
+    }
+
+    /// Whether a collapse step lies among the next `n` steps.
+    fn collapse_among(&self, n: u32) -> bool {
+        let a = &self.setup.params.advanced;
+        let interval = a.collapse_interval_steps.max(1) as u64;
+        let to_next = interval - self.steps_recorded % interval; // steps up to and including it
+        a.collapse_iterations > 0 && to_next <= n as u64
     }
 
     /// Records `n` simulation steps. `saltation` false skips entrain/advance/deposit (the
@@ -563,7 +601,17 @@ impl GpuSandEngine {
         if n == 0 {
             return;
         }
-        self.heights_dirty = true;
+        // Saltation changes the bed (and opens the collapse gate); idle steps may through a
+        // collapse the gate is not known to have shut; idle steps on a quiet bed change nothing
+        // the render field shows.
+        let end = self.steps_recorded + n as u64;
+        if saltation {
+            self.quiet.gate_opened(end);
+            self.quiet.changed(end);
+        } else if !self.quiet.gate_shut() && self.collapse_among(n) {
+            self.quiet.changed(end);
+        }
+        self.heights_dirty |= saltation || !self.idle_steps_quiet(n);
         let mut profiled = 0;
         if let Some(p) = self.profiler.as_mut() {
             p.collect();
@@ -778,6 +826,9 @@ impl GpuSandEngine {
             queue.write_buffer(&self.stats, (S_EDIT_GIVEN * 4) as u64, bytemuck::cast_slice(&scratch));
         }
         self.heights_dirty = true;
+        // The edit passes mark the bed dirty themselves (the collapse gate opens).
+        self.quiet.gate_opened(self.steps_recorded);
+        self.quiet.changed(self.steps_recorded);
         let mut pass = encoder.begin_compute_pass(&ComputePassDescriptor { label: Some("aeolian edits"), timestamp_writes: None });
         pass.set_bind_group(0, &self.main_group, &[]);
         for (pipeline, threads) in [(&self.pipelines.sculpt, ns), (&self.pipelines.edit_take, nsrc), (&self.pipelines.edit_give, ndst)] {
@@ -880,6 +931,7 @@ impl GpuSandEngine {
     /// Notes the airborne count of stats just read back.
     pub fn saw_stats(&mut self, stats: &GpuStats) {
         self.airborne_seen = stats.counters.airborne();
+        self.quiet.saw(stats);
     }
 
     /// Asks for the maps of copies submitted this frame (call after submission).
@@ -893,6 +945,49 @@ impl GpuSandEngine {
         if let Some(p) = self.profiler.as_ref() {
             p.staging.request_map();
         }
+    }
+}
+
+/// After the bed last changed, how many `FIELD_CHANGE_TAU_S` the render field keeps being
+/// written while nothing moves: its recent-change channel then holds e⁻⁵ < 1 % of the change
+/// (the terrain's fresh-deposit tint, ≤ 8 % of the luminance, by < 0.1 %).
+pub const QUIET_AFTER_TAUS: f64 = 5.0;
+
+/// What the CPU knows of whether the bed may still change ([`GpuSandEngine::idle_steps_quiet`]).
+#[derive(Clone, Copy, Debug, Default)]
+struct QuietWatch {
+    /// Steps recorded when something last opened the collapse gate (set its dirty flag).
+    gate_opened_step: u64,
+    /// Steps recorded by which the bed last may have changed (None: never since creation).
+    changed_step: Option<u64>,
+    /// The step of the last stats read back and the gate's dirty flag in them (set by launches,
+    /// deposits, edits and collapse moves; clear means the last collapse iteration moved
+    /// nothing and nothing changed the bed since).
+    seen: Option<(u64, bool)>,
+    /// The collapse's moved-quanta counter in those stats.
+    collapse_moved: u64,
+}
+
+impl QuietWatch {
+    fn gate_opened(&mut self, step: u64) {
+        self.gate_opened_step = self.gate_opened_step.max(step);
+    }
+
+    fn changed(&mut self, step: u64) {
+        self.changed_step = Some(self.changed_step.map_or(step, |c| c.max(step)));
+    }
+
+    /// The gate is shut: stats taken after it last opened say so.
+    fn gate_shut(&self) -> bool {
+        self.seen.is_some_and(|(step, dirty)| !dirty && step >= self.gate_opened_step)
+    }
+
+    fn saw(&mut self, stats: &GpuStats) {
+        if stats.counters.collapse_moved != self.collapse_moved {
+            self.collapse_moved = stats.counters.collapse_moved;
+            self.changed(stats.step);
+        }
+        self.seen = Some((stats.step, stats.bed_dirty));
     }
 }
 
@@ -914,6 +1009,9 @@ pub struct GpuStats {
     /// Sand moved by gameplay edits (craters, footprints, tracks) since the field started,
     /// quanta (moved, not added: the balance does not change).
     pub edit_moved: u64,
+    /// The collapse gate's dirty flag: something changed the bed since the last collapse
+    /// iteration (or that iteration moved sand).
+    pub bed_dirty: bool,
 }
 
 /// The stats of a staging copy, or `None` if the bytes are too few to be one (data from the
@@ -932,6 +1030,7 @@ pub fn decode_stats(bytes: &[u8], step: u64) -> Option<GpuStats> {
         sculpt_added: w64(S_SCULPT),
         sculpt_removed: w64(S_SCULPT + 2),
         edit_moved: w64(S_EDIT_MOVED),
+        bed_dirty: words[S_DIRTY] != 0,
     })
 }
 

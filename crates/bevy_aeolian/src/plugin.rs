@@ -946,11 +946,12 @@ pub(crate) fn run_sand_passes(
                     *field_target = Some(image.texture.id());
                 }
             }
-            // The pool only changes when steps run (a paused field costs no copy).
+            // The pool only changes when saltation steps run (a paused or idle field costs no
+            // copy: its idle steps touch no grain).
             if t.copy_particles {
                 if let Some(buffer) = buffers.get(&t.particles) {
                     let fresh = *particles_target != Some(buffer.buffer.id());
-                    if buffer.buffer.size() >= engine.particle_bytes() && (control.steps_this_frame > 0 || fresh) {
+                    if buffer.buffer.size() >= engine.particle_bytes() && ((control.steps_this_frame > 0 && saltation) || fresh) {
                         engine.copy_particles_to(encoder, &buffer.buffer);
                         *particles_target = Some(buffer.buffer.id());
                     }
