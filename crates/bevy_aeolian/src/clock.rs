@@ -148,18 +148,25 @@ impl SandClock {
     }
 
     /// Under real-time pacing with a [`Self::frame_budget_s`]: moves the cap towards the
-    /// budget after a frame of `frame_s` real seconds — one step fewer (a quarter fewer for
-    /// large caps) when the frame ran over, one more while steps are being dropped and the
-    /// frame was under it. The cap settles where the frame time crosses the budget.
+    /// budget after a frame of `frame_s` real seconds, in proportion to how far the frame was
+    /// from it — fewer steps by the overshoot's share (at least one) when the frame ran over,
+    /// more by the headroom's share (at least one, at most a quarter) while steps are being
+    /// dropped and the frame was under it. Near the budget the cap barely moves, so one noisy
+    /// frame no longer cuts a quarter of the steps; far under it (steps that cost little, as on a
+    /// calm field where the frame is all drawing) the cap grows by a quarter a frame until the
+    /// sand keeps real time.
     pub fn adapt_to_frame_time(&mut self, frame_s: f64, dropping: bool) {
         let (Some(budget), SandPacing::RealTime { max_steps_per_frame }) = (self.frame_budget_s, &mut self.pacing) else { return };
-        if !(frame_s.is_finite() && budget > 0.0) {
+        if !(frame_s.is_finite() && frame_s > 0.0 && budget > 0.0) {
             return;
         }
+        let cap = *max_steps_per_frame as f64;
         if frame_s > budget {
-            *max_steps_per_frame = max_steps_per_frame.saturating_sub((*max_steps_per_frame / 4).max(1)).max(1);
+            let fewer = (cap * (1.0 - budget / frame_s)).ceil().max(1.0);
+            *max_steps_per_frame = (cap - fewer).max(1.0) as u32;
         } else if dropping {
-            *max_steps_per_frame = max_steps_per_frame.saturating_add(1).min(100_000);
+            let more = (cap * (budget / frame_s - 1.0).min(0.25)).floor().max(1.0);
+            *max_steps_per_frame = (cap + more).min(100_000.0) as u32;
         }
     }
 }
@@ -218,6 +225,45 @@ impl SandFieldTime {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The cap under a frame of `draw + step × n` seconds with ±15 % of deterministic noise
+    /// (a VM's spread), 5 ms steps, budget 0.25 s: over the last 200 of 400 frames, the mean
+    /// frame, the mean steps per frame and the sand's speed (sand seconds per real second).
+    fn paced(draw: f64, step: f64) -> (f64, f64, f64) {
+        let mut clock = SandClock::real_time(8, Some(0.25));
+        let (mut acc, mut frame) = (0.0, 0.1);
+        let (mut sum_frame, mut sum_steps, mut sand) = (0.0, 0.0, 0.0);
+        for i in 0..400u32 {
+            let single = clock.begin_frame();
+            let dropped = clock.dropped_steps;
+            let n = clock.steps_for(&mut acc, single, frame, 0.005);
+            clock.end_frame(n);
+            let noise = 1.0 + 0.15 * (2.0 * (aeolian_model::rng::hash4(7, i, 0, 0) as f64 / u32::MAX as f64) - 1.0);
+            frame = (draw + step * n as f64) * noise;
+            clock.adapt_to_frame_time(frame, clock.dropped_steps > dropped);
+            if i >= 200 {
+                sum_frame += frame;
+                sum_steps += n as f64;
+                sand += n as f64 * 0.005;
+            }
+        }
+        (sum_frame / 200.0, sum_steps / 200.0, sand / sum_frame)
+    }
+
+    /// The frame-budget pacing uses the budget: with costly steps (lavapipe's Demo 1: 92 ms of
+    /// drawing, 8 ms a step) the mean frame sits near the budget and the steps near what it
+    /// allows ((0.25 − 0.092) / 0.008 ≈ 20: here 19.5, mean frame 0.247 s); with nearly free
+    /// steps (a calm field, the frame all drawing: 225 ms, as Demo 4 on lavapipe) the sand keeps
+    /// real time (0.98×). The controller before (−25 % for any frame over the budget, +1 a
+    /// frame under it) gave 16.8 steps (mean frame 0.226 s) and 0.37× in the first case and
+    /// 0.37× in the second, where every noisy frame over the budget cut a quarter of the steps.
+    #[test]
+    fn the_frame_budget_is_used() {
+        let (frame, steps, speed) = paced(0.092, 0.008);
+        assert!((0.22..0.26).contains(&frame) && steps > 18.5, "costly steps: mean frame {frame:.3} s, {steps:.1} steps per frame, {speed:.2}x");
+        let (frame, steps, speed) = paced(0.225, 0.0002);
+        assert!(speed > 0.95, "free steps: mean frame {frame:.3} s, {steps:.1} steps per frame, sand at {speed:.2}x real time");
+    }
 
     /// Two fields with different steps share one clock: each keeps its own remainder, the
     /// backlog of each is dropped and counted, and `remaining_steps` bounds both.
