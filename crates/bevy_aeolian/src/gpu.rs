@@ -601,9 +601,9 @@ impl GpuSandEngine {
         if n == 0 {
             return;
         }
-        // Saltation changes the bed (and opens the collapse gate); idle steps may through a
-        // collapse the gate is not known to have shut; idle steps on a quiet bed change nothing
-        // the render field shows.
+        // Saltation changes the bed (and opens the collapse gate); idle steps may change it
+        // through a collapse step unless the gate is known to be shut; idle steps on a quiet
+        // bed change nothing the render field shows.
         let end = self.steps_recorded + n as u64;
         if saltation {
             self.quiet.gate_opened(end);
