@@ -213,15 +213,22 @@ pub fn sculpt_strokes_keep_the_sand_balance() {
     );
 }
 
+/// A still field (u* = 0: nothing launches or lands) of `w × h` 1 cm cells whose collapse runs
+/// every step, four iterations: what only an edit, a retune or a plant change can move.
+fn still_collapsing(w: u32, h: u32) -> SandParams {
+    let mut p = SandParams { width: w, height: h, cell_size_m: 0.01, friction_velocity_m_s: 0.0, max_particles: 16, ..Default::default() };
+    p.advanced.collapse_interval_steps = 1;
+    p.advanced.collapse_iterations = 4;
+    p
+}
+
 /// A pile sculpted on a still field avalanches: with u* = 0 nothing launches or lands, so the
 /// edit itself must open the collapse gate (until 2026-12-24 it did not, and a sculpted cliff
 /// stood forever on a calm bed). The GPU bed equals the CPU twin's after as many collapse
 /// iterations, the slope comes down to the angle of repose, and sand is exact.
 pub fn sculpted_pile_avalanches_on_a_still_field() {
     let (w, h) = (48u32, 40u32);
-    let mut p = SandParams { width: w, height: h, cell_size_m: 0.01, friction_velocity_m_s: 0.0, max_particles: 16, ..Default::default() };
-    p.advanced.collapse_interval_steps = 1;
-    p.advanced.collapse_iterations = 4;
+    let p = still_collapsing(w, h);
     let q = p.advanced.sand_quantum_m;
     let mut app = editor_app();
     start(&mut app, p.clone(), SandBed::uniform(w, h, (0.004 / q) as i32));
@@ -269,9 +276,7 @@ pub fn sculpted_pile_avalanches_on_a_still_field() {
 /// the CPU twin's `set_plants` marks its bed dirty (until 2026-12-24 the GPU's did not).
 pub fn a_moved_trunk_frees_its_sand_on_a_still_field() {
     let (w, h) = (48u32, 40u32);
-    let mut p = SandParams { width: w, height: h, cell_size_m: 0.01, friction_velocity_m_s: 0.0, max_particles: 16, ..Default::default() };
-    p.advanced.collapse_interval_steps = 1;
-    p.advanced.collapse_iterations = 4;
+    let p = still_collapsing(w, h);
     let q = p.advanced.sand_quantum_m;
     // A 5 cm block of 10 × 10 cells around (0.2, 0.2) m, the trunk (6 cm across) in its middle.
     let mut bed = SandBed::uniform(w, h, (0.004 / q) as i32);

@@ -30,6 +30,18 @@ fn wait_for_terrain(app: &mut App) {
     assert!(ok, "the render plugin spawned no terrain");
 }
 
+/// A camera looking straight down on a `side` × `side` m field from above its centre,
+/// orthographic, without tone mapping or dithering (pixels read back as the shader wrote
+/// them): looking down −y with screen-up = −z, so column → +x and row → +z (field y).
+fn top_down(side: f32) -> impl Bundle {
+    (
+        Projection::Orthographic(OrthographicProjection { scaling_mode: ScalingMode::Fixed { width: side, height: side }, ..OrthographicProjection::default_3d() }),
+        Tonemapping::None,
+        DebandDither::Disabled,
+        Transform::from_xyz(side / 2.0, 1.0, side / 2.0).looking_at(Vec3::new(side / 2.0, 0.0, side / 2.0), Vec3::NEG_Z),
+    )
+}
+
 /// The clear colour of the look tests: blue, which no lit sand is.
 const LOOK_CLEAR: Color = Color::srgb(0.1, 0.2, 0.9);
 
@@ -105,13 +117,7 @@ pub fn fresh_deposits_read_lighter_than_eroding_sand() {
         look.terrain_look.glint_strength = 0.0;
         look.terrain_look.fresh_lightness = lightness;
         look.shade_interval_frames = 1;
-        let camera = (
-            Projection::Orthographic(OrthographicProjection { scaling_mode: ScalingMode::Fixed { width: side, height: side }, ..OrthographicProjection::default_3d() }),
-            Tonemapping::None,
-            DebandDither::Disabled,
-            // Looking down −y with screen-up = −z: column → +x, row → +z (field y).
-            Transform::from_xyz(side / 2.0, 1.0, side / 2.0).looking_at(Vec3::new(side / 2.0, 0.0, side / 2.0), Vec3::NEG_Z),
-        );
+        let camera = top_down(side);
         let img = still_frame_edited(&p, &bed, look, render::sun(60.0, 30.0, 4_000.0), UVec2::splat(px), camera, &edits);
         if lightness > 0.0 {
             keep(&img, "fresh_deposits.png");
@@ -164,14 +170,7 @@ pub fn a_quiet_field_draws_later_edits_and_their_avalanche() {
     let px = 64u32;
     let target = headless::image_target(&mut app, UVec2::splat(px));
     let side = (w as f64 * cell) as f32;
-    app.world_mut().spawn((
-        Camera3d::default(),
-        headless::image_render_target(&target),
-        Projection::Orthographic(OrthographicProjection { scaling_mode: ScalingMode::Fixed { width: side, height: side }, ..OrthographicProjection::default_3d() }),
-        Tonemapping::None,
-        DebandDither::Disabled,
-        Transform::from_xyz(side / 2.0, 1.0, side / 2.0).looking_at(Vec3::new(side / 2.0, 0.0, side / 2.0), Vec3::NEG_Z),
-    ));
+    app.world_mut().spawn((Camera3d::default(), headless::image_render_target(&target), top_down(side)));
     // Past the quiet watch: the relaxation time of the change channel and then some.
     let quiet = (bevy_aeolian::gpu::QUIET_AFTER_TAUS * bevy_aeolian::gpu::FIELD_CHANGE_TAU_S / p.dt_s).ceil() as u64 + 500;
     app.world_mut().resource_mut::<SandClock>().substeps_per_frame = 250;
@@ -238,15 +237,7 @@ pub fn terrain_displacement_matches_heights() {
     let px = 128u32;
     let target = headless::image_target(&mut app, UVec2::splat(px));
     let side = (w as f64 * cell) as f32;
-    app.world_mut().spawn((
-        Camera3d::default(),
-        headless::image_render_target(&target),
-        Projection::Orthographic(OrthographicProjection { scaling_mode: ScalingMode::Fixed { width: side, height: side }, ..OrthographicProjection::default_3d() }),
-        Tonemapping::None,
-        DebandDither::Disabled,
-        // Looking down −y with screen-up = −z: column → +x, row → +z.
-        Transform::from_xyz(side / 2.0, 1.0, side / 2.0).looking_at(Vec3::new(side / 2.0, 0.0, side / 2.0), Vec3::NEG_Z),
-    ));
+    app.world_mut().spawn((Camera3d::default(), headless::image_render_target(&target), top_down(side)));
     let img = headless::capture(&mut app, &target).unwrap();
     keep(&img, "bump_debug_height.png");
     let data = img.data.as_ref().unwrap();
@@ -518,13 +509,7 @@ pub fn self_shadow_matches_the_cpu_horizon() {
         look.terrain_look.fast_lighting = fast as u32;
         // Dim enough that sunlit sand stays below white without tone mapping.
         let sun = render::sun(20.0, 0.0, 4_000.0);
-        let camera = (
-            Projection::Orthographic(OrthographicProjection { scaling_mode: ScalingMode::Fixed { width: side, height: side }, ..OrthographicProjection::default_3d() }),
-            Tonemapping::None,
-            DebandDither::Disabled,
-            // Looking down −y with screen-up = −z: column → +x, row → +z (field y).
-            Transform::from_xyz(side / 2.0, 1.0, side / 2.0).looking_at(Vec3::new(side / 2.0, 0.0, side / 2.0), Vec3::NEG_Z),
-        );
+        let camera = top_down(side);
         still_frame(&p, &bed, look, sun, UVec2::splat(px), camera)
     };
     let (fast, hq) = (shot(true), shot(false));

@@ -566,7 +566,8 @@ impl GpuSandEngine {
 
     /// Something may change the bed from now on without a grain moving (an edit, a new repose
     /// angle, a moved trunk): opens the collapse gate (the shader's dirty flag, written before
-    /// this frame's commands), which [`Self::idle_steps_quiet`] then waits to see shut again.
+    /// this frame's commands, which launches, deposits and collapse moves set on the GPU),
+    /// which [`Self::idle_steps_quiet`] then waits to see shut again.
     fn mark_bed_active(&mut self, queue: &RenderQueue) {
         queue.write_buffer(&self.stats, (S_DIRTY * 4) as u64, bytemuck::bytes_of(&1u32));
         self.quiet.gate_opened(self.steps_recorded);
@@ -826,8 +827,8 @@ impl GpuSandEngine {
             queue.write_buffer(&self.stats, (S_EDIT_GIVEN * 4) as u64, bytemuck::cast_slice(&scratch));
         }
         self.heights_dirty = true;
-        // The edit passes mark the bed dirty themselves (the collapse gate opens).
-        self.quiet.gate_opened(self.steps_recorded);
+        // An edit may leave slopes too steep: the collapse gate opens, as for a retune.
+        self.mark_bed_active(queue);
         self.quiet.changed(self.steps_recorded);
         let mut pass = encoder.begin_compute_pass(&ComputePassDescriptor { label: Some("aeolian edits"), timestamp_writes: None });
         pass.set_bind_group(0, &self.main_group, &[]);

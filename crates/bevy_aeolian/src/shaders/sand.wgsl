@@ -1678,8 +1678,7 @@ fn write_heights(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wor
 
 // sculpt::apply_sculpt: one thread per requested cell (one entry per cell, so no two threads
 // touch the same column); positive changes add up to the column limit, negative ones take at
-// most the sand present. Both are counted. A changed cell marks the bed dirty, as launches and
-// deposits do, so the collapse gate opens: a pile sculpted on a still field avalanches.
+// most the sand present. Both are counted.
 @compute @workgroup_size(64)
 fn sculpt(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let t = thread_index(gid, nwg);
@@ -1694,12 +1693,10 @@ fn sculpt(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
         atomicAdd(&sand[i], add);
         raise_bed_tile(i);
         add64(C_SCULPT_ADDED, u32(add));
-        if (add > 0) { atomicStore(&stats[S_DIRTY], 1u); }
     } else if (d < 0) {
         let take = min(-d, s);
         atomicSub(&sand[i], take);
         add64(C_SCULPT_REMOVED, u32(take));
-        if (take > 0) { atomicStore(&stats[S_DIRTY], 1u); }
     }
 }
 
@@ -1715,7 +1712,6 @@ fn edit_take(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
     let take = clamp(e.y, 0, atomicLoad(&sand[i]));
     atomicSub(&sand[i], take);
     atomicAdd(&stats[S_EDIT_GIVEN + u32(e.z)], u32(take));
-    if (take > 0) { atomicStore(&stats[S_DIRTY], 1u); }
 }
 
 // edit::apply_moves, second half (edit::shares): one thread per destination takes
@@ -1742,5 +1738,4 @@ fn edit_give(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
     atomicAdd(&sand[i], i32(give));
     raise_bed_tile(i);
     add64(C_EDIT_MOVED, give);
-    if (give > 0u) { atomicStore(&stats[S_DIRTY], 1u); }
 }
