@@ -59,15 +59,17 @@ pub const WAKE_BETA: f64 = 0.18;
 /// stops the wind and the near wake, where the far-wake formula diverges, stays finite.
 pub const WAKE_MAX_DEFICIT: f64 = 0.9;
 /// Wakes fade out (smoothstep) between 0.8 and 1.0 of this many plant heights downwind. With
-/// the near-ground recovery ([`LEE_RECOVERY_HEIGHTS`]) the deficit left at 16 h is below 1 %
-/// of the wind, so the fade changes the field by less than that.
+/// the near-ground recovery ([`LEE_RECOVERY_HEIGHTS`]) the deficit left at 16 h is at most
+/// 0.9 e^{−16/4.8} = 3 % of the wind (2 % behind the demo tussocks), so the fade changes the
+/// field by less than that, over 4 plant heights.
 pub const WAKE_LENGTH_HEIGHTS: f64 = 20.0;
 /// Near the ground a plant's wake is re-energised by the boundary layer above it, so the lee
 /// shear recovers exponentially with distance: Okin (2008), u*s/u* = U + (1 − U)(1 − e^{−x/(c h)}),
-/// c ≈ 4.8 (REFERENCE item 10; a public implementation uses 5.2). Schlichting's free plane
-/// wake alone decays as x^{−1/2} and left 17 % of the deficit at 20 h, where Okin's has 1 %.
-/// The field multiplies Schlichting's deficit by e^{−x/(c h)}: the lateral shape and the near
-/// wake stay Schlichting's, the recovery length is Okin's.
+/// c ≈ 4.8 (REFERENCE item 10; a public implementation uses 5.2). The field takes Okin's form
+/// on the wake's centre line, with the near-lee deficit 1 − U set by the plant's drag
+/// ([`near_lee_deficit`]), and Schlichting's lateral shape across it. Until 2026-12-24 it
+/// multiplied Schlichting's x^{−1/2} decay by Okin's exponential, which recovers faster than
+/// either: 90 % at 6 h, where either of REFERENCE's parameter sets gives 9–12 h.
 pub const LEE_RECOVERY_HEIGHTS: f64 = 4.8;
 /// Radius (in mean plant heights) of the disc whose area the local frontal-area index λ is
 /// averaged over. The window itself is a biweight (1 − r²/R²)² of radius √3 × this, which has
@@ -83,8 +85,8 @@ pub const ROUGHNESS_WINDOW_HEIGHTS: f64 = 10.0;
 /// i.e. once their spacing S falls below the lee recovery length; Okin's recovery (c = 4.8)
 /// reaches 90 % at c h ln 10 = 11 h, and λ = b h / S² puts S = 11 h at λ = 0.0066 for the
 /// demos' tussocks (b/h = 0.8), inside the blend (S = 12.6 h → 8.9 h). The bake's own wakes
-/// recover to 90 % sooner (5–7 h), so the blend errs towards counting a cover early
-/// (docs/validation.md, "Sand shadows in the default mode").
+/// recover to 90 % at 8–10 h (their near-lee U is above Okin's U = 0 of that estimate), so the
+/// blend counts a cover about where their wakes start to overlap.
 pub const COVER_LAMBDA_MIN: f64 = 0.005;
 
 /// Biweight window weight at distance `dist` of a window of radius `radius`.
@@ -164,17 +166,32 @@ pub fn capped_schlichting_deficit(cd: f64, d: f64, x: f64, y: f64) -> f64 {
     WAKE_MAX_DEFICIT * (schlichting_deficit(cd, d, x, y) / WAKE_MAX_DEFICIT).tanh()
 }
 
-/// The deficit the field uses behind a plant of height `h`: the capped Schlichting deficit,
-/// recovering near the ground as e^{−x/(c h)} ([`LEE_RECOVERY_HEIGHTS`]), faded out at the
-/// wake's end (`length` m downwind).
+/// The near-lee deficit 1 − U of Okin's lee recovery for a plant of drag coefficient `cd`,
+/// breadth `d` and height `h`: Schlichting's capped centre-line deficit one plant height
+/// downwind, where the far-wake form begins to hold behind a bluff body (closer in it
+/// diverges and only the cap speaks). So a denser or broader plant shelters more (U = 0.38
+/// for the trunk scene's tussock, REFERENCE's U ≈ 0.32 from memory) and β → 1 (C_D → 0) none.
+pub fn near_lee_deficit(cd: f64, d: f64, h: f64) -> f64 {
+    capped_schlichting_deficit(cd, d, h, 0.0)
+}
+
+/// The deficit the field uses behind a plant of height `h`: Okin's lee recovery on the
+/// centre line, [`near_lee_deficit`] × e^{−x/(c h)} ([`LEE_RECOVERY_HEIGHTS`]), across it
+/// Schlichting's profile [1 − (|y|/b)^{3/2}]² of half-width b = √10 β √(x cd d), faded out
+/// at the wake's end (`length` m downwind).
 pub fn wake_deficit(cd: f64, d: f64, h: f64, x: f64, y: f64, length: f64) -> f64 {
-    let raw = capped_schlichting_deficit(cd, d, x, y);
-    if raw == 0.0 || x >= length {
+    if !(x > 0.0) || x >= length || cd <= 0.0 || d <= 0.0 || !(h > 0.0) {
         return 0.0;
     }
+    let b = 10f64.sqrt() * WAKE_BETA * (x * cd * d).sqrt();
+    let eta = y.abs() / b;
+    if eta >= 1.0 {
+        return 0.0;
+    }
+    let across = (1.0 - eta.powf(1.5)).powi(2);
     let t = ((x / length - 0.8) / 0.2).clamp(0.0, 1.0);
     let fade = 1.0 - t * t * (3.0 - 2.0 * t);
-    raw * (-x / (LEE_RECOVERY_HEIGHTS * h)).exp() * fade
+    near_lee_deficit(cd, d, h) * across * (-x / (LEE_RECOVERY_HEIGHTS * h)).exp() * fade
 }
 
 /// Cell flags.
@@ -465,7 +482,8 @@ mod tests {
 
     /// REFERENCE item 10's test idea: behind a porous tussock (h = w = 0.3 m, β = 0.5) the lee
     /// shear (∝ the baked wind factor) recovers to 90 % of the upwind value within 5–15 plant
-    /// heights — in any wind direction and cell size; for other plants the recovery is
+    /// heights, and within the 9–12 h that Okin's form gives with either of REFERENCE's
+    /// parameter sets — in any wind direction and cell size; for other plants the recovery is
     /// monotonic and done (90 %) by 15 h. Before the near-ground recovery the trunk scene's
     /// tussock was still at 0.83 at 20 h (90 % only where the fade cut the wake, 24–30 h).
     #[test]
@@ -498,6 +516,9 @@ mod tests {
             let row: Vec<String> = line.iter().filter(|(x, _)| [2.0, 5.0, 10.0, 15.0, 20.0].contains(x)).map(|(x, v)| format!("{x} h: {v:.3}")).collect();
             println!("REFERENCE tussock, wind {dir}°, {per_h} cells per h: 90 % at {x90} h; {}", row.join(", "));
             assert!((5.0..=15.0).contains(&x90), "wind {dir}°: 90 % of the upwind shear at {x90} h");
+            // Okin's form with either of REFERENCE's parameter sets reaches 90 % at 9–12 h
+            // (the old product of Schlichting's decay and Okin's exponential: 6 h).
+            assert!((9.0..=12.0).contains(&x90), "wind {dir}°: 90 % at {x90} h, Okin's 9–12 h");
         }
         for (h, w, beta) in [(0.15, 0.12, 0.5), (0.1, 0.08, 0.3), (0.3, 0.2, 0.7), (0.5, 0.5, 0.1)] {
             let line = centre_line(h, w, beta, 0.0, 6.0);
@@ -543,8 +564,11 @@ mod tests {
     /// No steps from the bake (issue 13 item 3). A step between neighbouring cells keeps its
     /// size when the grid is refined; a continuous field's jumps halve. So, beyond 5 plant
     /// heights from every stem, the largest neighbour jump of the wind factor (wakes and the
-    /// cover's partition) and of the launch probability at 5 mm cells must be at most 0.65 ×
-    /// that at 1 cm (plus 1e-3), the factor's below 0.06 at 1 cm — for the Demo 3 and Demo 4
+    /// cover's partition) at 5 mm cells must be at most 0.65 × that at 1 cm (plus 1e-3), the
+    /// factor's below 0.06 at 1 cm, and the launch probability's at 2.5 mm at most 0.65 × that
+    /// at 5 mm (its onset at the threshold rises from 0 to the full rate within ~5 % of the
+    /// factor, which 1 cm cells do not resolve in Okin's lee: 0.22 → 0.17 → 0.085 for Demo 3's
+    /// plants at 1 cm → 5 mm → 2.5 mm, halving only from 5 mm) — for the Demo 3 and Demo 4
     /// plants and a random cover, in three wind directions, Bagnold's law, u* = 0.2 and 0.3
     /// m/s. The launch probability is the baked ratio times the cell's excess-stress share
     /// with grains in flight (the default mode: a fed bed stress 0.9 of the air's; the ratio
@@ -612,9 +636,10 @@ mod tests {
             for (dir, u, calibrated) in [(0.0, 0.2, false), (30.0, 0.3, false), (200.0, 0.2, false), (0.0, 0.2, true)] {
                 let (cf, cr) = jumps(&plants, 256, dir, u, calibrated);
                 let (ff, fr) = jumps(&plants, 512, dir, u, calibrated);
+                let (_, fr4) = jumps(&plants, 1024, dir, u, calibrated);
                 assert!(cf < 0.06, "{name}, wind {dir}°: factor jump at 1 cm {cf:.4}");
                 assert!(ff <= 0.65 * cf + 1e-3, "{name}, wind {dir}°: factor jumps do not shrink with the cell: {cf:.4} → {ff:.4}");
-                assert!(fr <= 0.65 * cr + 1e-3, "{name}, wind {dir}°, u* {u}, calibrated {calibrated}: launch-probability jumps do not shrink with the cell: {cr:.4} → {fr:.4}");
+                assert!(fr4 <= 0.65 * fr + 1e-3, "{name}, wind {dir}°, u* {u}, calibrated {calibrated}: launch-probability jumps do not shrink with the cell: {cr:.4} → {fr:.4} → {fr4:.4}");
             }
         }
     }

@@ -138,10 +138,11 @@ fn offset(p: Plant, gx: u32, gy: u32) -> vec3<f32> {
     return vec3<f32>(ddx * grid.wx + ddy * grid.wy, -ddx * grid.wy + ddy * grid.wx, sqrt(ddx * ddx + ddy * ddy));
 }
 
-// vegetation::wake_deficit: Schlichting's far wake, capped by tanh, Okin's near-ground
-// recovery, faded out over the last fifth of the wake.
+// vegetation::wake_deficit: Okin's lee recovery on the centre line from the near-lee deficit
+// (vegetation::near_lee_deficit, Schlichting's capped centre-line deficit one plant height
+// downwind), Schlichting's profile across, faded out over the last fifth of the wake.
 fn wake_deficit(p: Plant, x: f32, y: f32) -> f32 {
-    if (!(x > 0.0) || p.cd <= 0.0 || p.breadth <= 0.0 || x >= p.length) {
+    if (!(x > 0.0) || p.cd <= 0.0 || p.breadth <= 0.0 || !(p.height > 0.0) || x >= p.length) {
         return 0.0;
     }
     let cdd = p.cd * p.breadth;
@@ -151,12 +152,12 @@ fn wake_deficit(p: Plant, x: f32, y: f32) -> f32 {
         return 0.0;
     }
     let s = 1.0 - eta * sqrt(eta);
-    let raw = sqrt(10.0) / (18.0 * WAKE_BETA) * sqrt(cdd / x) * s * s;
+    let raw_near = sqrt(10.0) / (18.0 * WAKE_BETA) * sqrt(cdd / p.height);
     // tanh saturates to 1 in f32 long before 20; the clamp keeps exp() in tanh finite.
-    let capped = WAKE_MAX_DEFICIT * tanh(min(raw / WAKE_MAX_DEFICIT, 20.0));
+    let near = WAKE_MAX_DEFICIT * tanh(min(raw_near / WAKE_MAX_DEFICIT, 20.0));
     let t = clamp((x / p.length - 0.8) / 0.2, 0.0, 1.0);
     let fade = 1.0 - t * t * (3.0 - 2.0 * t);
-    return capped * exp(-x / (LEE_RECOVERY_HEIGHTS * p.height)) * fade;
+    return near * s * s * exp(-x / (LEE_RECOVERY_HEIGHTS * p.height)) * fade;
 }
 
 // The plant's −ln(factor) term at a cell: its canopy inside the disc (trunks: none, their
