@@ -30,7 +30,7 @@ const MAX_GROUPS: u32 = 65_535;
 const _: () = {
     assert!(aeolian_model::vegetation::CELL_TRUNK == 1);
     assert!(aeolian_model::vegetation::LAUNCH_RATIO_NODES >= 2 && aeolian_model::vegetation::LAUNCH_RATIO_NODES <= 20);
-    assert!(std::mem::size_of::<GpuBakePlant>() == 96 && std::mem::size_of::<GpuBakeGrid>() == 176);
+    assert!(std::mem::size_of::<GpuBakePlant>() == 112 && std::mem::size_of::<GpuBakeGrid>() == 176);
 };
 
 /// Per-cell output of a bake: [wind factor, z0, launch ratio, flags] and the cell → plant map,
@@ -55,7 +55,7 @@ pub struct GpuWindBaker {
     pipelines: Pipelines,
     grid: Buffer,
     entries: Buffer,
-    /// (x, y, ± b h, 0) of each entry: what the cover nodes read, 16 bytes instead of 96.
+    /// (x, y, ± b h, 0) of each entry: what the cover nodes read, 16 bytes instead of a whole `GpuBakePlant`.
     entry_cover: Buffer,
     entries_capacity: usize,
     plants: Buffer,
@@ -261,7 +261,7 @@ impl GpuWindBaker {
         let same_cover = self.last.as_ref().is_some_and(|l| cover_layout(&l.grid) == cover_layout(&inputs.grid));
         // A plant's identity without its index (which shifts when another plant is dragged
         // past it in the plugin's sorted order) or sign.
-        let key = |q: &GpuBakePlant| bytemuck::cast::<GpuBakePlant, [u32; 24]>(GpuBakePlant { index: 0, sign: 0, ..*q });
+        let key = |q: &GpuBakePlant| bytemuck::cast::<GpuBakePlant, [u32; 28]>(GpuBakePlant { index: 0, sign: 0, ..*q });
         let (gone, joined) = match (&self.last, same_setup) {
             (Some(l), true) => aeolian_model::vegetation::plant_set_changes(&l.plants, &inputs.plants, key),
             _ => (Vec::new(), Vec::new()),
@@ -284,13 +284,13 @@ impl GpuWindBaker {
         let cover: Vec<[f32; 4]> = cover_list.iter().map(|e| [e.pos_m[0], e.pos_m[1], e.sign as f32 * e.breadth * e.height, 0.0]).collect();
         if entries.len().max(cover.len()) > self.entries_capacity {
             self.entries_capacity = entries.len().max(cover.len()).next_power_of_two();
-            self.entries = storage_buffer(device, "aeolian bake entries", (self.entries_capacity * 96) as u64, BufferUsages::empty());
+            self.entries = storage_buffer(device, "aeolian bake entries", self.entries_capacity as u64 * std::mem::size_of::<GpuBakePlant>() as u64, BufferUsages::empty());
             self.entry_cover = storage_buffer(device, "aeolian bake entry cover", (self.entries_capacity * 16) as u64, BufferUsages::empty());
             grown = true;
         }
         if n > self.plants_capacity {
             self.plants_capacity = n.next_power_of_two();
-            self.plants = storage_buffer(device, "aeolian bake plants", (self.plants_capacity * 96) as u64, BufferUsages::empty());
+            self.plants = storage_buffer(device, "aeolian bake plants", self.plants_capacity as u64 * std::mem::size_of::<GpuBakePlant>() as u64, BufferUsages::empty());
             grown = true;
         }
         if nodes > self.cover_capacity {
@@ -401,7 +401,6 @@ mod tests {
     fn shader_constants_match_the_model() {
         let f32_eq = |name: &str, v: f64| assert_eq!(shader_const(name) as f32, v as f32, "{name}");
         f32_eq("WAKE_BETA", WAKE_BETA);
-        f32_eq("WAKE_MAX_DEFICIT", WAKE_MAX_DEFICIT);
         f32_eq("LEE_RECOVERY_HEIGHTS", LEE_RECOVERY_HEIGHTS);
         f32_eq("MAX_LOG_TERM", MAX_LOG_TERM);
         f32_eq("COVER_LAMBDA_MIN", COVER_LAMBDA_MIN);

@@ -46,6 +46,8 @@ pub(super) struct Placed {
     pub(super) canopy_log: f64,
     /// Wake length (m).
     pub(super) length: f64,
+    /// Okin's near-lee deficit 1 − U ([`near_lee_deficit`]).
+    pub(super) near_lee: f64,
 }
 
 /// The geometry every part of the bake shares.
@@ -85,6 +87,7 @@ impl Grid {
             trunk: s.kind == PlantKind::Trunk,
             canopy_log: (-0.4 * s.porosity.ln()).min(MAX_LOG_TERM),
             length,
+            near_lee: near_lee_deficit(s.drag(), s.breadth_m, s.height_m),
         }
     }
 
@@ -158,7 +161,7 @@ impl Grid {
                 if !(along > 0.0 && along < pl.length && across.abs() < b_end) {
                     return;
                 }
-                let d = wake_deficit(pl.cd, pl.breadth, pl.h, along, across, pl.length);
+                let d = wake_deficit(pl.near_lee, pl.cd, pl.breadth, pl.h, along, across, pl.length);
                 if d <= 0.0 {
                     return;
                 }

@@ -7,7 +7,7 @@
 use super::bake::{cover_window, CoverNodes, Grid, Placed};
 use super::*;
 
-/// One plant as `wind_bake.wgsl` sees it (96 bytes, WGSL `Plant`).
+/// One plant as `wind_bake.wgsl` sees it (112 bytes, WGSL `Plant`).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
 pub struct GpuBakePlant {
@@ -34,6 +34,9 @@ pub struct GpuBakePlant {
     pub index: u32,
     /// +1 adds the plant's terms, −1 takes them out (a moved plant's old place).
     pub sign: i32,
+    /// Okin's near-lee deficit 1 − U ([`near_lee_deficit`]), one per plant, not per cell.
+    pub near_lee: f32,
+    pub _pad: [u32; 3],
     /// Unwrapped cell boxes (x0, y0, nx, ny) of the wake with the canopy, and of the footprint.
     pub wake_box: [i32; 4],
     pub foot_box: [i32; 4],
@@ -123,6 +126,8 @@ impl GpuBakeInputs {
                     trunk: u32::from(pl.trunk),
                     index: i as u32,
                     sign: 1,
+                    near_lee: pl.near_lee as f32,
+                    _pad: [0; 3],
                     wake_box: cells_box(x0, x1, y0, y1),
                     foot_box: cells_box(pl.x - reach, pl.x + reach, pl.y - reach, pl.y + reach),
                 }

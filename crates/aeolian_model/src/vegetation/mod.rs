@@ -150,6 +150,16 @@ impl PlantSpec {
 /// across, for drag coefficient `cd` and diameter `d`: (√10/(18β)) √(cd d/x) [1 − (|y|/b)^{3/2}]²,
 /// b = √10 β √(x cd d); zero upwind and outside |y| < b. Uncapped.
 pub fn schlichting_deficit(cd: f64, d: f64, x: f64, y: f64) -> f64 {
+    let across = schlichting_profile(cd, d, x, y);
+    if across == 0.0 {
+        return 0.0;
+    }
+    10f64.sqrt() / (18.0 * WAKE_BETA) * (cd * d / x).sqrt() * across
+}
+
+/// The lateral shape of Schlichting's far wake, [1 − (|y|/b)^{3/2}]² with half-width
+/// b = √10 β √(x cd d): 1 on the centre line, 0 upwind and outside |y| < b.
+fn schlichting_profile(cd: f64, d: f64, x: f64, y: f64) -> f64 {
     if !(x > 0.0) || cd <= 0.0 || d <= 0.0 {
         return 0.0;
     }
@@ -158,7 +168,7 @@ pub fn schlichting_deficit(cd: f64, d: f64, x: f64, y: f64) -> f64 {
     if eta >= 1.0 {
         return 0.0;
     }
-    10f64.sqrt() / (18.0 * WAKE_BETA) * (cd * d / x).sqrt() * (1.0 - eta.powf(1.5)).powi(2)
+    (1.0 - eta.powf(1.5)).powi(2)
 }
 
 /// Schlichting's deficit smoothly capped at [`WAKE_MAX_DEFICIT`] (a free wake: no recovery).
@@ -175,23 +185,22 @@ pub fn near_lee_deficit(cd: f64, d: f64, h: f64) -> f64 {
     capped_schlichting_deficit(cd, d, h, 0.0)
 }
 
-/// The deficit the field uses behind a plant of height `h`: Okin's lee recovery on the
-/// centre line, [`near_lee_deficit`] × e^{−x/(c h)} ([`LEE_RECOVERY_HEIGHTS`]), across it
-/// Schlichting's profile [1 − (|y|/b)^{3/2}]² of half-width b = √10 β √(x cd d), faded out
-/// at the wake's end (`length` m downwind).
-pub fn wake_deficit(cd: f64, d: f64, h: f64, x: f64, y: f64, length: f64) -> f64 {
-    if !(x > 0.0) || x >= length || cd <= 0.0 || d <= 0.0 || !(h > 0.0) {
+/// The deficit the field uses behind a plant of height `h` whose near-lee deficit is
+/// `near_lee` ([`near_lee_deficit`], a constant of the plant that the bake keeps with it):
+/// Okin's lee recovery on the centre line, `near_lee` × e^{−x/(c h)}
+/// ([`LEE_RECOVERY_HEIGHTS`]), across it Schlichting's profile [1 − (|y|/b)^{3/2}]² of
+/// half-width b = √10 β √(x cd d), faded out at the wake's end (`length` m downwind).
+pub fn wake_deficit(near_lee: f64, cd: f64, d: f64, h: f64, x: f64, y: f64, length: f64) -> f64 {
+    if x >= length || !(h > 0.0) {
         return 0.0;
     }
-    let b = 10f64.sqrt() * WAKE_BETA * (x * cd * d).sqrt();
-    let eta = y.abs() / b;
-    if eta >= 1.0 {
+    let across = schlichting_profile(cd, d, x, y);
+    if across == 0.0 {
         return 0.0;
     }
-    let across = (1.0 - eta.powf(1.5)).powi(2);
     let t = ((x / length - 0.8) / 0.2).clamp(0.0, 1.0);
     let fade = 1.0 - t * t * (3.0 - 2.0 * t);
-    near_lee_deficit(cd, d, h) * across * (-x / (LEE_RECOVERY_HEIGHTS * h)).exp() * fade
+    near_lee * across * (-x / (LEE_RECOVERY_HEIGHTS * h)).exp() * fade
 }
 
 /// Cell flags.

@@ -54,6 +54,8 @@ struct Plant {
     trunk: u32,
     index: u32,
     sign: i32,
+    // vegetation::near_lee_deficit, placed by the CPU (a constant of the plant).
+    near_lee: f32,
     wake_box: vec4<i32>,
     foot_box: vec4<i32>,
 }
@@ -80,7 +82,6 @@ const UNITS: f32 = 4294967296.0;
 // aeolian_model::vegetation's constants; wind_bake.rs's test `shader_constants_match_the_model`
 // checks each against the model.
 const WAKE_BETA: f32 = 0.18;
-const WAKE_MAX_DEFICIT: f32 = 0.9;
 const LEE_RECOVERY_HEIGHTS: f32 = 4.8;
 const MAX_LOG_TERM: f32 = 40.0;
 const COVER_LAMBDA_MIN: f32 = 0.005;
@@ -138,9 +139,8 @@ fn offset(p: Plant, gx: u32, gy: u32) -> vec3<f32> {
     return vec3<f32>(ddx * grid.wx + ddy * grid.wy, -ddx * grid.wy + ddy * grid.wx, sqrt(ddx * ddx + ddy * ddy));
 }
 
-// vegetation::wake_deficit: Okin's lee recovery on the centre line from the near-lee deficit
-// (vegetation::near_lee_deficit, Schlichting's capped centre-line deficit one plant height
-// downwind), Schlichting's profile across, faded out over the last fifth of the wake.
+// vegetation::wake_deficit: Okin's lee recovery on the centre line from the plant's near-lee
+// deficit (p.near_lee), Schlichting's profile across, faded out over the last fifth of the wake.
 fn wake_deficit(p: Plant, x: f32, y: f32) -> f32 {
     if (!(x > 0.0) || p.cd <= 0.0 || p.breadth <= 0.0 || !(p.height > 0.0) || x >= p.length) {
         return 0.0;
@@ -152,12 +152,9 @@ fn wake_deficit(p: Plant, x: f32, y: f32) -> f32 {
         return 0.0;
     }
     let s = 1.0 - eta * sqrt(eta);
-    let raw_near = sqrt(10.0) / (18.0 * WAKE_BETA) * sqrt(cdd / p.height);
-    // tanh saturates to 1 in f32 long before 20; the clamp keeps exp() in tanh finite.
-    let near = WAKE_MAX_DEFICIT * tanh(min(raw_near / WAKE_MAX_DEFICIT, 20.0));
     let t = clamp((x / p.length - 0.8) / 0.2, 0.0, 1.0);
     let fade = 1.0 - t * t * (3.0 - 2.0 * t);
-    return near * s * s * exp(-x / (LEE_RECOVERY_HEIGHTS * p.height)) * fade;
+    return p.near_lee * s * s * exp(-x / (LEE_RECOVERY_HEIGHTS * p.height)) * fade;
 }
 
 // The plant's −ln(factor) term at a cell: its canopy inside the disc (trunks: none, their
