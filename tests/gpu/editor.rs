@@ -82,7 +82,11 @@ fn breezy(w: u32, h: u32) -> (SandParams, SandBed) {
 
 /// Save → load reproduces the scene exactly: parameters, plants and every cell of the bed.
 pub fn save_load_round_trip_is_exact() {
-    let (p, bed) = breezy(48, 40);
+    let (mut p, bed) = breezy(48, 40);
+    // The tussock and the 0.6 m trunk make this 0.48 × 0.40 m periodic field a dense lattice
+    // (λ = 0.27, capped at 0.1: the sand keeps R_t = 0.44 of u*), so the wind is raised for
+    // u* R_t to stay above the threshold and the bed to change before the save.
+    p.friction_velocity_m_s = 0.8;
     let mut app = editor_app();
     start(&mut app, p, bed);
     let palette = PlantPreset::palette();

@@ -9,9 +9,12 @@ use bevy_aeolian::plugin::{FieldFrame, Plant};
 /// bit for bit equal to each field run alone at the origin: a field's transform places it
 /// without changing its physics, and the fields do not see each other's plants.
 pub fn fields_are_entities_with_transforms() {
-    let mut pa = small(48, 32, 0.45);
+    // On these small periodic fields the plants are a dense lattice (λ = Σ b h / A = 0.20 and
+    // 0.17, capped at 0.1: Raupach's partition leaves the sand R_t = 0.44 of u*), so the wind
+    // is strong enough for u* R_t to stay above the threshold (0.178 m/s).
+    let mut pa = small(48, 32, 0.8);
     pa.seed = 3;
-    let mut pb = small(32, 40, 0.42);
+    let mut pb = small(32, 40, 0.75);
     pb.seed = 9;
     pb.wind_direction_deg = 30.0;
     let bed_a = rough_bed(48, 32, 20_000, 100, 7);

@@ -430,17 +430,21 @@ fn plant(kind: PlantKind, x: f64, y: f64, h: f64, b: f64, porosity: f64) -> Plan
 /// statistically (same tolerance argument as for bare saltation; the plant events number a few
 /// hundred, so their Poisson noise alone is 5–10 %: 20 %).
 fn vegetation_matches_cpu_and_conserves() {
-    let mut p = SandParams { width: 96, height: 48, cell_size_m: 0.02, friction_velocity_m_s: 0.4, max_particles: 32768, ..Default::default() };
+    // The periodic field repeats its plants: this cover (λ = Σ b h / A = 0.050) leaves the
+    // sand R_t = 0.56 of u*, so u* = 0.6 m/s keeps u* R_t (0.34 m/s) above the threshold
+    // (0.178 m/s); the trunks are 0.1 m tall, so their images 1.92 m upwind (19 h) do not
+    // shelter them from the grains.
+    let mut p = SandParams { width: 96, height: 48, cell_size_m: 0.02, friction_velocity_m_s: 0.6, max_particles: 32768, ..Default::default() };
     p.advanced.collapse_interval_steps = 5;
-    // Calibrated mode: with the literature splash and feedback this dense cover (frontal
-    // area index λ ≈ 0.1) nearly stops transport, leaving too few plant events to compare.
+    // Calibrated mode: with the literature splash and feedback this dense cover nearly stops
+    // transport, leaving too few plant events to compare.
     p.advanced.splash = params::SplashModel::Paper;
     p.advanced.wind_feedback = false;
     let plants = vec![
         plant(PlantKind::Porous, 0.5, 0.48, 0.2, 0.2, 0.5),
-        plant(PlantKind::Trunk, 1.3, 0.48, 0.4, 0.2, 0.0),
+        plant(PlantKind::Trunk, 1.3, 0.48, 0.1, 0.2, 0.0),
         plant(PlantKind::Porous, 0.0, 0.0, 0.15, 0.15, 0.3),
-        plant(PlantKind::Trunk, 1.31, 0.5, 0.4, 0.1, 0.0),
+        plant(PlantKind::Trunk, 1.31, 0.5, 0.1, 0.1, 0.0),
     ];
     let bed = rough_bed(96, 48, 40_000, 200, 6);
     let steps = 1500;

@@ -76,7 +76,9 @@ impl Grid {
 
     pub(super) fn place(&self, s: &PlantSpec) -> Placed {
         let (x, y) = if self.open { s.position_m } else { (s.position_m.0.rem_euclid(self.lx), s.position_m.1.rem_euclid(self.ly)) };
-        let length = if self.open { WAKE_LENGTH_HEIGHTS * s.height_m } else { (WAKE_LENGTH_HEIGHTS * s.height_m).min(0.5 * self.lx.max(self.ly)) };
+        // The whole wake on either kind of field: on a periodic one, the part beyond the field
+        // wraps onto the cells downwind of the plant's images ([`Self::splat`]).
+        let length = WAKE_LENGTH_HEIGHTS * s.height_m;
         Placed {
             x,
             y,
@@ -100,6 +102,18 @@ impl Grid {
         } else if hi - lo > n as i64 {
             let mid = (lo + hi) / 2;
             (mid - n as i64 / 2, mid - n as i64 / 2 + n as i64)
+        } else {
+            (lo, hi)
+        }
+    }
+
+    /// The unwrapped cell range [lo, hi) of a wake's box on an axis of `n` cells: clipped to
+    /// the field when open; unclipped when periodic, where a cell is visited once for every
+    /// image of the plant whose wake covers it (a wake longer than the field wraps).
+    pub(super) fn wake_span(&self, a: f64, b: f64, n: usize) -> (i64, i64) {
+        let (lo, hi) = ((a / self.dx).floor() as i64, (b / self.dx).floor() as i64 + 1);
+        if self.open {
+            (lo.max(0), hi.min(n as i64))
         } else {
             (lo, hi)
         }
@@ -148,27 +162,44 @@ impl Grid {
 
     /// Adds `sign` × this plant's −ln(factor) terms (wake and canopy) to `log_sum`. Trunk
     /// cells add nothing here: their factor is set to 0 from the footprint pass.
+    ///
+    /// On a periodic field the plant stands for a lattice of images one field apart, and a
+    /// cell takes the wake of every image upwind of it (summed like distinct plants' wakes):
+    /// the box is walked unwrapped, the offset taken from the plant itself, not its minimal
+    /// image, and the canopy counted once, at the image within half a field of the cell.
+    /// Until 2026-12-24 a periodic wake was cut at half the field (1.28 m = 8.5 h behind
+    /// Demo 3's largest tussock, where 15 % of the wind was still missing).
     fn splat(&self, pl: &Placed, sign: i64, log_sum: &mut [i64]) {
         let (b_end, [x0, x1, y0, y1]) = self.wake_box(pl);
-        self.cells_in(x0, x1, y0, y1, |gx, gy| {
-            let (along, across, dist) = self.offset(pl, gx, gy);
-            let term = if dist <= pl.r {
-                if pl.trunk {
-                    return;
-                }
-                pl.canopy_log
-            } else {
-                if !(along > 0.0 && along < pl.length && across.abs() < b_end) {
-                    return;
-                }
-                let d = wake_deficit(pl.near_lee, pl.cd, pl.breadth, pl.h, along, across, pl.length);
-                if d <= 0.0 {
-                    return;
-                }
-                (-(1.0 - d).ln()).min(MAX_LOG_TERM)
-            };
-            log_sum[gy * self.w + gx] += sign * (term * LOG_UNITS).round() as i64;
-        });
+        let (xa, xb) = self.wake_span(x0, x1, self.w);
+        let (ya, yb) = self.wake_span(y0, y1, self.h);
+        let (hx, hy) = (0.5 * self.lx, 0.5 * self.ly);
+        for ry in ya..yb {
+            let gy = ry.rem_euclid(self.h as i64) as usize;
+            let ddy = (ry as f64 + 0.5) * self.dx - pl.y;
+            for rx in xa..xb {
+                let gx = rx.rem_euclid(self.w as i64) as usize;
+                let ddx = (rx as f64 + 0.5) * self.dx - pl.x;
+                let (along, across) = (ddx * self.wx + ddy * self.wy, -ddx * self.wy + ddy * self.wx);
+                let term = if (ddx * ddx + ddy * ddy).sqrt() <= pl.r {
+                    let own_image = self.open || ((-hx..hx).contains(&ddx) && (-hy..hy).contains(&ddy));
+                    if pl.trunk || !own_image {
+                        continue;
+                    }
+                    pl.canopy_log
+                } else {
+                    if !(along > 0.0 && along < pl.length && across.abs() < b_end) {
+                        continue;
+                    }
+                    let d = wake_deficit(pl.near_lee, pl.cd, pl.breadth, pl.h, along, across, pl.length);
+                    if d <= 0.0 {
+                        continue;
+                    }
+                    (-(1.0 - d).ln()).min(MAX_LOG_TERM)
+                };
+                log_sum[gy * self.w + gx] += sign * (term * LOG_UNITS).round() as i64;
+            }
+        }
     }
 }
 
@@ -207,11 +238,25 @@ impl CoverNodes {
         c
     }
 
-    /// One plant's fixed-point terms at node `j`.
+    /// One plant's fixed-point terms at node `j`: its window weight there, summed over its
+    /// images on a periodic field (a window wider than half the field holds more than the
+    /// nearest; with the minimal image alone, until 2026-12-24, Demo 4's cover read 9 % below
+    /// its frontal-area density (mean λ 0.0108 against 0.0119), test `periodic_cover_averages_to_the_frontal_area_density`).
     fn term(&self, g: &Grid, pl: &Placed, j: usize) -> i64 {
         let (x, y) = ((j % self.mx) as f64 * self.sx, (j / self.mx) as f64 * self.sy);
-        let (ox, oy) = (g.image(x - pl.x, g.lx), g.image(y - pl.y, g.ly));
-        let wgt = window_weight((ox * ox + oy * oy).sqrt(), self.window);
+        let (bx, by) = (g.image(x - pl.x, g.lx), g.image(y - pl.y, g.ly));
+        let (kx, ky) = if g.open { (0, 0) } else { ((self.window / g.lx).ceil() as i64, (self.window / g.ly).ceil() as i64) };
+        let mut wgt = 0.0;
+        for l in -ky..=ky {
+            let oy = by + l as f64 * g.ly;
+            if oy.abs() >= self.window {
+                continue;
+            }
+            for k in -kx..=kx {
+                let ox = bx + k as f64 * g.lx;
+                wgt += window_weight((ox * ox + oy * oy).sqrt(), self.window);
+            }
+        }
         if wgt <= 0.0 {
             return 0;
         }
@@ -468,6 +513,73 @@ mod tests {
             .collect()
     }
 
+    /// On a periodic field the cover is a lattice: averaged over the field, λ is the field's
+    /// frontal-area density Σ b h / (Lx Ly) (the window integrates to its area), whatever the
+    /// window's size against the field — Demo 4's plants, whose 1.9 m window is wider than
+    /// half the 2.56 m field, and a small-plant cover whose window is not.
+    #[test]
+    fn periodic_cover_averages_to_the_frontal_area_density() {
+        let demo4 = [(0.4, 0.4, 0.1, 0.08), (1.2, 0.5, 0.12, 0.1), (2.0, 0.35, 0.1, 0.08), (0.8, 1.2, 0.11, 0.09), (1.7, 1.3, 0.12, 0.1), (0.3, 2.0, 0.1, 0.08), (1.3, 2.1, 0.12, 0.1), (2.2, 1.9, 0.1, 0.08)];
+        let small: Vec<PlantSpec> = random_plants(300, 6, 2.56).into_iter().map(|mut s| { s.height_m *= 0.3; s.breadth_m *= 0.3; s }).collect();
+        for (name, plants) in [("demo4", demo4.iter().map(|&(x, y, h, b)| tussock(x, y, h, b)).collect::<Vec<_>>()), ("300 small", small)] {
+            let p = SandParams { width: 128, height: 128, cell_size_m: 0.02, ..Default::default() };
+            let g = Grid::new(&p);
+            let placed: Vec<Placed> = plants.iter().map(|s| g.place(s)).collect();
+            let (window, area) = cover_window(&g, &plants);
+            let cells = CoverNodes::full(&g, &placed, window).at_cells(&g);
+            let mean = cells.iter().sum::<f64>() / cells.len() as f64 / area;
+            let density = placed.iter().map(|pl| pl.breadth * pl.h).sum::<f64>() / (g.lx * g.ly);
+            println!("{name}: window {window:.2} m, mean λ {mean:.5}, Σ b h / (Lx Ly) {density:.5}");
+            assert!((mean / density - 1.0).abs() < 0.01, "{name}: mean λ {mean:.5} against the density {density:.5}");
+        }
+    }
+
+    /// On a periodic field a plant stands for a lattice of images one field apart, and a wake
+    /// longer than the field wraps: every cell's factor is the product of (1 − deficit) over
+    /// the images upwind of it (here a 2 m wake on a 0.96 × 0.48 m field, three winds), with
+    /// no step where the bake cut the wake at half the field until 2026-12-24.
+    #[test]
+    fn periodic_wakes_sum_the_upwind_images() {
+        // A slender plant: its cover (λ = b h / (Lx Ly) = 0.0033) stays below λ_min, so the
+        // factor is the wakes' alone.
+        let s = tussock(0.3, 0.2, 0.1, 0.015);
+        for wind in [0.0, 30.0, 200.0] {
+            let p = SandParams { width: 48, height: 24, cell_size_m: 0.02, wind_direction_deg: wind, ..Default::default() };
+            let field = bake(&p, std::slice::from_ref(&s)).expect("one live plant");
+            let g = Grid::new(&p);
+            let pl = g.place(&s);
+            let (lx, ly, length) = (g.lx, g.ly, WAKE_LENGTH_HEIGHTS * s.height_m);
+            let (mut worst, mut far) = (0.0f64, 0.0f64);
+            for gy in 0..p.height as usize {
+                for gx in 0..p.width as usize {
+                    let (_, _, dist) = g.offset(&pl, gx, gy);
+                    if dist <= pl.r {
+                        continue;
+                    }
+                    let mut log = 0.0;
+                    for k in -4..=4 {
+                        for l in -6..=6 {
+                            let ddx = (gx as f64 + 0.5) * g.dx - pl.x + k as f64 * lx;
+                            let ddy = (gy as f64 + 0.5) * g.dx - pl.y + l as f64 * ly;
+                            let (along, across) = (ddx * g.wx + ddy * g.wy, -ddx * g.wy + ddy * g.wx);
+                            let d = wake_deficit(pl.near_lee, pl.cd, pl.breadth, pl.h, along, across, length);
+                            if d > 0.0 {
+                                log -= (1.0 - d).ln();
+                                if along > 0.5 * lx.max(ly) {
+                                    far = far.max(d);
+                                }
+                            }
+                        }
+                    }
+                    let got = field.cells[gy * p.width as usize + gx][0] as f64;
+                    worst = worst.max((got - (-log).exp()).abs());
+                }
+            }
+            assert!(far > 0.02, "wind {wind}°: the images beyond half the field matter here ({far:.3})");
+            assert!(worst < 1e-6, "wind {wind}°: baked factor differs from the image sum by {worst:.2e}");
+        }
+    }
+
     /// Moving, resizing or swapping plants one by one through a [`WindBaker`] gives exactly
     /// the field a fresh bake of the final set gives (the wake sums are integers), in both
     /// edge modes and three wind directions; only the changed plants are re-splatted.
@@ -546,10 +658,10 @@ mod tests {
 
     /// The coarse cover sums against the exact window sum at every cell: λ within 1 % of the
     /// largest λ and the cover's wind factor R_t within 0.5 % — for the Demo 4 plants and
-    /// random covers of small and large plants, periodic and open. Measured: λ on open fields
-    /// 0.07–0.08 %; periodic Demo 4 0.61 %, where the window (1.9 m) is wider than half the
-    /// field and the minimal-image distance has a kink that bilinear nodes round off (first
-    /// order in the spacing there, second order elsewhere).
+    /// random covers of small and large plants, periodic and open (the exact sum over the
+    /// plants' images on a periodic field). Measured: λ within 0.06–0.08 % everywhere (periodic
+    /// Demo 4 0.61 % while the nodes took the minimal image alone, whose distance has a kink
+    /// at half the field that bilinear nodes round off).
     #[test]
     fn coarse_cover_matches_the_exact_window() {
         let demo4 = [(0.4, 0.4, 0.1, 0.08), (1.2, 0.5, 0.12, 0.1), (2.0, 0.35, 0.1, 0.08), (0.8, 1.2, 0.11, 0.09), (1.7, 1.3, 0.12, 0.1), (0.3, 2.0, 0.1, 0.08), (1.3, 2.1, 0.12, 0.1), (2.2, 1.9, 0.1, 0.08)];
@@ -573,9 +685,15 @@ mod tests {
                 for gy in 0..g.h {
                     for gx in 0..g.w {
                         let mut f = 0.0;
+                        let images = if open { 0 } else { 2 };
                         for pl in &placed {
-                            let (_, _, dist) = g.offset(pl, gx, gy);
-                            f += window_weight(dist, window) * pl.breadth * pl.h;
+                            for l in -images..=images {
+                                for k in -images..=images {
+                                    let ddx = (gx as f64 + 0.5) * g.dx - pl.x + k as f64 * g.lx;
+                                    let ddy = (gy as f64 + 0.5) * g.dx - pl.y + l as f64 * g.ly;
+                                    f += window_weight((ddx * ddx + ddy * ddy).sqrt(), window) * pl.breadth * pl.h;
+                                }
+                            }
                         }
                         let i = gy * g.w + gx;
                         max_l = max_l.max(f / area);

@@ -99,11 +99,11 @@ impl GpuBakeInputs {
         let g = Grid::new(p);
         let (window, window_area) = cover_window(&g, &live);
         let nodes = CoverNodes::empty(&g, window);
-        let cells_box = |x0: f64, x1: f64, y0: f64, y1: f64| -> [i32; 4] {
-            let (xa, xb) = g.span(x0, x1, g.w);
-            let (ya, yb) = g.span(y0, y1, g.h);
-            [xa as i32, ya as i32, (xb - xa).max(0) as i32, (yb - ya).max(0) as i32]
-        };
+        let to_box = |(xa, xb): (i64, i64), (ya, yb): (i64, i64)| -> [i32; 4] { [xa as i32, ya as i32, (xb - xa).max(0) as i32, (yb - ya).max(0) as i32] };
+        // The wake's box is unwrapped on a periodic field (it may be longer than the field:
+        // its images' wakes wrap), the footprint's holds each cell once.
+        let wake_cells = |x0: f64, x1: f64, y0: f64, y1: f64| to_box(g.wake_span(x0, x1, g.w), g.wake_span(y0, y1, g.h));
+        let cells_box = |x0: f64, x1: f64, y0: f64, y1: f64| to_box(g.span(x0, x1, g.w), g.span(y0, y1, g.h));
         let placed: Vec<Placed> = live.iter().map(|s| g.place(s)).collect();
         let plants: Vec<GpuBakePlant> = placed
             .iter()
@@ -128,7 +128,7 @@ impl GpuBakeInputs {
                     sign: 1,
                     near_lee: pl.near_lee as f32,
                     _pad: [0; 3],
-                    wake_box: cells_box(x0, x1, y0, y1),
+                    wake_box: wake_cells(x0, x1, y0, y1),
                     foot_box: cells_box(pl.x - reach, pl.x + reach, pl.y - reach, pl.y + reach),
                 }
             })
@@ -172,9 +172,9 @@ impl GpuBakeInputs {
 mod tests {
     use super::*;
 
-    /// The boxes stay within one field width (periodic: each cell once) and inside the field
-    /// when it is open; the centre's cell and offset give back its position; inert plants are
-    /// left out.
+    /// The boxes stay inside the field when it is open; on a periodic one the footprint's holds
+    /// each cell once and the wake's is the whole wake, unwrapped; the centre's cell and offset
+    /// give back its position; inert plants are left out.
     #[test]
     fn boxes_and_centres_follow_the_cpu_geometry() {
         let plant = |x: f64, y: f64, h: f64| PlantSpec { kind: PlantKind::Porous, position_m: (x, y), height_m: h, breadth_m: 0.08, porosity: 0.5, drag_coefficient: None };
@@ -188,17 +188,19 @@ mod tests {
             for q in &inputs.plants {
                 let x = (q.cell[0] as f64 + q.frac[0] as f64) * p.cell_size_m;
                 assert!((x - q.pos_m[0] as f64).abs() < 1e-6 && (0.0..1.0).contains(&q.frac[0]));
-                assert!(q.wake_box[2] as u32 <= p.width && q.wake_box[3] as u32 <= p.height);
+                assert!(q.foot_box[2] as u32 <= p.width && q.foot_box[3] as u32 <= p.height);
                 if open {
                     assert!(q.wake_box[0] >= 0 && q.wake_box[0] + q.wake_box[2] <= p.width as i32);
                 }
             }
-            // The 2 m plant's wake (40 m downwind on an open field; on a periodic one capped at
-            // half the field, 0.64 m) is clipped at the field's downwind edges.
+            // The 2 m plant's wake runs 40 m downwind: clipped at the open field's downwind
+            // edges, the whole of it on the periodic field (its 30° wind: 34.6 m along x).
             let b = inputs.plants[1].wake_box;
             if open {
                 assert_eq!((b[0] + b[2]) as u32, p.width);
                 assert_eq!((b[1] + b[3]) as u32, p.height);
+            } else {
+                assert!(b[2] as f64 * p.cell_size_m > 34.6, "{b:?}");
             }
         }
     }

@@ -157,21 +157,39 @@ fn wake_deficit(p: Plant, x: f32, y: f32) -> f32 {
     return p.near_lee * s * s * exp(-x / (LEE_RECOVERY_HEIGHTS * p.height)) * fade;
 }
 
-// The plant's −ln(factor) term at a cell: its canopy inside the disc (trunks: none, their
-// factor is 0 from the footprint), its wake outside; 0 where it has no effect.
-fn wake_term(p: Plant, gx: u32, gy: u32) -> f32 {
-    let o = offset(p, gx, gy);
-    if (o.z <= p.radius) {
-        return select(p.canopy_log, 0.0, p.trunk == 1u);
+// The plant's −ln(factor) term at the unwrapped cell (ux, uy) of its wake box (bake.rs
+// `Grid::splat`): its canopy inside the disc (trunks: none, their factor is 0 from the
+// footprint; periodic: once, at the image within half a field), its wake outside; 0 where it
+// has no effect. The offset is from the plant itself, not its minimal image, so a wake longer
+// than a periodic field wraps onto the cells downwind of the plant's images.
+fn wake_term(p: Plant, ux: i32, uy: i32) -> f32 {
+    let u = f32(ux - p.cell.x) + 0.5 - p.frac.x;
+    let v = f32(uy - p.cell.y) + 0.5 - p.frac.y;
+    let ddx = u * grid.dx;
+    let ddy = v * grid.dx;
+    let along = ddx * grid.wx + ddy * grid.wy;
+    let across = -ddx * grid.wy + ddy * grid.wx;
+    if (sqrt(ddx * ddx + ddy * ddy) <= p.radius) {
+        let hw = 0.5 * f32(grid.width);
+        let hh = 0.5 * f32(grid.height);
+        let own_image = grid.open == 1u || (u >= -hw && u < hw && v >= -hh && v < hh);
+        return select(0.0, p.canopy_log, p.trunk == 0u && own_image);
     }
-    if (!(o.x > 0.0 && o.x < p.length && abs(o.y) < p.b_end)) {
+    if (!(along > 0.0 && along < p.length && abs(across) < p.b_end)) {
         return 0.0;
     }
-    let d = wake_deficit(p, o.x, o.y);
+    let d = wake_deficit(p, along, across);
     if (d <= 0.0) {
         return 0.0;
     }
     return min(-log(1.0 - d), MAX_LOG_TERM);
+}
+
+// Any unwrapped index wrapped into [0, n) (a periodic wake box may span several fields).
+fn wrap_any(r: i32, n: u32) -> u32 {
+    let m = i32(n);
+    let q = r % m;
+    return u32(q + select(0, m, q < 0));
 }
 
 // The wakes: one workgroup per plant (x + 65 535 y), its lanes striding over the box's
@@ -191,10 +209,12 @@ fn splat_wakes(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_i
     let nx = u32(p.wake_box.z);
     let ny = u32(p.wake_box.w);
     for (var ry = 0u; ry < ny; ry++) {
-        let gy = wrap(p.wake_box.y + i32(ry), grid.height);
+        let uy = p.wake_box.y + i32(ry);
+        let gy = wrap_any(uy, grid.height);
+        // The column's wrapped index steps with rx (no division per cell: scalar on lavapipe).
+        var gx = wrap_any(p.wake_box.x + i32(lane), grid.width);
         for (var rx = lane; rx < nx; rx += WG) {
-            let gx = wrap(p.wake_box.x + i32(rx), grid.width);
-            let term = wake_term(p, gx, gy);
+            let term = wake_term(p, p.wake_box.x + i32(rx), uy);
             if (term > 0.0) {
                 let v = signed_fixed(term, p.sign);
                 let i = gy * grid.width + gx;
@@ -205,6 +225,10 @@ fn splat_wakes(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_i
                 if (hi != 0u) {
                     atomicAdd(&log_sum[2u * i + 1u], hi);
                 }
+            }
+            gx += WG;
+            while (gx >= grid.width) {
+                gx -= grid.width;
             }
         }
     }
@@ -224,18 +248,34 @@ fn cover_nodes(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
     let y = f32(j / grid.node_mx) * grid.node_sy;
     let lx = f32(grid.width) * grid.dx;
     let ly = f32(grid.height) * grid.dx;
+    // bake.rs `CoverNodes::term`: on a periodic field every image of a plant within the
+    // window counts (a window wider than half the field holds more than the nearest one).
+    let kx = select(i32(ceil(grid.window / lx)), 0, grid.open == 1u);
+    let ky = select(i32(ceil(grid.window / ly)), 0, grid.open == 1u);
     var front = cover[j].xy;
     for (var e = 0u; e < grid.cover_entries; e++) {
         let c = entry_cover[e];
-        let ox = image(x - c.x, lx);
-        let oy = image(y - c.y, ly);
-        let d2 = (ox * ox + oy * oy) / (grid.window * grid.window);
-        if (d2 >= 1.0) {
+        let bx = image(x - c.x, lx);
+        let by = image(y - c.y, ly);
+        var wsum = 0.0;
+        for (var l = -ky; l <= ky; l++) {
+            let oy = by + f32(l) * ly;
+            if (abs(oy) >= grid.window) {
+                continue;
+            }
+            for (var k = -kx; k <= kx; k++) {
+                let ox = bx + f32(k) * lx;
+                let d2 = (ox * ox + oy * oy) / (grid.window * grid.window);
+                if (d2 < 1.0) {
+                    wsum += (1.0 - d2) * (1.0 - d2);
+                }
+            }
+        }
+        if (wsum <= 0.0) {
             continue;
         }
         let sign = select(1, -1, c.z < 0.0);
-        let a = (1.0 - d2) * (1.0 - d2) * abs(c.z);
-        front = add64(front, signed_fixed(a, sign));
+        front = add64(front, signed_fixed(wsum * abs(c.z), sign));
     }
     cover[j] = vec4<u32>(front, bitcast<u32>(fixed_to_f32(front)), 0u);
 }
