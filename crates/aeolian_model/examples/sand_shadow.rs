@@ -1,8 +1,10 @@
 //! Sand shadow behind a tussock: runs a scene with plants on the CPU and reports, for each
 //! porous plant, the lee deposit along its centre line and the shadow length in plant
 //! heights (the distance downwind of the canopy over which the mean deposit, in a strip one
-//! breadth wide and averaged over 5 cm along the wind, exceeds the open-field mean by more
-//! than a quarter of its peak lee excess), and the mean change in boxes upwind, in the lee
+//! breadth wide and averaged over 5 cm along the wind, exceeds the open field by more than a
+//! quarter of its peak lee excess; "the open field" is the field's mean change on a periodic
+//! field, and on one with open edges the mean change of the unsheltered sand at the same fetch
+//! from the upwind edge), and the mean change in boxes upwind, in the lee
 //! and beside both (what the centre line does not see), with the same boxes around plant-free
 //! points as the noise floor those box means are to be read against; on periodic fields also
 //! the near-bed fluid shear the grains leave on each tussock's centre line (the lee's
@@ -93,13 +95,50 @@ fn report(scene: &Scene, p: &SandParams, bed: &SandBed, bed0: &SandBed) {
     let change = |i: usize| (bed.sand_q[i] - bed0.sand_q[i]) as f64 * p.advanced.sand_quantum_m * 1e3; // mm
     let open: f64 = (0..w * h).map(change).sum::<f64>() / (w * h) as f64;
     let dir = p.wind_direction_deg.to_radians();
-    // The change (mm) at a point `along` the wind from `centre` and `across` it.
+    // The open field each change is read against. Periodic: the field's mean. Open edges: the
+    // bed changes with the fetch from the upwind edge (the incoming flux adapts over its first
+    // ~0.5–1 m, eroding there), which the field's mean would read as lee deposit or upwind
+    // scour; so the reference is the mean change of the unsheltered cells (baked wind factor
+    // ≥ 0.99, no plant's footprint) in the same one-cell strip of fetch across the wind.
+    let fetch_of = |x: f64, y: f64| x * dir.cos() + y * dir.sin();
+    let corners = [(0.0, 0.0), (w as f64 * dx, 0.0), (0.0, h as f64 * dx), (w as f64 * dx, h as f64 * dx)];
+    let fetch0 = corners.iter().map(|&(x, y)| fetch_of(x, y)).fold(f64::MAX, f64::min);
+    let strip_of = |x: f64, y: f64| ((fetch_of(x, y) - fetch0) / dx).floor().max(0.0) as usize;
+    let mut strips: Vec<(f64, usize)> = Vec::new();
+    if p.advanced.edges == Edges::Open {
+        if let Some(field) = vegetation::bake(p, &scene.plants) {
+            for i in 0..w * h {
+                if field.cells[i][0] >= 0.99 && field.plant_of_cell[i] < 0 {
+                    let k = strip_of(((i % w) as f64 + 0.5) * dx, ((i / w) as f64 + 0.5) * dx);
+                    if strips.len() <= k {
+                        strips.resize(k + 1, (0.0, 0));
+                    }
+                    strips[k].0 += change(i);
+                    strips[k].1 += 1;
+                }
+            }
+        }
+    }
+    // A strip with no unsheltered cell takes the nearest one that has some.
+    let reference = |x: f64, y: f64| -> f64 {
+        if strips.is_empty() {
+            return open;
+        }
+        let k = strip_of(x, y).min(strips.len() - 1);
+        (0..strips.len())
+            .flat_map(|d| [k.checked_sub(d), Some(k + d)])
+            .flatten()
+            .find_map(|j| strips.get(j).filter(|s| s.1 > 0).map(|s| s.0 / s.1 as f64))
+            .unwrap_or(open)
+    };
+    // The change (mm) at a point `along` the wind from `centre` and `across` it, over the open
+    // field there.
     let change_at = |centre: (f64, f64), along: f64, across: f64| {
         let x = centre.0 + along * dir.cos() - across * dir.sin();
         let y = centre.1 + along * dir.sin() + across * dir.cos();
         let cx = ((x / dx).floor() as i64).rem_euclid(w as i64) as usize;
         let cy = ((y / dx).floor() as i64).rem_euclid(h as i64) as usize;
-        change(cy * w + cx)
+        change(cy * w + cx) - reference(x, y)
     };
     // Mean change over the open-field mean in the six boxes around `centre` for a plant of
     // breadth `b`: upwind, lee, lee flanks, upwind flanks (along 0.1–0.5 m, across ±b/2 or
@@ -117,7 +156,7 @@ fn report(scene: &Scene, p: &SandParams, bed: &SandBed, bed0: &SandBed) {
                 }
                 a += dx;
             }
-            sum / n.max(1) as f64 - open
+            sum / n.max(1) as f64
         };
         [
             boxed((-0.5, -0.1), (-0.5 * b, 0.5 * b)),
@@ -137,7 +176,7 @@ fn report(scene: &Scene, p: &SandParams, bed: &SandBed, bed0: &SandBed) {
                 sum += change_at(pl.position_m, along, k as f64 / 6.0 * 0.5 * pl.breadth_m);
                 n += 1;
             }
-            profile.push((along, sum / n as f64 - open));
+            profile.push((along, sum / n as f64));
         }
         // Outside the canopy only (grains trapped inside it pile up there). The profile is
         // averaged over a centred 5 cm window first, so one dip in the cell-scale texture
@@ -159,7 +198,7 @@ fn report(scene: &Scene, p: &SandParams, bed: &SandBed, bed0: &SandBed) {
         while a < 0.5 * w as f64 * dx {
             let mut c = -pl.breadth_m;
             while c < pl.breadth_m {
-                lee_volume += (change_at(pl.position_m, a, c) - open) * 1e-3 * dx * dx * 1e6;
+                lee_volume += change_at(pl.position_m, a, c) * 1e-3 * dx * dx * 1e6;
                 c += dx;
             }
             a += dx;
