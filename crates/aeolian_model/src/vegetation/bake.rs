@@ -96,10 +96,8 @@ impl Grid {
     /// The unwrapped cell range [lo, hi) covering [a, b] on an axis of `n` cells: clipped to the
     /// field when open, at most `n` cells (centred) when periodic, so each cell comes once.
     pub(super) fn span(&self, a: f64, b: f64, n: usize) -> (i64, i64) {
-        let (lo, hi) = ((a / self.dx).floor() as i64, (b / self.dx).floor() as i64 + 1);
-        if self.open {
-            (lo.max(0), hi.min(n as i64))
-        } else if hi - lo > n as i64 {
+        let (lo, hi) = self.wake_span(a, b, n);
+        if !self.open && hi - lo > n as i64 {
             let mid = (lo + hi) / 2;
             (mid - n as i64 / 2, mid - n as i64 / 2 + n as i64)
         } else {
@@ -499,6 +497,19 @@ mod tests {
         PlantSpec { kind: PlantKind::Porous, position_m: (x, y), height_m: h, breadth_m: b, porosity: 0.5, drag_coefficient: Some(0.7) }
     }
 
+    /// Demo 4's eight tussocks (x, y, h, b).
+    fn demo4_plants() -> Vec<PlantSpec> {
+        [(0.4, 0.4, 0.1, 0.08), (1.2, 0.5, 0.12, 0.1), (2.0, 0.35, 0.1, 0.08), (0.8, 1.2, 0.11, 0.09), (1.7, 1.3, 0.12, 0.1), (0.3, 2.0, 0.1, 0.08), (1.3, 2.1, 0.12, 0.1), (2.2, 1.9, 0.1, 0.08)]
+            .iter()
+            .map(|&(x, y, h, b)| tussock(x, y, h, b))
+            .collect()
+    }
+
+    /// 300 small random plants on 2.56 m (a cover whose window is under half the field).
+    fn small_plants() -> Vec<PlantSpec> {
+        random_plants(300, 6, 2.56).into_iter().map(|mut s| { s.height_m *= 0.3; s.breadth_m *= 0.3; s }).collect()
+    }
+
     fn random_plants(n: u32, seed: u32, side: f64) -> Vec<PlantSpec> {
         (0..n)
             .map(|i| {
@@ -519,9 +530,7 @@ mod tests {
     /// half the 2.56 m field, and a small-plant cover whose window is not.
     #[test]
     fn periodic_cover_averages_to_the_frontal_area_density() {
-        let demo4 = [(0.4, 0.4, 0.1, 0.08), (1.2, 0.5, 0.12, 0.1), (2.0, 0.35, 0.1, 0.08), (0.8, 1.2, 0.11, 0.09), (1.7, 1.3, 0.12, 0.1), (0.3, 2.0, 0.1, 0.08), (1.3, 2.1, 0.12, 0.1), (2.2, 1.9, 0.1, 0.08)];
-        let small: Vec<PlantSpec> = random_plants(300, 6, 2.56).into_iter().map(|mut s| { s.height_m *= 0.3; s.breadth_m *= 0.3; s }).collect();
-        for (name, plants) in [("demo4", demo4.iter().map(|&(x, y, h, b)| tussock(x, y, h, b)).collect::<Vec<_>>()), ("300 small", small)] {
+        for (name, plants) in [("demo4", demo4_plants()), ("300 small", small_plants())] {
             let p = SandParams { width: 128, height: 128, cell_size_m: 0.02, ..Default::default() };
             let g = Grid::new(&p);
             let placed: Vec<Placed> = plants.iter().map(|s| g.place(s)).collect();
@@ -664,12 +673,7 @@ mod tests {
     /// at half the field that bilinear nodes round off).
     #[test]
     fn coarse_cover_matches_the_exact_window() {
-        let demo4 = [(0.4, 0.4, 0.1, 0.08), (1.2, 0.5, 0.12, 0.1), (2.0, 0.35, 0.1, 0.08), (0.8, 1.2, 0.11, 0.09), (1.7, 1.3, 0.12, 0.1), (0.3, 2.0, 0.1, 0.08), (1.3, 2.1, 0.12, 0.1), (2.2, 1.9, 0.1, 0.08)];
-        let sets: Vec<(&str, Vec<PlantSpec>)> = vec![
-            ("demo4", demo4.iter().map(|&(x, y, h, b)| tussock(x, y, h, b)).collect()),
-            ("random 30", random_plants(30, 5, 2.56)),
-            ("random 300 small", random_plants(300, 6, 2.56).into_iter().map(|mut s| { s.height_m *= 0.3; s.breadth_m *= 0.3; s }).collect()),
-        ];
+        let sets: Vec<(&str, Vec<PlantSpec>)> = vec![("demo4", demo4_plants()), ("random 30", random_plants(30, 5, 2.56)), ("random 300 small", small_plants())];
         for (name, plants) in &sets {
             for open in [false, true] {
                 let mut p = SandParams { width: 128, height: 128, cell_size_m: 0.02, friction_velocity_m_s: 0.3, ..Default::default() };
