@@ -227,6 +227,16 @@ fn bare(@builtin(global_invocation_id) gid: vec3<u32>) {
 fn vegetation_bench_params(scene: &Scene) -> (SandParams, f64, f64) {
     let mut p = scene.params();
     p.friction_velocity_m_s = 0.5;
+    // `--wind DEG`: the bake's wind direction (the scene's by default; an oblique wind fills
+    // less of each wake's box, which the splat's row spans skip).
+    let args: Vec<String> = std::env::args().collect();
+    if let Some(v) = args.iter().position(|a| a == "--wind").and_then(|i| args.get(i + 1)) {
+        match v.parse::<f64>() {
+            Ok(d) if d.is_finite() => p.wind_direction_deg = d,
+            _ => println!("--wind takes a direction in degrees, got {v:?}: the scene's is kept"),
+        }
+    }
+    println!("vegetation benchmarks: wind {}°", p.wind_direction_deg);
     if p.cell_size_m != 0.01 {
         println!("vegetation benchmarks: the scene's {:.2} mm cells replaced by 1 cm (the benchmark cover's)", p.cell_size_m * 1e3);
         p.cell_size_m = 0.01;

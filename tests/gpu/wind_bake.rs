@@ -43,6 +43,9 @@ fn cases() -> Vec<Case> {
         (true, 275.0, FluxLaw::Bagnold, 6, 0.25, false),
         (false, 137.0, FluxLaw::Kawamura, 3, 0.2, false),
         (false, 60.0, FluxLaw::Bagnold, 30, 0.5, true),
+        // The axes, where the splat's row spans (the wake cone's quadratic) degenerate.
+        (true, 90.0, FluxLaw::Kok2012, 20, 0.4, false),
+        (false, 180.0, FluxLaw::Bagnold, 20, 0.35, false),
     ]
     .into_iter()
     .enumerate()
@@ -76,7 +79,7 @@ fn device(app: &bevy::app::App) -> (RenderDevice, RenderQueue) {
 
 /// Every cell of the GPU bake against the CPU bake: the same footprints, trunk flags and
 /// cell → plant map exactly, wind factor, z0 and launch ratio within f32 rounding — periodic
-/// and open, six wind directions, three flux laws (and Bagnold's taper in the calibrated mode),
+/// and open, eight wind directions (two on the axes), three flux laws (and Bagnold's taper in the calibrated mode),
 /// sparse to dense covers (λ across the cover's blend), plants across the edges, on cell
 /// corners and centres, a wake longer than the field; one baker moving from grid to grid.
 pub fn wind_bake_matches_the_cpu_twin() {

@@ -9,7 +9,7 @@
 //!   rectangle (wind frame) and canopy, not a square of its whole reach.
 //! - **The cover** (λ, the frontal-area index in the biweight window of radius
 //!   √3 × 10 h̄): the window is much wider than a cell (1.7 m for 10 cm tussocks), so it is
-//!   summed exactly at coarse nodes R/32 apart and interpolated bilinearly to the cells
+//!   summed exactly at coarse nodes R/16 apart and interpolated bilinearly to the cells
 //!   (error measured in the tests), in fixed point too, so a moved plant's node terms are
 //!   taken out and put back. A full sum costs nodes × plants, not cells × plants.
 //! - **Footprints** (trunk flags, the cell → plant map for collisions) are rebuilt from the
@@ -21,11 +21,13 @@
 use super::*;
 use rayon::prelude::*;
 
-/// Cover-sum nodes per window radius. The bilinear error falls as the spacing squared: 32
-/// keeps λ within 0.7 % of the exact window on the Demo 4 cover (test
-/// `coarse_cover_matches_the_exact_window`), for nodes × plants work (2 300 × 1 000 for
-/// 1 000 tussocks of 10 cm on 2.56 m).
-const COVER_NODES_PER_RADIUS: f64 = 32.0;
+/// Cover-sum nodes per window radius. The bilinear error falls as the spacing squared
+/// (test `coarse_cover_matches_the_exact_window`, worst cell of six covers): 32 nodes kept λ
+/// within 0.08 % of the largest λ and R_t within 0.11 %; 16 keep them within 0.33 % and 0.28 %
+/// for a quarter of the nodes × plants work (576 × 1 000 for 1 000 tussocks of 10 cm on
+/// 2.56 m, where 32 took 2 209 × 1 000): the cover pass is what a plant added, removed or
+/// resized costs (the window follows the mean height, so every plant is summed afresh).
+const COVER_NODES_PER_RADIUS: f64 = 16.0;
 /// Fixed-point scale of the per-cell sums of −ln(wind factor).
 const LOG_UNITS: f64 = 4_294_967_296.0;
 /// Largest −ln term one plant adds to a cell: a porous canopy of porosity 0 stops the wind to
@@ -158,6 +160,33 @@ impl Grid {
         pl.r + 0.75 * self.dx
     }
 
+    /// The columns [lo, hi) of an unwrapped row of a plant's wake box (the row `ddy` m across
+    /// from the plant, the box's columns `xa..xb`) that can hold a term: the canopy disc and
+    /// the wake's cone (0 < along < length, across² < b(along)² = 10 β² cd d · along), each
+    /// padded by a cell; the rest of the row adds nothing, and the splat skips it. The cone
+    /// fills 2/3 of its box for a wind along an axis and ~1/6 at 45°. The same span, in f32,
+    /// is `row_span` in `wind_bake.wgsl` (the per-cell test stays, so a span that is a cell
+    /// too wide changes nothing).
+    pub(super) fn row_span(&self, pl: &Placed, ddy: f64, xa: i64, xb: i64) -> (i64, i64) {
+        // t: the cell centre's x offset from the plant (m); along = wx t + a0, across = b0 − wy t.
+        let (a0, b0) = (ddy * self.wy, ddy * self.wx);
+        let mut lo = f64::INFINITY;
+        let mut hi = f64::NEG_INFINITY;
+        if !pl.trunk && ddy.abs() <= pl.r {
+            let half = (pl.r * pl.r - ddy * ddy).sqrt();
+            (lo, hi) = (-half, half);
+        }
+        if let Some((c0, c1)) = wake_cone_span(self.wx, self.wy, a0, b0, pl.length, 10.0 * WAKE_BETA * WAKE_BETA * pl.cd * pl.breadth) {
+            (lo, hi) = (lo.min(c0), hi.max(c1));
+        }
+        if !(lo <= hi) {
+            return (xa, xa);
+        }
+        let to_col = |t: f64| ((t + pl.x) / self.dx - 0.5).clamp(-1e9, 1e9);
+        let (ca, cb) = ((to_col(lo).floor() as i64 - 1).max(xa), (to_col(hi).ceil() as i64 + 2).min(xb));
+        if ca < cb { (ca, cb) } else { (xa, xa) }
+    }
+
     /// Adds `sign` × this plant's −ln(factor) terms (wake and canopy) to `log_sum`. Trunk
     /// cells add nothing here: their factor is set to 0 from the footprint pass.
     ///
@@ -171,34 +200,73 @@ impl Grid {
         let (b_end, [x0, x1, y0, y1]) = self.wake_box(pl);
         let (xa, xb) = self.wake_span(x0, x1, self.w);
         let (ya, yb) = self.wake_span(y0, y1, self.h);
-        let (hx, hy) = (0.5 * self.lx, 0.5 * self.ly);
         for ry in ya..yb {
             let gy = ry.rem_euclid(self.h as i64) as usize;
             let ddy = (ry as f64 + 0.5) * self.dx - pl.y;
-            for rx in xa..xb {
-                let gx = rx.rem_euclid(self.w as i64) as usize;
+            let (ra, rb) = self.row_span(pl, ddy, xa, xb);
+            for rx in ra..rb {
                 let ddx = (rx as f64 + 0.5) * self.dx - pl.x;
-                let (along, across) = (ddx * self.wx + ddy * self.wy, -ddx * self.wy + ddy * self.wx);
-                let term = if (ddx * ddx + ddy * ddy).sqrt() <= pl.r {
-                    let own_image = self.open || ((-hx..hx).contains(&ddx) && (-hy..hy).contains(&ddy));
-                    if pl.trunk || !own_image {
-                        continue;
-                    }
-                    pl.canopy_log
-                } else {
-                    if !(along > 0.0 && along < pl.length && across.abs() < b_end) {
-                        continue;
-                    }
-                    let d = wake_deficit(pl.near_lee, pl.cd, pl.breadth, pl.h, along, across, pl.length);
-                    if d <= 0.0 {
-                        continue;
-                    }
-                    (-(1.0 - d).ln()).min(MAX_LOG_TERM)
-                };
-                log_sum[gy * self.w + gx] += sign * (term * LOG_UNITS).round() as i64;
+                if let Some(term) = self.term_at(pl, b_end, ddx, ddy) {
+                    let gx = rx.rem_euclid(self.w as i64) as usize;
+                    log_sum[gy * self.w + gx] += sign * (term * LOG_UNITS).round() as i64;
+                }
             }
         }
     }
+
+    /// The plant's −ln(factor) term at the cell centre (ddx, ddy) m from it (unwrapped): its
+    /// canopy inside the disc (once, at the image within half a periodic field; none for a
+    /// trunk), its wake outside; `None` where it has no effect.
+    fn term_at(&self, pl: &Placed, b_end: f64, ddx: f64, ddy: f64) -> Option<f64> {
+        if (ddx * ddx + ddy * ddy).sqrt() <= pl.r {
+            let (hx, hy) = (0.5 * self.lx, 0.5 * self.ly);
+            let own_image = self.open || ((-hx..hx).contains(&ddx) && (-hy..hy).contains(&ddy));
+            return (!pl.trunk && own_image).then_some(pl.canopy_log);
+        }
+        let (along, across) = (ddx * self.wx + ddy * self.wy, -ddx * self.wy + ddy * self.wx);
+        if !(along > 0.0 && along < pl.length && across.abs() < b_end) {
+            return None;
+        }
+        let d = wake_deficit(pl.near_lee, pl.cd, pl.breadth, pl.h, along, across, pl.length);
+        (d > 0.0).then(|| (-(1.0 - d).ln()).min(MAX_LOG_TERM))
+    }
+}
+
+/// The t interval where 0 < wx t + a0 < length and (b0 − wy t)² < k2 (wx t + a0): a row of
+/// cells (t its x offset from the plant) crossing a wake's cone of half-width √(k2 · along).
+/// `None` where the row misses the cone.
+fn wake_cone_span(wx: f64, wy: f64, a0: f64, b0: f64, length: f64, k2: f64) -> Option<(f64, f64)> {
+    const FLAT: f64 = 1e-9;
+    let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
+    // 0 < along < length.
+    if wx.abs() > FLAT {
+        let (t0, t1) = (-a0 / wx, (length - a0) / wx);
+        (lo, hi) = (t0.min(t1), t0.max(t1));
+    } else if !(a0 > 0.0 && a0 < length) {
+        return None;
+    }
+    // across² − k2 along < 0: a t² + b t + c < 0.
+    let (a, b, c) = (wy * wy, -(2.0 * b0 * wy + k2 * wx), b0 * b0 - k2 * a0);
+    if a > FLAT {
+        let disc = b * b - 4.0 * a * c;
+        if disc <= 0.0 {
+            return None;
+        }
+        // The stable pair of roots (q ≠ 0: disc > 0).
+        let q = -0.5 * (b + b.signum() * disc.sqrt());
+        let (r0, r1) = (q / a, c / q);
+        (lo, hi) = (lo.max(r0.min(r1)), hi.min(r0.max(r1)));
+    } else if b.abs() > FLAT {
+        let root = -c / b;
+        if b > 0.0 {
+            hi = hi.min(root);
+        } else {
+            lo = lo.max(root);
+        }
+    } else if c >= 0.0 {
+        return None;
+    }
+    (lo < hi).then_some((lo, hi))
 }
 
 /// Fixed-point scale of the cover-node sums (Σ w b h, m²).
@@ -243,14 +311,12 @@ impl CoverNodes {
     fn term(&self, g: &Grid, pl: &Placed, j: usize) -> i64 {
         let (x, y) = ((j % self.mx) as f64 * self.sx, (j / self.mx) as f64 * self.sy);
         let (bx, by) = (g.image(x - pl.x, g.lx), g.image(y - pl.y, g.ly));
-        let (kx, ky) = if g.open { (0, 0) } else { ((self.window / g.lx).ceil() as i64, (self.window / g.ly).ceil() as i64) };
+        // The images k whose offset b + k L on an axis lies inside (−window, window).
+        let images = |b: f64, len: f64| if g.open { 0..=0 } else { ((-self.window - b) / len).ceil() as i64..=((self.window - b) / len).floor() as i64 };
         let mut wgt = 0.0;
-        for l in -ky..=ky {
+        for l in images(by, g.ly) {
             let oy = by + l as f64 * g.ly;
-            if oy.abs() >= self.window {
-                continue;
-            }
-            for k in -kx..=kx {
+            for k in images(bx, g.lx) {
                 let ox = bx + k as f64 * g.lx;
                 wgt += window_weight((ox * ox + oy * oy).sqrt(), self.window);
             }
@@ -589,6 +655,50 @@ mod tests {
         }
     }
 
+    /// The splat walks only each row's span ([`Grid::row_span`]: the canopy disc and the wake
+    /// cone, padded): every cell of the box outside it has no term, for plants of every size
+    /// (trunks too) on fine and coarse grids, 48 wind directions (the axes and near-axes, where
+    /// the cone's quadratic degenerates, among them), open and periodic.
+    #[test]
+    fn row_spans_hold_every_term() {
+        let mut plants = random_plants(12, 9, 1.0);
+        plants.push(tussock(0.5, 0.5, 0.3, 0.02));
+        plants.push(tussock(0.2, 0.7, 0.02, 0.3));
+        let (mut walked, mut boxed) = (0usize, 0usize);
+        for (dx, open) in [(0.01, false), (0.02, true), (0.005, true)] {
+            for k in 0..48 {
+                let wind = k as f64 * 7.5 + if k % 4 == 1 { 1e-7 } else { 0.0 };
+                let mut p = SandParams { width: 64, height: 64, cell_size_m: dx, wind_direction_deg: wind, ..Default::default() };
+                if open {
+                    p.advanced.edges = Edges::Open;
+                }
+                let g = Grid::new(&p);
+                for s in &plants {
+                    let pl = g.place(s);
+                    let (b_end, [x0, x1, y0, y1]) = g.wake_box(&pl);
+                    let (xa, xb) = g.wake_span(x0, x1, g.w);
+                    let (ya, yb) = g.wake_span(y0, y1, g.h);
+                    if xa >= xb {
+                        continue; // an open field's plant whose box misses the field
+                    }
+                    for ry in ya..yb {
+                        let ddy = (ry as f64 + 0.5) * g.dx - pl.y;
+                        let (ra, rb) = g.row_span(&pl, ddy, xa, xb);
+                        assert!(xa <= ra && ra <= rb && rb <= xb, "span {ra}..{rb} outside the box {xa}..{xb}");
+                        walked += (rb - ra) as usize;
+                        boxed += (xb - xa) as usize;
+                        for rx in (xa..ra).chain(rb..xb) {
+                            let ddx = (rx as f64 + 0.5) * g.dx - pl.x;
+                            assert!(g.term_at(&pl, b_end, ddx, ddy).is_none(), "wind {wind}°, dx {dx}, plant at {:?}: cell ({rx}, {ry}) outside the span {ra}..{rb} has a term", s.position_m);
+                        }
+                    }
+                }
+            }
+        }
+        println!("the spans walk {:.1} % of the boxes' cells", 100.0 * walked as f64 / boxed as f64);
+        assert!(walked < boxed / 2, "the spans skip little: {walked} of {boxed}");
+    }
+
     /// Moving, resizing or swapping plants one by one through a [`WindBaker`] gives exactly
     /// the field a fresh bake of the final set gives (the wake sums are integers), in both
     /// edge modes and three wind directions; only the changed plants are re-splatted.
@@ -668,9 +778,10 @@ mod tests {
     /// The coarse cover sums against the exact window sum at every cell: λ within 1 % of the
     /// largest λ and the cover's wind factor R_t within 0.5 % — for the Demo 4 plants and
     /// random covers of small and large plants, periodic and open (the exact sum over the
-    /// plants' images on a periodic field). Measured: λ within 0.06–0.08 % everywhere (periodic
-    /// Demo 4 0.61 % while the nodes took the minimal image alone, whose distance has a kink
-    /// at half the field that bilinear nodes round off).
+    /// plants' images on a periodic field). Measured with nodes R/16 apart: λ within 0.21–0.33 %
+    /// and R_t within 0.05–0.28 % (R/32: 0.06–0.08 % and 0.01–0.11 %; periodic Demo 4 0.61 %
+    /// while the nodes took the minimal image alone, whose distance has a kink at half the
+    /// field that bilinear nodes round off).
     #[test]
     fn coarse_cover_matches_the_exact_window() {
         let sets: Vec<(&str, Vec<PlantSpec>)> = vec![("demo4", demo4_plants()), ("random 30", random_plants(30, 5, 2.56)), ("random 300 small", small_plants())];

@@ -192,12 +192,88 @@ fn wrap_any(r: i32, n: u32) -> u32 {
     return u32(q + select(0, m, q < 0));
 }
 
-// The wakes: one workgroup per plant (x + 65 535 y), its lanes striding over the box's
-// columns, row by row. The plant is loaded once per lane, not once per cell (on lavapipe a
-// struct load costs more than a cell's arithmetic).
+// bake.rs `wake_cone_span`: the t interval (t: a row's cell offset in x from the plant, m)
+// where 0 < along < length and across² < k2 along; empty (x ≥ y) where the row misses the cone.
+const FLAT: f32 = 1e-9;
+const FAR: f32 = 1e30;
+fn wake_cone_span(a0: f32, b0: f32, length: f32, k2: f32) -> vec2<f32> {
+    let none = vec2<f32>(FAR, -FAR);
+    var lo = -FAR;
+    var hi = FAR;
+    if (abs(grid.wx) > FLAT) {
+        let t0 = -a0 / grid.wx;
+        let t1 = (length - a0) / grid.wx;
+        lo = min(t0, t1);
+        hi = max(t0, t1);
+    } else if (!(a0 > 0.0 && a0 < length)) {
+        return none;
+    }
+    let a = grid.wy * grid.wy;
+    let b = -(2.0 * b0 * grid.wy + k2 * grid.wx);
+    let c = b0 * b0 - k2 * a0;
+    if (a > FLAT) {
+        let disc = b * b - 4.0 * a * c;
+        if (disc <= 0.0) {
+            return none;
+        }
+        let q = -0.5 * (b + select(-1.0, 1.0, b >= 0.0) * sqrt(disc));
+        let r0 = q / a;
+        let r1 = c / q;
+        lo = max(lo, min(r0, r1));
+        hi = min(hi, max(r0, r1));
+    } else if (abs(b) > FLAT) {
+        let root = -c / b;
+        if (b > 0.0) {
+            hi = min(hi, root);
+        } else {
+            lo = max(lo, root);
+        }
+    } else if (c >= 0.0) {
+        return none;
+    }
+    return select(none, vec2<f32>(lo, hi), lo < hi);
+}
+
+// bake.rs `Grid::row_span`: the columns [x, y) of the box (0 ≤ x ≤ y ≤ nx) of unwrapped row
+// uy that can hold a term — the canopy disc and the wake's cone, padded by a cell (the
+// per-cell test stays, so a span a cell wider than the CPU's changes nothing).
+fn row_span(p: Plant, uy: i32, nx: u32) -> vec2<u32> {
+    let ddy = (f32(uy - p.cell.y) + 0.5 - p.frac.y) * grid.dx;
+    var lo = FAR;
+    var hi = -FAR;
+    if (p.trunk == 0u && abs(ddy) <= p.radius) {
+        let half = sqrt(p.radius * p.radius - ddy * ddy);
+        lo = -half;
+        hi = half;
+    }
+    let cone = wake_cone_span(ddy * grid.wy, ddy * grid.wx, p.length, 10.0 * WAKE_BETA * WAKE_BETA * p.cd * p.breadth);
+    if (cone.x < cone.y) {
+        lo = min(lo, cone.x);
+        hi = max(hi, cone.y);
+    }
+    if (!(lo <= hi)) {
+        return vec2<u32>(0u, 0u);
+    }
+    // The cell centre at t: column t / dx − 0.5 + frac.x + cell.x of the field, less the box's first.
+    let base = f32(p.cell.x - p.wake_box.x) + p.frac.x - 0.5;
+    let a = clamp(floor(lo / grid.dx + base) - 1.0, 0.0, f32(nx));
+    let b = clamp(ceil(hi / grid.dx + base) + 2.0, 0.0, f32(nx));
+    return vec2<u32>(u32(a), u32(max(a, b)));
+}
+
+// The wakes: one workgroup per plant (x + 65 535 y), ROW_LANES lanes a row striding over the
+// columns of its span (`row_span`). The plant is loaded once per lane, not once per cell (on
+// lavapipe a struct load costs more than a cell's arithmetic).
 fn plant_of_group(wg: vec3<u32>) -> u32 {
     return wg.x + 65535u * wg.y;
 }
+
+// Lanes per row: the workgroup's 64 lanes take 32 rows at a time, 2 lanes each, each lane
+// working out its rows' spans itself. With all 64 lanes on one row, every lane computed every
+// row's span, and lavapipe (which runs a workgroup as SIMD batches of 8 lanes, 256-bit) left
+// most batches idle on the short spans of an oblique wind's rows: 2 lanes a row made the
+// splat 2-3x faster along an axis and ~6x at 45° (docs/benchmarks.md, 8, 4 and 1 lanes too).
+const ROW_LANES: u32 = 2u;
 
 @compute @workgroup_size(64)
 fn splat_wakes(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lane: u32) {
@@ -208,12 +284,14 @@ fn splat_wakes(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_i
     let p = entries[e];
     let nx = u32(p.wake_box.z);
     let ny = u32(p.wake_box.w);
-    for (var ry = 0u; ry < ny; ry++) {
+    let col = lane % ROW_LANES;
+    for (var ry = lane / ROW_LANES; ry < ny; ry += WG / ROW_LANES) {
         let uy = p.wake_box.y + i32(ry);
         let gy = wrap_any(uy, grid.height);
+        let span = row_span(p, uy, nx);
         // The column's wrapped index steps with rx (no division per cell: scalar on lavapipe).
-        var gx = wrap_any(p.wake_box.x + i32(lane), grid.width);
-        for (var rx = lane; rx < nx; rx += WG) {
+        var gx = wrap_any(p.wake_box.x + i32(span.x + col), grid.width);
+        for (var rx = span.x + col; rx < span.y; rx += ROW_LANES) {
             let term = wake_term(p, p.wake_box.x + i32(rx), uy);
             if (term > 0.0) {
                 let v = signed_fixed(term, p.sign);
@@ -226,7 +304,7 @@ fn splat_wakes(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_i
                     atomicAdd(&log_sum[2u * i + 1u], hi);
                 }
             }
-            gx += WG;
+            gx += ROW_LANES;
             while (gx >= grid.width) {
                 gx -= grid.width;
             }
@@ -249,21 +327,20 @@ fn cover_nodes(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
     let lx = f32(grid.width) * grid.dx;
     let ly = f32(grid.height) * grid.dx;
     // bake.rs `CoverNodes::term`: on a periodic field every image of a plant within the
-    // window counts (a window wider than half the field holds more than the nearest one).
-    let kx = select(i32(ceil(grid.window / lx)), 0, grid.open == 1u);
-    let ky = select(i32(ceil(grid.window / ly)), 0, grid.open == 1u);
+    // window counts (a window wider than half the field holds more than the nearest one):
+    // the images k whose offset b + k L on an axis is inside (−window, window).
+    let periodic = grid.open == 0u;
     var front = cover[j].xy;
     for (var e = 0u; e < grid.cover_entries; e++) {
         let c = entry_cover[e];
         let bx = image(x - c.x, lx);
         let by = image(y - c.y, ly);
+        let kx = select(vec2<i32>(0, 0), vec2<i32>(i32(ceil((-grid.window - bx) / lx)), i32(floor((grid.window - bx) / lx))), periodic);
+        let ky = select(vec2<i32>(0, 0), vec2<i32>(i32(ceil((-grid.window - by) / ly)), i32(floor((grid.window - by) / ly))), periodic);
         var wsum = 0.0;
-        for (var l = -ky; l <= ky; l++) {
+        for (var l = ky.x; l <= ky.y; l++) {
             let oy = by + f32(l) * ly;
-            if (abs(oy) >= grid.window) {
-                continue;
-            }
-            for (var k = -kx; k <= kx; k++) {
+            for (var k = kx.x; k <= kx.y; k++) {
                 let ox = bx + f32(k) * lx;
                 let d2 = (ox * ox + oy * oy) / (grid.window * grid.window);
                 if (d2 < 1.0) {
@@ -280,8 +357,8 @@ fn cover_nodes(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
     cover[j] = vec4<u32>(front, bitcast<u32>(fixed_to_f32(front)), 0u);
 }
 
-// One thread per plant, looping over its small box: a workgroup per plant cost ~11 µs each
-// on lavapipe (11 of 1 000 plants' 19 ms one-plant re-bake), most lanes idle.
+// One thread per plant, looping over its small box's disc: a workgroup per plant cost ~11 µs
+// each on lavapipe (11 of 1 000 plants' 19 ms one-plant re-bake), most lanes idle.
 @compute @workgroup_size(64)
 fn footprints(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let e = gid.x + gid.y * nwg.x * WG;
@@ -292,9 +369,27 @@ fn footprints(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgr
     let reach = p.radius + 0.75 * grid.dx;
     let nx = u32(p.foot_box.z);
     let ny = u32(p.foot_box.w);
+    // Each row walks only the columns of the disc (a cell and a half of padding: the cells
+    // skipped are farther than the reach, so the marks are the CPU's), ~45 % of the box for a
+    // 8 cm plant on 1 cm cells. Only where the box is within half the field on both axes, so
+    // the unwrapped offset is the minimal image the per-cell test takes.
+    let spans = 2u * nx <= grid.width && 2u * ny <= grid.height;
+    let padded = reach + 0.5 * grid.dx;
+    let base = f32(p.cell.x - p.foot_box.x) + p.frac.x - 0.5;
     for (var ry = 0u; ry < ny; ry++) {
         let gy = wrap(p.foot_box.y + i32(ry), grid.height);
-        for (var rx = 0u; rx < nx; rx++) {
+        var c0 = 0u;
+        var c1 = nx;
+        if (spans) {
+            let ddy = (f32(p.foot_box.y + i32(ry) - p.cell.y) + 0.5 - p.frac.y) * grid.dx;
+            if (abs(ddy) > padded) {
+                continue;
+            }
+            let half = sqrt(padded * padded - ddy * ddy) / grid.dx;
+            c0 = u32(clamp(floor(base - half) - 1.0, 0.0, f32(nx)));
+            c1 = u32(clamp(ceil(base + half) + 2.0, 0.0, f32(nx)));
+        }
+        for (var rx = c0; rx < c1; rx++) {
             let gx = wrap(p.foot_box.x + i32(rx), grid.width);
             let dist = offset(p, gx, gy).z;
             let i = gy * grid.width + gx;
