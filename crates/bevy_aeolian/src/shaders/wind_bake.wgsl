@@ -357,8 +357,9 @@ fn cover_nodes(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
     cover[j] = vec4<u32>(front, bitcast<u32>(fixed_to_f32(front)), 0u);
 }
 
-// One thread per plant, looping over its small box's disc: a workgroup per plant cost ~11 µs
-// each on lavapipe (11 of 1 000 plants' 19 ms one-plant re-bake), most lanes idle.
+// One thread per plant, looping over its small box: a workgroup per plant cost ~11 µs each
+// on lavapipe (11 of 1 000 plants' 19 ms one-plant re-bake), most lanes idle. (Walking only
+// the disc's columns of each row, ~45 % of the box, measured no gain: 2026-12-24.)
 @compute @workgroup_size(64)
 fn footprints(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let e = gid.x + gid.y * nwg.x * WG;
@@ -369,27 +370,9 @@ fn footprints(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgr
     let reach = p.radius + 0.75 * grid.dx;
     let nx = u32(p.foot_box.z);
     let ny = u32(p.foot_box.w);
-    // Each row walks only the columns of the disc (a cell and a half of padding: the cells
-    // skipped are farther than the reach, so the marks are the CPU's), ~45 % of the box for a
-    // 8 cm plant on 1 cm cells. Only where the box is within half the field on both axes, so
-    // the unwrapped offset is the minimal image the per-cell test takes.
-    let spans = 2u * nx <= grid.width && 2u * ny <= grid.height;
-    let padded = reach + 0.5 * grid.dx;
-    let base = f32(p.cell.x - p.foot_box.x) + p.frac.x - 0.5;
     for (var ry = 0u; ry < ny; ry++) {
         let gy = wrap(p.foot_box.y + i32(ry), grid.height);
-        var c0 = 0u;
-        var c1 = nx;
-        if (spans) {
-            let ddy = (f32(p.foot_box.y + i32(ry) - p.cell.y) + 0.5 - p.frac.y) * grid.dx;
-            if (abs(ddy) > padded) {
-                continue;
-            }
-            let half = sqrt(padded * padded - ddy * ddy) / grid.dx;
-            c0 = u32(clamp(floor(base - half) - 1.0, 0.0, f32(nx)));
-            c1 = u32(clamp(ceil(base + half) + 2.0, 0.0, f32(nx)));
-        }
-        for (var rx = c0; rx < c1; rx++) {
+        for (var rx = 0u; rx < nx; rx++) {
             let gx = wrap(p.foot_box.x + i32(rx), grid.width);
             let dist = offset(p, gx, gy).z;
             let i = gy * grid.width + gx;
