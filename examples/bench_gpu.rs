@@ -257,7 +257,7 @@ fn wind_bake_times(app: &App, scene: &Scene) {
         let plants = benchmark_cover(n, lx, ly);
         let mut baker = GpuWindBaker::new(device, p.cell_count() as u32);
         bake_blocking(&mut baker, device, queue, &p, &plants);
-        let (mut full_ms, mut move_ms) = (f64::MAX, f64::MAX);
+        let (mut full_ms, mut move_ms, mut finished) = (f64::MAX, f64::MAX, 0);
         let mut moved = plants.clone();
         for rep in 0..5 {
             let mut fresh = GpuWindBaker::new(device, p.cell_count() as u32);
@@ -270,8 +270,9 @@ fn wind_bake_times(app: &App, scene: &Scene) {
             let (_, stats) = bake_blocking(&mut baker, device, queue, &p, &moved);
             move_ms = move_ms.min(t.elapsed().as_secs_f64() * 1e3);
             assert!(n == 1 || !stats.full);
+            finished = stats.cells_finished;
         }
-        println!("  {n:5} plants: full bake {full_ms:.2} ms, one plant moved {move_ms:.2} ms");
+        println!("  {n:5} plants: full bake {full_ms:.2} ms, one plant moved {move_ms:.2} ms (its finish: {finished} of {} cells)", p.cell_count());
         // The same re-bake without the readback (as the engine would use it): the CPU's part
         // (inputs, diff, uploads, recording) and submission to idle.
         let (mut record_ms, mut device_ms, mut full_device_ms) = (f64::MAX, f64::MAX, f64::MAX);

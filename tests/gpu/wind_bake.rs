@@ -114,7 +114,8 @@ pub fn wind_bake_matches_the_cpu_twin() {
 
 /// Moving, resizing, adding and swapping plants one at a time through one GPU baker gives bit
 /// for bit what a fresh GPU bake of the final set gives (64-bit fixed-point sums), splatting
-/// only the changed plant's wake (a new mean height re-sums the cover nodes over every plant).
+/// only the changed plant's wake (a new mean height re-sums the cover nodes over every plant),
+/// and on a wide field finishing only the cells the moved plant reaches.
 pub fn gpu_rebakes_equal_a_fresh_gpu_bake() {
     let app = headless::build_app(&HeadlessOptions { log: false, ..Default::default() }).unwrap_or_else(|e| panic!("{e}"));
     let (device, queue) = device(&app);
@@ -169,6 +170,36 @@ pub fn gpu_rebakes_equal_a_fresh_gpu_bake() {
         assert!(bake_blocking(&mut kept, &device, &queue, &case.p, &[]).0.is_none());
         let (again, _) = bake_blocking(&mut kept, &device, &queue, &case.p, &plants);
         assert!(again == fresh, "{}: baking after an empty set kept stale sums", case.name);
+    }
+    narrowed_finishes_equal_fresh_bakes(&device, &queue);
+}
+
+/// On a field wide against its plants' reach (6.4 × 4.8 m, plants 2–5 cm tall: a 0.6 m cover
+/// window, wakes under 1 m), a re-bake finishes only the box of cells the moved plant's old
+/// and new wake, footprint and cover window reach, and still equals a fresh bake bit for bit
+/// — periodic (the box wrapping across the corner as the plant crosses it) and open.
+fn narrowed_finishes_equal_fresh_bakes(device: &RenderDevice, queue: &RenderQueue) {
+    for open in [false, true] {
+        let mut p = SandParams { width: 320, height: 240, cell_size_m: 0.02, wind_direction_deg: 30.0, friction_velocity_m_s: 0.4, ..Default::default() };
+        if open {
+            p.advanced.edges = params::Edges::Open;
+        }
+        let mut plants: Vec<PlantSpec> = random_plants(40, 29, 6.4, 4.8).into_iter().map(|s| PlantSpec { height_m: 0.02 + 0.25 * (s.height_m - 0.03), breadth_m: 0.02 + (s.breadth_m - 0.03) / 3.0, ..s }).collect();
+        plants[0].position_m = (0.1, 0.12);
+        let mut kept = GpuWindBaker::new(device, p.cell_count() as u32);
+        assert!(bake_blocking(&mut kept, device, queue, &p, &plants).1.full);
+        for step in 0..6 {
+            // Across the field's corner (periodic: the box wraps) and back inside.
+            plants[0].position_m = ((plants[0].position_m.0 - 0.07 + 6.4) % 6.4, (plants[0].position_m.1 - 0.05 + 4.8) % 4.8);
+            let (moved, stats) = bake_blocking(&mut kept, device, queue, &p, &plants);
+            assert!(!stats.full && stats.plants_splatted == 2, "open {open}, step {step}: {stats:?}");
+            assert!(stats.cells_finished < p.cell_count() / 4, "open {open}, step {step}: the finish was not narrowed ({} of {} cells)", stats.cells_finished, p.cell_count());
+            let (fresh, _) = bake_blocking(&mut GpuWindBaker::new(device, p.cell_count() as u32), device, queue, &p, &plants);
+            let ((a, ao), (b, bo)) = (moved.unwrap(), fresh.unwrap());
+            assert!(bo == vegetation::bake(&p, &plants).expect("live plants").plant_of_cell, "open {open}, step {step}: the GPU plant map is not the CPU twin's");
+            assert!(ao == bo && a.iter().zip(&b).all(|(x, y)| x.iter().zip(y).all(|(u, v)| u.to_bits() == v.to_bits())), "open {open}, step {step}: the narrowed re-bake differs from a fresh bake");
+            println!("  open {open}, step {step}: {} of {} cells finished, equal to a fresh bake", stats.cells_finished, p.cell_count());
+        }
     }
 }
 

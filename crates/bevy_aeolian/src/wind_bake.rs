@@ -10,8 +10,11 @@
 //! those are splatted (−1 and +1, in 64-bit fixed point, so the result equals a fresh bake
 //! bit for bit); the cover nodes too, unless the cover window changed with the mean plant
 //! height (an added, removed or resized plant), when every plant is summed into them afresh.
-//! Footprints and the finish run over the whole field every time; `docs/benchmarks.md` has
-//! their cost, by pass from timestamp queries ([`GpuWindBaker::time_passes`]).
+//! Footprints run over every plant every time. The finish runs over the whole field, except
+//! in a re-bake whose unchanged plants kept their indices, where it runs over the box of cells
+//! the changed plants' wakes, footprints and cover windows reach (when that is less than the
+//! field: a game-sized field, or plants small against it). `docs/benchmarks.md` has the
+//! passes' cost, from timestamp queries ([`GpuWindBaker::time_passes`]).
 
 use aeolian_model::vegetation::{BakeStats, GpuBakeGrid, GpuBakeInputs, GpuBakePlant, GpuPlant, PlantSpec};
 use aeolian_model::SandParams;
@@ -276,6 +279,11 @@ impl GpuWindBaker {
             inputs.plants.clone()
         };
         stats.plants_splatted = entries.len();
+        // The plants that stayed keep their indices (a plant moved in place, not dragged past
+        // others in the plugin's sorted order): the cell → plant map changes only around the
+        // changed ones, so the finish can be narrowed to the cells they reach.
+        let same_indices = !stats.full
+            && self.last.as_ref().is_some_and(|l| l.plants.len() == n && gone == joined && l.plants.iter().zip(&inputs.plants).enumerate().all(|(i, (a, b))| a == b || joined.binary_search(&i).is_ok()));
         let nodes = (inputs.grid.node_mx * inputs.grid.node_my) as u64;
         // The cover nodes take the splatted plants into kept sums, or every plant afresh.
         // (A kept layout has its node count, so its buffer is big enough.)
@@ -304,7 +312,9 @@ impl GpuWindBaker {
         }
         // The sums keep the plants they hold; the kernels' copy goes to the caller.
         let sim_plants = std::mem::take(&mut inputs.sim_plants);
-        let grid = GpuBakeGrid { entries: entries.len() as u32, plants: n as u32, cover_entries: cover.len() as u32, ..inputs.grid };
+        let [fx0, fy0, fw, fh] = if same_indices && !cover_full { finish_box(&inputs.grid, &entries) } else { [0, 0, p.width as i32, p.height as i32] };
+        stats.cells_finished = (fw * fh) as usize;
+        let grid = GpuBakeGrid { entries: entries.len() as u32, plants: n as u32, cover_entries: cover.len() as u32, finish_x0: fx0, finish_y0: fy0, finish_w: fw as u32, ..inputs.grid };
         self.last = Some(inputs);
         if stats.full {
             encoder.clear_buffer(&self.log_sum, 0, None);
@@ -338,7 +348,9 @@ impl GpuWindBaker {
             passes.push((BakePass::CoverNodes, per_item(nodes)));
         }
         passes.push((BakePass::Footprints, per_item(n as u64)));
-        passes.push((BakePass::Finish, (p.width.div_ceil(WG), p.height, 1)));
+        if fw > 0 && fh > 0 {
+            passes.push((BakePass::Finish, ((fw as u32).div_ceil(WG), fh as u32, 1)));
+        }
         let pipeline = |pass: BakePass| match pass {
             BakePass::SplatWakes => &self.pipelines.splat_wakes,
             BakePass::CoverNodes => &self.pipelines.cover_nodes,
@@ -367,6 +379,48 @@ impl GpuWindBaker {
         }
         (sim_plants, stats)
     }
+}
+
+/// The cells a re-bake of `entries` (the changed plants, old and new) must finish again,
+/// as a box (x0, y0, w, h) of wrapped cells: the union of each entry's wake box, footprint
+/// box and cover reach (the window plus a node spacing, whose bilinear nodes its terms
+/// change, and a cell). Outside it the wake sums, the cover nodes the finish reads and the
+/// footprints are what they were, so the kept outputs equal a fresh bake's bit for bit
+/// (test `gpu_rebakes_equal_a_fresh_gpu_bake`). An axis the union spans is taken whole.
+fn finish_box(g: &GpuBakeGrid, entries: &[GpuBakePlant]) -> [i32; 4] {
+    let open = g.open == 1;
+    let axis = |n: u32, lo_hi: &dyn Fn(&GpuBakePlant) -> (i64, i64)| -> (i32, i32) {
+        let n = n as i64;
+        let mut union: Option<(i64, i64)> = None;
+        for e in entries {
+            let (mut a, mut b) = lo_hi(e);
+            if let (Some((ua, ub)), false) = (union, open) {
+                // The image of this entry's interval nearest the union's (periodic).
+                let shift = (((ua + ub) - (a + b)) as f64 / (2 * n) as f64).round() as i64 * n;
+                (a, b) = (a + shift, b + shift);
+            }
+            union = Some(union.map_or((a, b), |(ua, ub)| (ua.min(a), ub.max(b))));
+        }
+        let Some((a, b)) = union else { return (0, 0) };
+        if open {
+            let (a, b) = (a.max(0), b.min(n));
+            return if a < b { (a as i32, (b - a) as i32) } else { (0, 0) };
+        }
+        if b - a >= n { (0, n as i32) } else { (a.rem_euclid(n) as i32, (b - a) as i32) }
+    };
+    let reach_x = (g.window + g.node_sx) / g.dx + 2.0;
+    let reach_y = (g.window + g.node_sy) / g.dx + 2.0;
+    let (x0, w) = axis(g.width, &|e| {
+        let c = e.pos_m[0] / g.dx;
+        let (a, b) = (e.wake_box[0].min(e.foot_box[0]) as i64, (e.wake_box[0] + e.wake_box[2]).max(e.foot_box[0] + e.foot_box[2]) as i64);
+        (a.min((c - reach_x).floor() as i64), b.max((c + reach_x).ceil() as i64))
+    });
+    let (y0, h) = axis(g.height, &|e| {
+        let c = e.pos_m[1] / g.dx;
+        let (a, b) = (e.wake_box[1].min(e.foot_box[1]) as i64, (e.wake_box[1] + e.wake_box[3]).max(e.foot_box[1] + e.foot_box[3]) as i64);
+        (a.min((c - reach_y).floor() as i64), b.max((c + reach_y).ceil() as i64))
+    });
+    [x0, y0, w, h]
 }
 
 /// A bake read back: per-cell [factor, z0, ratio, flags] and the cell → plant map.

@@ -428,6 +428,10 @@ pub struct BakeStats {
     pub plants_splatted: usize,
     /// Whether everything was rebuilt (new grid or wind, or most plants changed).
     pub full: bool,
+    /// Cells whose outputs were computed afresh (the CPU bake: every cell; the GPU re-bake:
+    /// those a changed plant's wake, footprint or cover window reaches, when that is less
+    /// than the field).
+    pub cells_finished: usize,
 }
 
 impl WindBaker {
@@ -476,6 +480,7 @@ impl WindBaker {
             return (None, stats);
         }
         let cover = self.cover.as_ref().expect("cover nodes are built above");
+        stats.cells_finished = n;
         (Some(finish(p, &g, &self.plants, &placed, &self.log_sum, cover)), stats)
     }
 

@@ -75,7 +75,12 @@ pub struct GpuBakeGrid {
     /// Entries of the cover nodes' list (filled in per dispatch by the baker: the splatted
     /// plants, or every plant when the cover window changed).
     pub cover_entries: u32,
-    pub _pad: [u32; 3],
+    /// The box of cells the finish writes: columns `finish_x0 ..` (`finish_w` of them) and
+    /// rows `finish_y0 ..`, wrapped (filled in per dispatch by the baker: the whole field, or
+    /// for a re-bake the cells a changed plant reaches).
+    pub finish_x0: i32,
+    pub finish_y0: i32,
+    pub finish_w: u32,
     /// [`LaunchRatioTable::ratio`] in f32, padded to whole vec4s.
     pub launch_ratio: [f32; 20],
 }
@@ -160,7 +165,9 @@ impl GpuBakeInputs {
             ratio_du: table.du as f32,
             ratio_taper: u32::from(table.taper),
             cover_entries: 0,
-            _pad: [0; 3],
+            finish_x0: 0,
+            finish_y0: 0,
+            finish_w: p.width,
             launch_ratio,
         };
         let sim_plants = bake::sim_plants(&live, &placed);

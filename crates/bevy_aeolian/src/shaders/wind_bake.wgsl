@@ -8,7 +8,8 @@
 //                64-bit fixed point, one thread per node, no atomics);
 //   footprints   every live plant (one thread each) marks its trunk cells and claims the
 //                cells of its disc for the cell → plant map (lowest index wins, as on the CPU);
-//   finish       every cell's wind factor (the wakes' times the drag partition's R_t),
+//   finish       every cell's (a re-bake: the changed plants' box's) wind factor (the wakes'
+//                times the drag partition's R_t),
 //                z0 (the sand's), launch ratio (open sand's launch rate at the local u*) and flags.
 
 struct Grid {
@@ -33,9 +34,11 @@ struct Grid {
     ratio_du: f32,
     ratio_taper: u32,
     cover_entries: u32,
-    _pad2: u32,
-    _pad3: u32,
-    _pad4: u32,
+    // The cells the finish writes: columns finish_x0 + [0, finish_w), rows finish_y0 + the
+    // dispatch's y, wrapped (the whole field, or a re-bake's changed box).
+    finish_x0: i32,
+    finish_y0: i32,
+    finish_w: u32,
     // vegetation::LaunchRatioTable: the ratio at u_t + j ratio_du, j < ratio_nodes.
     launch_ratio: array<vec4<f32>, 5>,
 }
@@ -429,15 +432,16 @@ fn node_value(j: u32) -> f32 {
     return bitcast<f32>(cover[j].z);
 }
 
-// One thread per cell, x along a row and y the row (no integer division: slow on GPUs and
-// scalar on lavapipe).
+// One thread per cell of the finish box, x along a row and y the row (no integer division:
+// slow on GPUs and scalar on lavapipe; the box starts inside the field and is at most a field
+// wide, so one select wraps it).
 @compute @workgroup_size(64)
 fn finish(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let cx = gid.x;
-    let cy = gid.y;
-    if (cx >= grid.width || cy >= grid.height) {
+    if (gid.x >= grid.finish_w || gid.y >= grid.height) {
         return;
     }
+    let cx = wrap(grid.finish_x0 + i32(gid.x), grid.width);
+    let cy = wrap(grid.finish_y0 + i32(gid.y), grid.height);
     let i = cy * grid.width + cx;
     let owner = atomicLoad(&foot[2u * i]);
     let flags = atomicLoad(&foot[2u * i + 1u]);
