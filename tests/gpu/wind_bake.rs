@@ -174,17 +174,18 @@ pub fn gpu_rebakes_equal_a_fresh_gpu_bake() {
     narrowed_finishes_equal_fresh_bakes(&device, &queue);
 }
 
-/// On a field wide against its plants' reach (6.4 × 4.8 m, plants 2–5 cm tall: a 0.6 m cover
+/// On a field wide against its plants' reach (6.4 × 4.8 m, 400 plants 2–5 cm tall: λ ≈ 0.02, a 0.6 m cover
 /// window, wakes under 1 m), a re-bake finishes only the box of cells the moved plant's old
 /// and new wake, footprint and cover window reach, and still equals a fresh bake bit for bit
-/// — periodic (the box wrapping across the corner as the plant crosses it) and open.
+/// — periodic (the box wrapping across the corner as the plant crosses it) and open; its
+/// cover nodes sum only their tile's bins, and the factor stays the CPU twin's.
 fn narrowed_finishes_equal_fresh_bakes(device: &RenderDevice, queue: &RenderQueue) {
     for open in [false, true] {
         let mut p = SandParams { width: 320, height: 240, cell_size_m: 0.02, wind_direction_deg: 30.0, friction_velocity_m_s: 0.4, ..Default::default() };
         if open {
             p.advanced.edges = params::Edges::Open;
         }
-        let mut plants: Vec<PlantSpec> = random_plants(40, 29, 6.4, 4.8).into_iter().map(|s| PlantSpec { height_m: 0.02 + 0.25 * (s.height_m - 0.03), breadth_m: 0.02 + (s.breadth_m - 0.03) / 3.0, ..s }).collect();
+        let mut plants: Vec<PlantSpec> = random_plants(400, 29, 6.4, 4.8).into_iter().map(|s| PlantSpec { height_m: 0.02 + 0.25 * (s.height_m - 0.03), breadth_m: 0.02 + (s.breadth_m - 0.03) / 3.0, ..s }).collect();
         plants[0].position_m = (0.1, 0.12);
         let mut kept = GpuWindBaker::new(device, p.cell_count() as u32);
         assert!(bake_blocking(&mut kept, device, queue, &p, &plants).1.full);
@@ -196,9 +197,14 @@ fn narrowed_finishes_equal_fresh_bakes(device: &RenderDevice, queue: &RenderQueu
             assert!(stats.cells_finished < p.cell_count() / 4, "open {open}, step {step}: the finish was not narrowed ({} of {} cells)", stats.cells_finished, p.cell_count());
             let (fresh, _) = bake_blocking(&mut GpuWindBaker::new(device, p.cell_count() as u32), device, queue, &p, &plants);
             let ((a, ao), (b, bo)) = (moved.unwrap(), fresh.unwrap());
-            assert!(bo == vegetation::bake(&p, &plants).expect("live plants").plant_of_cell, "open {open}, step {step}: the GPU plant map is not the CPU twin's");
+            // Against the CPU twin, which sums every plant at every cover node: the GPU's
+            // nodes sum only their tile's bins here (the window is 0.5 m of a 6.4 m field).
+            let cpu = vegetation::bake(&p, &plants).expect("live plants");
+            assert!(bo == cpu.plant_of_cell, "open {open}, step {step}: the GPU plant map is not the CPU twin's");
+            let worst = b.iter().zip(&cpu.cells).map(|(g, c)| (g[0] - c[0]).abs()).fold(0.0f32, f32::max);
+            assert!(worst <= 5e-6, "open {open}, step {step}: GPU factor differs from the CPU twin's by {worst:.2e}");
             assert!(ao == bo && a.iter().zip(&b).all(|(x, y)| x.iter().zip(y).all(|(u, v)| u.to_bits() == v.to_bits())), "open {open}, step {step}: the narrowed re-bake differs from a fresh bake");
-            println!("  open {open}, step {step}: {} of {} cells finished, equal to a fresh bake", stats.cells_finished, p.cell_count());
+            println!("  open {open}, step {step}: {} of {} cells finished, equal to a fresh bake; |Δ factor| against the CPU twin ≤ {worst:.1e}", stats.cells_finished, p.cell_count());
         }
     }
 }

@@ -13,7 +13,8 @@
 //! Footprints run over every plant every time. The finish runs over the whole field, except
 //! in a re-bake whose unchanged plants kept their indices, where it runs over the box of cells
 //! the changed plants' wakes, footprints and cover windows reach (when that is less than the
-//! field: a game-sized field, or plants small against it). `docs/benchmarks.md` has the
+//! field: a game-sized field, or plants small against it). Each cover node sums only the
+//! entries binned to its tile ([`aeolian_model::vegetation::cover_bins`]). `docs/benchmarks.md` has the
 //! passes' cost, from timestamp queries ([`GpuWindBaker::time_passes`]).
 
 use aeolian_model::vegetation::{BakeStats, GpuBakeGrid, GpuBakeInputs, GpuBakePlant, GpuPlant, PlantSpec};
@@ -60,6 +61,9 @@ pub struct GpuWindBaker {
     entries: Buffer,
     /// (x, y, ± b h, 0) of each entry: what the cover nodes read, 16 bytes instead of a whole `GpuBakePlant`.
     entry_cover: Buffer,
+    /// [`aeolian_model::vegetation::cover_bins`] of the entries: which ones each tile of cover nodes sums.
+    cover_bins: Buffer,
+    cover_bins_capacity: usize,
     entries_capacity: usize,
     plants: Buffer,
     plants_capacity: usize,
@@ -143,6 +147,7 @@ impl GpuWindBaker {
         entries.extend([storage(1, true), storage(2, true)]);
         entries.extend((3..8).map(|b| storage(b, false)));
         entries.push(storage(8, true));
+        entries.push(storage(9, true));
         let layout = device.create_bind_group_layout("aeolian wind bake layout", &entries);
         let pl = device.create_pipeline_layout(&PipelineLayoutDescriptor { label: Some("aeolian wind bake"), bind_group_layouts: &[Some(&layout)], immediate_size: 0 });
         let make = |name: &'static str| device.create_compute_pipeline(&RawComputePipelineDescriptor { label: Some(name), layout: Some(&pl), module: &module, entry_point: Some(name), compilation_options: Default::default(), cache: None });
@@ -155,13 +160,16 @@ impl GpuWindBaker {
         let entry_cover = storage_buffer(device, "aeolian bake entry cover", 64 * 16, BufferUsages::empty());
         let plants = storage_buffer(device, "aeolian bake plants", 64 * plant_bytes, BufferUsages::empty());
         let cover = storage_buffer(device, "aeolian bake cover nodes", 16 * 1024, BufferUsages::empty());
-        let group = Self::make_group(device, &layout, [&grid, &entries, &plants, &log_sum, &cover, &foot, &outputs.cells, &outputs.plant_of_cell, &entry_cover]);
+        let cover_bins = storage_buffer(device, "aeolian bake cover bins", 4 * 1024, BufferUsages::empty());
+        let group = Self::make_group(device, &layout, [&grid, &entries, &plants, &log_sum, &cover, &foot, &outputs.cells, &outputs.plant_of_cell, &entry_cover, &cover_bins]);
         Self {
             layout,
             pipelines,
             grid,
             entries,
             entry_cover,
+            cover_bins,
+            cover_bins_capacity: 1024,
             entries_capacity: 64,
             plants,
             plants_capacity: 64,
@@ -224,13 +232,13 @@ impl GpuWindBaker {
         ]
     }
 
-    fn make_group(device: &RenderDevice, layout: &BindGroupLayout, b: [&Buffer; 9]) -> BindGroup {
+    fn make_group(device: &RenderDevice, layout: &BindGroupLayout, b: [&Buffer; 10]) -> BindGroup {
         let entries: Vec<BindGroupEntry> = b.iter().enumerate().map(|(i, buf)| BindGroupEntry { binding: i as u32, resource: buf.as_entire_binding() }).collect();
         device.create_bind_group("aeolian wind bake group", layout, &entries)
     }
 
     fn rebind(&mut self, device: &RenderDevice) {
-        self.group = Self::make_group(device, &self.layout, [&self.grid, &self.entries, &self.plants, &self.log_sum, &self.cover, &self.foot, &self.outputs.cells, &self.outputs.plant_of_cell, &self.entry_cover]);
+        self.group = Self::make_group(device, &self.layout, [&self.grid, &self.entries, &self.plants, &self.log_sum, &self.cover, &self.foot, &self.outputs.cells, &self.outputs.plant_of_cell, &self.entry_cover, &self.cover_bins]);
     }
 
     /// Records the bake of `plants` (valid per `PlantSpec::validate`; inert ones are skipped)
@@ -296,6 +304,12 @@ impl GpuWindBaker {
             self.entry_cover = storage_buffer(device, "aeolian bake entry cover", (self.entries_capacity * 16) as u64, BufferUsages::empty());
             grown = true;
         }
+        let bins = aeolian_model::vegetation::cover_bins(&inputs.grid, &cover);
+        if bins.len() > self.cover_bins_capacity {
+            self.cover_bins_capacity = bins.len().next_power_of_two();
+            self.cover_bins = storage_buffer(device, "aeolian bake cover bins", 4 * self.cover_bins_capacity as u64, BufferUsages::empty());
+            grown = true;
+        }
         if n > self.plants_capacity {
             self.plants_capacity = n.next_power_of_two();
             self.plants = storage_buffer(device, "aeolian bake plants", self.plants_capacity as u64 * std::mem::size_of::<GpuBakePlant>() as u64, BufferUsages::empty());
@@ -331,6 +345,7 @@ impl GpuWindBaker {
         }
         if !cover.is_empty() {
             queue.write_buffer(&self.entry_cover, 0, bytemuck::cast_slice(&cover));
+            queue.write_buffer(&self.cover_bins, 0, bytemuck::cast_slice(&bins));
         }
         queue.write_buffer(&self.plants, 0, bytemuck::cast_slice(&self.last.as_ref().expect("set above").plants));
         encoder.clear_buffer(&self.foot, 0, None);
@@ -460,6 +475,7 @@ mod tests {
         f32_eq("COVER_LAMBDA_MIN", COVER_LAMBDA_MIN);
         f32_eq("COVER_LAMBDA_MAX", COVER_LAMBDA_MAX);
         f32_eq("CELL_TRUNK", CELL_TRUNK as f64);
+        f32_eq("COVER_BIN_NODES", COVER_BIN_NODES as f64);
         // Raupach's multiplier at two λ pins m σ and m β.
         for lambda in [0.01, 0.1] {
             let shader = ((1.0 - shader_const("RAUPACH_M_SIGMA") * lambda).max(1e-3) * (1.0 + shader_const("RAUPACH_M_BETA") * lambda)).sqrt();

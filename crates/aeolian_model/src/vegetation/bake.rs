@@ -308,7 +308,7 @@ impl CoverNodes {
     /// images on a periodic field (a window wider than half the field holds more than the
     /// nearest; with the minimal image alone, until 2026-12-24, Demo 4's cover read 9 % below
     /// its frontal-area density (mean λ 0.0108 against 0.0119), test `periodic_cover_averages_to_the_frontal_area_density`).
-    fn term(&self, g: &Grid, pl: &Placed, j: usize) -> i64 {
+    pub(super) fn term(&self, g: &Grid, pl: &Placed, j: usize) -> i64 {
         let (x, y) = ((j % self.mx) as f64 * self.sx, (j / self.mx) as f64 * self.sy);
         let (bx, by) = (g.image(x - pl.x, g.lx), g.image(y - pl.y, g.ly));
         // The images k whose offset b + k L on an axis lies inside (−window, window).

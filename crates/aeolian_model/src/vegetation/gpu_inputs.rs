@@ -175,9 +175,107 @@ impl GpuBakeInputs {
     }
 }
 
+/// Cover nodes per side of a cover bin's tile.
+pub const COVER_BIN_NODES: u32 = 8;
+
+/// Which cover entries each tile of cover nodes sums (WGSL `cover_nodes`). A node's term from
+/// an entry whose window (and, periodic, every image's) misses it is exactly 0, so a node
+/// loops over its tile's list instead of every entry and gets the same sums. On a field wide
+/// against its window that is a fraction of the plants; on one the window spans, all of them.
+/// `entries` are (x, y, ± b h, 0), as the shader reads them. One u32 array: [tiles along x,
+/// then tiles + 1 offsets, then the entries' indices], tile t's at
+/// `2 + tiles + offsets[t] ..` (tile t = (iy / 8) tiles_x + ix / 8 for node (ix, iy)).
+pub fn cover_bins(g: &GpuBakeGrid, entries: &[[f32; 4]]) -> Vec<u32> {
+    let (tx, ty) = (g.node_mx.div_ceil(COVER_BIN_NODES), g.node_my.div_ceil(COVER_BIN_NODES));
+    let open = g.open == 1;
+    // The tiles along one axis whose nodes (at index × spacing, wrapped on a periodic field)
+    // can lie within the window of c: its node range padded by a node each side.
+    let tiles_of = |c: f32, spacing: f32, nodes: u32, tiles: u32| -> Vec<u32> {
+        let (w, s) = (g.window as f64, spacing as f64);
+        let (a, b) = (((c as f64 - w) / s).floor() as i64 - 1, ((c as f64 + w) / s).ceil() as i64 + 1);
+        let n = nodes as i64;
+        let mut hit = vec![false; tiles as usize];
+        if !open && b - a + 1 >= n {
+            hit.iter_mut().for_each(|h| *h = true);
+        } else {
+            for i in a..=b {
+                let j = if open { i.clamp(0, n - 1) } else { i.rem_euclid(n) };
+                hit[(j as u32 / COVER_BIN_NODES) as usize] = true;
+            }
+        }
+        (0..tiles).filter(|&t| hit[t as usize]).collect()
+    };
+    let mut lists = vec![Vec::new(); (tx * ty) as usize];
+    for (e, c) in entries.iter().enumerate() {
+        let xs = tiles_of(c[0], g.node_sx, g.node_mx, tx);
+        for y in tiles_of(c[1], g.node_sy, g.node_my, ty) {
+            for &x in &xs {
+                lists[(y * tx + x) as usize].push(e as u32);
+            }
+        }
+    }
+    let mut out = Vec::with_capacity(2 + lists.len() + lists.iter().map(Vec::len).sum::<usize>());
+    out.push(tx);
+    let mut offset = 0u32;
+    out.push(0);
+    for l in &lists {
+        offset += l.len() as u32;
+        out.push(offset);
+    }
+    lists.iter().for_each(|l| out.extend_from_slice(l));
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Every (node, plant) pair with a nonzero cover term has the plant in the node's tile
+    /// list: periodic and open, windows from a fraction of the field to wider than it, plants
+    /// on and beyond the edges. And the lists are short on a field wide against the window.
+    #[test]
+    fn cover_bins_hold_every_nonzero_term() {
+        let plant = |x: f64, y: f64, h: f64| PlantSpec { kind: PlantKind::Porous, position_m: (x, y), height_m: h, breadth_m: 0.05, porosity: 0.5, drag_coefficient: None };
+        for (open, side, h) in [(false, 6.4, 0.03), (true, 6.4, 0.03), (false, 2.56, 0.04), (false, 1.28, 0.06), (true, 1.28, 0.2), (false, 1.28, 0.2)] {
+            let mut p = SandParams { width: (side / 0.02) as u32, height: (side / 0.02 * 0.75) as u32, cell_size_m: 0.02, ..Default::default() };
+            if open {
+                p.advanced.edges = Edges::Open;
+            }
+            let (lx, ly) = (p.width as f64 * 0.02, p.height as f64 * 0.02);
+            let plants: Vec<PlantSpec> = (0..60u32)
+                .map(|i| {
+                    let r = |j: u32| crate::rng::unit_open0(crate::rng::hash4(41, i, j, 0)) as f64;
+                    plant((1.2 * r(0) - 0.1) * lx, (1.2 * r(1) - 0.1) * ly, h * (0.5 + r(2)))
+                })
+                .collect();
+            let inputs = GpuBakeInputs::new(&p, &plants);
+            let entries: Vec<[f32; 4]> = inputs.plants.iter().map(|e| [e.pos_m[0], e.pos_m[1], e.breadth * e.height, 0.0]).collect();
+            let bins = cover_bins(&inputs.grid, &entries);
+            let g = Grid::new(&p);
+            let (window, _) = cover_window(&g, &plants);
+            let nodes = CoverNodes::empty(&g, window);
+            assert_eq!((nodes.mx as u32, nodes.my as u32), (inputs.grid.node_mx, inputs.grid.node_my));
+            let tiles_x = bins[0] as usize;
+            let tiles = tiles_x * nodes.my.div_ceil(COVER_BIN_NODES as usize);
+            let (mut listed, mut nonzero) = (0usize, 0usize);
+            for j in 0..nodes.mx * nodes.my {
+                let t = (j / nodes.mx) / COVER_BIN_NODES as usize * tiles_x + (j % nodes.mx) / COVER_BIN_NODES as usize;
+                let list = &bins[2 + tiles + bins[1 + t] as usize..2 + tiles + bins[2 + t] as usize];
+                listed += list.len();
+                for (e, s) in plants.iter().enumerate() {
+                    if nodes.term(&g, &g.place(s), j) != 0 {
+                        nonzero += 1;
+                        assert!(list.contains(&(e as u32)), "open {open}, {side} m, window {window:.2} m: plant {e} reaches node {j} but is not in tile {t}'s list");
+                    }
+                }
+            }
+            let share = listed as f64 / (nodes.mx * nodes.my * plants.len()) as f64;
+            println!("open {open}, field {lx:.2} × {ly:.2} m, window {window:.2} m: the lists hold {:.1} % of the node × plant pairs ({:.1} % nonzero)", 100.0 * share, 100.0 * nonzero as f64 / (nodes.mx * nodes.my * plants.len()) as f64);
+            if window < 0.2 * lx {
+                assert!(share < 0.25, "open {open}: the lists hold {share:.2} of the pairs on a field wide against its window");
+            }
+        }
+    }
 
     /// The boxes stay inside the field when it is open; on a periodic one the footprint's holds
     /// each cell once and the wake's is the whole wake, unwrapped; the centre's cell and offset

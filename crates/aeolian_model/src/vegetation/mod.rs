@@ -14,7 +14,7 @@ mod bake;
 mod gpu_inputs;
 
 pub use bake::{plant_set_changes, BakeStats, WindBaker, MAX_LOG_TERM};
-pub use gpu_inputs::{GpuBakeGrid, GpuBakeInputs, GpuBakePlant};
+pub use gpu_inputs::{cover_bins, GpuBakeGrid, GpuBakeInputs, GpuBakePlant, COVER_BIN_NODES};
 
 use crate::params::{Edges, ParamError, SandParams};
 use crate::physics;

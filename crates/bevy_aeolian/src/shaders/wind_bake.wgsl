@@ -4,8 +4,9 @@
 //   splat_wakes  each plant (entry) adds ± its −ln(wind factor) terms over its wake box to a
 //                per-cell 64-bit fixed-point sum (atomic lo/hi: the sum is exact and does not
 //                depend on the order, so a moved plant is taken out and put back exactly);
-//   cover_nodes  each cover node adds ± every entry's biweight frontal-area terms (Σ w b h,
-//                64-bit fixed point, one thread per node, no atomics);
+//   cover_nodes  each cover node adds ± the biweight frontal-area terms (Σ w b h, 64-bit
+//                fixed point, one thread per node, no atomics) of the entries whose window
+//                reaches its tile of nodes (`cover_bins`);
 //   footprints   every live plant (one thread each) marks its trunk cells and claims the
 //                cells of its disc for the cell → plant map (lowest index wins, as on the CPU);
 //   finish       every cell's (a re-bake: the changed plants' box's) wind factor (the wakes'
@@ -70,6 +71,10 @@ struct Plant {
 @group(0) @binding(2) var<storage, read> plants: array<Plant>;
 // The entries as the cover nodes need them: (x, y, b h, 0) in m, m²; b h < 0 for sign −1.
 @group(0) @binding(8) var<storage, read> entry_cover: array<vec4<f32>>;
+// vegetation::cover_bins: [tiles along x, tiles + 1 offsets, entry indices] — the entries
+// whose window reaches each tile of COVER_BIN_NODES × COVER_BIN_NODES cover nodes.
+@group(0) @binding(9) var<storage, read> cover_bins: array<u32>;
+const COVER_BIN_NODES: u32 = 8u;
 // Per cell: Σ −ln(factor) × 2³², lo and hi words.
 @group(0) @binding(3) var<storage, read_write> log_sum: array<atomic<u32>>;
 // Per node: (Σ w b h lo, hi) × 2³², and the sum as f32 bits (what the finish reads: one word
@@ -325,8 +330,16 @@ fn cover_nodes(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
     if (j >= grid.node_mx * grid.node_my) {
         return;
     }
-    let x = f32(j % grid.node_mx) * grid.node_sx;
-    let y = f32(j / grid.node_mx) * grid.node_sy;
+    let ix = j % grid.node_mx;
+    let iy = j / grid.node_mx;
+    let x = f32(ix) * grid.node_sx;
+    let y = f32(iy) * grid.node_sy;
+    // The node's tile's entries (the others' terms here are 0).
+    let tiles_x = cover_bins[0];
+    let tiles = tiles_x * ((grid.node_my + COVER_BIN_NODES - 1u) / COVER_BIN_NODES);
+    let t = (iy / COVER_BIN_NODES) * tiles_x + ix / COVER_BIN_NODES;
+    let first = cover_bins[1u + t];
+    let last = cover_bins[2u + t];
     let lx = f32(grid.width) * grid.dx;
     let ly = f32(grid.height) * grid.dx;
     // bake.rs `CoverNodes::term`: on a periodic field every image of a plant within the
@@ -334,8 +347,8 @@ fn cover_nodes(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
     // the images k whose offset b + k L on an axis is inside (−window, window).
     let periodic = grid.open == 0u;
     var front = cover[j].xy;
-    for (var e = 0u; e < grid.cover_entries; e++) {
-        let c = entry_cover[e];
+    for (var k = first; k < last; k++) {
+        let c = entry_cover[cover_bins[2u + tiles + k]];
         let bx = image(x - c.x, lx);
         let by = image(y - c.y, ly);
         let kx = select(vec2<i32>(0, 0), vec2<i32>(i32(ceil((-grid.window - bx) / lx)), i32(floor((grid.window - bx) / lx))), periodic);
