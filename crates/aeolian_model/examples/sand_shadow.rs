@@ -57,7 +57,7 @@ fn main() -> Result<(), String> {
         }
         done = steps;
         println!("{} at {time} s (M = {}: {:.0} s of bed change): {steps} steps in {:.1} s; sand accounted (bed + air = initial + inflow − outflow): {}", scene.name, p.advanced.morphological_acceleration, time * p.advanced.morphological_acceleration as f64, t.elapsed().as_secs_f64(), sim.total_sand() as i64 == bed0.total_sand() as i64 + sim.net_inflow());
-        report(&scene, &p, &sim.bed, &bed0);
+        report(&scene, &p, &sim.bed, &bed0, sim.vegetation.as_ref());
         // Points past half the field along the wind are left out: they lie upwind of the
         // plant or in another's lee.
         let dir = p.wind_direction_deg.to_radians();
@@ -90,7 +90,8 @@ fn fed_bed_shear(sim: &CpuSimulation, centre: (f64, f64), along: f64) -> f32 {
 }
 
 /// The shadow measures of the bed `bed` against the initial `bed0` (see the module docs).
-fn report(scene: &Scene, p: &SandParams, bed: &SandBed, bed0: &SandBed) {
+/// `field`: the wind field the run baked for its plants (what the open fields' reference reads).
+fn report(scene: &Scene, p: &SandParams, bed: &SandBed, bed0: &SandBed, field: Option<&vegetation::WindField>) {
     let (w, h, dx) = (p.width as usize, p.height as usize, p.cell_size_m);
     let change = |i: usize| (bed.sand_q[i] - bed0.sand_q[i]) as f64 * p.advanced.sand_quantum_m * 1e3; // mm
     let open: f64 = (0..w * h).map(change).sum::<f64>() / (w * h) as f64;
@@ -106,7 +107,7 @@ fn report(scene: &Scene, p: &SandParams, bed: &SandBed, bed0: &SandBed) {
     let strip_of = |x: f64, y: f64| ((fetch_of(x, y) - fetch0) / dx).floor().max(0.0) as usize;
     let mut strips: Vec<(f64, usize)> = Vec::new();
     if p.advanced.edges == Edges::Open {
-        if let Some(field) = vegetation::bake(p, &scene.plants) {
+        if let Some(field) = field {
             for i in 0..w * h {
                 if field.cells[i][0] >= 0.99 && field.plant_of_cell[i] < 0 {
                     let k = strip_of(((i % w) as f64 + 0.5) * dx, ((i / w) as f64 + 0.5) * dx);

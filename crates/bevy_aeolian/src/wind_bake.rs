@@ -404,11 +404,16 @@ impl GpuWindBaker {
 /// (test `gpu_rebakes_equal_a_fresh_gpu_bake`). An axis the union spans is taken whole.
 fn finish_box(g: &GpuBakeGrid, entries: &[GpuBakePlant]) -> [i32; 4] {
     let open = g.open == 1;
-    let axis = |n: u32, lo_hi: &dyn Fn(&GpuBakePlant) -> (i64, i64)| -> (i32, i32) {
-        let n = n as i64;
+    // Axis k (0: x, 1: y) of the box.
+    let axis = |k: usize| -> (i32, i32) {
+        let n = [g.width, g.height][k] as i64;
+        let reach = (g.window + [g.node_sx, g.node_sy][k]) / g.dx + 2.0;
         let mut union: Option<(i64, i64)> = None;
         for e in entries {
-            let (mut a, mut b) = lo_hi(e);
+            let c = e.pos_m[k] / g.dx;
+            let (wb, fb) = (e.wake_box, e.foot_box);
+            let mut a = (wb[k].min(fb[k]) as i64).min((c - reach).floor() as i64);
+            let mut b = ((wb[k] + wb[k + 2]).max(fb[k] + fb[k + 2]) as i64).max((c + reach).ceil() as i64);
             if let (Some((ua, ub)), false) = (union, open) {
                 // The image of this entry's interval nearest the union's (periodic).
                 let shift = (((ua + ub) - (a + b)) as f64 / (2 * n) as f64).round() as i64 * n;
@@ -423,18 +428,7 @@ fn finish_box(g: &GpuBakeGrid, entries: &[GpuBakePlant]) -> [i32; 4] {
         }
         if b - a >= n { (0, n as i32) } else { (a.rem_euclid(n) as i32, (b - a) as i32) }
     };
-    let reach_x = (g.window + g.node_sx) / g.dx + 2.0;
-    let reach_y = (g.window + g.node_sy) / g.dx + 2.0;
-    let (x0, w) = axis(g.width, &|e| {
-        let c = e.pos_m[0] / g.dx;
-        let (a, b) = (e.wake_box[0].min(e.foot_box[0]) as i64, (e.wake_box[0] + e.wake_box[2]).max(e.foot_box[0] + e.foot_box[2]) as i64);
-        (a.min((c - reach_x).floor() as i64), b.max((c + reach_x).ceil() as i64))
-    });
-    let (y0, h) = axis(g.height, &|e| {
-        let c = e.pos_m[1] / g.dx;
-        let (a, b) = (e.wake_box[1].min(e.foot_box[1]) as i64, (e.wake_box[1] + e.wake_box[3]).max(e.foot_box[1] + e.foot_box[3]) as i64);
-        (a.min((c - reach_y).floor() as i64), b.max((c + reach_y).ceil() as i64))
-    });
+    let ((x0, w), (y0, h)) = (axis(0), axis(1));
     [x0, y0, w, h]
 }
 

@@ -162,12 +162,13 @@ impl Grid {
 
     /// The columns [lo, hi) of an unwrapped row of a plant's wake box (the row `ddy` m across
     /// from the plant, the box's columns `xa..xb`) that can hold a term: the canopy disc and
-    /// the wake's cone (0 < along < length, across² < b(along)² = 10 β² cd d · along), each
+    /// the wake's cone (0 < along < length, across² < b(along)² = b_end² · along / length,
+    /// b_end its half-width at the end, [`Self::wake_box`]), each
     /// padded by a cell; the rest of the row adds nothing, and the splat skips it. The cone
     /// fills 2/3 of its box for a wind along an axis and ~1/6 at 45°. The same span, in f32,
     /// is `row_span` in `wind_bake.wgsl` (the per-cell test stays, so a span that is a cell
     /// too wide changes nothing).
-    pub(super) fn row_span(&self, pl: &Placed, ddy: f64, xa: i64, xb: i64) -> (i64, i64) {
+    pub(super) fn row_span(&self, pl: &Placed, b_end: f64, ddy: f64, xa: i64, xb: i64) -> (i64, i64) {
         // t: the cell centre's x offset from the plant (m); along = wx t + a0, across = b0 − wy t.
         let (a0, b0) = (ddy * self.wy, ddy * self.wx);
         let mut lo = f64::INFINITY;
@@ -176,7 +177,7 @@ impl Grid {
             let half = (pl.r * pl.r - ddy * ddy).sqrt();
             (lo, hi) = (-half, half);
         }
-        if let Some((c0, c1)) = wake_cone_span(self.wx, self.wy, a0, b0, pl.length, 10.0 * WAKE_BETA * WAKE_BETA * pl.cd * pl.breadth) {
+        if let Some((c0, c1)) = wake_cone_span(self.wx, self.wy, a0, b0, pl.length, b_end * b_end / pl.length) {
             (lo, hi) = (lo.min(c0), hi.max(c1));
         }
         if !(lo <= hi) {
@@ -203,7 +204,7 @@ impl Grid {
         for ry in ya..yb {
             let gy = ry.rem_euclid(self.h as i64) as usize;
             let ddy = (ry as f64 + 0.5) * self.dx - pl.y;
-            let (ra, rb) = self.row_span(pl, ddy, xa, xb);
+            let (ra, rb) = self.row_span(pl, b_end, ddy, xa, xb);
             for rx in ra..rb {
                 let ddx = (rx as f64 + 0.5) * self.dx - pl.x;
                 if let Some(term) = self.term_at(pl, b_end, ddx, ddy) {
@@ -688,7 +689,7 @@ mod tests {
                     }
                     for ry in ya..yb {
                         let ddy = (ry as f64 + 0.5) * g.dx - pl.y;
-                        let (ra, rb) = g.row_span(&pl, ddy, xa, xb);
+                        let (ra, rb) = g.row_span(&pl, b_end, ddy, xa, xb);
                         assert!(xa <= ra && ra <= rb && rb <= xb, "span {ra}..{rb} outside the box {xa}..{xb}");
                         walked += (rb - ra) as usize;
                         boxed += (xb - xa) as usize;

@@ -254,7 +254,8 @@ fn row_span(p: Plant, uy: i32, nx: u32) -> vec2<u32> {
         lo = -half;
         hi = half;
     }
-    let cone = wake_cone_span(ddy * grid.wy, ddy * grid.wx, p.length, 10.0 * WAKE_BETA * WAKE_BETA * p.cd * p.breadth);
+    // b(along)² = b_end² along / length (Schlichting's √along spread).
+    let cone = wake_cone_span(ddy * grid.wy, ddy * grid.wx, p.length, p.b_end * p.b_end / p.length);
     if (cone.x < cone.y) {
         lo = min(lo, cone.x);
         hi = max(hi, cone.y);
