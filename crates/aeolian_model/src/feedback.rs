@@ -81,8 +81,9 @@ impl FeedbackState {
             self.bed_shear[t] = uf[0];
             shear_sum += uf[0];
             // A cell launches where its own fed shear, f_c/f_t of the tile's, is above the
-            // threshold ([`Self::cell_launch_share`]); cells' factors are at most 1.
-            open |= uf[0] > k.fluid_threshold * self.tile_factor[t];
+            // threshold ([`Self::cell_launch_share`]); cells' factors are at most
+            // `max_cell_factor` (1, or 2 beside a trunk).
+            open |= uf[0] * k.max_cell_factor > k.fluid_threshold * self.tile_factor[t];
             let ratio = &mut self.wind_ratio[t * FEEDBACK_BINS..(t + 1) * FEEDBACK_BINS];
             let mut z = kernel::FEEDBACK_Z_MIN_M;
             let mut u = if z > k.z0 { (uf[0] / kappa) * (z / k.z0).ln() } else { 0.0 };

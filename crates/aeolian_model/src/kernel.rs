@@ -108,6 +108,10 @@ pub struct KernelParams {
     pub fb_tiles_y: u32,
     pub fb_scale_x: f32,
     pub fb_scale_y: f32,
+    /// The largest baked wind factor a cell can have: 1, or
+    /// [`crate::vegetation::MAX_WIND_FACTOR`] with a trunk's near field (the launch gate's
+    /// bound on a cell's fed shear over its feedback tile's).
+    pub max_cell_factor: f32,
     /// Initial wind-speed ratio U_fed/U_undisturbed at the profile heights z_j =
     /// FEEDBACK_Z_MIN_M × FEEDBACK_BIN_RATIO^j (1). The live ratios are per feedback tile
     /// (`feedback::FeedbackState::wind_ratio`; the GPU's stats buffer).
@@ -332,6 +336,7 @@ impl KernelParams {
             fb_scale_y: (p.feedback_tiles().1 as f64 / (p.height as f64 * p.cell_size_m)) as f32,
             open_edges: u32::from(a.edges == crate::params::Edges::Open),
             inflow_per_step: p.inflow_grains_per_step().min(1.0e9) as f32,
+            max_cell_factor: 1.0,
             wind_ratio: [1.0; FEEDBACK_BINS],
         }
     }

@@ -14,6 +14,7 @@ use crate::vegetation::{self, PlantSpec, WindField};
 pub fn apply_vegetation(k: &mut KernelParams, field: Option<&WindField>) {
     k.vegetation = u32::from(field.is_some());
     k.plant_count = field.map_or(0, |f| f.plants.len() as u32);
+    k.max_cell_factor = vegetation::max_cell_factor(field.map_or(&[][..], |f| &f.plants[..]));
 }
 
 /// Result of calibrating the launch rate against the flux law.

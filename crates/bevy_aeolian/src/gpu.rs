@@ -505,6 +505,7 @@ impl GpuSandEngine {
         let k: &mut KernelParams = &mut self.setup.kernel;
         k.vegetation = u32::from(!live.is_empty());
         k.plant_count = live.len() as u32;
+        k.max_cell_factor = aeolian_model::vegetation::max_cell_factor(&live);
         let tiles = (k.fb_tiles_x * k.fb_tiles_y) as usize;
         queue.write_buffer(&self.kernel_buf, 0, bytemuck::bytes_of(&self.setup.kernel));
         self.pipelines = self.shader.pipelines(device, Modes::of(&self.setup.kernel));

@@ -101,6 +101,7 @@ impl SandQuery<'_, '_> {
         // uploads a bake.
         let mut k = stats.setup.as_ref()?.kernel;
         k.vegetation = veg.field.is_some() as u32;
+        k.max_cell_factor = aeolian_model::vegetation::max_cell_factor(veg.field.as_ref().map_or(&[][..], |f| &f.plants[..]));
         let k = &k;
         let (x, y) = (local.x, local.z);
         let mut cells: [usize; 5] = [0; 5];

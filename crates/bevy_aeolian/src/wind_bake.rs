@@ -470,6 +470,9 @@ mod tests {
         f32_eq("COVER_LAMBDA_MAX", COVER_LAMBDA_MAX);
         f32_eq("CELL_TRUNK", CELL_TRUNK as f64);
         f32_eq("COVER_BIN_NODES", COVER_BIN_NODES as f64);
+        f32_eq("TRUNK_NEAR_RADII", TRUNK_NEAR_RADII);
+        f32_eq("TRUNK_NEAR_FULL_RADII", TRUNK_NEAR_FULL_RADII);
+        f32_eq("MAX_WIND_FACTOR", MAX_WIND_FACTOR);
         // Raupach's multiplier at two λ pins m σ and m β.
         for lambda in [0.01, 0.1] {
             let shader = ((1.0 - shader_const("RAUPACH_M_SIGMA") * lambda).max(1e-3) * (1.0 + shader_const("RAUPACH_M_BETA") * lambda)).sqrt();

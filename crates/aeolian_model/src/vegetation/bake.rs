@@ -2,7 +2,8 @@
 //!
 //! Three parts, each cheap in its own way:
 //! - **Wakes and canopies** multiply the wind factor. Each plant adds −ln(1 − deficit) of its
-//!   wake (or −ln α of its porous canopy) to a per-cell sum in fixed point (2⁻³² units, i64).
+//!   wake (or −ln α of its porous canopy; a trunk also the negative −ln of its near field's
+//!   speed-up, [`trunk_near_field_log`]) to a per-cell sum in fixed point (2⁻³² units, i64).
 //!   Integer sums do not depend on the order of the plants, so a moved plant is re-baked
 //!   exactly by subtracting its old terms and adding its new ones ([`WindBaker`]), and the
 //!   plants can be summed in parallel. A plant visits only the cells of its wake's bounding
@@ -140,14 +141,16 @@ impl Grid {
     }
 
     /// The wake's half-width at its end and the box [x0, x1, y0, y1] (m) holding the wake
-    /// (along ∈ (0, length), |across| < b(length)) and the canopy disc, padded by a cell.
+    /// (along ∈ (0, length), |across| < b(length)) and the canopy disc (a trunk's near field),
+    /// padded by a cell.
     pub(super) fn wake_box(&self, pl: &Placed) -> (f64, [f64; 4]) {
         let b_end = 10f64.sqrt() * WAKE_BETA * (pl.length * pl.cd * pl.breadth).sqrt();
         let (ex, ey) = (pl.length * self.wx, pl.length * self.wy);
         let (nx, ny) = (-self.wy * b_end, self.wx * b_end);
         let xs = [0.0, ex + nx, ex - nx, nx, -nx];
         let ys = [0.0, ey + ny, ey - ny, ny, -ny];
-        let pad = pl.r + self.dx;
+        // The canopy disc, or a trunk's near field.
+        let pad = if pl.trunk { TRUNK_NEAR_RADII * pl.r } else { pl.r } + self.dx;
         let x0 = xs.iter().copied().fold(f64::MAX, f64::min).min(-pad) + pl.x;
         let x1 = xs.iter().copied().fold(f64::MIN, f64::max).max(pad) + pl.x;
         let y0 = ys.iter().copied().fold(f64::MAX, f64::min).min(-pad) + pl.y;
@@ -161,8 +164,8 @@ impl Grid {
     }
 
     /// The columns [lo, hi) of an unwrapped row of a plant's wake box (the row `ddy` m across
-    /// from the plant, the box's columns `xa..xb`) that can hold a term: the canopy disc and
-    /// the wake's cone (0 < along < length, across² < b(along)² = b_end² · along / length,
+    /// from the plant, the box's columns `xa..xb`) that can hold a term: the canopy disc (a
+    /// trunk's: its near field's, [`TRUNK_NEAR_RADII`] radii) and the wake's cone (0 < along < length, across² < b(along)² = b_end² · along / length,
     /// b_end its half-width at the end, [`Self::wake_box`]), each
     /// padded by a cell; the rest of the row adds nothing, and the splat skips it. The cone
     /// fills 2/3 of its box for a wind along an axis and ~1/6 at 45°. The same span, in f32,
@@ -173,8 +176,10 @@ impl Grid {
         let (a0, b0) = (ddy * self.wy, ddy * self.wx);
         let mut lo = f64::INFINITY;
         let mut hi = f64::NEG_INFINITY;
-        if !pl.trunk && ddy.abs() <= pl.r {
-            let half = (pl.r * pl.r - ddy * ddy).sqrt();
+        // The canopy disc, or the disc of a trunk's near field.
+        let disc = if pl.trunk { TRUNK_NEAR_RADII * pl.r } else { pl.r };
+        if ddy.abs() <= disc {
+            let half = (disc * disc - ddy * ddy).sqrt();
             (lo, hi) = (-half, half);
         }
         if let Some((c0, c1)) = wake_cone_span(self.wx, self.wy, a0, b0, pl.length, b_end * b_end / pl.length) {
@@ -217,7 +222,8 @@ impl Grid {
 
     /// The plant's −ln(factor) term at the cell centre (ddx, ddy) m from it (unwrapped): its
     /// canopy inside the disc (once, at the image within half a periodic field; none for a
-    /// trunk), its wake outside; `None` where it has no effect.
+    /// trunk), its wake outside, plus a trunk's near field there (negative: a speed-up);
+    /// `None` where it has no effect.
     fn term_at(&self, pl: &Placed, b_end: f64, ddx: f64, ddy: f64) -> Option<f64> {
         if (ddx * ddx + ddy * ddy).sqrt() <= pl.r {
             let (hx, hy) = (0.5 * self.lx, 0.5 * self.ly);
@@ -225,11 +231,16 @@ impl Grid {
             return (!pl.trunk && own_image).then_some(pl.canopy_log);
         }
         let (along, across) = (ddx * self.wx + ddy * self.wy, -ddx * self.wy + ddy * self.wx);
-        if !(along > 0.0 && along < pl.length && across.abs() < b_end) {
-            return None;
+        // A trunk's near field speeds the wind up beside it (a negative term).
+        let near = if pl.trunk { trunk_near_field_log((ddx * ddx + ddy * ddy).sqrt(), along, across, pl.r) } else { 0.0 };
+        let mut term = near;
+        if along > 0.0 && along < pl.length && across.abs() < b_end {
+            let d = wake_deficit(pl.near_lee, pl.cd, pl.breadth, pl.h, along, across, pl.length);
+            if d > 0.0 {
+                term += (-(1.0 - d).ln()).min(MAX_LOG_TERM);
+            }
         }
-        let d = wake_deficit(pl.near_lee, pl.cd, pl.breadth, pl.h, along, across, pl.length);
-        (d > 0.0).then(|| (-(1.0 - d).ln()).min(MAX_LOG_TERM))
+        (term != 0.0).then_some(term)
     }
 }
 
@@ -535,7 +546,7 @@ fn finish(p: &SandParams, g: &Grid, live: &[PlantSpec], placed: &[Placed], log_s
         .into_par_iter()
         .map(|i| {
             let lambda = frontal[i] / window_area;
-            let factor = if flags[i] & CELL_TRUNK != 0 { 0.0 } else { (-(log_sum[i] as f64) / LOG_UNITS).exp().min(1.0) * cover_wind_factor(lambda) };
+            let factor = if flags[i] & CELL_TRUNK != 0 { 0.0 } else { (-(log_sum[i] as f64) / LOG_UNITS).exp().min(MAX_WIND_FACTOR) * cover_wind_factor(lambda) };
             let u_loc = p.friction_velocity_m_s * factor;
             let ratio = if flags[i] & CELL_TRUNK != 0 { 0.0 } else { launch.at(u_loc) };
             [factor as f32, z0, ratio as f32, f32::from_bits(flags[i])]

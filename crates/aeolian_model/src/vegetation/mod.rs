@@ -203,6 +203,52 @@ pub fn wake_deficit(near_lee: f64, cd: f64, d: f64, h: f64, x: f64, y: f64, leng
     near_lee * across * (-x / (LEE_RECOVERY_HEIGHTS * h)).exp() * fade
 }
 
+/// How far a trunk's near field reaches, in trunk radii: the speed-up of
+/// [`trunk_near_field_log`] is tapered from its full value at [`TRUNK_NEAR_FULL_RADII`] to
+/// none here (potential flow's (R/r)² is 6 % at 4 R), so the wind factor has no step.
+pub const TRUNK_NEAR_RADII: f64 = 4.0;
+/// Radii within which a trunk's near field is potential flow's, untapered.
+pub const TRUNK_NEAR_FULL_RADII: f64 = 2.5;
+/// The largest wind factor a cell may have: the speed-up beside a trunk is at most 2 (potential
+/// flow at the stem's side; two trunks' near fields multiply, and the product is capped here).
+pub const MAX_WIND_FACTOR: f64 = 2.0;
+
+/// The bound on the baked wind factor of a field with the plants `live` (the kernels' plants):
+/// [`MAX_WIND_FACTOR`] where a trunk's near field can speed the wind up, else 1 (wakes and
+/// cover only slow it).
+pub fn max_cell_factor(live: &[GpuPlant]) -> f32 {
+    if live.iter().any(|p| p.kind == 0) { MAX_WIND_FACTOR as f32 } else { 1.0 }
+}
+
+/// −ln of the near-bed wind speed-up beside a solid trunk of radius `radius`, at a cell
+/// `r` m from its axis (`along`, `across` the wind): the contraction of the streamlines
+/// around a circular cylinder, by potential flow |u|²/U² = 1 − 2 (R/r)² cos 2θ + (R/r)⁴ (θ
+/// from the wind direction; 2 U at the stem's sides, so 4× the bed shear there), where it
+/// speeds the wind up (the flanks and sides); 0 in front of and behind the stem, where
+/// potential flow would slow it: behind, the wake takes over ([`wake_deficit`]), and in
+/// front, near the bed, the horseshoe vortex's downflow raises the bed shear instead of the
+/// stagnation lowering it (the three mechanisms of scour at a pile: horseshoe vortex,
+/// contraction of the streamlines at the sides, vortex shedding behind — Sumer & Fredsøe,
+/// "Scour around pile in combined waves and current", J. Hydraul. Eng.; the bed shear at a
+/// pier on a still flat bed starts at ~4 times the approach flow's, which the contraction's
+/// 2² matches: docs/validation.md, "Scour beside a trunk"). Tapered to 0 between
+/// [`TRUNK_NEAR_FULL_RADII`] and [`TRUNK_NEAR_RADII`] radii; 0 inside the stem. The vortex
+/// itself is not modelled (docs/validation.md, "Scour beside a trunk").
+pub fn trunk_near_field_log(r: f64, along: f64, across: f64, radius: f64) -> f64 {
+    if !(radius > 0.0) || !(r > radius) || r >= TRUNK_NEAR_RADII * radius {
+        return 0.0;
+    }
+    let a = (radius / r).powi(2);
+    let cos_2theta = (along * along - across * across) / (r * r);
+    let u2 = 1.0 - 2.0 * a * cos_2theta + a * a;
+    if !(u2 > 1.0) {
+        return 0.0;
+    }
+    let t = ((r / radius - TRUNK_NEAR_FULL_RADII) / (TRUNK_NEAR_RADII - TRUNK_NEAR_FULL_RADII)).clamp(0.0, 1.0);
+    let taper = 1.0 - t * t * (3.0 - 2.0 * t);
+    -0.5 * u2.ln() * taper
+}
+
 /// Cell flags.
 pub const CELL_TRUNK: u32 = 1;
 
@@ -538,6 +584,51 @@ mod tests {
             println!("tussock h {h}, w {w}, β {beta}: 90 % at {x90} h; {}", row.join(", "));
             assert!(x90 <= 15.0, "h {h}, β {beta}: 90 % only at {x90} h");
         }
+    }
+
+    /// A trunk's near field is potential flow's speed-up where it speeds the wind up — 1 + (R/r)²
+    /// across the wind, 2 at the stem's side — and nothing in front of and behind the stem,
+    /// inside it or beyond TRUNK_NEAR_RADII; it tapers without a step, is mirror-symmetric
+    /// across the wind, and the bake applies it to the cells beside a trunk on the GPU's and
+    /// CPU's grids alike (the factor there over the far field's is e^{−term}).
+    #[test]
+    fn trunk_near_field_is_potential_flow_where_it_speeds_the_wind_up() {
+        let r0 = 0.05;
+        let speed = |r: f64, deg: f64| {
+            let t = deg.to_radians();
+            (-trunk_near_field_log(r, r * t.cos(), r * t.sin(), r0)).exp()
+        };
+        for r in [1.01, 1.5, 2.0, 2.4] {
+            let a = 1.0 / (r * r);
+            assert!((speed(r * r0, 90.0) - (1.0 + a)).abs() < 1e-12, "r {r} R");
+            // At 45° potential flow gives √(1 + a²).
+            assert!((speed(r * r0, 45.0) - (1.0 + a * a).sqrt()).abs() < 1e-12, "r {r} R at 45°");
+            assert_eq!(speed(r * r0, 0.0), 1.0, "behind the stem");
+            assert_eq!(speed(r * r0, 180.0), 1.0, "in front of the stem");
+            assert_eq!(speed(r * r0, 90.0), speed(r * r0, -90.0));
+        }
+        assert_eq!(speed(0.9 * r0, 90.0), 1.0, "inside the stem");
+        assert_eq!(speed(TRUNK_NEAR_RADII * r0, 90.0), 1.0);
+        // No step as the taper ends, and it falls monotonically across the taper.
+        let mut last = speed(TRUNK_NEAR_FULL_RADII * r0, 90.0);
+        for i in 1..=200 {
+            let r = (TRUNK_NEAR_FULL_RADII + (TRUNK_NEAR_RADII - TRUNK_NEAR_FULL_RADII) * i as f64 / 200.0) * r0;
+            let s = speed(r, 90.0);
+            assert!(s <= last && last - s < 2e-3, "a step in the taper at {:.3} R: {last} → {s}", r / r0);
+            last = s;
+        }
+        assert!(last == 1.0);
+        // The bake: one trunk on an open field, the cell beside it against a cell 8 R away.
+        let mut p = SandParams { width: 120, height: 120, cell_size_m: 0.01, ..Default::default() };
+        p.advanced.edges = Edges::Open;
+        let stem = PlantSpec { kind: PlantKind::Trunk, position_m: (0.605, 0.605), height_m: 0.4, breadth_m: 2.0 * r0, porosity: 0.0, drag_coefficient: None };
+        let f = bake(&p, &[stem]).expect("a live trunk");
+        let cell = |x: f64, y: f64| f.cells[(y / 0.01) as usize * 120 + (x / 0.01) as usize][0] as f64;
+        let (beside, far) = (cell(0.605, 0.605 + 1.5 * r0), cell(0.605, 0.605 + 8.0 * r0));
+        let ddy = ((0.605 + 1.5 * r0) / 0.01).floor() * 0.01 + 0.005 - 0.605;
+        let want = speed(ddy.hypot(((0.605f64 / 0.01).floor() * 0.01 + 0.005 - 0.605).abs()), 90.0);
+        assert!(beside > 1.3 * far && ((beside / far) / want - 1.0).abs() < 0.02, "beside {beside}, far {far}: ratio {} against potential flow's ~{want}", beside / far);
+        assert!(f.cells.iter().all(|c| c[0] as f64 <= MAX_WIND_FACTOR));
     }
 
     #[test]

@@ -499,6 +499,42 @@ fn trunk_cells_never_erode_or_collapse_and_grains_bounce_off_without_a_windward_
     assert!(windward <= open + 2.0, "bed rose beside the trunk: {windward:.1} vs {open:.1}");
 }
 
+/// The streamlines' contraction beside a rigid trunk (`vegetation::trunk_near_field_log`) in
+/// the default mode (literature splash, Owen's feedback in tiles, open edges with an inflow:
+/// a periodic field is a lattice of trunks whose wakes cover the far field too): the flanks
+/// (R–2R from the axis, beside the stem) lose at least as much sand as the ring just beyond
+/// the near field (3–4.5R). Without the near field they lost half as much (−36 against −68
+/// quanta: the grains the stem deflects rest there). Three seeds; sand accounted exactly.
+/// (The bed in front of the stem still rises: docs/validation.md, "Scour beside a trunk".)
+#[test]
+fn a_trunk_scours_its_flanks_in_the_default_mode() {
+    let mut excess = Vec::new();
+    for seed in [8u32, 9, 10] {
+        let mut p = veg_params();
+        p.advanced.edges = params::Edges::Open;
+        p.advanced.inflow_flux_kg_m_s = 0.02;
+        p.advanced.feedback_tile_m = 0.32;
+        let bed = flat_bed(128, 64, 50_000, seed);
+        let mut sim = CpuSimulation::new(&p, bed.clone()).unwrap();
+        let (x0, y0, r) = (1.0, 0.64, 0.06);
+        sim.set_plants(&[plant(PlantKind::Trunk, x0, y0, 0.5, 2.0 * r, 0.0)]).unwrap();
+        let total = sim.total_sand() as i64;
+        sim.run_steps(2000);
+        assert_eq!(sim.total_sand() as i64, total + sim.net_inflow(), "seed {seed}: sand not accounted");
+        let beside = |a: f64, b: f64| mean_change(&p, &bed, &sim.bed, |x, y| (x - x0).abs() < r && (a * r..b * r).contains(&(y - y0).abs()));
+        let (flanks, outer) = (beside(1.0, 2.0), beside(3.0, 4.5));
+        let windward = mean_change(&p, &bed, &sim.bed, |x, y| (x0 - r - 0.06..x0 - r).contains(&x) && (y - y0).abs() < 0.05);
+        let f = sim.vegetation.as_ref().unwrap();
+        let side = ((y0 + 1.5 * r) / p.cell_size_m) as usize * p.width as usize + (x0 / p.cell_size_m) as usize;
+        println!("seed {seed}: flanks {flanks:.1}, beyond the near field {outer:.1}, in front {windward:.1} quanta; the flank's wind factor {:.3}", f.cells[side][0]);
+        assert!(f.cells[side][0] > 1.3, "seed {seed}: the flank's wind is not sped up: {:?}", f.cells[side]);
+        assert!(flanks < outer + 5.0, "seed {seed}: sand gathers on the flanks: {flanks:.1} against {outer:.1} beyond the near field");
+        excess.push(flanks - outer);
+    }
+    let mean = excess.iter().sum::<f64>() / excess.len() as f64;
+    assert!(mean < 0.0, "the flanks lose less than the ring beyond them: {excess:?}");
+}
+
 #[test]
 fn plants_on_the_boundary_and_overlapping_conserve_sand() {
     let p = veg_params();

@@ -25,6 +25,7 @@ struct KernelParams {
     roll_length: f32, inv_tan_repose: f32, slope_width_cells: f32, ejecta_energy: f32, rebound_lateral_spread: f32,
     quanta_per_grain: u32, open_edges: u32, inflow_per_step: f32,
     fb_tiles_x: u32, fb_tiles_y: u32, fb_scale_x: f32, fb_scale_y: f32,
+    max_cell_factor: f32,
     // Initial wind ratios; the live ones are per feedback tile in the stats buffer (FBW_RATIO).
     wind_ratio: array<f32, 32>,
 }
@@ -1590,8 +1591,8 @@ fn end_one_step(lid: u32) {
         }
         atomicStore(&stats[FBW_SHEAR + tile], bitcast<u32>(uf[0]));
         shear_sum += uf[0];
-        // feedback.rs: a cell's fed shear is f_c/f_t of the tile's, f_c ≤ 1.
-        if (uf[0] > k.fluid_threshold * f_t) { atomicStore(&wg_open, 1u); }
+        // feedback.rs: a cell's fed shear is f_c/f_t of the tile's, f_c ≤ k.max_cell_factor.
+        if (uf[0] * k.max_cell_factor > k.fluid_threshold * f_t) { atomicStore(&wg_open, 1u); }
         var z = FB_Z_MIN;
         var u = 0.0;
         if (z > k.z0) { u = (uf[0] / KARMAN) * log(z / k.z0); }

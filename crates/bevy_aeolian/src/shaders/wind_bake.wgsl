@@ -1,7 +1,8 @@
 // The wind field of a set of plants, baked on the GPU. Dispatched by `wind_bake.rs`; the CPU
 // twin is `aeolian_model::vegetation::WindBaker` (same cells, same fixed-point sums, f64 there
 // and f32 here). Four passes:
-//   splat_wakes  each plant (entry) adds ± its −ln(wind factor) terms over its wake box to a
+//   splat_wakes  each plant (entry) adds ± its −ln(wind factor) terms over its wake box (a
+//                trunk's include its near field's speed-up, negative) to a
 //                per-cell 64-bit fixed-point sum (atomic lo/hi: the sum is exact and does not
 //                depend on the order, so a moved plant is taken out and put back exactly);
 //   cover_nodes  each cover node adds ± the biweight frontal-area terms (Σ w b h, 64-bit
@@ -95,6 +96,9 @@ const MAX_LOG_TERM: f32 = 40.0;
 const COVER_LAMBDA_MIN: f32 = 0.005;
 const COVER_LAMBDA_MAX: f32 = 0.1;
 const CELL_TRUNK: u32 = 1u;
+const TRUNK_NEAR_RADII: f32 = 4.0;
+const TRUNK_NEAR_FULL_RADII: f32 = 2.5;
+const MAX_WIND_FACTOR: f32 = 2.0;
 
 // v ≥ 0 in fixed point (× 2³², rounded) as (lo, hi).
 fn to_fixed(v: f32) -> vec2<u32> {
@@ -183,14 +187,34 @@ fn wake_term(p: Plant, ux: i32, uy: i32) -> f32 {
         let own_image = grid.open == 1u || (u >= -hw && u < hw && v >= -hh && v < hh);
         return select(0.0, p.canopy_log, p.trunk == 0u && own_image);
     }
-    if (!(along > 0.0 && along < p.length && abs(across) < p.b_end)) {
+    // A trunk's near field speeds the wind up beside it (a negative term).
+    var term = 0.0;
+    if (p.trunk == 1u) {
+        term = trunk_near_field_log(sqrt(ddx * ddx + ddy * ddy), along, across, p.radius);
+    }
+    if (along > 0.0 && along < p.length && abs(across) < p.b_end) {
+        let d = wake_deficit(p, along, across);
+        if (d > 0.0) {
+            term += min(-log(1.0 - d), MAX_LOG_TERM);
+        }
+    }
+    return term;
+}
+
+// vegetation::trunk_near_field_log: −ln of potential flow's speed-up beside a trunk where it
+// speeds the wind up, tapered out between TRUNK_NEAR_FULL_RADII and TRUNK_NEAR_RADII radii.
+fn trunk_near_field_log(r: f32, along: f32, across: f32, radius: f32) -> f32 {
+    if (!(radius > 0.0) || !(r > radius) || r >= TRUNK_NEAR_RADII * radius) {
         return 0.0;
     }
-    let d = wake_deficit(p, along, across);
-    if (d <= 0.0) {
+    let a = (radius / r) * (radius / r);
+    let cos_2theta = (along * along - across * across) / (r * r);
+    let u2 = 1.0 - 2.0 * a * cos_2theta + a * a;
+    if (!(u2 > 1.0)) {
         return 0.0;
     }
-    return min(-log(1.0 - d), MAX_LOG_TERM);
+    let t = clamp((r / radius - TRUNK_NEAR_FULL_RADII) / (TRUNK_NEAR_RADII - TRUNK_NEAR_FULL_RADII), 0.0, 1.0);
+    return -0.5 * log(u2) * (1.0 - t * t * (3.0 - 2.0 * t));
 }
 
 // Any unwrapped index wrapped into [0, n) (a periodic wake box may span several fields).
@@ -249,8 +273,10 @@ fn row_span(p: Plant, uy: i32, nx: u32) -> vec2<u32> {
     let ddy = (f32(uy - p.cell.y) + 0.5 - p.frac.y) * grid.dx;
     var lo = FAR;
     var hi = -FAR;
-    if (p.trunk == 0u && abs(ddy) <= p.radius) {
-        let half = sqrt(p.radius * p.radius - ddy * ddy);
+    // The canopy disc, or the disc of a trunk's near field.
+    let disc = select(p.radius, TRUNK_NEAR_RADII * p.radius, p.trunk == 1u);
+    if (abs(ddy) <= disc) {
+        let half = sqrt(disc * disc - ddy * ddy);
         lo = -half;
         hi = half;
     }
@@ -302,8 +328,9 @@ fn splat_wakes(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_i
         var gx = wrap_any(p.wake_box.x + i32(span.x + col), grid.width);
         for (var rx = span.x + col; rx < span.y; rx += ROW_LANES) {
             let term = wake_term(p, p.wake_box.x + i32(rx), uy);
-            if (term > 0.0) {
-                let v = signed_fixed(term, p.sign);
+            if (term != 0.0) {
+                // A near field's speed-up is a negative term.
+                let v = signed_fixed(abs(term), select(p.sign, -p.sign, term < 0.0));
                 let i = gy * grid.width + gx;
                 let old = atomicAdd(&log_sum[2u * i], v.x);
                 // The hi word changes only for a term ≥ 1, a removal or a carry: most terms
@@ -461,7 +488,7 @@ fn finish(@builtin(global_invocation_id) gid: vec3<u32>) {
     let flags = atomicLoad(&foot[2u * i + 1u]);
     let trunk = (flags & CELL_TRUNK) != 0u;
     let ls = fixed_to_f32(vec2<u32>(atomicLoad(&log_sum[2u * i]), atomicLoad(&log_sum[2u * i + 1u])));
-    let wake_factor = select(min(exp(-ls), 1.0), 0.0, trunk);
+    let wake_factor = select(min(exp(-ls), MAX_WIND_FACTOR), 0.0, trunk);
     // The cover sums, bilinear between the nodes (periodic: wrapping; open: clamped).
     let mx = grid.node_mx;
     let my = grid.node_my;
