@@ -6,6 +6,11 @@
 //! 3. open, inflow ½ q_sat: the relaxation q(x) = q_sat − (q_sat − q0) e^{−x/L} fitted to the
 //!    time-averaged profile — L is the saturation length of the continuum models.
 //!
+//! With `--step-from U0`, REFERENCE item 11's step in u*: each field at u* is fed the
+//! saturated flux of u* = U0 (from a periodic run at U0; the grains enter as every inflow
+//! does) and the same relaxation is fitted — a saturated flux meeting a stronger wind at the
+//! edge; the no-inflow run is skipped.
+//!
 //! With `--kinematics`, only the periodic run, and the saltation layer it carries instead
 //! (REFERENCE item 3: over an erodible bed the grains' hop height and speed hardly change
 //! with u* — Creyssels et al. 2009, Ho et al. 2011, Martin & Kok 2017, Pähtz et al. 2021):
@@ -15,7 +20,7 @@
 //!
 //! `cargo run --release -p aeolian_model --example saturation_length -- [--u 0.35,0.4,0.5]
 //!   [--d 0.0002] [--length 4] [--width 0.16] [--spinup 8] [--seconds 20] [--seed 1]
-//!   [--tile 0.25] [--csv FILE] [--kinematics]`
+//!   [--tile 0.25] [--csv FILE] [--kinematics] [--step-from U0]`
 
 use aeolian_model::analysis::flux_profile::{fetch_to, fit_relaxation, FluxProfile};
 use aeolian_model::passes::{self, AIRBORNE};
@@ -73,6 +78,28 @@ fn main() {
         println!("|---|---|---|---|---|---|---|---|---|---|");
         for &u in &winds {
             kinematics(&strip(u), spinup, seconds);
+        }
+        return;
+    }
+    if let Some(u0) = args.iter().position(|a| a == "--step-from").map(|_| num("--step-from", "0")) {
+        let t0 = Instant::now();
+        let before = run(&strip(u0), spinup, seconds);
+        let q0_sat = before.profile.iter().map(|v| v.1).sum::<f64>() / before.profile.len() as f64;
+        println!("a step in u* at the upwind edge: the saturated flux of u* = {u0} m/s ({q0_sat:.4} kg/m/s, periodic, {:.0} s) flows into fields at u*:", t0.elapsed().as_secs_f64());
+        println!("| u* (m/s) | q_sat periodic (kg/m/s) | inflow / q_sat | L (m) | q_sat, q0 of the fit (kg/m/s) | fit rms / q_sat | wall (s) |");
+        println!("|---|---|---|---|---|---|---|");
+        for &u in &winds {
+            let t0 = Instant::now();
+            let mut p = strip(u);
+            let periodic = run(&p, spinup, seconds);
+            let q_sat = periodic.profile.iter().map(|v| v.1).sum::<f64>() / periodic.profile.len() as f64;
+            p.advanced.edges = Edges::Open;
+            p.advanced.inflow_flux_kg_m_s = q0_sat;
+            let fed = run(&p, spinup, seconds);
+            let fit = fit_relaxation(&fed.profile);
+            println!("| {u} | {q_sat:.4} | {:.2} | {:.2} | {:.4}, {:.4} | {:.3} | {:.0} |", q0_sat / q_sat, fit.length_m, fit.q_sat, fit.q0, fit.rms, t0.elapsed().as_secs_f64());
+            let line = |r: &Run| r.profile.iter().step_by(4).map(|(x, v)| format!("{x:.2}:{v:.4}")).collect::<Vec<_>>().join(" ");
+            eprintln!("  u* {u}, q_sat({u0}) in, q every 40 cm: {}", line(&fed));
         }
         return;
     }
