@@ -165,9 +165,9 @@ impl Grid {
 
     /// The columns [lo, hi) of an unwrapped row of a plant's wake box (the row `ddy` m across
     /// from the plant, the box's columns `xa..xb`) that can hold a term: the canopy disc (a
-    /// trunk's: its near field's, [`TRUNK_NEAR_RADII`] radii) and the wake's cone (0 < along < length, across² < b(along)² = b_end² · along / length,
-    /// b_end its half-width at the end, [`Self::wake_box`]), each
-    /// padded by a cell; the rest of the row adds nothing, and the splat skips it. The cone
+    /// trunk's: its near field's, [`TRUNK_NEAR_RADII`] radii) and the wake's cone
+    /// (0 < along < length, across² < b(along)² = b_end² · along / length, b_end its
+    /// half-width at the end, [`Self::wake_box`]), each padded by a cell; the rest of the row adds nothing, and the splat skips it. The cone
     /// fills 2/3 of its box for a wind along an axis and ~1/6 at 45°. The same span, in f32,
     /// is `row_span` in `wind_bake.wgsl` (the per-cell test stays, so a span that is a cell
     /// too wide changes nothing).
