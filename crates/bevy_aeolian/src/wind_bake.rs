@@ -10,10 +10,11 @@
 //! those are splatted (−1 and +1, in 64-bit fixed point, so the result equals a fresh bake
 //! bit for bit); the cover nodes too, unless the cover window changed with the mean plant
 //! height (an added, removed or resized plant), when every plant is summed into them afresh.
-//! Footprints run over every plant every time. The finish runs over the whole field, except
-//! in a re-bake whose unchanged plants kept their indices, where it runs over the box of cells
-//! the changed plants' wakes, footprints and cover windows reach (when that is less than the
-//! field: a game-sized field, or plants small against it). Each cover node sums only the
+//! The finish runs over the whole field, except in a re-bake whose unchanged plants kept their
+//! indices, where it runs over the box of cells the changed plants' wakes, footprints and
+//! cover windows reach (when that is less than the field: a game-sized field, or plants small
+//! against it); the footprints then are worked out in the changed plants' footprint boxes only
+//! (from the plants that reach them), and every plant marks its own in other bakes. Each cover node sums only the
 //! entries binned to its tile ([`aeolian_model::vegetation::cover_bins`]). `docs/benchmarks.md` has the
 //! passes' cost, from timestamp queries ([`GpuWindBaker::time_passes`]).
 
@@ -34,7 +35,7 @@ const MAX_GROUPS: u32 = 65_535;
 const _: () = {
     assert!(aeolian_model::vegetation::CELL_TRUNK == 1);
     assert!(aeolian_model::vegetation::LAUNCH_RATIO_NODES >= 2 && aeolian_model::vegetation::LAUNCH_RATIO_NODES <= 20);
-    assert!(std::mem::size_of::<GpuBakePlant>() == 112 && std::mem::size_of::<GpuBakeGrid>() == 176);
+    assert!(std::mem::size_of::<GpuBakePlant>() == 112 && std::mem::size_of::<GpuBakeGrid>() == 208);
 };
 
 /// Per-cell output of a bake: [wind factor, z0, launch ratio, flags] and the cell → plant map,
@@ -50,6 +51,7 @@ struct Pipelines {
     splat_wakes: ComputePipeline,
     cover_nodes: ComputePipeline,
     footprints: ComputePipeline,
+    footprints_box: ComputePipeline,
     finish: ComputePipeline,
 }
 
@@ -64,6 +66,9 @@ pub struct GpuWindBaker {
     /// [`aeolian_model::vegetation::cover_bins`] of the entries: which ones each tile of cover nodes sums.
     cover_bins: Buffer,
     cover_bins_capacity: usize,
+    /// The plants a narrowed re-bake's footprint box works out ([`GpuBakeGrid::foot_plants`]).
+    foot_list: Buffer,
+    foot_list_capacity: usize,
     entries_capacity: usize,
     plants: Buffer,
     plants_capacity: usize,
@@ -88,7 +93,9 @@ pub enum BakePass {
     SplatWakes,
     /// Each cover node sums the changed plants' (or all plants') frontal areas.
     CoverNodes,
-    /// Every live plant marks its trunk cells and claims its disc's cells.
+    /// Every live plant marks its trunk cells and claims its disc's cells (a narrowed
+    /// re-bake: the cells of the changed plants' footprints take the claims of the plants
+    /// that reach them).
     Footprints,
     /// Every cell's factor, z0, launch ratio and flags.
     Finish,
@@ -148,10 +155,11 @@ impl GpuWindBaker {
         entries.extend((3..8).map(|b| storage(b, false)));
         entries.push(storage(8, true));
         entries.push(storage(9, true));
+        entries.push(storage(10, true));
         let layout = device.create_bind_group_layout("aeolian wind bake layout", &entries);
         let pl = device.create_pipeline_layout(&PipelineLayoutDescriptor { label: Some("aeolian wind bake"), bind_group_layouts: &[Some(&layout)], immediate_size: 0 });
         let make = |name: &'static str| device.create_compute_pipeline(&RawComputePipelineDescriptor { label: Some(name), layout: Some(&pl), module: &module, entry_point: Some(name), compilation_options: Default::default(), cache: None });
-        let pipelines = Pipelines { splat_wakes: make("splat_wakes"), cover_nodes: make("cover_nodes"), footprints: make("footprints"), finish: make("finish") };
+        let pipelines = Pipelines { splat_wakes: make("splat_wakes"), cover_nodes: make("cover_nodes"), footprints: make("footprints"), footprints_box: make("footprints_box"), finish: make("finish") };
         let grid = device.create_buffer(&BufferDescriptor { label: Some("aeolian bake grid"), size: std::mem::size_of::<GpuBakeGrid>() as u64, usage: BufferUsages::UNIFORM | BufferUsages::COPY_DST, mapped_at_creation: false });
         let plant_bytes = std::mem::size_of::<GpuBakePlant>() as u64;
         let [log_sum, foot, cells, plant_of_cell] = Self::cell_buffers(device, cell_count);
@@ -161,7 +169,8 @@ impl GpuWindBaker {
         let plants = storage_buffer(device, "aeolian bake plants", 64 * plant_bytes, BufferUsages::empty());
         let cover = storage_buffer(device, "aeolian bake cover nodes", 16 * 1024, BufferUsages::empty());
         let cover_bins = storage_buffer(device, "aeolian bake cover bins", 4 * 1024, BufferUsages::empty());
-        let group = Self::make_group(device, &layout, [&grid, &entries, &plants, &log_sum, &cover, &foot, &outputs.cells, &outputs.plant_of_cell, &entry_cover, &cover_bins]);
+        let foot_list = storage_buffer(device, "aeolian bake foot list", 4 * 64, BufferUsages::empty());
+        let group = Self::make_group(device, &layout, [&grid, &entries, &plants, &log_sum, &cover, &foot, &outputs.cells, &outputs.plant_of_cell, &entry_cover, &cover_bins, &foot_list]);
         Self {
             layout,
             pipelines,
@@ -170,6 +179,8 @@ impl GpuWindBaker {
             entry_cover,
             cover_bins,
             cover_bins_capacity: 1024,
+            foot_list,
+            foot_list_capacity: 64,
             entries_capacity: 64,
             plants,
             plants_capacity: 64,
@@ -232,13 +243,13 @@ impl GpuWindBaker {
         ]
     }
 
-    fn make_group(device: &RenderDevice, layout: &BindGroupLayout, b: [&Buffer; 10]) -> BindGroup {
+    fn make_group(device: &RenderDevice, layout: &BindGroupLayout, b: [&Buffer; 11]) -> BindGroup {
         let entries: Vec<BindGroupEntry> = b.iter().enumerate().map(|(i, buf)| BindGroupEntry { binding: i as u32, resource: buf.as_entire_binding() }).collect();
         device.create_bind_group("aeolian wind bake group", layout, &entries)
     }
 
     fn rebind(&mut self, device: &RenderDevice) {
-        self.group = Self::make_group(device, &self.layout, [&self.grid, &self.entries, &self.plants, &self.log_sum, &self.cover, &self.foot, &self.outputs.cells, &self.outputs.plant_of_cell, &self.entry_cover, &self.cover_bins]);
+        self.group = Self::make_group(device, &self.layout, [&self.grid, &self.entries, &self.plants, &self.log_sum, &self.cover, &self.foot, &self.outputs.cells, &self.outputs.plant_of_cell, &self.entry_cover, &self.cover_bins, &self.foot_list]);
     }
 
     /// Records the bake of `plants` (valid per `PlantSpec::validate`; inert ones are skipped)
@@ -326,9 +337,36 @@ impl GpuWindBaker {
         }
         // The sums keep the plants they hold; the kernels' copy goes to the caller.
         let sim_plants = std::mem::take(&mut inputs.sim_plants);
-        let [fx0, fy0, fw, fh] = if same_indices && !cover_full { finish_box(&inputs.grid, &entries) } else { [0, 0, p.width as i32, p.height as i32] };
+        let narrowed = same_indices && !cover_full;
+        let [fx0, fy0, fw, fh] = if narrowed { finish_box(&inputs.grid, &entries) } else { [0, 0, p.width as i32, p.height as i32] };
         stats.cells_finished = (fw * fh) as usize;
-        let grid = GpuBakeGrid { entries: entries.len() as u32, plants: n as u32, cover_entries: cover.len() as u32, finish_x0: fx0, finish_y0: fy0, finish_w: fw as u32, ..inputs.grid };
+        // A narrowed re-bake works the footprints out in the changed plants' footprint boxes
+        // only, from the plants that reach them; the other cells keep the last bake's.
+        let ([ox, oy, ow, oh], foot_list) = if narrowed {
+            let region = union_box(&inputs.grid, &entries, |e, k| (e.foot_box[k] as i64, (e.foot_box[k] + e.foot_box[k + 2]) as i64));
+            (region, plants_meeting(&inputs.grid, &inputs.plants, region))
+        } else {
+            ([0, 0, 0, 0], Vec::new())
+        };
+        if foot_list.len() > self.foot_list_capacity {
+            self.foot_list_capacity = foot_list.len().next_power_of_two();
+            self.foot_list = storage_buffer(device, "aeolian bake foot list", 4 * self.foot_list_capacity as u64, BufferUsages::empty());
+            self.rebind(device);
+        }
+        let grid = GpuBakeGrid {
+            entries: entries.len() as u32,
+            plants: n as u32,
+            cover_entries: cover.len() as u32,
+            finish_x0: fx0,
+            finish_y0: fy0,
+            finish_w: fw as u32,
+            foot_x0: ox,
+            foot_y0: oy,
+            foot_w: ow as u32,
+            foot_h: oh as u32,
+            foot_plants: foot_list.len() as u32,
+            ..inputs.grid
+        };
         self.last = Some(inputs);
         if stats.full {
             encoder.clear_buffer(&self.log_sum, 0, None);
@@ -348,7 +386,12 @@ impl GpuWindBaker {
             queue.write_buffer(&self.cover_bins, 0, bytemuck::cast_slice(&bins));
         }
         queue.write_buffer(&self.plants, 0, bytemuck::cast_slice(&self.last.as_ref().expect("set above").plants));
-        encoder.clear_buffer(&self.foot, 0, None);
+        if !foot_list.is_empty() {
+            queue.write_buffer(&self.foot_list, 0, bytemuck::cast_slice(&foot_list));
+        }
+        if !narrowed {
+            encoder.clear_buffer(&self.foot, 0, None);
+        }
         // The wakes: a workgroup per plant, x + 65 535 y.
         let per_plant = |count: usize| ((count as u32).min(MAX_GROUPS), (count as u32).div_ceil(MAX_GROUPS), 1);
         let per_item = |count: u64| {
@@ -362,13 +405,18 @@ impl GpuWindBaker {
         if !cover.is_empty() {
             passes.push((BakePass::CoverNodes, per_item(nodes)));
         }
-        passes.push((BakePass::Footprints, per_item(n as u64)));
+        if !narrowed {
+            passes.push((BakePass::Footprints, per_item(n as u64)));
+        } else if ow > 0 && oh > 0 {
+            passes.push((BakePass::Footprints, ((ow as u32).div_ceil(WG), oh as u32, 1)));
+        }
         if fw > 0 && fh > 0 {
             passes.push((BakePass::Finish, ((fw as u32).div_ceil(WG), fh as u32, 1)));
         }
         let pipeline = |pass: BakePass| match pass {
             BakePass::SplatWakes => &self.pipelines.splat_wakes,
             BakePass::CoverNodes => &self.pipelines.cover_nodes,
+            BakePass::Footprints if narrowed => &self.pipelines.footprints_box,
             BakePass::Footprints => &self.pipelines.footprints,
             BakePass::Finish => &self.pipelines.finish,
         };
@@ -401,19 +449,29 @@ impl GpuWindBaker {
 /// box and cover reach (the window plus a node spacing, whose bilinear nodes its terms
 /// change, and a cell). Outside it the wake sums, the cover nodes the finish reads and the
 /// footprints are what they were, so the kept outputs equal a fresh bake's bit for bit
-/// (test `gpu_rebakes_equal_a_fresh_gpu_bake`). An axis the union spans is taken whole.
+/// (test `gpu_rebakes_equal_a_fresh_gpu_bake`).
 fn finish_box(g: &GpuBakeGrid, entries: &[GpuBakePlant]) -> [i32; 4] {
+    union_box(g, entries, |e, k| {
+        let reach = (g.window + [g.node_sx, g.node_sy][k]) / g.dx + 2.0;
+        let c = e.pos_m[k] / g.dx;
+        let (wb, fb) = (e.wake_box, e.foot_box);
+        let a = (wb[k].min(fb[k]) as i64).min((c - reach).floor() as i64);
+        let b = ((wb[k] + wb[k + 2]).max(fb[k] + fb[k + 2]) as i64).max((c + reach).ceil() as i64);
+        (a, b)
+    })
+}
+
+/// The union of the entries' unwrapped cell intervals `[a, b)` on each axis k (0: x, 1: y),
+/// `interval(entry, k)`, as a box (x0, y0, w, h) of wrapped cells: on a periodic field each
+/// entry's interval is taken at the image nearest the union so far, and an axis the union
+/// spans is taken whole; on an open one clipped to the field.
+fn union_box(g: &GpuBakeGrid, entries: &[GpuBakePlant], interval: impl Fn(&GpuBakePlant, usize) -> (i64, i64)) -> [i32; 4] {
     let open = g.open == 1;
-    // Axis k (0: x, 1: y) of the box.
     let axis = |k: usize| -> (i32, i32) {
         let n = [g.width, g.height][k] as i64;
-        let reach = (g.window + [g.node_sx, g.node_sy][k]) / g.dx + 2.0;
         let mut union: Option<(i64, i64)> = None;
         for e in entries {
-            let c = e.pos_m[k] / g.dx;
-            let (wb, fb) = (e.wake_box, e.foot_box);
-            let mut a = (wb[k].min(fb[k]) as i64).min((c - reach).floor() as i64);
-            let mut b = ((wb[k] + wb[k + 2]).max(fb[k] + fb[k + 2]) as i64).max((c + reach).ceil() as i64);
+            let (mut a, mut b) = interval(e, k);
             if let (Some((ua, ub)), false) = (union, open) {
                 // The image of this entry's interval nearest the union's (periodic).
                 let shift = (((ua + ub) - (a + b)) as f64 / (2 * n) as f64).round() as i64 * n;
@@ -430,6 +488,27 @@ fn finish_box(g: &GpuBakeGrid, entries: &[GpuBakePlant]) -> [i32; 4] {
     };
     let ((x0, w), (y0, h)) = (axis(0), axis(1));
     [x0, y0, w, h]
+}
+
+/// The indices of the `plants` whose footprint box meets `region` (x0, y0, w, h of wrapped
+/// cells; on a periodic field at any image): the plants a narrowed re-bake's footprint box
+/// takes its claims from. A plant left out would claim none of the box's cells.
+fn plants_meeting(g: &GpuBakeGrid, plants: &[GpuBakePlant], region: [i32; 4]) -> Vec<u32> {
+    let open = g.open == 1;
+    let meets = |a: i64, len: i64, r0: i64, rlen: i64, n: i64| -> bool {
+        if !open && rlen >= n {
+            return len > 0;
+        }
+        let shifts: &[i64] = if open { &[0] } else { &[-n, 0, n] };
+        shifts.iter().any(|s| a + s < r0 + rlen && r0 < a + s + len)
+    };
+    let (n, m) = (g.width as i64, g.height as i64);
+    (0..plants.len() as u32)
+        .filter(|&i| {
+            let fb = plants[i as usize].foot_box.map(i64::from);
+            meets(fb[0], fb[2], region[0] as i64, region[2] as i64, n) && meets(fb[1], fb[3], region[1] as i64, region[3] as i64, m)
+        })
+        .collect()
 }
 
 /// A bake read back: per-cell [factor, z0, ratio, flags] and the cell → plant map.

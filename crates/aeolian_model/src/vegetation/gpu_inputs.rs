@@ -42,7 +42,7 @@ pub struct GpuBakePlant {
     pub foot_box: [i32; 4],
 }
 
-/// The grid and launch constants of a bake (176 bytes, WGSL `Grid`). `entries`, `plants`
+/// The grid and launch constants of a bake (208 bytes, WGSL `Grid`). `entries`, `plants`
 /// and `cover_entries` are filled in per dispatch by the baker.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
@@ -81,6 +81,16 @@ pub struct GpuBakeGrid {
     pub finish_x0: i32,
     pub finish_y0: i32,
     pub finish_w: u32,
+    /// The box of cells whose footprints a narrowed re-bake works out afresh (columns
+    /// `foot_x0 ..`, `foot_w` of them, rows `foot_y0 ..`, `foot_h` of them, wrapped), from the
+    /// `foot_plants` plants that can reach it; 0 × 0 in other bakes (filled in per dispatch by
+    /// the baker).
+    pub foot_x0: i32,
+    pub foot_y0: i32,
+    pub foot_w: u32,
+    pub foot_h: u32,
+    pub foot_plants: u32,
+    pub _pad: [u32; 3],
     /// [`LaunchRatioTable::ratio`] in f32, padded to whole vec4s.
     pub launch_ratio: [f32; 20],
 }
@@ -168,6 +178,12 @@ impl GpuBakeInputs {
             finish_x0: 0,
             finish_y0: 0,
             finish_w: p.width,
+            foot_x0: 0,
+            foot_y0: 0,
+            foot_w: 0,
+            foot_h: 0,
+            foot_plants: 0,
+            _pad: [0; 3],
             launch_ratio,
         };
         let sim_plants = bake::sim_plants(&live, &placed);

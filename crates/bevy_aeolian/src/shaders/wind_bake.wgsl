@@ -41,6 +41,16 @@ struct Grid {
     finish_x0: i32,
     finish_y0: i32,
     finish_w: u32,
+    // A narrowed re-bake's footprint box (columns foot_x0 + [0, foot_w), rows foot_y0 +
+    // [0, foot_h), wrapped) and the foot_plants plants of foot_list that can reach it.
+    foot_x0: i32,
+    foot_y0: i32,
+    foot_w: u32,
+    foot_h: u32,
+    foot_plants: u32,
+    _p0: u32,
+    _p1: u32,
+    _p2: u32,
     // vegetation::LaunchRatioTable: the ratio at u_t + j ratio_du, j < ratio_nodes.
     launch_ratio: array<vec4<f32>, 5>,
 }
@@ -76,6 +86,9 @@ struct Plant {
 // whose window reaches each tile of COVER_BIN_NODES × COVER_BIN_NODES cover nodes.
 @group(0) @binding(9) var<storage, read> cover_bins: array<u32>;
 const COVER_BIN_NODES: u32 = 8u;
+// The live plants (indices into `plants`) whose footprint box meets a narrowed re-bake's
+// footprint box (footprints_box).
+@group(0) @binding(10) var<storage, read> foot_list: array<u32>;
 // Per cell: Σ −ln(factor) × 2³², lo and hi words.
 @group(0) @binding(3) var<storage, read_write> log_sum: array<atomic<u32>>;
 // Per node: (Σ w b h lo, hi) × 2³², and the sum as f32 bits (what the finish reads: one word
@@ -428,6 +441,36 @@ fn footprints(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgr
             }
         }
     }
+}
+
+// A narrowed re-bake's footprints: one thread per cell of the footprint box (the changed
+// plants' old and new footprint boxes), each taking the claims of the plants that can reach
+// the box (foot_list) — the lowest index and the trunk flag, as footprints' atomics leave
+// them after a clear — and storing them; the cells outside the box keep the last bake's.
+// Instead of clearing every cell and running every plant (0.9 of a 3.7 ms one-plant re-bake
+// of 1 000 plants on lavapipe).
+@compute @workgroup_size(64)
+fn footprints_box(@builtin(global_invocation_id) gid: vec3<u32>) {
+    if (gid.x >= grid.foot_w || gid.y >= grid.foot_h) {
+        return;
+    }
+    let cx = wrap(grid.foot_x0 + i32(gid.x), grid.width);
+    let cy = wrap(grid.foot_y0 + i32(gid.y), grid.height);
+    var owner = 0u;
+    var flags = 0u;
+    for (var j = 0u; j < grid.foot_plants; j++) {
+        let p = plants[foot_list[j]];
+        let dist = offset(p, cx, cy).z;
+        if (dist <= p.radius && p.trunk == 1u) {
+            flags |= CELL_TRUNK;
+        }
+        if (dist <= p.radius + 0.75 * grid.dx) {
+            owner = max(owner, 0xFFFFFFFFu - p.index);
+        }
+    }
+    let i = cy * grid.width + cx;
+    atomicStore(&foot[2u * i], owner);
+    atomicStore(&foot[2u * i + 1u], flags);
 }
 
 fn smooth01(t: f32) -> f32 {
