@@ -13,10 +13,11 @@
 //! The finish runs over the whole field, except in a re-bake whose unchanged plants kept their
 //! indices, where it runs over the box of cells the changed plants' wakes, footprints and
 //! cover windows reach (when that is less than the field: a game-sized field, or plants small
-//! against it); the footprints then are worked out in the changed plants' footprint boxes only
-//! (from the plants that reach them), and every plant marks its own in other bakes. Each cover node sums only the
-//! entries binned to its tile ([`aeolian_model::vegetation::cover_bins`]). `docs/benchmarks.md` has the
-//! passes' cost, from timestamp queries ([`GpuWindBaker::time_passes`]).
+//! against it); the footprints then are worked out in the changed plants' footprint boxes
+//! only (from the plants that reach them), and every plant marks its own in other bakes. Each
+//! cover node sums only the entries binned to its tile
+//! ([`aeolian_model::vegetation::cover_bins`]). `docs/benchmarks.md` has the passes' cost,
+//! from timestamp queries ([`GpuWindBaker::time_passes`]).
 
 use aeolian_model::vegetation::{BakeStats, GpuBakeGrid, GpuBakeInputs, GpuBakePlant, GpuPlant, PlantSpec};
 use aeolian_model::SandParams;
