@@ -47,6 +47,16 @@ fn run(p: &SandParams, spinup: f64, seconds: f64) -> Run {
     Run { profile: prof.flux(p.quantum_mass_kg()), bed_shear: sim.feedback.bed_shear_velocity_m_s }
 }
 
+/// The mean flux over a run's profile (a periodic run's: its saturated flux), kg/m/s.
+fn mean_flux(r: &Run) -> f64 {
+    r.profile.iter().map(|v| v.1).sum::<f64>() / r.profile.len() as f64
+}
+
+/// A run's profile every 40 cm, "x:q" pairs.
+fn every_40_cm(r: &Run) -> String {
+    r.profile.iter().step_by(4).map(|(x, v)| format!("{x:.2}:{v:.4}")).collect::<Vec<_>>().join(" ")
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let get = |name: &str, default: &str| -> String {
@@ -83,23 +93,20 @@ fn main() {
     }
     if let Some(u0) = args.iter().position(|a| a == "--step-from").map(|_| num("--step-from", "0")) {
         let t0 = Instant::now();
-        let before = run(&strip(u0), spinup, seconds);
-        let q0_sat = before.profile.iter().map(|v| v.1).sum::<f64>() / before.profile.len() as f64;
+        let q0_sat = mean_flux(&run(&strip(u0), spinup, seconds));
         println!("a step in u* at the upwind edge: the saturated flux of u* = {u0} m/s ({q0_sat:.4} kg/m/s, periodic, {:.0} s) flows into fields at u*:", t0.elapsed().as_secs_f64());
         println!("| u* (m/s) | q_sat periodic (kg/m/s) | inflow / q_sat | L (m) | q_sat, q0 of the fit (kg/m/s) | fit rms / q_sat | wall (s) |");
         println!("|---|---|---|---|---|---|---|");
         for &u in &winds {
             let t0 = Instant::now();
             let mut p = strip(u);
-            let periodic = run(&p, spinup, seconds);
-            let q_sat = periodic.profile.iter().map(|v| v.1).sum::<f64>() / periodic.profile.len() as f64;
+            let q_sat = mean_flux(&run(&p, spinup, seconds));
             p.advanced.edges = Edges::Open;
             p.advanced.inflow_flux_kg_m_s = q0_sat;
             let fed = run(&p, spinup, seconds);
             let fit = fit_relaxation(&fed.profile);
             println!("| {u} | {q_sat:.4} | {:.2} | {:.2} | {:.4}, {:.4} | {:.3} | {:.0} |", q0_sat / q_sat, fit.length_m, fit.q_sat, fit.q0, fit.rms, t0.elapsed().as_secs_f64());
-            let line = |r: &Run| r.profile.iter().step_by(4).map(|(x, v)| format!("{x:.2}:{v:.4}")).collect::<Vec<_>>().join(" ");
-            eprintln!("  u* {u}, q_sat({u0}) in, q every 40 cm: {}", line(&fed));
+            eprintln!("  u* {u}, q_sat({u0}) in, q every 40 cm: {}", every_40_cm(&fed));
         }
         return;
     }
@@ -110,7 +117,7 @@ fn main() {
         let t0 = Instant::now();
         let mut p = strip(u);
         let periodic = run(&p, spinup, seconds);
-        let q_sat = periodic.profile.iter().map(|v| v.1).sum::<f64>() / periodic.profile.len() as f64;
+        let q_sat = mean_flux(&periodic);
         p.advanced.edges = Edges::Open;
         let bare = run(&p, spinup, seconds);
         p.advanced.inflow_flux_kg_m_s = 0.5 * q_sat;
@@ -124,10 +131,9 @@ fn main() {
         let f = |v: Option<f64>| v.map_or("> field".to_string(), |x| format!("{x:.2}"));
         println!("| {u} | {q_sat:.4} | {} / {} | {:.2} | {:.4}, {:.4} | {:.3} | {:.0} |",
             f(fetch_to(&bare.profile, q_sat, 0.5)), f(fetch_to(&bare.profile, q_sat, 0.9)), fit.length_m, fit.q_sat, fit.q0, fit.rms, t0.elapsed().as_secs_f64());
-        let line = |r: &Run| r.profile.iter().step_by(4).map(|(x, v)| format!("{x:.2}:{v:.4}")).collect::<Vec<_>>().join(" ");
         eprintln!("  u* {u}: bed shear periodic {:.3}, open {:.3}, fed {:.3} m/s", periodic.bed_shear, bare.bed_shear, fed.bed_shear);
-        eprintln!("  no inflow, q every 40 cm: {}", line(&bare));
-        eprintln!("  ½ q_sat in, q every 40 cm: {}", line(&fed));
+        eprintln!("  no inflow, q every 40 cm: {}", every_40_cm(&bare));
+        eprintln!("  ½ q_sat in, q every 40 cm: {}", every_40_cm(&fed));
     }
     let out = get("--csv", "");
     if !out.is_empty() {

@@ -225,15 +225,15 @@ impl Grid {
     /// trunk), its wake outside, plus a trunk's near field there (negative: a speed-up);
     /// `None` where it has no effect.
     fn term_at(&self, pl: &Placed, b_end: f64, ddx: f64, ddy: f64) -> Option<f64> {
-        if (ddx * ddx + ddy * ddy).sqrt() <= pl.r {
+        let dist = (ddx * ddx + ddy * ddy).sqrt();
+        if dist <= pl.r {
             let (hx, hy) = (0.5 * self.lx, 0.5 * self.ly);
             let own_image = self.open || ((-hx..hx).contains(&ddx) && (-hy..hy).contains(&ddy));
             return (!pl.trunk && own_image).then_some(pl.canopy_log);
         }
         let (along, across) = (ddx * self.wx + ddy * self.wy, -ddx * self.wy + ddy * self.wx);
         // A trunk's near field speeds the wind up beside it (a negative term).
-        let near = if pl.trunk { trunk_near_field_log((ddx * ddx + ddy * ddy).sqrt(), along, across, pl.r) } else { 0.0 };
-        let mut term = near;
+        let mut term = if pl.trunk { trunk_near_field_log(dist, along, across, pl.r) } else { 0.0 };
         if along > 0.0 && along < pl.length && across.abs() < b_end {
             let d = wake_deficit(pl.near_lee, pl.cd, pl.breadth, pl.h, along, across, pl.length);
             if d > 0.0 {

@@ -194,7 +194,8 @@ fn wake_term(p: Plant, ux: i32, uy: i32) -> f32 {
     let ddy = v * grid.dx;
     let along = ddx * grid.wx + ddy * grid.wy;
     let across = -ddx * grid.wy + ddy * grid.wx;
-    if (sqrt(ddx * ddx + ddy * ddy) <= p.radius) {
+    let dist = sqrt(ddx * ddx + ddy * ddy);
+    if (dist <= p.radius) {
         let hw = 0.5 * f32(grid.width);
         let hh = 0.5 * f32(grid.height);
         let own_image = grid.open == 1u || (u >= -hw && u < hw && v >= -hh && v < hh);
@@ -203,7 +204,7 @@ fn wake_term(p: Plant, ux: i32, uy: i32) -> f32 {
     // A trunk's near field speeds the wind up beside it (a negative term).
     var term = 0.0;
     if (p.trunk == 1u) {
-        term = trunk_near_field_log(sqrt(ddx * ddx + ddy * ddy), along, across, p.radius);
+        term = trunk_near_field_log(dist, along, across, p.radius);
     }
     if (along > 0.0 && along < p.length && abs(across) < p.b_end) {
         let d = wake_deficit(p, along, across);
@@ -424,23 +425,31 @@ fn footprints(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgr
         return;
     }
     let p = plants[e];
-    let reach = p.radius + 0.75 * grid.dx;
     let nx = u32(p.foot_box.z);
     let ny = u32(p.foot_box.w);
     for (var ry = 0u; ry < ny; ry++) {
         let gy = wrap(p.foot_box.y + i32(ry), grid.height);
         for (var rx = 0u; rx < nx; rx++) {
             let gx = wrap(p.foot_box.x + i32(rx), grid.width);
-            let dist = offset(p, gx, gy).z;
+            let c = foot_claim(p, gx, gy);
             let i = gy * grid.width + gx;
-            if (dist <= p.radius && p.trunk == 1u) {
-                atomicOr(&foot[2u * i + 1u], CELL_TRUNK);
+            if (c.y != 0u) {
+                atomicOr(&foot[2u * i + 1u], c.y);
             }
-            if (dist <= reach) {
-                atomicMax(&foot[2u * i], 0xFFFFFFFFu - p.index);
+            if (c.x != 0u) {
+                atomicMax(&foot[2u * i], c.x);
             }
         }
     }
+}
+
+// Plant p's claim on cell (gx, gy), as footprints and footprints_box both take it: the owner
+// word 0xFFFFFFFF − index where the cell is within the plant's reach (its radius and ¾ of a
+// cell; the highest word is the lowest index), and CELL_TRUNK inside a trunk; 0 where none.
+fn foot_claim(p: Plant, gx: u32, gy: u32) -> vec2<u32> {
+    let dist = offset(p, gx, gy).z;
+    let owner = select(0u, 0xFFFFFFFFu - p.index, dist <= p.radius + 0.75 * grid.dx);
+    return vec2<u32>(owner, select(0u, CELL_TRUNK, dist <= p.radius && p.trunk == 1u));
 }
 
 // A narrowed re-bake's footprints: one thread per cell of the footprint box (the changed
@@ -459,14 +468,9 @@ fn footprints_box(@builtin(global_invocation_id) gid: vec3<u32>) {
     var owner = 0u;
     var flags = 0u;
     for (var j = 0u; j < grid.foot_plants; j++) {
-        let p = plants[foot_list[j]];
-        let dist = offset(p, cx, cy).z;
-        if (dist <= p.radius && p.trunk == 1u) {
-            flags |= CELL_TRUNK;
-        }
-        if (dist <= p.radius + 0.75 * grid.dx) {
-            owner = max(owner, 0xFFFFFFFFu - p.index);
-        }
+        let c = foot_claim(plants[foot_list[j]], cx, cy);
+        owner = max(owner, c.x);
+        flags |= c.y;
     }
     let i = cy * grid.width + cx;
     atomicStore(&foot[2u * i], owner);
