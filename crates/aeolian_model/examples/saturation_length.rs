@@ -9,7 +9,9 @@
 //! With `--step-from U0`, REFERENCE item 11's step in u*: each field at u* is fed the
 //! saturated flux of u* = U0 (from a periodic run at U0; the grains enter as every inflow
 //! does) and the same relaxation is fitted — a saturated flux meeting a stronger wind at the
-//! edge; the no-inflow run is skipped.
+//! edge; the no-inflow run is skipped. With U0 = u* the field is fed its own saturated flux:
+//! the flux should then stay at q_sat from the edge, and the bed show no imprint of where the
+//! incoming grains land (the edge's bed change is printed in 4 cm bands).
 //!
 //! With `--kinematics`, only the periodic run, and the saltation layer it carries instead
 //! (REFERENCE item 3: over an erodible bed the grains' hop height and speed hardly change
@@ -31,6 +33,8 @@ use std::time::Instant;
 struct Run {
     profile: Vec<(f64, f64)>,
     bed_shear: f32,
+    /// The bed's change over the run (spin-up included) by column, mean over the width, mm.
+    bed_change_mm: Vec<f64>,
 }
 
 fn run(p: &SandParams, spinup: f64, seconds: f64) -> Run {
@@ -44,7 +48,27 @@ fn run(p: &SandParams, spinup: f64, seconds: f64) -> Run {
         prof.sample(&sim.particles);
     }
     assert_eq!(sim.total_sand() as i64, bed.total_sand() as i64 + sim.net_inflow(), "sand not accounted");
-    Run { profile: prof.flux(p.quantum_mass_kg()), bed_shear: sim.feedback.bed_shear_velocity_m_s }
+    let (w, h) = (p.width as usize, p.height as usize);
+    let bed_change_mm = (0..w)
+        .map(|x| (0..h).map(|y| (sim.bed.sand_q[y * w + x] - bed.sand_q[y * w + x]) as f64).sum::<f64>() / h as f64 * p.advanced.sand_quantum_m * 1e3)
+        .collect();
+    Run { profile: prof.flux(p.quantum_mass_kg()), bed_shear: sim.feedback.bed_shear_velocity_m_s, bed_change_mm }
+}
+
+/// The bed's change from the upwind edge to 1.2 m, in 4 cm bands (mm), and the deepest band
+/// there: the imprint of how the incoming grains land.
+fn edge_bed(r: &Run, dx: f64) -> String {
+    let band = (0.04 / dx).round().max(1.0) as usize;
+    let bands: Vec<f64> = r.bed_change_mm.chunks(band).take((1.2 / (band as f64 * dx)) as usize).map(|c| c.iter().sum::<f64>() / c.len() as f64).collect();
+    let (i, lo) = bands.iter().enumerate().fold((0, f64::MAX), |a, (i, &v)| if v < a.1 { (i, v) } else { a });
+    let rest: Vec<f64> = r.bed_change_mm.iter().skip((2.0 / dx) as usize).copied().collect();
+    let far = rest.iter().sum::<f64>() / rest.len().max(1) as f64;
+    format!(
+        "deepest {lo:+.3} mm at {:.2}–{:.2} m (beyond 2 m: {far:+.3} mm); by 4 cm: {}",
+        i as f64 * band as f64 * dx,
+        (i + 1) as f64 * band as f64 * dx,
+        bands.iter().map(|v| format!("{v:+.2}")).collect::<Vec<_>>().join(" ")
+    )
 }
 
 /// The mean flux over a run's profile (a periodic run's: its saturated flux), kg/m/s.
@@ -107,6 +131,8 @@ fn main() {
             let fit = fit_relaxation(&fed.profile);
             println!("| {u} | {q_sat:.4} | {:.2} | {:.2} | {:.4}, {:.4} | {:.3} | {:.0} |", q0_sat / q_sat, fit.length_m, fit.q_sat, fit.q0, fit.rms, t0.elapsed().as_secs_f64());
             eprintln!("  u* {u}, q_sat({u0}) in, q every 40 cm: {}", every_40_cm(&fed));
+            eprintln!("  u* {u}, q_sat({u0}) in, q every 10 cm to 1.2 m: {}", fed.profile.iter().take(12).map(|(_, v)| format!("{v:.4}")).collect::<Vec<_>>().join(" "));
+            eprintln!("  u* {u}, q_sat({u0}) in, bed change: {}", edge_bed(&fed, dx));
         }
         return;
     }
@@ -134,6 +160,7 @@ fn main() {
         eprintln!("  u* {u}: bed shear periodic {:.3}, open {:.3}, fed {:.3} m/s", periodic.bed_shear, bare.bed_shear, fed.bed_shear);
         eprintln!("  no inflow, q every 40 cm: {}", every_40_cm(&bare));
         eprintln!("  ½ q_sat in, q every 40 cm: {}", every_40_cm(&fed));
+        eprintln!("  ½ q_sat in, bed change: {}", edge_bed(&fed, dx));
     }
     let out = get("--csv", "");
     if !out.is_empty() {

@@ -174,8 +174,11 @@ pub struct AdvancedParams {
     /// Periodic (default) or open edges.
     pub edges: Edges,
     /// Open edges only: saltation flux coming in across the upwind edges, kg m⁻¹ s⁻¹ (per
-    /// metre of edge across the wind; 0 = none). Each incoming grain starts a hop at the edge
-    /// at the launch speed, so the flux inside adapts to the field over the saturation length.
+    /// metre of edge across the wind; 0 = none). Each incoming grain enters at the edge as a
+    /// copy of a grain in flight in the field (its velocity and height above the bed), picked
+    /// in proportion to its speed across the edge (`passes::inflow_source`); the field's own
+    /// saturated flux coming in then stays saturated from the edge, and any other adapts over
+    /// the saturation length.
     pub inflow_flux_kg_m_s: f64,
 }
 

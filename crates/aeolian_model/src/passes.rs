@@ -24,6 +24,11 @@ pub const RESTING: u32 = 2;
 /// bed there may belong to another entrainment group, which launches from it in the same
 /// pass: read during entrain, it made GPU runs with inflow differ from run to run.
 pub const ENTERING: u32 = 3;
+/// Grain that came in across an open edge this step as a copy of a grain in flight
+/// ([`inflow_source`]): it still holds that grain's position, so [`advance_one`] can read the
+/// copied grain's height above its own bed (no bed is read during entrain, see [`ENTERING`])
+/// and move it, at that height, to its entry point ([`inflow_point`] from its key).
+pub const ENTERING_COPY: u32 = 5;
 
 /// Random-stream tags (top bits of the 4th hash word).
 pub const TAG_SKIP: u32 = 0x4000_0000;
@@ -599,11 +604,22 @@ pub fn entrain(k: &KernelParams, step: u32, bed: &mut SandBed, parts: &mut [Part
         return false;
     }
     let mut view = GroupView { bed, parts, pending, veg, fb };
+    let mut any = false;
+    // The incoming grains first, every group's (the WGSL `inflow` dispatch before `entrain`):
+    // they copy grains in flight from anywhere in the pool ([`inflow_source`]), which only
+    // the last step has written until this step's launches begin.
+    if inflow > 0 {
+        // The grains in flight at the step's start (the GPU's list count, LIST_IN_FLIGHT).
+        let n = view.parts.iter().filter(|q| q.flags == AIRBORNE).count() as u32;
+        let window = inflow_window(k, n);
+        for g in 0..k.group_count {
+            any |= inflow_group(k, step, g, &mut view, inflow, window, c);
+        }
+    }
     // Sequential: measured faster than a rayon split (96 vs 164 µs per Demo-1 step), since a
     // group's work is one or two hashes.
-    let mut any = false;
     for g in 0..k.group_count {
-        any |= entrain_group(k, step, g, &mut view, eject, wind, inflow, c);
+        any |= entrain_group(k, step, g, &mut view, eject, wind, c);
     }
     any
 }
@@ -675,10 +691,34 @@ enum Launch {
     None,
 }
 
-/// The body of the WGSL `entrain` entry point for one group: its cells' ejecta, then its
-/// share of the incoming grains (j = g, g + G, … < `inflow`), then aerodynamic launches.
-#[allow(clippy::too_many_arguments)]
-fn entrain_group(k: &KernelParams, step: u32, g: u32, view: &mut GroupView, eject: bool, wind: bool, inflow: u32, c: &mut Counters) -> bool {
+/// The body of the WGSL `inflow` entry point for one group: its share of the incoming grains
+/// (j = g, g + G, … < `inflow`, shifted by the step's offset), into its free slots.
+fn inflow_group(k: &KernelParams, step: u32, g: u32, view: &mut GroupView, inflow: u32, window: u32, c: &mut Counters) -> bool {
+    let gc = k.group_count;
+    let nslots = if k.capacity > g { (k.capacity - g).div_ceil(gc) } else { 0 };
+    let mut st = GroupState { slot: 0, attempts: 0 };
+    let mut any = false;
+    // Incoming grain j goes to group (j + offset) mod G, the offset drawn per step: every group
+    // takes its share of the inflow in turn (grain j to group j alone would keep groups 0 … N−1
+    // — the cells of every 16th row near the edge on a 256-wide grid — short of free slots, and
+    // their cells would launch less: measured as lines in the bed).
+    let mut j = (g + gc - inflow_offset(k, step)) % gc;
+    while j < inflow {
+        match inflow_one(k, step, g, nslots, window, &mut st, view) {
+            Launch::Done => {
+                c.inflow += 1;
+                any = true;
+            }
+            _ => c.throttled += 1,
+        }
+        j += gc;
+    }
+    any
+}
+
+/// The body of the WGSL `entrain` entry point for one group: its cells' ejecta, then
+/// aerodynamic launches.
+fn entrain_group(k: &KernelParams, step: u32, g: u32, view: &mut GroupView, eject: bool, wind: bool, c: &mut Counters) -> bool {
     let gc = k.group_count;
     let ncells = (k.cell_count - g).div_ceil(gc);
     let nslots = if k.capacity > g { (k.capacity - g).div_ceil(gc) } else { 0 };
@@ -709,21 +749,6 @@ fn entrain_group(k: &KernelParams, step: u32, g: u32, view: &mut GroupView, ejec
             c.ejecta_dropped += (want - done) as u64;
             any |= done > 0;
         }
-    }
-    // Incoming grain j goes to group (j + offset) mod G, the offset drawn per step: every group
-    // takes its share of the inflow in turn (grain j to group j alone would keep groups 0 … N−1
-    // — the cells of every 16th row near the edge on a 256-wide grid — short of free slots, and
-    // their cells would launch less: measured as lines in the bed).
-    let mut j = if inflow > 0 { (g + gc - inflow_offset(k, step)) % gc } else { 0 };
-    while j < inflow {
-        match inflow_one(k, step, g, nslots, &mut st, view) {
-            Launch::Done => {
-                c.inflow += 1;
-                any = true;
-            }
-            _ => c.throttled += 1,
-        }
-        j += gc;
     }
     if !wind {
         return any;
@@ -857,31 +882,107 @@ fn take_slot(k: &KernelParams, g: u32, nslots: u32, st: &mut GroupState, parts: 
     Some(slot(st.slot - 1))
 }
 
-/// Where incoming grains enter: just inside the upwind edges, at a uniform point along
-/// the edge length the wind crosses (an x edge with weight Ly |w_x|, a y edge with Lx |w_y|).
+/// Which upwind edge an incoming grain crosses: the x edges with weight Ly |w_x|, the y
+/// edges with Lx |w_y| (the edge length the wind crosses). True: an x edge.
+#[inline]
+fn inflow_on_x_edge(k: &KernelParams, r_edge: f32) -> bool {
+    let (ax, ay) = (k.wind_dir_x.abs() * k.domain_y, k.wind_dir_y.abs() * k.domain_x);
+    r_edge * (ax + ay) < ax
+}
+
+/// Where incoming grains enter: just inside the upwind edge [`inflow_on_x_edge`] picks, at a
+/// uniform point along it.
 #[inline]
 pub fn inflow_point(k: &KernelParams, r_edge: f32, r_along: f32) -> (f32, f32) {
-    let (ax, ay) = (k.wind_dir_x.abs() * k.domain_y, k.wind_dir_y.abs() * k.domain_x);
     let along = (r_along - 0.5) * 0.998 + 0.5;
     let inset = 0.001 * k.cell_size;
-    if r_edge * (ax + ay) < ax {
+    if inflow_on_x_edge(k, r_edge) {
         (if k.wind_dir_x > 0.0 { inset } else { k.domain_x - inset }, along * k.domain_y)
     } else {
         (along * k.domain_x, if k.wind_dir_y > 0.0 { inset } else { k.domain_y - inset })
     }
 }
 
-/// One grain coming in across an open upwind edge: it starts a hop at the edge from the bed
-/// surface there, at the launch speed (the wind's, as an aerodynamic launch), into the
-/// group's next free slot. It takes no sand from the bed: it is inflow (M quanta).
-fn inflow_one(k: &KernelParams, step: u32, g: u32, nslots: u32, st: &mut GroupState, view: &mut GroupView) -> Launch {
+/// Pool slots an incoming grain draws to find grains in flight to choose among
+/// ([`inflow_source`]; ~16 candidates in [`inflow_window`]).
+pub const INFLOW_DRAWS: u32 = 64;
+
+/// The slots [0, S) an incoming grain draws from, given `in_flight` grains in the pool at
+/// the start of the step: S = min(capacity, 4 n + 2 G). Each group fills its slots g + j G
+/// first-free from j = 0, so its grains sit below j ≈ its count plus its count's
+/// fluctuations; 4× the mean count plus 2 keeps them all in the window (a grain outside it
+/// cannot be copied) while about a quarter of the window is in flight. Drawn over the whole
+/// pool instead, with 1.6 % of a 2¹⁹ pool in flight, 36 % of the incoming grains found none
+/// and fell back to the launch (0 % in the window: test
+/// `incoming_grains_find_grains_to_copy_in_a_mostly_empty_pool`), and the flux still rose to
+/// 1.11 q_sat after the edge (docs/validation.md, "Saturation length").
+#[inline]
+pub fn inflow_window(k: &KernelParams, in_flight: u32) -> u32 {
+    in_flight.saturating_mul(4).saturating_add(k.group_count.saturating_mul(2)).min(k.capacity)
+}
+
+/// The grain in flight an incoming grain copies (a recycling inflow, as LES inflow generation
+/// copies the developed flow downstream: Lund, Wu & Squires 1998): the stream crossing the
+/// upwind edge of a patch of open desert is the one over the patch itself, with its whole
+/// spread of hops, heights and speeds. Launching every incoming grain at one speed made their
+/// first landings stop at one hop, and the bed grew a trough across the wind there (0.24 m
+/// at u* 0.3 m/s; docs/validation.md). The grains crossing a line in a given time are those
+/// in flight weighted by their speed across it, so the pick is among the grains in flight
+/// found in [`INFLOW_DRAWS`] uniform draws over the slots [0, `window`) ([`inflow_window`]),
+/// with probability ∝ that speed (weighted reservoir sampling, Chao 1982). It runs before this
+/// step's launches, so every grain in flight it finds is the last step's, unchanged on both
+/// backends whatever other groups do (their new incoming grains are not `AIRBORNE`). None
+/// where no grain found flies across the edge (an empty field).
+pub fn inflow_source(k: &KernelParams, key: u32, parts: &[Particle], window: u32, on_x_edge: bool) -> Option<usize> {
+    let cap = window.min(parts.len() as u32);
+    if cap == 0 {
+        return None;
+    }
+    let (mut total, mut pick) = (0.0f32, None);
+    for i in 0..INFLOW_DRAWS {
+        let s = ((unit_open0(hash4(key, 8 + 2 * i, 0, 0)) * cap as f32) as u32).min(cap - 1) as usize;
+        let q = &parts[s];
+        if q.flags != AIRBORNE {
+            continue;
+        }
+        // Across the edge: ±v_x or ±v_y exactly (no dot product a GPU could fuse).
+        let w = if on_x_edge {
+            if k.wind_dir_x > 0.0 { q.vel[0] } else { -q.vel[0] }
+        } else if k.wind_dir_y > 0.0 {
+            q.vel[1]
+        } else {
+            -q.vel[1]
+        };
+        if !(w > 0.0) {
+            continue;
+        }
+        total += w;
+        if unit_open0(hash4(key, 9 + 2 * i, 0, 0)) * total <= w {
+            pick = Some(s);
+        }
+    }
+    pick
+}
+
+/// One grain coming in across an open upwind edge, into the group's next free slot: a copy
+/// of a grain in flight ([`inflow_source`]), or, with none to copy, a hop at the launch
+/// speed (the wind's, as an aerodynamic launch) entering at a random phase. It takes no sand
+/// from the bed: it is inflow (M quanta).
+fn inflow_one(k: &KernelParams, step: u32, g: u32, nslots: u32, window: u32, st: &mut GroupState, view: &mut GroupView) -> Launch {
     let attempt = st.attempts;
     st.attempts += 1;
-    let key = hash4(k.seed, step, g, TAG_BIRTH | attempt);
+    // Its own tag: the inflow pass counts its attempts from 0, as entrain does.
+    let key = hash4(k.seed, step, g, TAG_BIRTH | TAG_INFLOW | attempt);
     let r = |i: u32| unit_open0(hash4(key, i, 0, 0));
+    let source = inflow_source(k, key, view.parts, window, inflow_on_x_edge(k, r(0)));
     let Some(s) = take_slot(k, g, nslots, st, view.parts) else {
         return Launch::NoSlot;
     };
+    if let Some(src) = source {
+        let q = view.parts[src];
+        view.parts[s] = Particle { pos: q.pos, flags: ENTERING_COPY, vel: q.vel, key };
+        return Launch::Done;
+    }
     let (x, y) = inflow_point(k, r(0), r(1));
     let [vx, vy, vz] = launch_velocity(k, k.launch_speed, r(2), r(3));
     // The grains coming in are a stream already in flight, each crossing the edge at some
@@ -944,7 +1045,7 @@ pub fn advance(k: &KernelParams, step: u32, bed: &SandBed, veg: Option<&WindFiel
         .map(|(ci, chunk)| {
             let mut out = AdvanceOutput::new(k);
             for (o, p) in chunk.iter_mut().enumerate() {
-                if p.flags == AIRBORNE || p.flags == ENTERING {
+                if p.flags == AIRBORNE || p.flags == ENTERING || p.flags == ENTERING_COPY {
                     let (e, dv, bin) = advance_one(k, step, bed, tiles, veg, ratios, p, &mut out.counters);
                     if let Some(e) = e {
                         out.ejecta.push(e);
@@ -979,6 +1080,14 @@ pub fn advance_one(k: &KernelParams, step: u32, bed: &SandBed, tiles: &BedTiles,
     c.particle_steps += 1;
     if p.flags == ENTERING {
         p.pos[2] += surface_m(k, bed, cell_of(k, p.pos));
+        p.flags = AIRBORNE;
+    }
+    if p.flags == ENTERING_COPY {
+        // The copied grain's height above its own bed, now over the bed at the entry point.
+        let h = (p.pos[2] - surface_m(k, bed, cell_of(k, p.pos))).max(0.0);
+        let (x, y) = inflow_point(k, unit_open0(hash4(p.key, 0, 0, 0)), unit_open0(hash4(p.key, 1, 0, 0)));
+        p.pos = [x, y, 0.0];
+        p.pos[2] = surface_m(k, bed, cell_of(k, p.pos)) + h;
         p.flags = AIRBORNE;
     }
     let (p0, v0) = (p.pos, p.vel);

@@ -198,6 +198,7 @@ impl Staging {
 
 #[derive(Clone)]
 struct Pipelines {
+    inflow: ComputePipeline,
     entrain: ComputePipeline,
     advance: ComputePipeline,
     deposit: ComputePipeline,
@@ -346,7 +347,7 @@ impl GpuSandEngine {
         let delta = device.create_buffer(&BufferDescriptor { label: Some("aeolian collapse delta"), size: n * 4, usage: BufferUsages::STORAGE, mapped_at_creation: false });
         let collapse_args = init("aeolian collapse args", bytemuck::cast_slice(&[0u32, 1, 1]), BufferUsages::STORAGE | BufferUsages::INDIRECT);
         let lists = device.create_buffer(&BufferDescriptor { label: Some("aeolian active lists"), size: 4 * cap * 4, usage: BufferUsages::STORAGE, mapped_at_creation: false });
-        let list_counts = init("aeolian list counts", bytemuck::cast_slice(&[0u32; 6]), BufferUsages::STORAGE);
+        let list_counts = init("aeolian list counts", bytemuck::cast_slice(&[0u32; 7]), BufferUsages::STORAGE);
         let list_args = init("aeolian advance, deposit and impact args", bytemuck::cast_slice(&[0u32, 1, 1, 0, 1, 1, 0, 1, 1]), BufferUsages::STORAGE | BufferUsages::INDIRECT);
 
         let field_texture = device.create_texture(&TextureDescriptor {
@@ -704,6 +705,13 @@ impl GpuSandEngine {
         let k = &setup.kernel;
         match kind {
             StepPass::Entrain => {
+                // The incoming grains first, every group's: they copy grains in flight from
+                // anywhere in the pool (passes::entrain).
+                if k.open_edges == 1 && k.inflow_per_step > 0.0 {
+                    pass.set_pipeline(&pipelines.inflow);
+                    let (x, y) = dispatch_size(k.group_count);
+                    pass.dispatch_workgroups(x, y, 1);
+                }
                 pass.set_pipeline(&pipelines.entrain);
                 let (x, y) = dispatch_size(k.group_count);
                 pass.dispatch_workgroups(x, y, 1);
@@ -1139,6 +1147,7 @@ impl ShaderSet {
         };
         let (main, gate) = (&self.main_layout, &self.gate_layout);
         let p = Pipelines {
+            inflow: make("inflow", main),
             entrain: make("entrain", main),
             advance: make("advance", main),
             deposit: make("deposit", main),
@@ -1329,7 +1338,7 @@ mod tests {
         let int = |name: &str, v: usize| assert_eq!(shader_const(name), v as f64, "{name}");
         let float = |name: &str, v: f32| assert_eq!(shader_const(name) as f32, v, "{name}");
         // Slot states and tags (passes.rs).
-        for (name, v) in [("FREE", passes::FREE), ("AIRBORNE", passes::AIRBORNE), ("RESTING", passes::RESTING), ("ENTERING", passes::ENTERING), ("TAG_SKIP", passes::TAG_SKIP), ("TAG_BIRTH", passes::TAG_BIRTH), ("TAG_INFLOW", passes::TAG_INFLOW)] {
+        for (name, v) in [("FREE", passes::FREE), ("AIRBORNE", passes::AIRBORNE), ("RESTING", passes::RESTING), ("ENTERING", passes::ENTERING), ("ENTERING_COPY", passes::ENTERING_COPY), ("TAG_SKIP", passes::TAG_SKIP), ("TAG_BIRTH", passes::TAG_BIRTH), ("TAG_INFLOW", passes::TAG_INFLOW)] {
             int(name, v as usize);
         }
         // Counters and the stats layout.

@@ -220,3 +220,114 @@ fn incoming_grains_enter_in_flight_at_every_phase_of_a_hop() {
         assert!((g.pos[2] - (surface + h)).abs() < reach, "wind {dir}°: first step from {} m (bed {surface} m) to {} m", surface + h, g.pos[2]);
     }
 }
+
+/// Over a field with grains in flight, the incoming grains copy them (`passes::inflow_source`,
+/// a recycling inflow): the stream that crosses the upwind edge carries the whole spread of
+/// the field's hops, not one launch speed (whose first landings stopped at one hop and left a
+/// trough there). The grains that cross a line in a given time are those in flight weighted
+/// by their speed across it: of equal numbers at 0.5 and 2 m/s down the wind, about 4/5 of the
+/// copies are fast ones (1/2 if copied as found), and none of those flying against the wind.
+/// On its first step a copy starts from its entry point at the copied grain's height above
+/// its own bed.
+#[test]
+fn incoming_grains_copy_the_stream_in_flight_weighted_by_speed_across_the_edge() {
+    for dir in [0.0f64, 125.0] {
+        let p = open(64, 32, 0.15, dir, 0.02);
+        let mut bed = SandBed::uniform(64, 32, 20_000);
+        bed.sand_q[5 * 64 + 40] += 3000; // the copied grain's own bed is not the entry point's
+        let sim = CpuSimulation::new(&p, bed.clone()).unwrap();
+        let k = *sim.kernel();
+        assert!(k.launch_prob == 0.0, "u* below the threshold: no aerodynamic launch");
+        let (wx, wy) = (dir.to_radians().cos() as f32, dir.to_radians().sin() as f32);
+        let q = k.quantum_m;
+        // Group slot j (slot g + j G): j % 8 in 0..3 at 0.5 m/s down the wind, 3..6 at 2 m/s, 6
+        // against it, 7 free; 1 cm above the bed, all over cell (40, 5).
+        let lift = 0.01f32;
+        let at = [40.5 * k.cell_size, 5.5 * k.cell_size, bed.surface_q(5 * 64 + 40) as f32 * q + lift];
+        let template: Vec<Particle> = (0..p.max_particles)
+            .map(|s| {
+                let speed = match (s / k.group_count) % 8 {
+                    0..=2 => 0.5,
+                    3..=5 => 2.0,
+                    6 => -1.0,
+                    _ => return Particle::default(),
+                };
+                Particle { pos: at, flags: passes::AIRBORNE, vel: [speed * wx, speed * wy, 0.3], key: s }
+            })
+            .collect();
+        let mut pending = vec![0u32; 3 * bed.cell_count()];
+        let fb = feedback::FeedbackState::new(&k);
+        let (mut fast, mut slow, mut against, mut launched) = (0u32, 0u32, 0u32, 0u32);
+        let mut c = Counters::default();
+        let mut copy = None;
+        for step in 0..300 {
+            let mut parts = template.clone();
+            passes::entrain(&k, step, &mut bed, &mut parts, &mut pending, None, true, &fb, &mut c);
+            for g in parts.iter().filter(|g| g.flags == passes::ENTERING_COPY || g.flags == passes::ENTERING) {
+                if g.flags == passes::ENTERING {
+                    launched += 1;
+                    continue;
+                }
+                let s = g.vel[0] * wx + g.vel[1] * wy;
+                if (s - 2.0).abs() < 1e-6 {
+                    fast += 1;
+                } else if (s - 0.5).abs() < 1e-6 {
+                    slow += 1;
+                } else {
+                    against += 1;
+                }
+                copy = Some(*g);
+            }
+        }
+        let share = fast as f64 / (fast + slow) as f64;
+        println!("wind {dir}°: {fast} fast, {slow} slow, {against} against the wind copied, {launched} launched; fast share {share:.3}");
+        assert!(fast + slow > 1000 && against == 0 && launched == 0, "wind {dir}°: {fast} fast, {slow} slow, {against} against, {launched} launched");
+        assert!((0.75..=0.85).contains(&share), "wind {dir}°: fast share {share:.3}, not ∝ speed across the edge");
+        // Its first step: from the entry point, 1 cm over the bed there.
+        let mut g = copy.unwrap();
+        let mut c = Counters::default();
+        let (vz, plain) = (g.vel[2], bed.surface_q(0) as f32 * q);
+        passes::advance_one(&k, 300, &bed, &aeolian_model::bed_tiles::BedTiles::of(&bed, true), None, &k.wind_ratio, &mut g, &mut c);
+        assert_eq!(g.flags, passes::AIRBORNE, "wind {dir}°");
+        let on_edge = g.pos[0] < 0.05 || g.pos[0] > k.domain_x - 0.05 || g.pos[1] < 0.05 || g.pos[1] > k.domain_y - 0.05;
+        assert!(on_edge, "wind {dir}°: first step from the entry point, at {:?}", g.pos);
+        let reach = (vz.abs() + k.gravity * k.dt) * k.dt + 1e-5;
+        assert!((g.pos[2] - (plain + lift)).abs() < reach, "wind {dir}°: at {} m over a bed at {plain} m (copied 1 cm above its own)", g.pos[2]);
+    }
+}
+
+/// The incoming grains find grains in flight to copy even where they fill a small part of
+/// the pool (`passes::inflow_window`: the slots that hold them, not the whole pool): on a
+/// saltating open strip with 1.6 % of a 2¹⁹ pool in flight, at least 95 % of the incoming
+/// grains are copies (all of them, measured). Drawn over the whole pool, 36 % found none and
+/// fell back to the one-speed launch, and the flux still overshot after the edge
+/// (docs/validation.md, "Saturation length").
+#[test]
+fn incoming_grains_find_grains_to_copy_in_a_mostly_empty_pool() {
+    let mut p = open(200, 16, 0.4, 0.0, 0.02);
+    p.cell_size_m = 0.01;
+    p.grain_diameter_m = 0.0002;
+    p.dt_s = 0.004;
+    p.max_particles = 1 << 19;
+    p.advanced.sand_quantum_m = 4e-6;
+    p.advanced.feedback_tile_m = 0.25;
+    let bed = SandBed::uniform(200, 16, 20_000);
+    let mut sim = CpuSimulation::new(&p, bed).unwrap();
+    let k = *sim.kernel();
+    let (mut copies, mut launched, mut airborne) = (0u64, 0u64, 0u64);
+    for round in 0..20u32 {
+        sim.run_steps(100);
+        let mut parts = sim.particles.clone();
+        let mut bed = sim.bed.clone();
+        let mut pending = vec![0u32; 3 * bed.cell_count()];
+        let mut c = Counters::default();
+        airborne += parts.iter().filter(|g| g.flags == passes::AIRBORNE).count() as u64;
+        passes::entrain(&k, 2000 + round, &mut bed, &mut parts, &mut pending, None, true, &sim.feedback, &mut c);
+        copies += parts.iter().filter(|g| g.flags == passes::ENTERING_COPY).count() as u64;
+        launched += parts.iter().filter(|g| g.flags == passes::ENTERING).count() as u64;
+    }
+    let share = copies as f64 / (copies + launched) as f64;
+    println!("{:.1} % of the pool in flight; {copies} copies, {launched} launched: {:.3} copied", 100.0 * airborne as f64 / (20.0 * p.max_particles as f64), share);
+    assert!(copies + launched > 200, "{copies} copies, {launched} launched");
+    assert!(share >= 0.95, "only {share:.3} of the incoming grains found a grain in flight to copy");
+}

@@ -42,6 +42,10 @@ const RESTING: u32 = 2u;
 const ENTERING: u32 = 3u;
 // Within a step only (GPU): reached the bed in advance, its landing still to run (impact).
 const LANDED: u32 = 4u;
+// passes::ENTERING_COPY: came in as a copy of a grain in flight, still at that grain's position.
+const ENTERING_COPY: u32 = 5u;
+// passes::INFLOW_DRAWS
+const INFLOW_DRAWS: u32 = 64u;
 const TAG_SKIP: u32 = 0x40000000u;
 const TAG_BIRTH: u32 = 0x80000000u;
 const TAG_INFLOW: u32 = 0x20000000u;
@@ -146,13 +150,15 @@ const WG: u32 = 64u;
 // landed slots (impact), 4 × capacity.
 @group(0) @binding(15) var<storage, read_write> lists: array<u32>;
 // Lengths of the lists (flight 0 and 1, resting, landed), which of the two flight lists is
-// this step's (LIST_CUR), and whether advance ran this step (LIST_ADVANCED; a step without
-// it keeps its list as it is).
-@group(0) @binding(16) var<storage, read_write> list_counts: array<atomic<u32>, 6>;
+// this step's (LIST_CUR), whether advance ran this step (LIST_ADVANCED; a step without
+// it keeps its list as it is), and the grains in flight at the step's start (LIST_IN_FLIGHT).
+@group(0) @binding(16) var<storage, read_write> list_counts: array<atomic<u32>, 7>;
 const LIST_REST: u32 = 2u;
 const LIST_CUR: u32 = 3u;
 const LIST_ADVANCED: u32 = 4u;
 const LIST_IMPACT: u32 = 5u;
+// The grains in flight at the start of the step (end_one_step): passes::inflow_window's n.
+const LIST_IN_FLIGHT: u32 = 6u;
 // Per tile of BED_TILE × BED_TILE cells (row-major, width / BED_TILE tiles a row), an upper
 // bound on its cells' surface in quanta: exact when `bed_tiles_rebuild` ran (at creation, by
 // the engine's CPU copy, and at every collapse step), raised by `raise_bed_tile` wherever a
@@ -876,23 +882,61 @@ fn inflow_count(step: u32) -> u32 {
     return u32(n) + select(0u, 1u, u <= k.inflow_per_step - n);
 }
 
-// passes::inflow_point
-fn inflow_point(r_edge: f32, r_along: f32) -> vec2<f32> {
+// passes::inflow_on_x_edge
+fn inflow_on_x_edge(r_edge: f32) -> bool {
     let ax = abs(k.wind_dir_x) * k.domain_y;
     let ay = abs(k.wind_dir_y) * k.domain_x;
+    return r_edge * (ax + ay) < ax;
+}
+
+// passes::inflow_point
+fn inflow_point(r_edge: f32, r_along: f32) -> vec2<f32> {
     let along = (r_along - 0.5) * 0.998 + 0.5;
     let inset = 0.001 * k.cell_size;
-    if (r_edge * (ax + ay) < ax) {
+    if (inflow_on_x_edge(r_edge)) {
         return vec2<f32>(select(k.domain_x - inset, inset, k.wind_dir_x > 0.0), along * k.domain_y);
     }
     return vec2<f32>(along * k.domain_x, select(k.domain_y - inset, inset, k.wind_dir_y > 0.0));
+}
+
+fn sat_mul4(x: u32) -> u32 { return select(0xffffffffu, x * 4u, x < 0x40000000u); }
+fn sat_add(a: u32, b: u32) -> u32 { return select(0xffffffffu, a + b, a <= 0xffffffffu - b); }
+
+// passes::inflow_source: the slot of the grain in flight an incoming grain copies, picked
+// among those found in INFLOW_DRAWS uniform draws over the window of the pool with probability ∝ its speed
+// across the edge; 0xffffffff if none found flies across it. Runs in the inflow dispatch,
+// before this step's launches: a slot read as AIRBORNE is the last step's grain.
+fn inflow_source(key: u32, on_x_edge: bool) -> u32 {
+    // passes::inflow_window
+    let n = atomicLoad(&list_counts[LIST_IN_FLIGHT]);
+    let cap = min(k.capacity, sat_add(sat_mul4(n), 2u * k.group_count));
+    if (cap == 0u) { return 0xffffffffu; }
+    var total = 0.0;
+    var pick = 0xffffffffu;
+    for (var i = 0u; i < INFLOW_DRAWS; i += 1u) {
+        let s = min(u32(unit_open0(hash4(key, 8u + 2u * i, 0u, 0u)) * f32(cap)), cap - 1u);
+        let q = particles[s];
+        if (q.flags != AIRBORNE) { continue; }
+        var w: f32;
+        if (on_x_edge) {
+            w = select(-q.vel.x, q.vel.x, k.wind_dir_x > 0.0);
+        } else {
+            w = select(-q.vel.y, q.vel.y, k.wind_dir_y > 0.0);
+        }
+        if (!(w > 0.0)) { continue; }
+        total += w;
+        if (unit_open0(hash4(key, 9u + 2u * i, 0u, 0u)) * total <= w) { pick = s; }
+    }
+    return pick;
 }
 
 // passes::inflow_one: a grain coming in across an open upwind edge (false: no free slot).
 fn inflow_one(step: u32, g: u32, nslots: u32) -> bool {
     let attempt = g_attempts;
     g_attempts += 1u;
-    let key = hash4(k.seed, step, g, TAG_BIRTH | attempt);
+    let key = hash4(k.seed, step, g, TAG_BIRTH | TAG_INFLOW | attempt);
+    let r_edge = unit_open0(hash4(key, 0u, 0u, 0u));
+    let source = inflow_source(key, inflow_on_x_edge(r_edge));
     loop {
         if (g_slot >= nslots) { break; }
         if (particles[g + g_slot * k.group_count].flags == FREE) { break; }
@@ -901,7 +945,13 @@ fn inflow_one(step: u32, g: u32, nslots: u32) -> bool {
     if (g_slot >= nslots) { return false; }
     let s = g + g_slot * k.group_count;
     g_slot += 1u;
-    let xy = inflow_point(unit_open0(hash4(key, 0u, 0u, 0u)), unit_open0(hash4(key, 1u, 0u, 0u)));
+    if (source != 0xffffffffu) {
+        let q = particles[source];
+        particles[s] = Particle(q.pos, ENTERING_COPY, q.vel, key);
+        append_active(s);
+        return true;
+    }
+    let xy = inflow_point(r_edge, unit_open0(hash4(key, 1u, 0u, 0u)));
     let v = launch_velocity(k.launch_speed, unit_open0(hash4(key, 2u, 0u, 0u)), unit_open0(hash4(key, 3u, 0u, 0u)));
     // passes::inflow_one: a uniform phase of the (drag-free) hop since its launch upwind.
     let t = unit_open0(hash4(key, 4u, 0u, 0u)) * 2.0 * max(v.z, 0.0) / k.gravity;
@@ -926,6 +976,39 @@ fn count_launch(r: u32) {
     if (r == LAUNCH_NO_SLOT) { e_throttled += 1u; }
 }
 
+// passes::inflow_group, every group's before entrain (passes::entrain): the incoming grains
+// copy grains in flight from anywhere in the pool, which only the last step has written.
+@compute @workgroup_size(64)
+fn inflow(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+          @builtin(local_invocation_index) lid: u32) {
+    let g = thread_index(gid, nwg);
+    e_inflow = 0u;
+    e_throttled = 0u;
+    let step = atomicLoad(&stats[S_STEP]);
+    let n = inflow_count(step);
+    if (g < k.group_count && n > 0u) {
+        let gc = k.group_count;
+        var nslots = 0u;
+        if (k.capacity > g) { nslots = (k.capacity - g + gc - 1u) / gc; }
+        g_slot = 0u;
+        g_attempts = 0u;
+        // passes::inflow_group: grain j goes to group (j + offset) mod G, the offset drawn per step.
+        let off = hash4(k.seed, step, 0x1AF10E58u, TAG_INFLOW) % gc;
+        for (var j = (g + gc - off) % gc; j < n; j += gc) {
+            if (inflow_one(step, g, nslots)) { e_inflow += 1u; } else { e_throttled += 1u; }
+        }
+    }
+    if (e_inflow > 0u) {
+        atomicAdd(&wg_count[C_INFLOW], e_inflow);
+        atomicStore(&stats[S_DIRTY], 1u);
+    }
+    if (e_throttled > 0u) { atomicAdd(&wg_count[C_THROTTLED], e_throttled); }
+    workgroupBarrier();
+    if (lid < N_COUNTERS) {
+        add64(counter_index(lid), atomicLoad(&wg_count[lid]));
+    }
+}
+
 @compute @workgroup_size(64)
 fn entrain(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
            @builtin(local_invocation_index) lid: u32) {
@@ -933,12 +1016,7 @@ fn entrain(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     e_launches = 0u;
     e_throttled = 0u;
     e_ejections = 0u;
-    e_inflow = 0u;
     if (g < k.group_count) { entrain_group(g); }
-    if (e_inflow > 0u) {
-        atomicAdd(&wg_count[C_INFLOW], e_inflow);
-        atomicStore(&stats[S_DIRTY], 1u);
-    }
     if (e_launches > 0u) {
         atomicAdd(&wg_count[C_LAUNCHES], e_launches);
         atomicStore(&stats[S_DIRTY], 1u);
@@ -958,8 +1036,7 @@ fn entrain_group(g: u32) {
     let wind = launch_prob > 0.0 && k.launch_speed >= k.rest_speed;
     let eject = SPLASH_MODEL == 1u;
     let step = atomicLoad(&stats[S_STEP]);
-    let inflow = inflow_count(step);
-    if (!wind && !eject && inflow == 0u) { return; }
+    if (!wind && !eject) { return; }
     let gc = k.group_count;
     let ncells = (k.cell_count - g + gc - 1u) / gc;
     var nslots = 0u;
@@ -995,13 +1072,6 @@ fn entrain_group(g: u32) {
             add64(C_EJECTA_DROPPED, want - done);
         }
       }
-    }
-    // passes::entrain_group: grain j goes to group (j + offset) mod G, the offset drawn per step.
-    if (inflow > 0u) {
-        let off = hash4(k.seed, step, 0x1AF10E58u, TAG_INFLOW) % gc;
-        for (var j = (g + gc - off) % gc; j < inflow; j += gc) {
-            if (inflow_one(step, g, nslots)) { e_inflow += 1u; } else { e_throttled += 1u; }
-        }
     }
     if (!wind) { return; }
     let n_full = u32(floor(launch_prob));
@@ -1136,6 +1206,14 @@ fn advance(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
         var part = particles[s];
         if (part.flags == ENTERING) {
             part.pos.z += surface_m(cell_of(part.pos));
+            part.flags = AIRBORNE;
+        }
+        if (OPEN_EDGES == 1u && part.flags == ENTERING_COPY) {
+            // passes::advance_one: the copied grain's height over its own bed, now at the entry point.
+            let h = max(part.pos.z - surface_m(cell_of(part.pos)), 0.0);
+            let xy = inflow_point(unit_open0(hash4(part.key, 0u, 0u, 0u)), unit_open0(hash4(part.key, 1u, 0u, 0u)));
+            part.pos = vec3<f32>(xy, 0.0);
+            part.pos.z = surface_m(cell_of(part.pos)) + h;
             part.flags = AIRBORNE;
         }
         let p0 = part.pos;
@@ -1560,6 +1638,7 @@ fn end_one_step(lid: u32) {
             atomicStore(&list_counts[LIST_IMPACT], 0u);
             atomicStore(&list_counts[LIST_CUR], cur ^ 1u);
         }
+        atomicStore(&list_counts[LIST_IN_FLIGHT], atomicLoad(&list_counts[list_cur()]));
     }
     workgroupBarrier(); // wg_open is reset before any tile sets it
     if (FEEDBACK != 1u) { return; }
