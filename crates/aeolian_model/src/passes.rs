@@ -606,8 +606,8 @@ pub fn entrain(k: &KernelParams, step: u32, bed: &mut SandBed, parts: &mut [Part
     let mut view = GroupView { bed, parts, pending, veg, fb };
     let mut any = false;
     // The incoming grains first, every group's (the WGSL `inflow` dispatch before `entrain`):
-    // they copy grains in flight from anywhere in the pool ([`inflow_source`]), which only
-    // the last step has written until this step's launches begin.
+    // they copy grains in flight from any group's slots ([`inflow_source`]), which only the
+    // last step has written until this step's launches begin.
     if inflow > 0 {
         // The grains in flight at the step's start (the GPU's list count, LIST_IN_FLIGHT).
         let n = view.parts.iter().filter(|q| q.flags == AIRBORNE).count() as u32;

@@ -706,7 +706,8 @@ impl GpuSandEngine {
         match kind {
             StepPass::Entrain => {
                 // The incoming grains first, every group's: they copy grains in flight from
-                // anywhere in the pool (passes::entrain).
+                // any group's slots, which this step's launches have not touched yet
+                // (passes::entrain).
                 if k.open_edges == 1 && k.inflow_per_step > 0.0 {
                     pass.set_pipeline(&pipelines.inflow);
                     let (x, y) = dispatch_size(k.group_count);
@@ -1338,7 +1339,7 @@ mod tests {
         let int = |name: &str, v: usize| assert_eq!(shader_const(name), v as f64, "{name}");
         let float = |name: &str, v: f32| assert_eq!(shader_const(name) as f32, v, "{name}");
         // Slot states and tags (passes.rs).
-        for (name, v) in [("FREE", passes::FREE), ("AIRBORNE", passes::AIRBORNE), ("RESTING", passes::RESTING), ("ENTERING", passes::ENTERING), ("ENTERING_COPY", passes::ENTERING_COPY), ("TAG_SKIP", passes::TAG_SKIP), ("TAG_BIRTH", passes::TAG_BIRTH), ("TAG_INFLOW", passes::TAG_INFLOW)] {
+        for (name, v) in [("FREE", passes::FREE), ("AIRBORNE", passes::AIRBORNE), ("RESTING", passes::RESTING), ("ENTERING", passes::ENTERING), ("ENTERING_COPY", passes::ENTERING_COPY), ("INFLOW_DRAWS", passes::INFLOW_DRAWS), ("TAG_SKIP", passes::TAG_SKIP), ("TAG_BIRTH", passes::TAG_BIRTH), ("TAG_INFLOW", passes::TAG_INFLOW)] {
             int(name, v as usize);
         }
         // Counters and the stats layout.

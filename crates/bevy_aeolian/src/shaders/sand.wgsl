@@ -903,9 +903,10 @@ fn sat_mul4(x: u32) -> u32 { return select(0xffffffffu, x * 4u, x < 0x40000000u)
 fn sat_add(a: u32, b: u32) -> u32 { return select(0xffffffffu, a + b, a <= 0xffffffffu - b); }
 
 // passes::inflow_source: the slot of the grain in flight an incoming grain copies, picked
-// among those found in INFLOW_DRAWS uniform draws over the window of the pool with probability ∝ its speed
-// across the edge; 0xffffffff if none found flies across it. Runs in the inflow dispatch,
-// before this step's launches: a slot read as AIRBORNE is the last step's grain.
+// among those found in INFLOW_DRAWS uniform draws over the pool's window (inflow_window) with
+// probability ∝ its speed across the edge; 0xffffffff if none found flies across it. Runs in
+// the inflow dispatch, before this step's launches: a slot read as AIRBORNE is the last
+// step's grain.
 fn inflow_source(key: u32, on_x_edge: bool) -> u32 {
     // passes::inflow_window
     let n = atomicLoad(&list_counts[LIST_IN_FLIGHT]);
@@ -977,7 +978,7 @@ fn count_launch(r: u32) {
 }
 
 // passes::inflow_group, every group's before entrain (passes::entrain): the incoming grains
-// copy grains in flight from anywhere in the pool, which only the last step has written.
+// copy grains in flight from any group's slots, which only the last step has written.
 @compute @workgroup_size(64)
 fn inflow(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
           @builtin(local_invocation_index) lid: u32) {
