@@ -977,14 +977,40 @@ fn count_launch(r: u32) {
     if (r == LAUNCH_NO_SLOT) { e_throttled += 1u; }
 }
 
+// The counts of one inflow or entrain thread, zeroed before its work.
+fn reset_entrain_counts() {
+    e_launches = 0u;
+    e_throttled = 0u;
+    e_ejections = 0u;
+    e_inflow = 0u;
+}
+
+// Adds the workgroup's counts (inflow and entrain): one atomic per count and thread, one 64-bit
+// add per counter and workgroup. Called in uniform control flow (it holds a barrier).
+fn flush_entrain_counts(lid: u32) {
+    if (e_inflow > 0u) {
+        atomicAdd(&wg_count[C_INFLOW], e_inflow);
+        atomicStore(&stats[S_DIRTY], 1u);
+    }
+    if (e_launches > 0u) {
+        atomicAdd(&wg_count[C_LAUNCHES], e_launches);
+        atomicStore(&stats[S_DIRTY], 1u);
+    }
+    if (e_throttled > 0u) { atomicAdd(&wg_count[C_THROTTLED], e_throttled); }
+    if (e_ejections > 0u) { atomicAdd(&wg_count[C_EJECTIONS], e_ejections); }
+    workgroupBarrier();
+    if (lid < N_COUNTERS) {
+        add64(counter_index(lid), atomicLoad(&wg_count[lid]));
+    }
+}
+
 // passes::inflow_group, every group's before entrain (passes::entrain): the incoming grains
 // copy grains in flight from any group's slots, which only the last step has written.
 @compute @workgroup_size(64)
 fn inflow(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
           @builtin(local_invocation_index) lid: u32) {
     let g = thread_index(gid, nwg);
-    e_inflow = 0u;
-    e_throttled = 0u;
+    reset_entrain_counts();
     let step = atomicLoad(&stats[S_STEP]);
     let n = inflow_count(step);
     if (g < k.group_count && n > 0u) {
@@ -999,35 +1025,16 @@ fn inflow(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
             if (inflow_one(step, g, nslots)) { e_inflow += 1u; } else { e_throttled += 1u; }
         }
     }
-    if (e_inflow > 0u) {
-        atomicAdd(&wg_count[C_INFLOW], e_inflow);
-        atomicStore(&stats[S_DIRTY], 1u);
-    }
-    if (e_throttled > 0u) { atomicAdd(&wg_count[C_THROTTLED], e_throttled); }
-    workgroupBarrier();
-    if (lid < N_COUNTERS) {
-        add64(counter_index(lid), atomicLoad(&wg_count[lid]));
-    }
+    flush_entrain_counts(lid);
 }
 
 @compute @workgroup_size(64)
 fn entrain(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
            @builtin(local_invocation_index) lid: u32) {
     let g = thread_index(gid, nwg);
-    e_launches = 0u;
-    e_throttled = 0u;
-    e_ejections = 0u;
+    reset_entrain_counts();
     if (g < k.group_count) { entrain_group(g); }
-    if (e_launches > 0u) {
-        atomicAdd(&wg_count[C_LAUNCHES], e_launches);
-        atomicStore(&stats[S_DIRTY], 1u);
-    }
-    if (e_throttled > 0u) { atomicAdd(&wg_count[C_THROTTLED], e_throttled); }
-    if (e_ejections > 0u) { atomicAdd(&wg_count[C_EJECTIONS], e_ejections); }
-    workgroupBarrier();
-    if (lid < N_COUNTERS) {
-        add64(counter_index(lid), atomicLoad(&wg_count[lid]));
-    }
+    flush_entrain_counts(lid);
 }
 
 // passes::entrain_group: the launches of group g.
