@@ -437,7 +437,7 @@ fn a_cover_takes_its_share_of_the_stress_from_the_flux() {
     let lambda = cover.iter().map(|s| s.partition_area_m2()).sum::<f64>() / (0.64 * 0.64);
     let r = 1.0 / vegetation::threshold_multiplier(lambda);
     for (bed, z0, calibrated) in [("grain bed", None, false), ("rough bed", Some(0.004), false), ("calibrated mode", None, true)] {
-        let run = |u: f64, plants: &[PlantSpec]| {
+        let params = |u: f64| {
             let mut p = SandParams { width: 64, height: 64, cell_size_m: 0.01, friction_velocity_m_s: u, roughness_length_m: z0, max_particles: 65536, ..Default::default() };
             p.advanced.sand_quantum_m = 8.0e-6;
             if calibrated {
@@ -445,15 +445,14 @@ fn a_cover_takes_its_share_of_the_stress_from_the_flux() {
                 p.advanced.wind_feedback = false;
                 p.advanced.flux_law = aeolian_model::physics::FluxLaw::Kawamura;
             }
-            measured_window(&p, 3, plants, 2000, 1500)
+            p
         };
+        let run = |u: f64, plants: &[PlantSpec]| measured_window(&params(u), 3, plants, 2000, 1500);
         let (covered, bare, share) = (run(0.3, &cover), run(0.3, &[]), run(0.3 * r, &[]));
         // The baked wind's mean factor holds the partition and the wakes together; the flux is convex in u*,
         // so the cover moves at least as much as bare sand under that mean wind.
         let mean_factor = {
-            let mut p = SandParams { width: 64, height: 64, cell_size_m: 0.01, friction_velocity_m_s: 0.3, roughness_length_m: z0, max_particles: 65536, ..Default::default() };
-            p.advanced.sand_quantum_m = 8.0e-6;
-            let cells = vegetation::bake(&p, &cover).unwrap().cells;
+            let cells = vegetation::bake(&params(0.3), &cover).unwrap().cells;
             cells.iter().map(|c| c[0] as f64).sum::<f64>() / cells.len() as f64
         };
         let mean_wind = run(0.3 * mean_factor, &[]);
