@@ -3,14 +3,31 @@
 //! its plants and again without them (same seed and bed), and compares the mean sand flux and
 //! the airborne grain-steps over the last third of the run; a third run, bare sand at the
 //! share of the wind's stress the partition leaves the sand (u* × R_t), is the prediction in
-//! the model's own flux law.
-//! `cargo run --release -p aeolian_model --example cover_attenuation -- assets/scenes/demo4_vegetation_cover.ron [seconds, default 150]`
+//! the model's own flux law. A fourth line, with no run, takes the law's flux cell by cell
+//! under the baked wind (partition and wakes together). The partition's lines use the
+//! field's λ; the bake's cover is a biweight window's of 10 mean plant heights, which on a
+//! periodic field sums the plants' images and comes to about the field's λ, and on an open
+//! field counts none beyond the edges (the trunk scene: a far weaker cover than printed).
+//! `cargo run --release -p aeolian_model --example cover_attenuation -- assets/scenes/demo4_vegetation_cover.ron [seconds, default 150; 0: the predictions only]`
 
 use aeolian_model::*;
 use std::path::Path;
 
-/// Mean flux (kg m⁻¹ s⁻¹) and airborne grain-steps over the last third of `seconds`.
-fn run(scene: &Scene, dir: &Path, with_plants: bool, u_star_scale: f64, seconds: f64) -> Result<(f64, u64), String> {
+/// What a run did over the last third of its time.
+struct Window {
+    /// Mean flux, kg m⁻¹ s⁻¹.
+    flux: f64,
+    /// Airborne grain-steps.
+    grain_steps: u64,
+    /// Flights that ended in a canopy (trapped) and on the bed (impacts).
+    traps: u64,
+    impacts: u64,
+    /// Launches refused because the grain pool was full: a run with many measures the pool,
+    /// not the wind.
+    refused: u64,
+}
+
+fn run(scene: &Scene, dir: &Path, with_plants: bool, u_star_scale: f64, seconds: f64) -> Result<Window, String> {
     let bed0 = scene.build_bed(dir).map_err(|e| e.to_string())?;
     let mut p = scene.params();
     p.friction_velocity_m_s *= u_star_scale;
@@ -29,7 +46,7 @@ fn run(scene: &Scene, dir: &Path, with_plants: bool, u_star_scale: f64, seconds:
     }
     let window_s = (steps - spin_up) as f64 * scene.dt_s;
     let flux = scene::mean_flux(&p, c1.flux_pos_um - c0.flux_pos_um, c1.flux_neg_um - c0.flux_neg_um, window_s);
-    Ok((flux, c1.particle_steps - c0.particle_steps))
+    Ok(Window { flux, grain_steps: c1.particle_steps - c0.particle_steps, traps: c1.plant_traps - c0.plant_traps, impacts: c1.impacts - c0.impacts, refused: c1.throttled - c0.throttled })
 }
 
 fn main() -> Result<(), String> {
@@ -61,16 +78,38 @@ fn main() -> Result<(), String> {
         u / r,
         ut * r
     );
+    // The partition and the wakes together, cell by cell, with no run: the law's saturated
+    // flux under each cell's baked wind over the law at u* (trunk cells carry no bed). It
+    // leaves out what a run adds: sand the canopies trap and the flux's lag behind the wind
+    // over a saturation length, which smooths the wakes' dips.
+    if let Some(field) = vegetation::bake(&p, &scene.plants) {
+        let (sum, n) = field.cells.iter().filter(|c| c[3].to_bits() & vegetation::CELL_TRUNK == 0).fold((0.0, 0usize), |(s, n), c| (s + q(u * c[0] as f64), n + 1));
+        let mean_factor = field.cells.iter().map(|c| c[0] as f64).sum::<f64>() / field.cells.len() as f64;
+        let local = if q(u) > 0.0 && n > 0 { sum / n as f64 / q(u) } else { 0.0 };
+        println!(
+            "the baked wind (partition and wakes): mean factor {mean_factor:.3}; the law's flux cell by cell under it over the law at u*: {local:.3} ({:.3} of the partition's {predicted:.3}; where the bake's cover is the field's λ, the wakes' share)",
+            if predicted > 0.0 { local / predicted } else { 0.0 }
+        );
+    }
+    if seconds <= 0.0 {
+        return Ok(()); // the predictions only
+    }
     let t = std::time::Instant::now();
-    let (q_plants, steps_plants) = run(&scene, dir, true, 1.0, seconds)?;
-    let (q_bare, steps_bare) = run(&scene, dir, false, 1.0, seconds)?;
-    let (q_share, steps_share) = run(&scene, dir, false, 1.0 / r, seconds)?;
+    let plants = run(&scene, dir, true, 1.0, seconds)?;
+    let bare = run(&scene, dir, false, 1.0, seconds)?;
+    let share = run(&scene, dir, false, 1.0 / r, seconds)?;
+    let (q_plants, steps_plants, q_bare, steps_bare, q_share, steps_share) = (plants.flux, plants.grain_steps, bare.flux, bare.grain_steps, share.flux, share.grain_steps);
     let ratio = |a: f64, b: f64| if b > 0.0 { format!("{:.3}", a / b) } else { "– (no transport without plants)".into() };
     println!(
-        "measured over the last third of {seconds} s ({:.0} s wall; sand conserved): flux {q_plants:.3e} with plants, {q_bare:.3e} kg/m/s bare, ratio {}; airborne grain-steps {steps_plants} / {steps_bare}, ratio {}",
+        "measured over the last third of {seconds} s ({:.0} s wall; sand conserved): flux {q_plants:.3e} with plants, {q_bare:.3e} kg/m/s bare, ratio {}; airborne grain-steps {steps_plants} / {steps_bare}, ratio {}; flights ended in a canopy {} against {} on the bed ({:.4} of all); launches refused by the full pool {} / {}",
         t.elapsed().as_secs_f64(),
         ratio(q_plants, q_bare),
-        ratio(steps_plants as f64, steps_bare as f64)
+        ratio(steps_plants as f64, steps_bare as f64),
+        plants.traps,
+        plants.impacts,
+        plants.traps as f64 / (plants.traps + plants.impacts).max(1) as f64,
+        plants.refused,
+        bare.refused
     );
     println!(
         "bare sand at u* × R_t = {:.3} m/s (the partition's prediction in the model's own flux law): flux {q_share:.3e} kg/m/s, ratio to bare {}; airborne grain-steps {steps_share}, ratio {}",
