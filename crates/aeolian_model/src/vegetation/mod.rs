@@ -355,7 +355,7 @@ const FIT_NODES: usize = 8;
 /// at u* = u is calibrated to ([`crate::sim::calibrate`]: the flux law over the mean
 /// transport length of a launch). So a cover that leaves the sand the shear u*R_t launches
 /// what bare sand at u*R_t launches, on any bed. (The ratio used to be the flux law's
-/// q(u)/q(u*), which assumes L does not change with u: on Demo 4's 4 mm bed, where
+/// q(u)/q(u*), which assumes L does not change with u: on a 4 mm rough bed, where
 /// launches carry the transport, a cover then moved 0.48 of bare sand's flux at u*R_t, and
 /// 0.71 in the calibrated mode on a grain bed: test `a_cover_takes_its_share_of_the_stress_from_the_flux`.)
 ///

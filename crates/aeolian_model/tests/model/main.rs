@@ -396,8 +396,9 @@ fn measured_window(p: &SandParams, seed: u32, plants: &[PlantSpec], spin: u32, s
 /// negligible plant (1 cm, 90 % porous) the sand moves as on the same field without it. Any
 /// plant puts the kernels in the vegetation mode; this holds only if that mode launches
 /// grains by the same rule as the bare one (before, it launched from the fed wind, the bare
-/// mode from the undisturbed one: 1.8 × the flux on Demo 4's rough bed). Rough bed (z0 =
-/// 4 mm, Demo 4's) and u* = 1.12 u*t, where launch speeds decide most.
+/// mode from the undisturbed one: 1.8 × the flux on a 4 mm rough bed). Rough bed (z0 =
+/// 4 mm, the paper's Demo 4 value, which Demo 4 gave its sand until 2026-12-25) and u* =
+/// 1.12 u*t, where launch speeds decide most.
 #[test]
 fn a_negligible_plant_changes_nothing_far_from_it() {
     let mut p = SandParams { width: 64, height: 64, cell_size_m: 0.01, friction_velocity_m_s: 0.2, roughness_length_m: Some(0.004), max_particles: 65536, ..Default::default() };
@@ -419,8 +420,8 @@ fn a_negligible_plant_changes_nothing_far_from_it() {
 /// leaves R_t² = 0.66 of the stress) at u* = 0.3 m/s the flux is at most bare sand's at
 /// u* × R_t (the wakes, which scale with C_d b h like the partition, only take more) and at
 /// least bare sand's under the baked wind's mean factor (the flux is convex in u*) — on a
-/// grain bed where the splash cascade carries the transport, on Demo 4's rough bed (z0 =
-/// 4 mm) where aerodynamic launches do, and in the calibrated mode (paper splash, no
+/// grain bed where the splash cascade carries the transport, on a rough bed (z0 =
+/// 4 mm, the paper's Demo 4 value) where aerodynamic launches do, and in the calibrated mode (paper splash, no
 /// feedback, Kawamura's law) where launches are everything. Measured (2026-12-25): covered /
 /// bare at u*R_t 0.924, 0.885, 0.791; covered / bare under the mean factor 0.780: 1.036,
 /// 1.000, 1.105. History: before plants were counted by their drag (`partition_area_m2`)
