@@ -123,3 +123,43 @@ fn a_shut_cover_skips_the_launch_walk_exactly() {
     let c = skipped.2;
     assert!(c.ejections > 0 && c.launches == c.ejections, "ejecta must launch under the shut cover, nothing else: {c:?}");
 }
+
+/// Every shipped scene that moves sand (all but the real-GPU benchmark, too large for a
+/// test) fits its grains in its pool and, in the default mode, feels Owen's feedback: over
+/// its first 2 s no more than 0.1 % of its launches are refused by a full pool, and its
+/// tiles' bed shear falls below their grain-free air's. Demo 4 failed both while its sand
+/// had the paper's z0 = 4 mm (docs/validation.md, "Demo 4 on the sand's own roughness"): the
+/// grains flew in still air below z0, so no tile's shear fell, and every hop was a fresh
+/// launch — 18 M of 80 M refused in 30 s. Sand conserved (open edges: with the net inflow).
+#[test]
+fn shipped_scenes_fit_their_pool_and_feel_the_feedback() {
+    let dir = super::scenes_dir();
+    let mut names: Vec<_> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).filter(|p| p.extension().is_some_and(|e| e == "ron")).collect();
+    names.sort();
+    let mut checked = 0;
+    for path in names {
+        let scene = Scene::load(&path).unwrap();
+        if path.file_name().is_some_and(|n| n == "bench_gpu_1024.ron") {
+            continue;
+        }
+        let p = scene.params();
+        let bed = scene.build_bed(&dir).unwrap();
+        let mut sim = CpuSimulation::new(&p, bed.clone()).unwrap();
+        sim.set_plants(&scene.plants).unwrap();
+        sim.run_steps((2.0 / p.dt_s).round() as u32);
+        let c = sim.counters;
+        let name = path.file_name().unwrap().to_string_lossy().into_owned();
+        assert_eq!(sim.total_sand() as i64, bed.total_sand() as i64 + sim.net_inflow(), "{name}: sand not accounted");
+        println!("{name}: {} launches, {} refused, {} in flight", c.launches, c.throttled, c.airborne());
+        assert!(c.launches > 1000, "{name}: nothing moves ({} launches)", c.launches);
+        assert!(c.throttled as f64 <= 1e-3 * c.launches as f64, "{name}: the pool refused {} of {} launches", c.throttled, c.launches);
+        if p.advanced.wind_feedback {
+            let fb = &sim.feedback;
+            let fed = fb.bed_shear.iter().zip(&fb.tile_factor).map(|(&b, &f)| b as f64 / (f as f64 * p.friction_velocity_m_s)).sum::<f64>() / fb.bed_shear.len() as f64;
+            println!("{name}: the tiles' bed shear {fed:.3} of their grain-free air's");
+            assert!(fed < 0.95, "{name}: the grains take no stress from the wind (bed shear {fed:.3} of the grain-free air's)");
+        }
+        checked += 1;
+    }
+    assert!(checked >= 8, "{checked} scenes");
+}
