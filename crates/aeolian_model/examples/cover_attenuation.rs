@@ -41,7 +41,8 @@ fn run(scene: &Scene, dir: &Path, with_plants: bool, u_star_scale: f64, seconds:
     let c0 = sim.counters;
     sim.run_steps(steps - spin_up);
     let c1 = sim.counters;
-    if sim.total_sand() != bed0.total_sand() {
+    // Open edges: what came in and went out is accounted too.
+    if sim.total_sand() as i64 != bed0.total_sand() as i64 + sim.net_inflow() {
         return Err("sand not conserved".into());
     }
     let window_s = (steps - spin_up) as f64 * scene.dt_s;
@@ -65,7 +66,7 @@ fn main() -> Result<(), String> {
     let (u, ut, law) = (p.friction_velocity_m_s, p.threshold(), p.advanced.flux_law);
     // The part of λ the bake counts as a cover (none for isolated plants, all above 2 λ_min).
     let weight = vegetation::cover_weight(lambda);
-    let r = vegetation::threshold_multiplier((weight * lambda).min(vegetation::COVER_LAMBDA_MAX));
+    let r = 1.0 / vegetation::cover_wind_factor(lambda);
     // The flux law at the share of the stress the cover leaves the sand (u* R_t: the onset is
     // R93's raised threshold u*t / R_t) over the law at u*.
     let q = |us: f64| physics::saturated_flux(law, us, ut, p.grain_diameter_m, &p.advanced.materials);
@@ -83,7 +84,9 @@ fn main() -> Result<(), String> {
     // leaves out what a run adds: sand the canopies trap and the flux's lag behind the wind
     // over a saturation length, which smooths the wakes' dips.
     if let Some(field) = vegetation::bake(&p, &scene.plants) {
-        let (sum, n) = field.cells.iter().filter(|c| c[3].to_bits() & vegetation::CELL_TRUNK == 0).fold((0.0, 0usize), |(s, n), c| (s + q(u * c[0] as f64), n + 1));
+        let sand: Vec<usize> = (0..field.cells.len()).filter(|&i| !field.is_trunk(i)).collect();
+        let sum: f64 = sand.iter().map(|&i| q(u * field.cells[i][0] as f64)).sum();
+        let n = sand.len();
         let mean_factor = field.cells.iter().map(|c| c[0] as f64).sum::<f64>() / field.cells.len() as f64;
         let local = if q(u) > 0.0 && n > 0 { sum / n as f64 / q(u) } else { 0.0 };
         println!(
@@ -98,13 +101,16 @@ fn main() -> Result<(), String> {
     let plants = run(&scene, dir, true, 1.0, seconds)?;
     let bare = run(&scene, dir, false, 1.0, seconds)?;
     let share = run(&scene, dir, false, 1.0 / r, seconds)?;
-    let (q_plants, steps_plants, q_bare, steps_bare, q_share, steps_share) = (plants.flux, plants.grain_steps, bare.flux, bare.grain_steps, share.flux, share.grain_steps);
     let ratio = |a: f64, b: f64| if b > 0.0 { format!("{:.3}", a / b) } else { "– (no transport without plants)".into() };
     println!(
-        "measured over the last third of {seconds} s ({:.0} s wall; sand conserved): flux {q_plants:.3e} with plants, {q_bare:.3e} kg/m/s bare, ratio {}; airborne grain-steps {steps_plants} / {steps_bare}, ratio {}; flights ended in a canopy {} against {} on the bed ({:.4} of all); launches refused by the full pool {} / {}",
+        "measured over the last third of {seconds} s ({:.0} s wall; sand conserved): flux {:.3e} with plants, {:.3e} kg/m/s bare, ratio {}; airborne grain-steps {} / {}, ratio {}; flights ended in a canopy {} against {} on the bed ({:.4} of all); launches refused by the full pool {} / {}",
         t.elapsed().as_secs_f64(),
-        ratio(q_plants, q_bare),
-        ratio(steps_plants as f64, steps_bare as f64),
+        plants.flux,
+        bare.flux,
+        ratio(plants.flux, bare.flux),
+        plants.grain_steps,
+        bare.grain_steps,
+        ratio(plants.grain_steps as f64, bare.grain_steps as f64),
         plants.traps,
         plants.impacts,
         plants.traps as f64 / (plants.traps + plants.impacts).max(1) as f64,
@@ -112,10 +118,12 @@ fn main() -> Result<(), String> {
         bare.refused
     );
     println!(
-        "bare sand at u* × R_t = {:.3} m/s (the partition's prediction in the model's own flux law): flux {q_share:.3e} kg/m/s, ratio to bare {}; airborne grain-steps {steps_share}, ratio {}",
+        "bare sand at u* × R_t = {:.3} m/s (the partition's prediction in the model's own flux law): flux {:.3e} kg/m/s, ratio to bare {}; airborne grain-steps {}, ratio {}",
         u / r,
-        ratio(q_share, q_bare),
-        ratio(steps_share as f64, steps_bare as f64)
+        share.flux,
+        ratio(share.flux, bare.flux),
+        share.grain_steps,
+        ratio(share.grain_steps as f64, bare.grain_steps as f64)
     );
     Ok(())
 }
