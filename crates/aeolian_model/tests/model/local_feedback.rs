@@ -134,14 +134,12 @@ fn a_shut_cover_skips_the_launch_walk_exactly() {
 #[test]
 fn shipped_scenes_fit_their_pool_and_feel_the_feedback() {
     let dir = super::scenes_dir();
-    let mut names: Vec<_> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).filter(|p| p.extension().is_some_and(|e| e == "ron")).collect();
-    names.sort();
     let mut checked = 0;
-    for path in names {
-        let scene = Scene::load(&path).unwrap();
+    for path in super::shipped_scenes() {
         if path.file_name().is_some_and(|n| n == "bench_gpu_1024.ron") {
             continue;
         }
+        let scene = Scene::load(&path).unwrap();
         let p = scene.params();
         let bed = scene.build_bed(&dir).unwrap();
         let mut sim = CpuSimulation::new(&p, bed.clone()).unwrap();

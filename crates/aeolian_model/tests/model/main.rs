@@ -228,19 +228,22 @@ fn invalid_settings_name_the_field() {
     assert_eq!(e.field, "terrain");
 }
 
+/// Every shipped scene file (`assets/scenes/*.ron`), sorted by path.
+fn shipped_scenes() -> Vec<PathBuf> {
+    let mut paths: Vec<PathBuf> = std::fs::read_dir(scenes_dir()).unwrap().map(|e| e.unwrap().path()).filter(|p| p.extension().is_some_and(|e| e == "ron")).collect();
+    paths.sort();
+    paths
+}
+
 #[test]
 fn shipped_scenes_parse_and_build() {
-    let mut n = 0;
-    for entry in std::fs::read_dir(scenes_dir()).unwrap() {
-        let path = entry.unwrap().path();
-        if path.extension().is_some_and(|e| e == "ron") {
-            let scene = Scene::load(&path).unwrap_or_else(|e| panic!("{e}"));
-            let bed = scene.build_bed(path.parent().unwrap()).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-            RunSetup::new(&scene.params(), &bed).unwrap();
-            n += 1;
-        }
+    let paths = shipped_scenes();
+    for path in &paths {
+        let scene = Scene::load(path).unwrap_or_else(|e| panic!("{e}"));
+        let bed = scene.build_bed(path.parent().unwrap()).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        RunSetup::new(&scene.params(), &bed).unwrap();
     }
-    assert!(n >= 2);
+    assert!(paths.len() >= 2);
 }
 
 #[test]
